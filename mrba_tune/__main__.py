@@ -1,0 +1,7 @@
+"""``python -m mrba_tune`` runs the command line."""
+
+import sys
+
+from mrba_tune.cli import main
+
+sys.exit(main())

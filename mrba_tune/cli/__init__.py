@@ -1,0 +1,96 @@
+"""The ``mrba-tune`` command line: a thin layer over the library.
+
+Each command lives in its own module of this package and defines::
+
+    HELP: str                                   # one line for the command list
+    def add_arguments(parser) -> None           # its flags
+    def run(args) -> int                        # parse -> one library call -> write files
+
+Nothing is computed here. Errors raised by the library are mapped to exit codes
+(:mod:`mrba_tune.errors`) and printed as one line on stderr, without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import pkgutil
+import sys
+from collections.abc import Sequence
+
+from mrba_tune import __version__
+from mrba_tune.errors import EXIT_OTHER, EXIT_USAGE, MrbaTuneError
+
+# Order of the commands in --help: the order of the pipeline.
+_ORDER = (
+    "identify",
+    "validate",
+    "simulate",
+    "tune",
+    "export",
+    "report",
+    "study",
+    "make_drive_logs",
+    "make_scenario",
+)
+
+
+def _command_modules() -> list[str]:
+    found = {info.name for info in pkgutil.iter_modules(__path__) if not info.name.startswith("_")}
+    return [name for name in _ORDER if name in found] + sorted(found - set(_ORDER))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The top-level parser with one sub-command per module of this package."""
+    parser = argparse.ArgumentParser(
+        prog="mrba-tune",
+        description=(
+            "Identify wheel-motor models, simulate the MRBA user-following loop on recorded "
+            "walks, tune its gains and export a gain file the robot reads."
+        ),
+        epilog="Exit codes: 0 ok, 2 usage error, 3 bad input, 4 numerical failure or unsafe "
+        "gains, 1 other. Run 'mrba-tune COMMAND --help' for each command.",
+    )
+    parser.add_argument("--version", action="version", version=f"mrba-tune {__version__}")
+    commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in _command_modules():
+        module = importlib.import_module(f"{__name__}.{name}")
+        sub = commands.add_parser(
+            name.replace("_", "-"),
+            help=module.HELP,
+            description=(module.__doc__ or module.HELP).strip(),
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+        module.add_arguments(sub)
+        sub.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the console script; returns the process exit code."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as stop:  # argparse exits 2 on usage errors, 0 on --help
+        return int(stop.code) if isinstance(stop.code, int) else EXIT_USAGE
+    try:
+        return int(args._run(args))
+    except MrbaTuneError as error:
+        print(f"mrba-tune {args.command}: error: {error}", file=sys.stderr)
+        return error.exit_code
+    except KeyboardInterrupt:
+        print(f"mrba-tune {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as error:  # a traceback is a bug: report it in one line, exit 1
+        print(
+            f"mrba-tune {args.command}: internal error: {type(error).__name__}: {error} "
+            "(please report this)",
+            file=sys.stderr,
+        )
+        return EXIT_OTHER
+
+
+def usage_error(message: str) -> int:
+    """Print a usage error for a flag value argparse could not check, and return exit code 2."""
+    print(f"mrba-tune: error: {message}", file=sys.stderr)
+    return EXIT_USAGE
