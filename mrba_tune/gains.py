@@ -1,4 +1,4 @@
-"""Controller gains: the in-memory gain set and the paper's defaults.
+"""Controller gains: the in-memory gain set, the paper's defaults, and the gain file.
 
 Symbols keep the paper's meaning: ``k_x, k_y`` the diagonal LQR gain K = R^-1 B^T P, and
 ``beta_1 .. beta_4`` the LESO gains (beta_1, beta_2 on the x axis; beta_3, beta_4 on y).
@@ -15,18 +15,66 @@ Observer forms (DESIGN.md):
       x_hat' = v + d_hat - beta_1 e,   d_hat' = -beta_2 e
 
 with e = x_hat - x (the paper's e_1, e_2).
+
+The gain file (schema ``mrba-tune/gains/1``, YAML) is the one artefact that reaches the robot.
+:func:`save_gains` writes it atomically, only after the gain set passed
+:func:`mrba_tune.stability.check_gains` (or was forced, with a reason recorded in the file), with
+a SHA-256 checksum over its canonical content; :func:`load_gains` validates every key, type,
+range and the checksum, so a hand-edited or corrupted file is refused. Layout::
+
+    schema: mrba-tune/gains/1
+    controller: proposed                 # or pid
+    sample_rate_hz: 200.0
+    setpoint: {x_m: 0.5, y_m: 0.0}
+    lqr: {Q: [q_x, q_y], R: [r_x, r_y], K: [k_x, k_y]}      # K = sqrt(Q / R) per axis
+    observer: {form: discrete, beta: [beta_1, beta_2, beta_3, beta_4]}
+    pid: {kp: [..], ki: [..], kd: [..], derivative_filter_hz: ..}   # only when controller: pid
+    limits: {max_linear_speed_m_s: .., max_angular_speed_rad_s: .., min_x_m: ..}
+    safety: {passed: .., forced: .., delay_samples: .., margin: .., extra_delay_samples: ..,
+             actuator_included: .., spectral_radius: .., max_stable_delay: ..}  # + reason if forced
+    provenance: {toolkit_version: .., created_utc: .., ...}
+    checksum: sha256:<64 hex digits>     # over the canonical JSON of everything above
 """
 
 from __future__ import annotations
 
+import json
 import math
-from dataclasses import dataclass, field
-from typing import Any
+import os
+import warnings
+from dataclasses import dataclass, field, replace
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from mrba_tune.errors import ConfigError, UnsafeGainsError, reject_unknown_keys
+
+if TYPE_CHECKING:
+    from collections.abc import Iterable, Mapping, Sequence
+
+    from mrba_tune.stability import ActuatorModel, SafetyReport
+
+SCHEMA = "mrba-tune/gains/1"
+CONTROLLERS = ("proposed", "pid")
+OBSERVER_FORMS = ("discrete", "continuous")
+CHECKSUM_PREFIX = "sha256:"
+#: Relative tolerance of the stored K against sqrt(Q / R).
+K_RELATIVE_TOLERANCE = 1e-9
 
 PAPER_SAMPLE_RATE_HZ = 200.0
 PAPER_Q = (200.0, 200.0)
 PAPER_R = (1.0, 1.0)
 PAPER_BETA = (1.0, 200.0 / 3.0, 1.0, 200.0 / 3.0)
+
+_HEADER = (
+    "# mrba-tune gain file. Do not edit by hand: the checksum covers every value, and a\n"
+    "# changed file is refused. Regenerate it with 'mrba-tune tune', or re-sign an intended\n"
+    "# edit with 'mrba-tune export FILE --format gains --accept-edits --out FILE'.\n"
+)
+
+
+class ForcedGainsWarning(UserWarning):
+    """Loading a gain file whose gains failed the safety check and were written with force."""
 
 
 def lqr_gain(q: float, r: float) -> float:
@@ -47,6 +95,31 @@ class PidGains:
     kd: tuple[float, float]
     derivative_filter_hz: float = 20.0
 
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "kp": [float(v) for v in self.kp],
+            "ki": [float(v) for v in self.ki],
+            "kd": [float(v) for v in self.kd],
+            "derivative_filter_hz": float(self.derivative_filter_hz),
+        }
+
+    @classmethod
+    def from_dict(cls, data: Any, where: str, sample_rate_hz: float) -> PidGains:
+        mapping = _mapping(data, where)
+        _exact_keys(mapping, ("kp", "ki", "kd", "derivative_filter_hz"), where)
+        kp = _number_list(mapping["kp"], 2, f"{where}.kp", minimum=0.0, strict=True)
+        ki = _number_list(mapping["ki"], 2, f"{where}.ki", minimum=0.0)
+        kd = _number_list(mapping["kd"], 2, f"{where}.kd", minimum=0.0)
+        cutoff = _number(
+            mapping["derivative_filter_hz"], f"{where}.derivative_filter_hz", 0.0, strict=True
+        )
+        if cutoff >= sample_rate_hz / 2.0:
+            raise ConfigError(
+                f"{where}.derivative_filter_hz = {cutoff} must be below the Nyquist frequency "
+                f"{sample_rate_hz / 2.0} Hz"
+            )
+        return cls((kp[0], kp[1]), (ki[0], ki[1]), (kd[0], kd[1]), cutoff)
+
 
 @dataclass(frozen=True)
 class ControllerLimits:
@@ -55,6 +128,139 @@ class ControllerLimits:
     max_linear_speed_m_s: float = 2.0
     max_angular_speed_rad_s: float = 3.0
     min_x_m: float = 0.15  # feedback linearisation divides by x; refuse to act below this
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "max_linear_speed_m_s": float(self.max_linear_speed_m_s),
+            "max_angular_speed_rad_s": float(self.max_angular_speed_rad_s),
+            "min_x_m": float(self.min_x_m),
+        }
+
+    @classmethod
+    def from_dict(cls, data: Any, where: str) -> ControllerLimits:
+        mapping = _mapping(data, where)
+        names = ("max_linear_speed_m_s", "max_angular_speed_rad_s", "min_x_m")
+        _exact_keys(mapping, names, where)
+        values = [_number(mapping[name], f"{where}.{name}", 0.0, strict=True) for name in names]
+        return cls(*values)
+
+
+@dataclass(frozen=True)
+class SafetyRecord:
+    """What the gain file says about the safety check it passed (or was forced past).
+
+    ``passed`` is the outcome of :func:`mrba_tune.stability.check_gains` when the file was
+    written; ``forced`` and ``reason`` record a deliberate override (``forced`` implies
+    ``passed`` is false). The other fields are the check's settings and headline figures.
+    """
+
+    passed: bool = True
+    forced: bool = False
+    reason: str = ""
+    delay_samples: int = 0
+    margin: float = 0.005
+    extra_delay_samples: int = 1
+    actuator_included: bool = False
+    spectral_radius: float | None = None
+    max_stable_delay: int | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "passed": self.passed,
+            "forced": self.forced,
+            "delay_samples": int(self.delay_samples),
+            "margin": float(self.margin),
+            "extra_delay_samples": int(self.extra_delay_samples),
+            "actuator_included": self.actuator_included,
+            "spectral_radius": None
+            if self.spectral_radius is None
+            else float(self.spectral_radius),
+            "max_stable_delay": self.max_stable_delay,
+        }
+        if self.forced:
+            out["reason"] = self.reason
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Any, where: str) -> SafetyRecord:
+        mapping = _mapping(data, where)
+        required = (
+            "passed",
+            "forced",
+            "delay_samples",
+            "margin",
+            "extra_delay_samples",
+            "actuator_included",
+            "spectral_radius",
+            "max_stable_delay",
+        )
+        reject_unknown_keys(mapping, (*required, "reason"), where)
+        _require_keys(mapping, required, where)
+        passed = _boolean(mapping["passed"], f"{where}.passed")
+        forced = _boolean(mapping["forced"], f"{where}.forced")
+        reason = mapping.get("reason", "")
+        if forced:
+            if not isinstance(reason, str) or not reason.strip():
+                raise ConfigError(f"{where}: forced: true needs a non-empty 'reason' (a string)")
+            if passed:
+                raise ConfigError(f"{where}: forced: true contradicts passed: true")
+        elif "reason" in mapping:
+            raise ConfigError(f"{where}: 'reason' is only allowed with forced: true")
+        elif not passed:
+            raise ConfigError(
+                f"{where}: passed: false without forced: true; a gain file that failed the "
+                "safety check can only be written with --force and a reason"
+            )
+        radius = mapping["spectral_radius"]
+        delay = mapping["max_stable_delay"]
+        return cls(
+            passed=passed,
+            forced=forced,
+            reason=str(reason) if forced else "",
+            delay_samples=_integer(mapping["delay_samples"], f"{where}.delay_samples", 0),
+            margin=_margin(mapping["margin"], f"{where}.margin"),
+            extra_delay_samples=_integer(
+                mapping["extra_delay_samples"], f"{where}.extra_delay_samples", 0
+            ),
+            actuator_included=_boolean(mapping["actuator_included"], f"{where}.actuator_included"),
+            spectral_radius=None
+            if radius is None
+            else _number(radius, f"{where}.spectral_radius", 0.0),
+            max_stable_delay=None
+            if delay is None
+            else _integer(delay, f"{where}.max_stable_delay", -1),
+        )
+
+    @classmethod
+    def from_report(
+        cls, report: SafetyReport, forced: bool = False, reason: str = ""
+    ) -> SafetyRecord:
+        return cls(
+            passed=report.passed,
+            forced=forced,
+            reason=reason if forced else "",
+            delay_samples=report.delay_samples,
+            margin=report.margin,
+            extra_delay_samples=report.extra_delay_samples,
+            actuator_included=report.actuator_included,
+            spectral_radius=report.spectral_radius,
+            max_stable_delay=report.max_stable_delay,
+        )
+
+
+_TOP_LEVEL_KEYS = (
+    "schema",
+    "controller",
+    "sample_rate_hz",
+    "setpoint",
+    "lqr",
+    "observer",
+    "pid",
+    "limits",
+    "safety",
+    "provenance",
+    "checksum",
+)
 
 
 @dataclass(frozen=True)
@@ -72,13 +278,526 @@ class GainSet:
     pid: PidGains | None = None
     limits: ControllerLimits = field(default_factory=ControllerLimits)
     provenance: dict[str, Any] = field(default_factory=dict)
+    safety: SafetyRecord = field(default_factory=SafetyRecord)
 
     @property
     def k(self) -> tuple[float, float]:
         """(k_x, k_y) = sqrt(q / r) per axis."""
         return (lqr_gain(self.q[0], self.r[0]), lqr_gain(self.q[1], self.r[1]))
 
+    @property
+    def period_s(self) -> float:
+        """Controller period h = 1 / sample_rate_hz [s]."""
+        return 1.0 / self.sample_rate_hz
+
+    def to_dict(self) -> dict[str, Any]:
+        """The gain file's content without the checksum (JSON/YAML-ready, floats as floats)."""
+        out: dict[str, Any] = {
+            "schema": SCHEMA,
+            "controller": self.controller,
+            "sample_rate_hz": float(self.sample_rate_hz),
+            "setpoint": {"x_m": float(self.setpoint_x_m), "y_m": float(self.setpoint_y_m)},
+            "lqr": {
+                "Q": [float(v) for v in self.q],
+                "R": [float(v) for v in self.r],
+                "K": [float(v) for v in self.k],
+            },
+            "observer": {"form": self.observer_form, "beta": [float(v) for v in self.beta]},
+        }
+        if self.pid is not None:
+            out["pid"] = self.pid.to_dict()
+        out["limits"] = self.limits.to_dict()
+        out["safety"] = self.safety.to_dict()
+        out["provenance"] = _plain(self.provenance, "provenance")
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Any, where: str = "gain set") -> GainSet:
+        """Validate a gain file's content (schema, keys, types, finiteness, ranges).
+
+        A ``checksum`` key is allowed (and its format checked) but not verified here: that is
+        :func:`load_gains`'s job, since it needs the file's whole content.
+        """
+        mapping = _mapping(data, where)
+        reject_unknown_keys(mapping, _TOP_LEVEL_KEYS, where)
+        schema = mapping.get("schema")
+        if schema != SCHEMA:
+            raise ConfigError(
+                f"{where}: schema is {schema!r}; this toolkit reads {SCHEMA!r} gain files"
+            )
+        required = ("controller", "sample_rate_hz", "setpoint", "lqr", "observer", "limits")
+        _require_keys(mapping, (*required, "safety", "provenance"), where)
+        controller = mapping["controller"]
+        if controller not in CONTROLLERS:
+            raise ConfigError(
+                f"{where}: controller {controller!r} is unknown; expected one of "
+                f"{list(CONTROLLERS)}"
+            )
+        rate = _number(mapping["sample_rate_hz"], f"{where}.sample_rate_hz", 0.0, strict=True)
+
+        setpoint = _mapping(mapping["setpoint"], f"{where}.setpoint")
+        _exact_keys(setpoint, ("x_m", "y_m"), f"{where}.setpoint")
+        x_m = _number(setpoint["x_m"], f"{where}.setpoint.x_m", 0.0, strict=True)
+        y_m = _number(setpoint["y_m"], f"{where}.setpoint.y_m")
+
+        lqr = _mapping(mapping["lqr"], f"{where}.lqr")
+        _exact_keys(lqr, ("Q", "R", "K"), f"{where}.lqr")
+        q = _number_list(lqr["Q"], 2, f"{where}.lqr.Q", 0.0, strict=True)
+        r = _number_list(lqr["R"], 2, f"{where}.lqr.R", 0.0, strict=True)
+        k = _number_list(lqr["K"], 2, f"{where}.lqr.K", 0.0, strict=True)
+        expected_k = [lqr_gain(q[i], r[i]) for i in range(2)]
+        for i in range(2):
+            if abs(k[i] - expected_k[i]) > K_RELATIVE_TOLERANCE * expected_k[i]:
+                raise ConfigError(
+                    f"{where}.lqr.K = {k} is inconsistent with sqrt(Q / R) = {expected_k} "
+                    f"(relative tolerance {K_RELATIVE_TOLERANCE}); K is derived from Q and R: "
+                    "change Q or R instead and re-export"
+                )
+
+        observer = _mapping(mapping["observer"], f"{where}.observer")
+        _exact_keys(observer, ("form", "beta"), f"{where}.observer")
+        form = observer["form"]
+        if form not in OBSERVER_FORMS:
+            raise ConfigError(
+                f"{where}.observer.form {form!r} is unknown{_suggest(form, OBSERVER_FORMS)}; "
+                f"expected one of {list(OBSERVER_FORMS)}"
+            )
+        beta = _number_list(observer["beta"], 4, f"{where}.observer.beta", 0.0, strict=True)
+
+        pid: PidGains | None = None
+        if controller == "pid":
+            if "pid" not in mapping:
+                raise ConfigError(f"{where}: controller is 'pid' but the 'pid' section is missing")
+            pid = PidGains.from_dict(mapping["pid"], f"{where}.pid", rate)
+        elif "pid" in mapping:
+            raise ConfigError(
+                f"{where}: a 'pid' section is present but controller is {controller!r}; "
+                "remove it or set controller: pid"
+            )
+        limits = ControllerLimits.from_dict(mapping["limits"], f"{where}.limits")
+        if limits.min_x_m >= x_m:
+            raise ConfigError(
+                f"{where}.limits.min_x_m = {limits.min_x_m} must be below setpoint.x_m = {x_m}"
+            )
+        safety = SafetyRecord.from_dict(mapping["safety"], f"{where}.safety")
+        provenance = _mapping(mapping["provenance"], f"{where}.provenance")
+        _plain(provenance, f"{where}.provenance")
+        if "checksum" in mapping:
+            _checksum_format(mapping["checksum"], where)
+        return cls(
+            controller=str(controller),
+            sample_rate_hz=rate,
+            setpoint_x_m=x_m,
+            setpoint_y_m=y_m,
+            q=(q[0], q[1]),
+            r=(r[0], r[1]),
+            observer_form=str(form),
+            beta=(beta[0], beta[1], beta[2], beta[3]),
+            pid=pid,
+            limits=limits,
+            provenance=dict(provenance),
+            safety=safety,
+        )
+
 
 def paper_gains(setpoint_x_m: float = 0.5, setpoint_y_m: float = 0.0) -> GainSet:
     """The paper's gains: Q = diag(200, 200), R = I, beta = (1, 200/3, 1, 200/3) at 200 Hz."""
     return GainSet(setpoint_x_m=setpoint_x_m, setpoint_y_m=setpoint_y_m)
+
+
+# --------------------------------------------------------------------------------------------
+# Checksum, provenance, save and load
+# --------------------------------------------------------------------------------------------
+
+
+def canonical_json(content: Mapping[str, Any]) -> str:
+    """The canonical text the checksum covers: key-sorted, compact JSON; NaN/inf refused."""
+    return json.dumps(
+        content, sort_keys=True, separators=(",", ":"), ensure_ascii=False, allow_nan=False
+    )
+
+
+def gains_checksum(gains: GainSet) -> str:
+    """``"sha256:<hex>"`` of the canonical JSON of ``gains.to_dict()`` (everything but the
+    checksum itself)."""
+    from mrba_tune.fileio import sha256_text
+
+    return CHECKSUM_PREFIX + sha256_text(canonical_json(gains.to_dict()))
+
+
+def make_provenance(
+    study: str | None = None,
+    model_path: str | os.PathLike[str] | None = None,
+    trajectory_paths: Iterable[str | os.PathLike[str]] = (),
+    objective: Mapping[str, Any] | str | None = None,
+    holdout_metrics: Mapping[str, Any] | None = None,
+    extra: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The provenance section: toolkit version, UTC time, study, SHA-256 of the inputs.
+
+    Parameters
+    ----------
+    study : str, optional
+        Name or path of the study file.
+    model_path : path, optional
+        The motor model file the gains were tuned on (its SHA-256 is recorded).
+    trajectory_paths : paths
+        The tuning trajectories (SHA-256 of each, keyed by file name as given).
+    objective : mapping or str, optional
+        The tuning objective (its definition and final value).
+    holdout_metrics : mapping, optional
+        Metrics on trajectories not used for tuning.
+    extra : mapping, optional
+        More JSON-compatible entries.
+    """
+    from mrba_tune import __version__
+    from mrba_tune.fileio import sha256_file
+
+    out: dict[str, Any] = {"toolkit_version": __version__, "created_utc": _utc_now()}
+    if study is not None:
+        out["study"] = str(study)
+    try:
+        if model_path is not None:
+            out["model_sha256"] = sha256_file(model_path)
+        hashes = {str(path): sha256_file(path) for path in trajectory_paths}
+    except OSError as error:
+        raise ConfigError(f"provenance: cannot hash an input file ({error})") from None
+    if hashes:
+        out["trajectories_sha256"] = hashes
+    if objective is not None:
+        out["objective"] = objective if isinstance(objective, str) else dict(objective)
+    if holdout_metrics is not None:
+        out["holdout_metrics"] = dict(holdout_metrics)
+    if extra:
+        out.update(extra)
+    return _plain(out, "provenance")
+
+
+def save_gains(
+    gains: GainSet,
+    path: str | os.PathLike[str],
+    *,
+    force: bool = False,
+    reason: str | None = None,
+    delay_samples: int = 0,
+    actuator: ActuatorModel | Sequence[ActuatorModel] | None = None,
+    margin: float | None = None,
+) -> GainSet:
+    """Check a gain set, then write the gain file atomically; return the gain set as written.
+
+    The safety record and the checksum are computed here; ``toolkit_version`` and
+    ``created_utc`` are added to the provenance if absent. Nothing is written on any error.
+
+    Parameters
+    ----------
+    gains : GainSet
+    path : path
+        The gain file (YAML) to write.
+    force : bool
+        Write a gain set that fails :func:`mrba_tune.stability.check_gains`; needs ``reason``,
+        which is recorded in the file (``safety: {forced: true, reason: ...}``).
+    reason : str, optional
+        Why the safety check is overridden.
+    delay_samples : int
+        Computation delay [samples] of the robot, for the safety check.
+    actuator : ActuatorModel or sequence, optional
+        Wheel-speed loops to include in the safety check.
+    margin : float, optional
+        Stability margin (default :data:`mrba_tune.stability.DEFAULT_MARGIN`).
+
+    Raises
+    ------
+    ConfigError
+        The gain set is malformed, or ``force`` is given without a reason.
+    UnsafeGainsError
+        The gain set fails the safety check and ``force`` is not given.
+    """
+    written = prepare_gains(
+        gains,
+        str(path),
+        force=force,
+        reason=reason,
+        delay_samples=delay_samples,
+        actuator=actuator,
+        margin=margin,
+    )
+    write_gain_file(written, path)
+    return written
+
+
+def prepare_gains(
+    gains: GainSet,
+    where: str,
+    *,
+    force: bool = False,
+    reason: str | None = None,
+    delay_samples: int = 0,
+    actuator: ActuatorModel | Sequence[ActuatorModel] | None = None,
+    margin: float | None = None,
+    report_out: list[Any] | None = None,
+) -> GainSet:
+    """Validate and safety-check a gain set and attach its safety record (see :func:`save_gains`).
+
+    Returns the gain set exactly as :func:`write_gain_file` would store it; the
+    :class:`~mrba_tune.stability.SafetyReport` is appended to ``report_out`` if given.
+    """
+    from mrba_tune.stability import DEFAULT_MARGIN, check_gains
+
+    if force and (reason is None or not reason.strip()):
+        raise ConfigError(f"{where}: forcing unsafe gains needs a reason (--reason TEXT)")
+    provenance = dict(gains.provenance)
+    if "toolkit_version" not in provenance:
+        from mrba_tune import __version__
+
+        provenance["toolkit_version"] = __version__
+    provenance.setdefault("created_utc", _utc_now())
+    candidate = replace(gains, provenance=provenance, safety=SafetyRecord())
+    # The in-memory set must survive the file's own validation, so what is written will load.
+    GainSet.from_dict(candidate.to_dict(), where)
+    report = check_gains(
+        candidate,
+        delay_samples=delay_samples,
+        actuator=actuator,
+        margin=DEFAULT_MARGIN if margin is None else margin,
+    )
+    if not report.passed and not force:
+        raise UnsafeGainsError(
+            f"{where}: refused: the gains fail the safety check: {report.summary()}; fix the "
+            "gains, or override with --force --reason TEXT (recorded in the file)"
+        )
+    if report_out is not None:
+        report_out.append(report)
+    forced = force and not report.passed
+    return replace(
+        candidate,
+        safety=SafetyRecord.from_report(report, forced=forced, reason=(reason or "").strip()),
+    )
+
+
+def write_gain_file(gains: GainSet, path: str | os.PathLike[str]) -> None:
+    """Write an already prepared gain set (its safety record as given) with its checksum."""
+    from mrba_tune.fileio import write_text_atomic
+
+    content = gains.to_dict()
+    content["checksum"] = gains_checksum(gains)
+    write_text_atomic(path, _HEADER + _dump_gain_yaml(content))
+
+
+def _dump_gain_yaml(content: dict[str, Any]) -> str:
+    """Block-style YAML in insertion order, lists of numbers on one line, no anchors."""
+    import yaml
+
+    class _Dumper(yaml.SafeDumper):
+        def ignore_aliases(self, data: Any) -> bool:
+            return True
+
+    def represent_list(dumper: yaml.SafeDumper, data: list[Any]) -> yaml.Node:
+        flat = all(not isinstance(item, (list, dict)) for item in data)
+        return dumper.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=flat)
+
+    _Dumper.add_representer(list, represent_list)
+    return yaml.dump(content, Dumper=_Dumper, sort_keys=False, default_flow_style=False)
+
+
+def load_gains(path: str | os.PathLike[str], *, verify_checksum: bool = True) -> GainSet:
+    """Read and validate a gain file.
+
+    Refuses (``ConfigError``, exit code 3): YAML tags and anchors, unknown keys (with the closest
+    match), missing keys, wrong types (a boolean is not a number), non-finite values, values
+    out of range, K inconsistent with sqrt(Q / R), an unknown observer form or controller, a
+    missing or mismatching checksum (a hand-edited file). A file whose gains were forced past
+    the safety check loads with a :class:`ForcedGainsWarning`; a file that claims to have
+    passed but fails the check now is refused with ``UnsafeGainsError`` (exit code 4).
+
+    Parameters
+    ----------
+    path : path
+        The gain file.
+    verify_checksum : bool
+        Only for re-signing an intended hand edit (``export --accept-edits``): skips the
+        checksum and the safety re-check (the re-signing write runs the full check).
+    """
+    from mrba_tune.fileio import read_yaml
+    from mrba_tune.stability import check_gains
+
+    where = str(path)
+    data = read_yaml(path)
+    _refuse_tags_and_anchors(Path(path))
+    gains = GainSet.from_dict(data, where)
+    if "checksum" not in data:
+        raise ConfigError(
+            f"{where}: 'checksum' missing; gain files are written by 'mrba-tune tune' or "
+            "'mrba-tune export --format gains', which add it"
+        )
+    if verify_checksum:
+        stored = data["checksum"]
+        actual = gains_checksum(gains)
+        if stored != actual:
+            raise ConfigError(
+                f"{where}: checksum mismatch (stored {stored[:19]}..., content "
+                f"{actual[:19]}...): the file was changed after it was written. Regenerate it "
+                "with 'mrba-tune tune', or if the edit is intended re-sign it with "
+                f"'mrba-tune export {where} --format gains --accept-edits --out {where}'"
+            )
+    if gains.safety.forced:
+        warnings.warn(
+            f"{where}: WARNING: these gains FAILED the safety check and were written with "
+            f"--force (reason: {gains.safety.reason!r}). Do not run them with a person attached "
+            "unless you have checked them yourself.",
+            ForcedGainsWarning,
+            stacklevel=2,
+        )
+    elif verify_checksum:
+        # Re-signing (verify_checksum=False) re-runs the full check when it writes the file.
+        report = check_gains(
+            gains, delay_samples=gains.safety.delay_samples, margin=gains.safety.margin
+        )
+        if not report.passed:
+            raise UnsafeGainsError(
+                f"{where}: the file says its gains passed the safety check, but they fail it: "
+                f"{report.summary()}"
+            )
+    return gains
+
+
+# --------------------------------------------------------------------------------------------
+# Validation helpers
+# --------------------------------------------------------------------------------------------
+
+
+def _utc_now() -> str:
+    return datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
+def _suggest(name: Any, candidates: Iterable[str]) -> str:
+    from mrba_tune.errors import closest_match
+
+    return closest_match(str(name), candidates)
+
+
+def _type_name(value: Any) -> str:
+    return "a boolean" if isinstance(value, bool) else f"{type(value).__name__} {value!r}"
+
+
+def _mapping(value: Any, where: str) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise ConfigError(f"{where}: expected a mapping, found {_type_name(value)}")
+    for key in value:
+        if not isinstance(key, str):
+            raise ConfigError(f"{where}: keys must be strings, found {_type_name(key)}")
+    return value
+
+
+def _exact_keys(mapping: Mapping[str, Any], names: Sequence[str], where: str) -> None:
+    """Unknown keys (with the closest match) and missing keys are errors."""
+    reject_unknown_keys(mapping, names, where)
+    _require_keys(mapping, names, where)
+
+
+def _require_keys(mapping: Mapping[str, Any], names: Sequence[str], where: str) -> None:
+    for name in names:
+        if name not in mapping:
+            raise ConfigError(f"{where}: required key '{name}' missing")
+
+
+def _number(value: Any, where: str, minimum: float | None = None, strict: bool = False) -> float:
+    """A finite real number (int or float, never bool), >= or (strict) > ``minimum``."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{where}: expected a number, found {_type_name(value)}")
+    number = float(value)
+    if not math.isfinite(number):
+        raise ConfigError(f"{where}: must be finite, found {number}")
+    if minimum is not None and (number <= minimum if strict else number < minimum):
+        relation = ">" if strict else ">="
+        raise ConfigError(f"{where}: must be {relation} {minimum:g}, found {number:g}")
+    return number
+
+
+def _margin(value: Any, where: str) -> float:
+    margin = _number(value, where, 0.0)
+    if margin >= 1.0:
+        raise ConfigError(
+            f"{where}: must be below 1 (spectral radius <= 1 - margin), found {margin}"
+        )
+    return margin
+
+
+def _integer(value: Any, where: str, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError(f"{where}: expected an integer, found {_type_name(value)}")
+    if value < minimum:
+        raise ConfigError(f"{where}: must be >= {minimum}, found {value}")
+    return int(value)
+
+
+def _boolean(value: Any, where: str) -> bool:
+    if not isinstance(value, bool):
+        raise ConfigError(f"{where}: expected true or false, found {_type_name(value)}")
+    return value
+
+
+def _number_list(
+    value: Any, length: int, where: str, minimum: float | None = None, strict: bool = False
+) -> list[float]:
+    if not isinstance(value, list) or len(value) != length:
+        raise ConfigError(
+            f"{where}: expected a list of {length} numbers, found {_type_name(value)}"
+        )
+    return [_number(item, f"{where}[{i}]", minimum, strict) for i, item in enumerate(value)]
+
+
+def _checksum_format(value: Any, where: str) -> None:
+    digits = value[len(CHECKSUM_PREFIX) :] if isinstance(value, str) else ""
+    if (
+        not isinstance(value, str)
+        or not value.startswith(CHECKSUM_PREFIX)
+        or len(digits) != 64
+        or any(c not in "0123456789abcdef" for c in digits)
+    ):
+        raise ConfigError(
+            f"{where}.checksum: expected 'sha256:' and 64 lower-case hex digits, found "
+            f"{_type_name(value)}"
+        )
+
+
+def _plain(value: Any, where: str) -> Any:
+    """A deep copy of ``value`` as plain JSON data (dict with str keys, list, str, int, finite
+    float, bool, None); anything else is a :class:`ConfigError`."""
+    if value is None or isinstance(value, (bool, str, int)):
+        return value
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise ConfigError(f"{where}: must be finite, found {value}")
+        return value
+    if isinstance(value, dict):
+        out: dict[str, Any] = {}
+        for key, item in value.items():
+            if not isinstance(key, str):
+                raise ConfigError(f"{where}: keys must be strings, found {_type_name(key)}")
+            out[key] = _plain(item, f"{where}.{key}")
+        return out
+    if isinstance(value, (list, tuple)):
+        return [_plain(item, f"{where}[{i}]") for i, item in enumerate(value)]
+    raise ConfigError(
+        f"{where}: expected plain data (text, numbers, true/false, lists, mappings), found "
+        f"{type(value).__name__} {value!r}"
+    )
+
+
+def _refuse_tags_and_anchors(path: Path) -> None:
+    """Refuse any explicit YAML tag (``!!float``, ``!thing``) or anchor (``&name``)."""
+    import yaml
+
+    text = path.read_text(encoding="utf-8")
+    for event in yaml.parse(text, Loader=yaml.SafeLoader):
+        mark = getattr(event, "start_mark", None)
+        line = f" (line {mark.line + 1})" if mark is not None else ""
+        if getattr(event, "anchor", None) is not None:
+            raise ConfigError(
+                f"{path}: YAML anchors are not allowed in a gain file{line}; write values out"
+            )
+        tag = getattr(event, "tag", None)
+        if tag is not None:
+            raise ConfigError(
+                f"{path}: YAML tags such as {tag!r} are not allowed in a gain file{line}"
+            )

@@ -1,0 +1,109 @@
+"""Export a gain file for the robot: a ROS 2 parameter file, or a re-signed gain file.
+
+    mrba-tune export GAINS.yaml --format ros2 [--node NAME] [--layout nested|flat] --out FILE
+    mrba-tune export GAINS.yaml --format gains --accept-edits --out GAINS.yaml
+
+The gain file is validated (schema, keys, types, ranges, checksum), then the gains must pass the
+stability and margin checks (linearised loop at the file's recorded computation delay, or
+--delay-samples; with --model, also with that motor model's wheel-speed loops). Gains that fail
+are refused with exit code 4 unless --force is given with --reason TEXT, which is recorded in
+the output. Every real-valued ROS 2 parameter is written as a double (50.0, never 50).
+
+--format gains --accept-edits re-signs a hand-edited gain file: every check runs again and a
+new checksum is written; use it only for an edit you intend.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from mrba_tune.cli import usage_error
+
+HELP = "export a gain file as a ROS 2 parameter file (or re-sign a gain file)"
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, found {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, found {value}")
+    return value
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("gains", metavar="GAINS.yaml", help="gain file (mrba-tune/gains/1)")
+    parser.add_argument("--format", required=True, choices=("ros2", "gains"), help="output format")
+    parser.add_argument("--out", required=True, metavar="FILE", help="file to write")
+    parser.add_argument(
+        "--node",
+        default="mrba_user_following",
+        metavar="NAME",
+        help="ROS 2 node name (default %(default)s)",
+    )
+    parser.add_argument(
+        "--layout",
+        default="nested",
+        choices=("nested", "flat"),
+        help="ROS 2 parameter names nested or dotted (default %(default)s)",
+    )
+    parser.add_argument(
+        "--model", metavar="MODEL.yaml", help="include this motor model's wheel-speed loops"
+    )
+    parser.add_argument(
+        "--drive-bandwidth",
+        type=float,
+        metavar="RAD_S",
+        help="drive PI bandwidth for --model [rad/s] (default: the robot configuration's)",
+    )
+    parser.add_argument(
+        "--delay-samples",
+        type=_non_negative_int,
+        metavar="N",
+        help="computation delay to check [samples] (default: the gain file's)",
+    )
+    parser.add_argument(
+        "--force", action="store_true", help="write gains that fail the safety check"
+    )
+    parser.add_argument("--reason", metavar="TEXT", help="why --force (recorded in the output)")
+    parser.add_argument(
+        "--accept-edits",
+        action="store_true",
+        help="re-sign a hand-edited gain file (with --format gains)",
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    from mrba_tune.export import export_gains
+
+    if args.force and not (args.reason and args.reason.strip()):
+        return usage_error("export: --force needs --reason TEXT (it is recorded in the file)")
+    if args.reason and not args.force:
+        return usage_error("export: --reason is only used with --force")
+    if args.accept_edits and args.format != "gains":
+        return usage_error("export: --accept-edits works with --format gains only")
+    result = export_gains(
+        args.gains,
+        args.out,
+        args.format,
+        node_name=args.node,
+        layout=args.layout,
+        force=args.force,
+        reason=args.reason,
+        model_path=args.model,
+        drive_bandwidth_rad_s=args.drive_bandwidth,
+        delay_samples=args.delay_samples,
+        accept_edits=args.accept_edits,
+    )
+    for message in result.warnings:
+        print(f"mrba-tune export: {message}", file=sys.stderr)
+    if result.forced:
+        print(
+            f"mrba-tune export: WARNING: unsafe gains written with --force: "
+            f"{result.safety_summary}",
+            file=sys.stderr,
+        )
+    print(f"wrote {result.out_path} ({result.format}; safety check: {result.safety_summary})")
+    return 0

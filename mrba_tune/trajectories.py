@@ -1,0 +1,1010 @@
+"""Human pelvis trajectories: reading motion capture, resampling, walking onset and gait features.
+
+A :class:`HumanTrajectory` is the pelvis of the user in the WORLD frame (x, y in metres, heading in
+radians, unwrapped), sampled uniformly at the controller rate from ``time_s = 0``. It drives the
+closed loop (the robot follows it) and is what the paper's Table 1 is measured on.
+
+Readers, chosen by file extension (:func:`load_trajectory`):
+
+- ``.csv``: the project's own format (``time`` [s], ``x`` [m], ``y`` [m], ``heading`` [rad]).
+- ``.c3d`` (ezc3d): pelvis = centroid of the four waist markers (Qualisys ``L_IAS R_IAS L_IPS
+  R_IPS``, Vicon ``LASI RASI LPSI RPSI`` or OpenSim ``L.ASIS R.ASIS L.PSIS R.PSIS`` by default).
+- ``.trc`` (OpenSim): the same marker sets; a three-marker pelvis (two ASIS and one sacral marker)
+  is accepted and the centroid is then the midpoint of the ASIS midpoint and the sacral marker,
+  which is where the four-marker centroid lies when the sacral marker sits between the PSIS.
+- ``.bvh``: the root (or ``Hips``) joint translation, heading from its rotation.
+
+Conventions, the same for every reader:
+
+- The up axis of marker files is the normal of the plane of the waist markers (forward x left),
+  so Z-up (C3D labs) and Y-up (OpenSim) files are both handled without a setting. The horizontal
+  world frame is right-handed about that up axis; for Z-up it is (X, Y), for Y-up (X, -Z).
+- Heading is the direction perpendicular to the right-to-left marker line, pointing forward
+  (anterior), so walking along +x with the pelvis square gives heading 0. During walking the
+  heading is checked against the direction of travel; if it points backwards on average (a file
+  whose left and right labels are swapped) it is turned by pi and a note says so.
+- Short marker gaps (up to ``max_gap_s``) are filled by PCHIP interpolation per marker; longer
+  gaps are refused. Frames missing a marker at the start or end of a recording are trimmed.
+- Resampling to the controller rate is phase-free: optional zero-phase low-pass smoothing
+  (forward-backward Butterworth) at the recording rate, then cubic-spline interpolation.
+
+Walking onset (:func:`detect_walking_onset`): the pelvis speed after a centred moving average
+over one stride (``ONSET_WINDOW_S``) first exceeds ``ONSET_SPEED_M_S`` for at least
+``ONSET_MIN_DURATION_S``. The centred window averages the lateral sway of stepping in place to
+nearly zero; a walking start is found at most half a window early.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mrba_tune.errors import TrajectoryFormatError
+from mrba_tune.fileio import atomic_open
+
+#: Shortest trajectory accepted [s].
+MIN_DURATION_S = 1.0
+#: Walking-onset rule: centred moving-average window [s], speed threshold [m/s], minimum time [s].
+ONSET_WINDOW_S = 1.0
+ONSET_SPEED_M_S = 0.2
+ONSET_MIN_DURATION_S = 0.5
+#: Default zero-phase smoothing of marker data before resampling [Hz] (None: no smoothing).
+MARKER_SMOOTHING_HZ = 10.0
+#: Zero-phase low-pass cut-off of the position before measuring the path length [Hz].
+PATH_SMOOTHING_HZ = 0.5
+#: CMU motion-capture BVH length unit in metres ((1/0.45) * 2.54 / 100, CMU FAQ).
+CMU_UNIT_M = 0.056444
+
+#: Default waist marker sets, tried in this order: (left anterior, right anterior, left posterior,
+#: right posterior). A three-name set is (left anterior, right anterior, sacral).
+DEFAULT_MARKER_SETS: tuple[tuple[str, ...], ...] = (
+    ("L_IAS", "R_IAS", "L_IPS", "R_IPS"),  # Qualisys (the paper's set-up)
+    ("LASI", "RASI", "LPSI", "RPSI"),  # Vicon Plug-in Gait / CGM
+    ("L.ASIS", "R.ASIS", "L.PSIS", "R.PSIS"),  # OpenSim examples
+    ("L.ASIS", "R.ASIS", "V.Sacral"),  # OpenSim gait2354 example (no PSIS markers)
+    ("LASI", "RASI", "SACR"),  # Plug-in Gait with a sacral marker
+)
+
+_LENGTH_UNITS_M = {"m": 1.0, "mm": 1e-3, "cm": 1e-2, "dm": 1e-1, "in": 0.0254, "inch": 0.0254}
+
+
+@dataclass(frozen=True)
+class HumanTrajectory:
+    """Pelvis of the user in the world frame, sampled uniformly.
+
+    Attributes
+    ----------
+    name : str
+        Short name (file stem or scenario name).
+    time_s : ndarray, shape (N,)
+        Sample times [s], starting at 0, uniform at ``sample_rate_hz``.
+    x_m, y_m : ndarray, shape (N,)
+        Pelvis position in the world frame [m].
+    heading_rad : ndarray, shape (N,)
+        Pelvis heading in the world frame [rad], unwrapped (continuous).
+    sample_rate_hz : float
+        Sample rate [Hz].
+    walking_onset_s : float
+        Time the user starts walking [s]; Table 1 counts errors after it.
+    source : str
+        File path or generator description.
+    notes : tuple of str
+        What the loader decided on the user's behalf (trimmed frames, flipped heading, ...).
+    """
+
+    name: str
+    time_s: NDArray[np.float64]
+    x_m: NDArray[np.float64]
+    y_m: NDArray[np.float64]
+    heading_rad: NDArray[np.float64]
+    sample_rate_hz: float
+    walking_onset_s: float
+    source: str = ""
+    notes: tuple[str, ...] = field(default=())
+
+    def __post_init__(self) -> None:
+        n = len(self.time_s)
+        for label in ("x_m", "y_m", "heading_rad"):
+            if len(getattr(self, label)) != n:
+                raise ValueError(
+                    f"HumanTrajectory {self.name!r}: {label} has {len(getattr(self, label))} "
+                    f"samples, time_s has {n}"
+                )
+
+    @property
+    def duration_s(self) -> float:
+        """Time from the first to the last sample [s]."""
+        return float(self.time_s[-1] - self.time_s[0])
+
+    def walking_mask(self) -> NDArray[np.bool_]:
+        """Samples at or after the walking onset, shape (N,) (the ones Table 1 counts)."""
+        return np.asarray(self.time_s >= self.walking_onset_s)
+
+    def positions_m(self) -> NDArray[np.float64]:
+        """Pelvis position, shape (N, 2) [m]."""
+        return np.column_stack([self.x_m, self.y_m])
+
+    def velocity_m_s(self) -> NDArray[np.float64]:
+        """World-frame pelvis velocity, shape (N, 2) [m/s].
+
+        Central differences (second order, one-sided second order at the ends): zero phase, so
+        this is the "true" human velocity the observer is compared with.
+        """
+        h = 1.0 / self.sample_rate_hz
+        return np.column_stack(
+            [np.gradient(self.x_m, h, edge_order=2), np.gradient(self.y_m, h, edge_order=2)]
+        )
+
+    def yaw_rate_rad_s(self) -> NDArray[np.float64]:
+        """Heading rate, shape (N,) [rad/s] (central differences)."""
+        return np.gradient(self.heading_rad, 1.0 / self.sample_rate_hz, edge_order=2)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-type dictionary (lists of floats), inverse of :meth:`from_dict`."""
+        return {
+            "name": self.name,
+            "time_s": self.time_s.tolist(),
+            "x_m": self.x_m.tolist(),
+            "y_m": self.y_m.tolist(),
+            "heading_rad": self.heading_rad.tolist(),
+            "sample_rate_hz": float(self.sample_rate_hz),
+            "walking_onset_s": float(self.walking_onset_s),
+            "source": self.source,
+            "notes": list(self.notes),
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> HumanTrajectory:
+        """Rebuild a trajectory written by :meth:`to_dict`."""
+        return cls(
+            name=str(data["name"]),
+            time_s=np.asarray(data["time_s"], dtype=float),
+            x_m=np.asarray(data["x_m"], dtype=float),
+            y_m=np.asarray(data["y_m"], dtype=float),
+            heading_rad=np.asarray(data["heading_rad"], dtype=float),
+            sample_rate_hz=float(data["sample_rate_hz"]),
+            walking_onset_s=float(data["walking_onset_s"]),
+            source=str(data.get("source", "")),
+            notes=tuple(str(note) for note in data.get("notes", ())),
+        )
+
+    def to_csv(self, path: str | Path, decimals: int | None = None) -> None:
+        """Write the INTERFACES.md trajectory CSV (``time,x,y,heading``) atomically.
+
+        Parameters
+        ----------
+        path : str or Path
+            Output file.
+        decimals : int, optional
+            Digits after the decimal point (6 gives micrometres and microradians, small files).
+            ``None`` writes every float exactly (shortest round-trip representation).
+        """
+        columns = (self.time_s, self.x_m, self.y_m, self.heading_rad)
+        if decimals is None:
+            rows = (",".join(repr(float(v)) for v in row) for row in zip(*columns, strict=True))
+        else:
+            fmt = f"{{:.{int(decimals)}f}}"
+            rows = (",".join(fmt.format(v) for v in row) for row in zip(*columns, strict=True))
+        with atomic_open(path, "w") as handle:
+            handle.write("time,x,y,heading\n")
+            for row in rows:
+                handle.write(row + "\n")
+
+
+@dataclass(frozen=True)
+class GaitFeatures:
+    """Pelvis-motion features of (straight) walking, measured after walking onset.
+
+    Each oscillation is found by a least-squares sinusoid fit on top of a quadratic trend,
+    scanning the frequency, which works on the 1.7-2.4 s real trials where an FFT cannot resolve
+    the step frequency.
+
+    Attributes
+    ----------
+    mean_speed_m_s : float
+        Mean horizontal speed after onset [m/s].
+    step_frequency_hz : float
+        Frequency of the forward-speed ripple (one period a step) [Hz].
+    forward_speed_ripple_m_s : float
+        Amplitude of the forward-speed ripple at the step frequency [m/s].
+    lateral_sway_frequency_hz : float
+        Frequency of the lateral pelvis sway (one period a stride) [Hz].
+    lateral_sway_amplitude_m : float
+        Amplitude of the lateral sway (half the peak-to-peak) [m].
+    yaw_frequency_hz : float
+        Frequency of the pelvis yaw oscillation [Hz].
+    yaw_amplitude_rad : float
+        Amplitude of the pelvis yaw oscillation about the walking direction [rad].
+    analysed_duration_s : float
+        Length of the walking part the features were measured on [s].
+    """
+
+    mean_speed_m_s: float
+    step_frequency_hz: float
+    forward_speed_ripple_m_s: float
+    lateral_sway_frequency_hz: float
+    lateral_sway_amplitude_m: float
+    yaw_frequency_hz: float
+    yaw_amplitude_rad: float
+    analysed_duration_s: float
+
+    def to_dict(self) -> dict[str, float]:
+        """Plain dictionary, inverse of :meth:`from_dict`."""
+        return {name: float(getattr(self, name)) for name in self.__dataclass_fields__}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, float]) -> GaitFeatures:
+        """Rebuild features written by :meth:`to_dict`."""
+        return cls(**{name: float(data[name]) for name in cls.__dataclass_fields__})
+
+
+# --------------------------------------------------------------------------------------------
+# Loading
+# --------------------------------------------------------------------------------------------
+
+
+def load_trajectory(
+    path: str | Path,
+    sample_rate_hz: float = 200.0,
+    markers: Sequence[str] | None = None,
+    max_gap_s: float = 0.1,
+    smoothing_hz: float | None = None,
+    length_unit_m: float | None = None,
+) -> HumanTrajectory:
+    """Read a human pelvis trajectory and resample it to the controller rate.
+
+    Parameters
+    ----------
+    path : str or Path
+        ``.csv``, ``.c3d``, ``.trc`` or ``.bvh`` file (chosen by extension).
+    sample_rate_hz : float
+        Output sample rate [Hz] (the controller rate).
+    markers : sequence of str, optional
+        Waist marker names for C3D/TRC: (left anterior, right anterior, left posterior, right
+        posterior), or (left anterior, right anterior, sacral). Default: try
+        :data:`DEFAULT_MARKER_SETS` in order.
+    max_gap_s : float
+        Longest marker gap that is interpolated [s]; longer gaps are refused.
+    smoothing_hz : float, optional
+        Zero-phase low-pass cut-off applied before resampling [Hz]; 0 switches it off.
+        Default: none for CSV, :data:`MARKER_SMOOTHING_HZ` for marker files and BVH.
+    length_unit_m : float, optional
+        BVH length unit in metres. Default: detected from the root height (CMU units, m, cm, mm).
+
+    Returns
+    -------
+    HumanTrajectory
+        Uniform at ``sample_rate_hz`` from ``time_s = 0``, with the walking onset detected.
+
+    Raises
+    ------
+    TrajectoryFormatError
+        Missing file, unknown extension, NaN samples, non-increasing time, a trajectory shorter
+        than :data:`MIN_DURATION_S`, missing waist markers, or a marker gap longer than
+        ``max_gap_s``.
+    """
+    target = Path(path)
+    if not (sample_rate_hz > 0 and math.isfinite(sample_rate_hz)):
+        raise TrajectoryFormatError(
+            f"{target}: sample rate {sample_rate_hz} Hz is not positive; pass e.g. 200"
+        )
+    if not (max_gap_s >= 0 and math.isfinite(max_gap_s)):
+        raise TrajectoryFormatError(
+            f"{target}: max_gap_s = {max_gap_s} must be >= 0 s; pass e.g. 0.1"
+        )
+    suffix = target.suffix.lower()
+    readers = {".csv": _read_csv, ".c3d": _read_c3d, ".trc": _read_trc, ".bvh": _read_bvh}
+    if suffix not in readers:
+        raise TrajectoryFormatError(
+            f"{target}: unknown trajectory file extension '{target.suffix}'; "
+            f"use one of {sorted(readers)}"
+        )
+    if not target.is_file():
+        raise TrajectoryFormatError(f"{target}: file not found; check the path")
+    notes: list[str] = []
+    if suffix == ".csv":
+        time_s, x_m, y_m, heading_rad = _read_csv(target)
+        default_smoothing: float | None = None
+    elif suffix == ".bvh":
+        time_s, x_m, y_m, heading_rad = _read_bvh(target, length_unit_m, notes)
+        default_smoothing = MARKER_SMOOTHING_HZ
+    else:
+        reader = _read_c3d if suffix == ".c3d" else _read_trc
+        labels, time_s, points_m = reader(target)
+        time_s, x_m, y_m, heading_rad = _pelvis_from_markers(
+            target, labels, time_s, points_m, markers, max_gap_s, notes
+        )
+        default_smoothing = MARKER_SMOOTHING_HZ
+    cutoff_hz = default_smoothing if smoothing_hz is None else smoothing_hz
+    return trajectory_from_samples(
+        target.stem,
+        time_s,
+        x_m,
+        y_m,
+        heading_rad,
+        sample_rate_hz=sample_rate_hz,
+        smoothing_hz=cutoff_hz,
+        source=str(target),
+        notes=notes,
+        check_heading=suffix != ".csv",
+    )
+
+
+def trajectory_from_samples(
+    name: str,
+    time_s: NDArray[np.float64],
+    x_m: NDArray[np.float64],
+    y_m: NDArray[np.float64],
+    heading_rad: NDArray[np.float64],
+    sample_rate_hz: float = 200.0,
+    smoothing_hz: float | None = None,
+    source: str = "",
+    notes: Sequence[str] = (),
+    check_heading: bool = False,
+) -> HumanTrajectory:
+    """Validate raw pelvis samples, resample them phase-free and detect the walking onset.
+
+    Parameters
+    ----------
+    name : str
+        Trajectory name; also used in error messages together with ``source``.
+    time_s, x_m, y_m, heading_rad : ndarray, shape (M,)
+        Raw samples (time strictly increasing, any spacing) [s], [m], [m], [rad].
+    sample_rate_hz : float
+        Output rate [Hz].
+    smoothing_hz : float, optional
+        Zero-phase Butterworth cut-off applied at the input rate before resampling [Hz].
+    source, notes :
+        Stored on the result.
+    check_heading : bool
+        Turn the heading by pi if it points against the walking direction on average.
+
+    Returns
+    -------
+    HumanTrajectory
+    """
+    where = source or name
+    columns = {"time": time_s, "x": x_m, "y": y_m, "heading": heading_rad}
+    arrays = {key: np.asarray(value, dtype=float).reshape(-1) for key, value in columns.items()}
+    for key, values in arrays.items():
+        bad = np.flatnonzero(~np.isfinite(values))
+        if bad.size:
+            raise TrajectoryFormatError(
+                f"{where}: {bad.size} NaN/inf sample(s) in '{key}' (first at row {bad[0] + 1}); "
+                "fill or remove them"
+            )
+    time = arrays["time"]
+    if time.size < 2:
+        raise TrajectoryFormatError(
+            f"{where}: {time.size} sample(s); a trajectory needs at least {MIN_DURATION_S} s"
+        )
+    steps = np.diff(time)
+    if np.any(steps <= 0):
+        row = int(np.flatnonzero(steps <= 0)[0]) + 2
+        raise TrajectoryFormatError(
+            f"{where}: time is not strictly increasing at row {row} "
+            f"({float(time[row - 2])!r} then {float(time[row - 1])!r}); sort the samples and "
+            "drop duplicates"
+        )
+    duration = float(time[-1] - time[0])
+    if duration < MIN_DURATION_S:
+        raise TrajectoryFormatError(
+            f"{where}: trajectory lasts {duration:.3f} s, shorter than {MIN_DURATION_S} s; "
+            "record a longer trial"
+        )
+    notes = list(notes)
+    if time[0] != 0.0:
+        notes.append(f"time shifted by {-float(time[0]):g} s to start at 0")
+    time = time - time[0]
+    heading = np.unwrap(arrays["heading"])
+    x, y = arrays["x"], arrays["y"]
+    if smoothing_hz is not None:
+        x, y, heading = (
+            _zero_phase_lowpass(time, values, smoothing_hz) for values in (x, y, heading)
+        )
+    out_time, (x, y, heading) = _resample(time, (x, y, heading), sample_rate_hz)
+    if check_heading:
+        heading, flipped = _check_heading_against_travel(out_time, x, y, heading, sample_rate_hz)
+        if flipped:
+            notes.append(
+                "heading pointed backwards relative to the walking direction and was turned "
+                "by pi (left/right marker labels swapped?)"
+            )
+    onset_s, onset_note = detect_walking_onset_with_note(out_time, x, y, sample_rate_hz)
+    if onset_note:
+        notes.append(onset_note)
+    return HumanTrajectory(
+        name=name,
+        time_s=out_time,
+        x_m=x,
+        y_m=y,
+        heading_rad=heading,
+        sample_rate_hz=float(sample_rate_hz),
+        walking_onset_s=onset_s,
+        source=source,
+        notes=tuple(notes),
+    )
+
+
+def _resample(
+    time_s: NDArray[np.float64],
+    channels: Sequence[NDArray[np.float64]],
+    sample_rate_hz: float,
+) -> tuple[NDArray[np.float64], list[NDArray[np.float64]]]:
+    """Cubic-spline resampling onto ``k / sample_rate_hz`` within the recorded span (no lag).
+
+    Samples already on the output grid are passed through unchanged, so reading a CSV written at
+    the controller rate gives back exactly what was written.
+    """
+    count = int(math.floor(time_s[-1] * sample_rate_hz + 1e-9)) + 1
+    out_time = np.arange(count) / sample_rate_hz
+    if time_s.size == count and np.allclose(time_s, out_time, rtol=0.0, atol=1e-9):
+        return out_time, [np.array(values, dtype=float) for values in channels]
+    from scipy.interpolate import CubicSpline
+
+    return out_time, [CubicSpline(time_s, values)(out_time) for values in channels]
+
+
+def _zero_phase_lowpass(
+    time_s: NDArray[np.float64], values: NDArray[np.float64], cutoff_hz: float
+) -> NDArray[np.float64]:
+    """Forward-backward 2nd-order Butterworth (4th order overall, no phase lag); 0 = off.
+
+    The end-to-end line is taken out before filtering and put back after, so a walk at constant
+    speed passes unchanged, ends included (a ramp would otherwise start the filter off its
+    steady state).
+    """
+    from scipy.signal import butter, sosfiltfilt
+
+    rate_hz = (time_s.size - 1) / (time_s[-1] - time_s[0])
+    if cutoff_hz <= 0 or cutoff_hz >= 0.5 * rate_hz:
+        return np.array(values, dtype=float)
+    sos = butter(2, cutoff_hz, btype="low", fs=rate_hz, output="sos")
+    line = values[0] + (values[-1] - values[0]) * (time_s - time_s[0]) / (time_s[-1] - time_s[0])
+    pad = min(values.size - 1, int(3.0 * rate_hz / cutoff_hz))
+    return np.asarray(line + sosfiltfilt(sos, values - line, padtype="odd", padlen=pad))
+
+
+def _check_heading_against_travel(
+    time_s: NDArray[np.float64],
+    x_m: NDArray[np.float64],
+    y_m: NDArray[np.float64],
+    heading_rad: NDArray[np.float64],
+    sample_rate_hz: float,
+) -> tuple[NDArray[np.float64], bool]:
+    """Turn the heading by pi if, while walking, it points against the travel direction."""
+    velocity = _smoothed_velocity(x_m, y_m, sample_rate_hz, ONSET_WINDOW_S)
+    speed = np.hypot(velocity[:, 0], velocity[:, 1])
+    walking = speed > ONSET_SPEED_M_S
+    if walking.sum() < ONSET_MIN_DURATION_S * sample_rate_hz:
+        return heading_rad, False
+    direction = np.arctan2(velocity[walking, 1], velocity[walking, 0])
+    # Weighted by speed so slow shuffles and side-steps count little.
+    agreement = float(np.sum(speed[walking] * np.cos(heading_rad[walking] - direction)))
+    if agreement < 0:
+        return heading_rad + math.pi, True
+    return heading_rad, False
+
+
+def _read_csv(
+    path: Path,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    import pandas as pd
+
+    try:
+        frame = pd.read_csv(path)
+    except (ValueError, OSError, UnicodeDecodeError) as error:
+        first = str(error).splitlines()[0] if str(error) else type(error).__name__
+        raise TrajectoryFormatError(f"{path}: cannot read as CSV ({first})") from None
+    required = ("time", "x", "y", "heading")
+    missing = [name for name in required if name not in frame.columns]
+    if missing:
+        raise TrajectoryFormatError(
+            f"{path}: column(s) {missing} missing; found {list(map(str, frame.columns))}; "
+            "a trajectory CSV has time [s], x [m], y [m], heading [rad]"
+        )
+    out = []
+    for name in required:
+        column = pd.to_numeric(frame[name], errors="coerce")
+        text_rows = np.flatnonzero(column.isna().to_numpy() & frame[name].notna().to_numpy())
+        if text_rows.size:
+            raise TrajectoryFormatError(
+                f"{path}: column '{name}' row {text_rows[0] + 1} is not a number "
+                f"({frame[name].iloc[text_rows[0]]!r}); write plain numbers"
+            )
+        values = column.to_numpy(dtype=float)
+        bad = np.flatnonzero(~np.isfinite(values))
+        if bad.size:
+            raise TrajectoryFormatError(
+                f"{path}: {bad.size} NaN/empty sample(s) in column '{name}' "
+                f"(first at data row {bad[0] + 1}); fill or remove them"
+            )
+        out.append(values)
+    return out[0], out[1], out[2], out[3]
+
+
+def _read_c3d(path: Path) -> tuple[list[str], NDArray[np.float64], NDArray[np.float64]]:
+    """Marker labels, frame times [s] and points (frames, markers, 3) [m]; invalid -> NaN."""
+    import ezc3d
+
+    try:
+        content = ezc3d.c3d(str(path))
+    except Exception as error:  # ezc3d raises plain RuntimeError/IOError on malformed files
+        raise TrajectoryFormatError(f"{path}: cannot read as C3D ({error})") from None
+    point = content["parameters"]["POINT"]
+    labels = [str(label).strip() for label in point["LABELS"]["value"]]
+    rate_hz = float(np.asarray(point["RATE"]["value"]).reshape(-1)[0])
+    unit = str(point["UNITS"]["value"][0]).strip().lower() if "UNITS" in point else "mm"
+    if unit not in _LENGTH_UNITS_M:
+        raise TrajectoryFormatError(
+            f"{path}: POINT:UNITS is '{unit}'; expected one of {sorted(_LENGTH_UNITS_M)}"
+        )
+    data = np.asarray(content["data"]["points"], dtype=float)[:3]  # (3, markers, frames)
+    residuals = np.asarray(content["data"]["meta_points"]["residuals"], dtype=float)[0]
+    points = np.transpose(data, (2, 1, 0)) * _LENGTH_UNITS_M[unit]
+    points[(residuals.T < 0)] = np.nan  # C3D marks an invalid sample by a negative residual
+    time_s = np.arange(points.shape[0]) / rate_hz
+    return labels, time_s, points
+
+
+def _read_trc(path: Path) -> tuple[list[str], NDArray[np.float64], NDArray[np.float64]]:
+    """Marker labels, times [s] and points (frames, markers, 3) [m] from an OpenSim TRC file."""
+    try:
+        lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
+    except OSError as error:
+        raise TrajectoryFormatError(f"{path}: cannot read ({error})") from None
+    if len(lines) < 6 or not lines[0].startswith("PathFileType"):
+        raise TrajectoryFormatError(
+            f"{path}: not an OpenSim TRC file (first line should start with 'PathFileType')"
+        )
+    # Header fields are separated by one or more tabs (OpenSim pads them).
+    header = dict(zip(lines[1].split(), lines[2].split(), strict=False))
+    unit = header.get("Units", "mm").lower()
+    if unit not in _LENGTH_UNITS_M:
+        raise TrajectoryFormatError(
+            f"{path}: Units '{unit}' in the header; expected one of {sorted(_LENGTH_UNITS_M)}"
+        )
+    try:
+        rate_hz = float(header.get("DataRate", "nan"))
+    except ValueError:
+        rate_hz = math.nan
+    names = [name.strip() for name in lines[3].split("\t")[2:] if name.strip()]
+    rows = [line.split("\t") for line in lines[5:] if line.strip()]
+    width = 2 + 3 * len(names)
+    table = np.full((len(rows), width), np.nan)
+    for i, row in enumerate(rows):
+        for j, text in enumerate(row[:width]):
+            text = text.strip()
+            if text:
+                try:
+                    table[i, j] = float(text)
+                except ValueError:
+                    raise TrajectoryFormatError(
+                        f"{path}: data line {i + 1}, column {j + 1} is not a number ({text!r})"
+                    ) from None
+    time_s = table[:, 1]
+    # TRC times are often rounded (60 Hz written as 0.017): use frame / DataRate when they agree.
+    if math.isfinite(rate_hz) and rate_hz > 0:
+        regular = (table[:, 0] - table[0, 0]) / rate_hz + time_s[0]
+        if np.all(np.isfinite(time_s)) and np.max(np.abs(regular - time_s)) < 0.5 / rate_hz:
+            time_s = regular
+    points = table[:, 2:].reshape(len(rows), len(names), 3) * _LENGTH_UNITS_M[unit]
+    return names, time_s, points
+
+
+def _pelvis_from_markers(
+    path: Path,
+    labels: Sequence[str],
+    time_s: NDArray[np.float64],
+    points_m: NDArray[np.float64],
+    markers: Sequence[str] | None,
+    max_gap_s: float,
+    notes: list[str],
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Pelvis centroid (x, y) and heading in the horizontal world frame from waist markers."""
+    chosen = _choose_marker_set(path, labels, markers)
+    if len(chosen) == 3:
+        notes.append(
+            f"pelvis from three markers {list(chosen)}: midpoint of the ASIS midpoint and the "
+            "sacral marker"
+        )
+    index = [labels.index(name) for name in chosen]
+    pelvis = points_m[:, index, :].copy()  # (frames, markers, 3)
+    if time_s.size < 2 or not np.all(np.isfinite(time_s)):
+        raise TrajectoryFormatError(f"{path}: no valid frame times; check the file")
+    missing_any = np.any(~np.isfinite(pelvis), axis=(1, 2))
+    if missing_any.all():
+        raise TrajectoryFormatError(f"{path}: markers {list(chosen)} are never all visible")
+    first, last = np.flatnonzero(~missing_any)[[0, -1]]
+    if first > 0 or last < time_s.size - 1:
+        notes.append(
+            f"trimmed {first} frame(s) at the start and {time_s.size - 1 - last} at the end "
+            "where waist markers were missing"
+        )
+    pelvis = pelvis[first : last + 1]
+    time_s = time_s[first : last + 1]
+    filled = 0
+    for m, name in enumerate(chosen):
+        filled += _fill_gaps(path, name, time_s, pelvis[:, m, :], max_gap_s)
+    if filled:
+        notes.append(f"filled {filled} missing marker sample(s) in gaps up to {max_gap_s} s")
+    left_anterior, right_anterior = pelvis[:, 0], pelvis[:, 1]
+    if len(chosen) == 4:
+        posterior = 0.5 * (pelvis[:, 2] + pelvis[:, 3])
+        left = 0.5 * (pelvis[:, 0] + pelvis[:, 2])
+        right = 0.5 * (pelvis[:, 1] + pelvis[:, 3])
+    else:
+        posterior = pelvis[:, 2]
+        left, right = left_anterior, right_anterior
+    anterior = 0.5 * (left_anterior + right_anterior)
+    centroid = 0.5 * (anterior + posterior)
+    horizontal = _horizontal_axes(path, left - right, anterior - posterior, centroid)
+    centre_2d = centroid @ horizontal.T  # (frames, 2)
+    left_2d = (left - right) @ horizontal.T
+    # Forward is the left direction turned by -90 degrees about the up axis.
+    heading = np.unwrap(np.arctan2(-left_2d[:, 0], left_2d[:, 1]))
+    return time_s, centre_2d[:, 0], centre_2d[:, 1], heading
+
+
+def _choose_marker_set(
+    path: Path, labels: Sequence[str], markers: Sequence[str] | None
+) -> tuple[str, ...]:
+    found = set(labels)
+    if markers is not None:
+        wanted = tuple(markers)
+        if len(wanted) not in (3, 4):
+            raise TrajectoryFormatError(
+                f"{path}: {len(wanted)} waist marker name(s) given; give four (left anterior, "
+                "right anterior, left posterior, right posterior) or three (L ASIS, R ASIS, sacral)"
+            )
+        candidates: tuple[tuple[str, ...], ...] = (wanted,)
+    else:
+        candidates = DEFAULT_MARKER_SETS
+    for candidate in candidates:
+        if all(name in found for name in candidate):
+            return candidate
+    # The set with most names found; among equals the four-marker set (the paper's).
+    best = max(candidates, key=lambda c: (sum(name in found for name in c), len(c)))
+    missing = [name for name in best if name not in found]
+    pelvis_like = [
+        label for label in labels if re.search(r"AS|PS|IAS|IPS|SAC|PEL", label, re.IGNORECASE)
+    ]
+    shown = pelvis_like if pelvis_like else list(labels)[:20]
+    raise TrajectoryFormatError(
+        f"{path}: waist markers {missing} missing (wanted {list(best)}); pelvis-like labels "
+        f"found: {shown}; name the four waist markers: load_trajectory(..., "
+        "markers=[left_anterior, right_anterior, left_posterior, right_posterior])"
+    )
+
+
+def _fill_gaps(
+    path: Path,
+    name: str,
+    time_s: NDArray[np.float64],
+    marker: NDArray[np.float64],
+    max_gap_s: float,
+) -> int:
+    """Fill interior NaN runs of one marker (frames, 3) in place by PCHIP; refuse long ones."""
+    missing = np.any(~np.isfinite(marker), axis=1)
+    if not missing.any():
+        return 0
+    edges = np.diff(np.concatenate([[0], missing.astype(int), [0]]))
+    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    for start, stop in zip(starts, stops, strict=True):
+        gap_s = float(time_s[stop] - time_s[start - 1])  # between the valid neighbours
+        if gap_s > max_gap_s + 1e-9:
+            raise TrajectoryFormatError(
+                f"{path}: marker '{name}' is missing for {gap_s:.3f} s from t = "
+                f"{time_s[start]:.3f} s, longer than the {max_gap_s} s that is interpolated; "
+                "fill the gap in the motion-capture software or raise max_gap_s"
+            )
+    from scipy.interpolate import PchipInterpolator
+
+    valid = ~missing
+    for axis in range(3):
+        marker[missing, axis] = PchipInterpolator(time_s[valid], marker[valid, axis])(
+            time_s[missing]
+        )
+    return int(missing.sum())
+
+
+def _horizontal_axes(
+    path: Path,
+    left_m: NDArray[np.float64],
+    forward_m: NDArray[np.float64],
+    centroid_m: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """Rows: world x and y unit vectors in file coordinates, right-handed about the up axis.
+
+    The up axis is the file axis closest to the median of forward x left (the normal of the
+    waist-marker plane); pelvic tilt of 10-20 degrees leaves it clearly dominant. Its sign is
+    taken from the pelvis height (positive above a lab floor at 0), not from the normal, so a
+    file with swapped left/right labels is not mirrored; its heading is then turned by pi by
+    the walking-direction check instead.
+    """
+    normal = np.median(np.cross(forward_m, left_m), axis=0)
+    norm = float(np.linalg.norm(normal))
+    if not math.isfinite(norm) or norm == 0.0:
+        raise TrajectoryFormatError(f"{path}: waist markers are collinear; check their names")
+    normal = normal / norm
+    up = int(np.argmax(np.abs(normal)))
+    if abs(normal[up]) < 0.7:
+        raise TrajectoryFormatError(
+            f"{path}: cannot tell the up axis from the waist markers (plane normal {normal}); "
+            "check the marker names"
+        )
+    height = float(np.median(centroid_m[:, up]))
+    # With the origin near pelvis height the height says nothing: trust the marker plane.
+    sign = float(np.sign(height)) if abs(height) > 0.2 else float(np.sign(normal[up]))
+    eye = np.eye(3)
+    x_axis, y_axis = {0: (eye[1], eye[2]), 1: (eye[0], -eye[2]), 2: (eye[0], eye[1])}[up]
+    return np.vstack([x_axis, sign * y_axis])
+
+
+def _read_bvh(
+    path: Path, length_unit_m: float | None, notes: list[str]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Root translation (horizontal, Y up) and heading from the root rotation of a BVH file."""
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace")
+    except OSError as error:
+        raise TrajectoryFormatError(f"{path}: cannot read ({error})") from None
+    head, separator, motion = text.partition("MOTION")
+    if not separator or "ROOT" not in head:
+        raise TrajectoryFormatError(f"{path}: not a BVH file (no ROOT/MOTION sections)")
+    tokens = head.split()
+    channel_count = 0
+    root_channels: list[str] = []
+    joint_offsets: dict[str, NDArray[np.float64]] = {}
+    current: str | None = None
+    stack: list[str] = []
+    i = 0
+    while i < len(tokens):
+        token = tokens[i]
+        if token in ("ROOT", "JOINT"):
+            current = tokens[i + 1]
+            i += 2
+            continue
+        if token == "End":
+            current = None
+            i += 2
+            continue
+        if token == "{":
+            stack.append(current or "")
+        elif token == "}":
+            stack.pop()
+        elif token == "OFFSET" and current is not None and current not in joint_offsets:
+            joint_offsets[current] = np.array([float(v) for v in tokens[i + 1 : i + 4]])
+            i += 4
+            continue
+        elif token == "CHANNELS":
+            count = int(tokens[i + 1])
+            names = tokens[i + 2 : i + 2 + count]
+            if not root_channels:
+                root_channels = names
+            channel_count += count
+            i += 2 + count
+            continue
+        i += 1
+    lines = motion.strip().splitlines()
+    try:
+        frame_count = int(lines[0].split(":")[1])
+        frame_time_s = float(lines[1].split(":")[1])
+        frames = np.array([[float(v) for v in line.split()] for line in lines[2:] if line.strip()])
+    except (IndexError, ValueError):
+        raise TrajectoryFormatError(f"{path}: malformed MOTION section") from None
+    if frames.ndim != 2 or frames.shape[1] != channel_count or frames.shape[0] != frame_count:
+        raise TrajectoryFormatError(
+            f"{path}: MOTION has {frames.shape} numbers; the header promises {frame_count} "
+            f"frames of {channel_count} channels"
+        )
+    position_names = ("Xposition", "Yposition", "Zposition")
+    if not all(name in root_channels for name in position_names):
+        raise TrajectoryFormatError(f"{path}: the root joint has no position channels")
+    position = np.column_stack([frames[:, root_channels.index(n)] for n in position_names])
+    if length_unit_m is None:
+        length_unit_m, unit_name = _bvh_length_unit(path, float(np.median(position[:, 1])))
+        notes.append(f"BVH length unit taken as {unit_name} ({length_unit_m} m) from root height")
+    position = position * length_unit_m
+    rotation = np.tile(np.eye(3), (frames.shape[0], 1, 1))
+    for index, name in enumerate(root_channels):
+        if name.endswith("rotation"):
+            angle = np.radians(frames[:, index])
+            rotation = rotation @ _axis_rotation(name[0], angle)
+    left_local = _bvh_left_vector(path, joint_offsets)
+    left_world = rotation @ left_local  # (frames, 3), file coordinates, Y up
+    # Y up: world x = X, world y = -Z (right-handed about +Y).
+    left_2d = np.column_stack([left_world[:, 0], -left_world[:, 2]])
+    heading = np.unwrap(np.arctan2(-left_2d[:, 0], left_2d[:, 1]))
+    time_s = np.arange(frames.shape[0], dtype=float) * frame_time_s
+    return time_s, position[:, 0], -position[:, 2], np.asarray(heading, dtype=float)
+
+
+def _axis_rotation(axis: str, angle_rad: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Rotation matrices (frames, 3, 3) about one file axis."""
+    c, s = np.cos(angle_rad), np.sin(angle_rad)
+    one, zero = np.ones_like(c), np.zeros_like(c)
+    rows = {
+        "X": [[one, zero, zero], [zero, c, -s], [zero, s, c]],
+        "Y": [[c, zero, s], [zero, one, zero], [-s, zero, c]],
+        "Z": [[c, -s, zero], [s, c, zero], [zero, zero, one]],
+    }[axis.upper()]
+    return np.moveaxis(np.array(rows), (0, 1), (1, 2))
+
+
+def _bvh_left_vector(path: Path, offsets: dict[str, NDArray[np.float64]]) -> NDArray[np.float64]:
+    """Left-hip minus right-hip offset in the root frame (the left-right line of the pelvis)."""
+    pairs = (("LeftHip", "RightHip"), ("LeftUpLeg", "RightUpLeg"), ("LHipJoint", "RHipJoint"))
+    for left, right in pairs:
+        if left in offsets and right in offsets:
+            vector = offsets[left] - offsets[right]
+            return vector / float(np.linalg.norm(vector))
+    raise TrajectoryFormatError(
+        f"{path}: no left/right hip joints ({[p[0] for p in pairs]}) to take the heading from"
+    )
+
+
+def _bvh_length_unit(path: Path, root_height: float) -> tuple[float, str]:
+    """Length unit from the median root (pelvis) height, expected 0.7-1.2 m."""
+    for unit_m, name in ((1.0, "m"), (CMU_UNIT_M, "CMU units"), (0.0254, "in"), (0.01, "cm")):
+        if 0.6 <= root_height * unit_m <= 1.3:
+            return unit_m, name
+    if 0.6 <= root_height * 1e-3 <= 1.3:
+        return 1e-3, "mm"
+    raise TrajectoryFormatError(
+        f"{path}: cannot tell the BVH length unit from the root height {root_height:g}; "
+        "pass length_unit_m"
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Walking onset, path length, gait features
+# --------------------------------------------------------------------------------------------
+
+
+def _smoothed_velocity(
+    x_m: NDArray[np.float64], y_m: NDArray[np.float64], sample_rate_hz: float, window_s: float
+) -> NDArray[np.float64]:
+    """Velocity (N, 2) of the centred moving average of the position over ``window_s``."""
+    from scipy.ndimage import uniform_filter1d
+
+    width = max(1, int(round(window_s * sample_rate_hz)) | 1)  # odd: centred, no lag
+    h = 1.0 / sample_rate_hz
+    smooth = [uniform_filter1d(values, width, mode="nearest") for values in (x_m, y_m)]
+    return np.column_stack([np.gradient(values, h) for values in smooth])
+
+
+def detect_walking_onset(
+    time_s: NDArray[np.float64],
+    x_m: NDArray[np.float64],
+    y_m: NDArray[np.float64],
+    sample_rate_hz: float,
+) -> float:
+    """Time the user starts walking [s] (module docstring gives the rule); 0 if never."""
+    return detect_walking_onset_with_note(time_s, x_m, y_m, sample_rate_hz)[0]
+
+
+def detect_walking_onset_with_note(
+    time_s: NDArray[np.float64],
+    x_m: NDArray[np.float64],
+    y_m: NDArray[np.float64],
+    sample_rate_hz: float,
+) -> tuple[float, str]:
+    """Walking onset [s] and a note when no walking was found (onset then 0, all counted)."""
+    velocity = _smoothed_velocity(x_m, y_m, sample_rate_hz, ONSET_WINDOW_S)
+    fast = np.hypot(velocity[:, 0], velocity[:, 1]) > ONSET_SPEED_M_S
+    edges = np.diff(np.concatenate([[0], fast.astype(int), [0]]))
+    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    minimum = ONSET_MIN_DURATION_S * sample_rate_hz
+    for start, stop in zip(starts, stops, strict=True):
+        if stop - start >= minimum:
+            return float(time_s[start]), ""
+    return 0.0, (
+        f"no walking found (smoothed speed never above {ONSET_SPEED_M_S} m/s for "
+        f"{ONSET_MIN_DURATION_S} s): onset set to 0, every sample counts"
+    )
+
+
+def path_length_m(trajectory: HumanTrajectory, smoothing_hz: float = PATH_SMOOTHING_HZ) -> float:
+    """Horizontal distance the pelvis travelled [m] (INTERFACES.md ``human_path_m``).
+
+    The position is first low-pass filtered, zero phase (4th-order Butterworth forwards and
+    backwards) at ``smoothing_hz``, below the stride frequency (0.7-1 Hz), so marker jitter and
+    the lateral sway of each step do not inflate the length; turns and direction changes (below
+    0.4 Hz) are kept.
+    """
+    from scipy.signal import butter, sosfiltfilt
+
+    rate = trajectory.sample_rate_hz
+    sos = butter(4, smoothing_hz, btype="low", fs=rate, output="sos")
+    pad = min(trajectory.x_m.size - 1, int(4.0 * rate / smoothing_hz))
+
+    def smooth(values: NDArray[np.float64]) -> NDArray[np.float64]:
+        # Filter the deviation from the end-to-end line: a straight walk passes unchanged.
+        line = np.linspace(values[0], values[-1], values.size)
+        return np.asarray(line + sosfiltfilt(sos, values - line, padtype="odd", padlen=pad))
+
+    x, y = smooth(trajectory.x_m), smooth(trajectory.y_m)
+    return float(np.sum(np.hypot(np.diff(x), np.diff(y))))
+
+
+def _fit_oscillation(
+    time_s: NDArray[np.float64],
+    values: NDArray[np.float64],
+    band_hz: tuple[float, float],
+) -> tuple[float, float]:
+    """Best (frequency [Hz], amplitude) of a sinusoid plus quadratic trend, scanning the band."""
+    t = time_s - time_s.mean()
+    trend = np.column_stack([np.ones_like(t), t, t * t])
+    best = (math.inf, band_hz[0], 0.0)
+    for frequency in np.linspace(band_hz[0], band_hz[1], 281):
+        basis = np.column_stack(
+            [trend, np.sin(2 * np.pi * frequency * t), np.cos(2 * np.pi * frequency * t)]
+        )
+        coefficients, *_ = np.linalg.lstsq(basis, values, rcond=None)
+        residual = float(np.sum((basis @ coefficients - values) ** 2))
+        if residual < best[0]:
+            best = (residual, float(frequency), float(np.hypot(*coefficients[3:5])))
+    return best[1], best[2]
+
+
+#: Frequency bands searched by :func:`gait_features` [Hz].
+STEP_BAND_HZ = (1.2, 2.8)
+STRIDE_BAND_HZ = (0.6, 1.4)
+
+
+def gait_features(trajectory: HumanTrajectory) -> GaitFeatures:
+    """Step frequency, lateral sway, forward-speed ripple and pelvis yaw of straight walking.
+
+    The walking part (after onset, and while the smoothed speed stays above the onset
+    threshold) is projected on its mean walking direction: forward speed = d/dt of the forward
+    coordinate, sway = the lateral coordinate, yaw = heading. Each is fitted by a sinusoid plus a
+    quadratic trend (:data:`STEP_BAND_HZ` for the speed ripple, :data:`STRIDE_BAND_HZ` for sway
+    and yaw). Meant for straight walking; on turning walks the quadratic trend absorbs slow
+    curvature only.
+
+    Raises
+    ------
+    TrajectoryFormatError
+        If less than one second of walking is found.
+    """
+    rate = trajectory.sample_rate_hz
+    velocity = _smoothed_velocity(trajectory.x_m, trajectory.y_m, rate, ONSET_WINDOW_S)
+    walking = (trajectory.time_s >= trajectory.walking_onset_s) & (
+        np.hypot(velocity[:, 0], velocity[:, 1]) > ONSET_SPEED_M_S
+    )
+    indices = np.flatnonzero(walking)
+    if indices.size < MIN_DURATION_S * rate:
+        raise TrajectoryFormatError(
+            f"{trajectory.source or trajectory.name}: only {indices.size / rate:.2f} s of "
+            f"walking; gait features need at least {MIN_DURATION_S} s"
+        )
+    part = slice(indices[0], indices[-1] + 1)
+    t = trajectory.time_s[part]
+    x, y = trajectory.x_m[part], trajectory.y_m[part]
+    direction = math.atan2(y[-1] - y[0], x[-1] - x[0])
+    forward = math.cos(direction) * x + math.sin(direction) * y
+    lateral = -math.sin(direction) * x + math.cos(direction) * y
+    forward_speed = np.gradient(forward, 1.0 / rate)
+    step_hz, ripple = _fit_oscillation(t, forward_speed, STEP_BAND_HZ)
+    sway_hz, sway = _fit_oscillation(t, lateral, STRIDE_BAND_HZ)
+    yaw_hz, yaw = _fit_oscillation(t, trajectory.heading_rad[part], STRIDE_BAND_HZ)
+    duration = float(t[-1] - t[0])
+    mean_speed = float(np.hypot(x[-1] - x[0], y[-1] - y[0])) / duration if duration else 0.0
+    return GaitFeatures(
+        mean_speed_m_s=mean_speed,
+        step_frequency_hz=step_hz,
+        forward_speed_ripple_m_s=ripple,
+        lateral_sway_frequency_hz=sway_hz,
+        lateral_sway_amplitude_m=sway,
+        yaw_frequency_hz=yaw_hz,
+        yaw_amplitude_rad=yaw,
+        analysed_duration_s=duration,
+    )

@@ -1,0 +1,427 @@
+"""The gain file: round trips, the checksum, every rejection with its message, and --force."""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import warnings
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from mrba_tune.errors import ConfigError, UnsafeGainsError
+from mrba_tune.gains import (
+    ControllerLimits,
+    ForcedGainsWarning,
+    GainSet,
+    PidGains,
+    SafetyRecord,
+    canonical_json,
+    gains_checksum,
+    load_gains,
+    lqr_gain,
+    make_provenance,
+    paper_gains,
+    prepare_gains,
+    save_gains,
+    write_gain_file,
+)
+from mrba_tune.stability import max_stable_delay
+
+positive = st.floats(min_value=1e-3, max_value=1e4, allow_nan=False, allow_infinity=False)
+pairs = st.tuples(positive, positive)
+plain_text = st.text(st.characters(codec="utf-8", exclude_categories=("Cs",)), max_size=12)
+provenance_values = st.recursive(
+    st.none()
+    | st.booleans()
+    | st.integers(-(10**6), 10**6)
+    | st.floats(allow_nan=False, allow_infinity=False)
+    | plain_text,
+    lambda children: (
+        st.lists(children, max_size=3) | st.dictionaries(plain_text, children, max_size=3)
+    ),
+    max_leaves=8,
+)
+
+
+@st.composite
+def gain_sets(draw: st.DrawFn) -> GainSet:
+    """Any gain set the file format accepts (safe or not)."""
+    rate = draw(st.sampled_from([50.0, 100.0, 200.0, 500.0, 1000.0]))
+    setpoint_x = draw(st.floats(min_value=0.2, max_value=1.5))
+    controller = draw(st.sampled_from(["proposed", "pid"]))
+    pid = None
+    if controller == "pid":
+        non_negative = st.floats(min_value=0.0, max_value=1e3)
+        pid = PidGains(
+            kp=draw(pairs),
+            ki=draw(st.tuples(non_negative, non_negative)),
+            kd=draw(st.tuples(non_negative, non_negative)),
+            derivative_filter_hz=draw(st.floats(min_value=0.1, max_value=rate / 2 * 0.99)),
+        )
+    return GainSet(
+        controller=controller,
+        sample_rate_hz=rate,
+        setpoint_x_m=setpoint_x,
+        setpoint_y_m=draw(st.floats(min_value=-0.5, max_value=0.5)),
+        q=draw(pairs),
+        r=draw(pairs),
+        observer_form=draw(st.sampled_from(["discrete", "continuous"])),
+        beta=draw(st.tuples(positive, positive, positive, positive)),
+        pid=pid,
+        limits=ControllerLimits(
+            draw(st.floats(min_value=0.1, max_value=5.0)),
+            draw(st.floats(min_value=0.1, max_value=10.0)),
+            draw(st.floats(min_value=0.01, max_value=setpoint_x * 0.9)),
+        ),
+        provenance=draw(st.dictionaries(plain_text, provenance_values, max_size=4)),
+    )
+
+
+def _quiet_load(path: Path, **kwargs: Any) -> GainSet:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ForcedGainsWarning)
+        return load_gains(path, **kwargs)
+
+
+@pytest.fixture
+def saved(tmp_path: Path) -> tuple[Path, dict[str, Any]]:
+    path = tmp_path / "gains.yaml"
+    save_gains(paper_gains(), path)
+    return path, yaml.safe_load(path.read_text())
+
+
+def _write(path: Path, content: dict[str, Any]) -> Path:
+    path.write_text(yaml.safe_dump(content, sort_keys=False))
+    return path
+
+
+# --- round trips -------------------------------------------------------------------------------
+
+
+def test_paper_gains_round_trip_and_read_as_the_interface_says(tmp_path: Path) -> None:
+    path = tmp_path / "gains.yaml"
+    written = save_gains(paper_gains(), path)
+    assert load_gains(path) == written
+    content = yaml.safe_load(path.read_text())
+    assert content["schema"] == "mrba-tune/gains/1"
+    assert content["controller"] == "proposed"
+    assert content["sample_rate_hz"] == 200.0
+    assert content["setpoint"] == {"x_m": 0.5, "y_m": 0.0}
+    assert content["lqr"] == {"Q": [200.0, 200.0], "R": [1.0, 1.0], "K": [math.sqrt(200)] * 2}
+    assert content["observer"] == {"form": "discrete", "beta": [1.0, 200 / 3, 1.0, 200 / 3]}
+    assert "pid" not in content
+    assert content["safety"]["passed"] is True and content["safety"]["forced"] is False
+    assert content["safety"]["max_stable_delay"] == max_stable_delay(paper_gains())
+    assert content["provenance"]["toolkit_version"] == "0.1.0"
+    assert content["checksum"].startswith("sha256:") and len(content["checksum"]) == 71
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(gains=gain_sets())
+def test_any_valid_gain_set_round_trips_through_the_file(
+    tmp_path_factory: pytest.TempPathFactory, gains: GainSet
+) -> None:
+    path = tmp_path_factory.mktemp("round") / "gains.yaml"
+    written = save_gains(gains, path, force=True, reason="property test")
+    loaded = _quiet_load(path)
+    assert loaded == written
+    assert GainSet.from_dict(loaded.to_dict()) == loaded
+    # Everything but the safety record and the added provenance entries is what was given.
+    assert replace(written, safety=gains.safety, provenance=gains.provenance) == gains
+    assert {k: written.provenance[k] for k in gains.provenance} == gains.provenance
+
+
+def test_checksum_is_the_sha256_of_the_canonical_json(saved: tuple[Path, dict[str, Any]]) -> None:
+    path, content = saved
+    stored = content.pop("checksum")
+    digest = hashlib.sha256(canonical_json(content).encode()).hexdigest()
+    assert stored == "sha256:" + digest == gains_checksum(load_gains(path))
+
+
+@settings(max_examples=60, deadline=None)
+@given(q=positive, r=positive)
+def test_k_is_sqrt_q_over_r_as_control_lqr_gives_for_a_zero_a(q: float, r: float) -> None:
+    import control
+
+    gain, _, _ = control.lqr(np.zeros((1, 1)), np.eye(1), q * np.eye(1), r * np.eye(1))
+    assert lqr_gain(q, r) == pytest.approx(float(gain[0, 0]), rel=1e-8)
+    assert GainSet(q=(q, q), r=(r, r)).k[1] == pytest.approx(float(gain[0, 0]), rel=1e-8)
+
+
+def test_paper_k_is_14_1421() -> None:
+    assert paper_gains().k == pytest.approx((14.1421, 14.1421), abs=5e-5)
+
+
+def test_make_provenance_hashes_the_inputs(tmp_path: Path) -> None:
+    model = tmp_path / "model.yaml"
+    model.write_text("a: 1\n")
+    walk = tmp_path / "walk.csv"
+    walk.write_bytes(b"time,x\n0,1\n")
+    provenance = make_provenance(
+        study="studies/paper.yaml",
+        model_path=model,
+        trajectory_paths=[walk],
+        objective={"name": "mean_abs_error_cm", "value": 0.4},
+        holdout_metrics={"mean_abs_ex_cm": 0.3},
+    )
+    assert provenance["model_sha256"] == hashlib.sha256(b"a: 1\n").hexdigest()
+    assert provenance["trajectories_sha256"] == {
+        str(walk): hashlib.sha256(walk.read_bytes()).hexdigest()
+    }
+    assert provenance["created_utc"].endswith("Z")
+    path = tmp_path / "gains.yaml"
+    save_gains(replace(paper_gains(), provenance=provenance), path)
+    assert load_gains(path).provenance == provenance
+    with pytest.raises(ConfigError, match="cannot hash"):
+        make_provenance(model_path=tmp_path / "missing.yaml")
+
+
+# --- rejections --------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (
+            lambda c: c.update(contoller="pid"),
+            r"unknown key 'contoller' \(did you mean 'controller'\?\)",
+        ),
+        (
+            lambda c: c["observer"].update(betas=[1.0]),
+            r"observer: unknown key 'betas' \(did you mean 'beta'\?\)",
+        ),
+        (
+            lambda c: c["limits"].update(max_linear_speed=1.0),
+            r"did you mean 'max_linear_speed_m_s'",
+        ),
+        (lambda c: c["safety"].update(forcd=True), r"did you mean 'forced'"),
+        (
+            lambda c: c.update(sample_rate_hz=True),
+            r"sample_rate_hz: expected a number, found a boolean",
+        ),
+        (
+            lambda c: c["setpoint"].update(x_m="0.5"),
+            r"setpoint.x_m: expected a number, found str '0.5'",
+        ),
+        (lambda c: c["lqr"].update(Q=[200.0]), r"lqr.Q: expected a list of 2 numbers"),
+        (lambda c: c["lqr"].update(R=1.0), r"lqr.R: expected a list of 2 numbers, found float"),
+        (
+            lambda c: c["observer"].update(beta=[1.0, float("nan"), 1.0, 2.0]),
+            r"observer.beta\[1\]: must be finite, found nan",
+        ),
+        (
+            lambda c: c["setpoint"].update(y_m=float("inf")),
+            r"setpoint.y_m: must be finite, found inf",
+        ),
+        (lambda c: c["lqr"].update(Q=[0.0, 200.0]), r"lqr.Q\[0\]: must be > 0, found 0"),
+        (lambda c: c["lqr"].update(R=[1.0, -1.0]), r"lqr.R\[1\]: must be > 0, found -1"),
+        (
+            lambda c: c["observer"].update(beta=[1.0, 0.0, 1.0, 2.0]),
+            r"observer.beta\[1\]: must be > 0",
+        ),
+        (lambda c: c.update(sample_rate_hz=0), r"sample_rate_hz: must be > 0, found 0"),
+        (lambda c: c["setpoint"].update(x_m=-0.5), r"setpoint.x_m: must be > 0"),
+        (
+            lambda c: c["limits"].update(min_x_m=0.6),
+            r"limits.min_x_m = 0.6 must be below setpoint.x_m = 0.5",
+        ),
+        (
+            lambda c: c["limits"].update(max_angular_speed_rad_s=0.0),
+            r"max_angular_speed_rad_s: must be > 0",
+        ),
+        (
+            lambda c: c["observer"].update(form="discreet"),
+            r"observer.form 'discreet' is unknown \(did you mean 'discrete'\?\)",
+        ),
+        (lambda c: c.update(controller="mpc"), r"controller 'mpc' is unknown"),
+        (
+            lambda c: c.update(schema="mrba-tune/gains/2"),
+            r"schema is 'mrba-tune/gains/2'; this toolkit reads 'mrba-tune/gains/1'",
+        ),
+        (
+            lambda c: c["lqr"].update(K=[15.0, 14.142135623730951]),
+            r"lqr.K = .* is inconsistent with sqrt\(Q / R\)",
+        ),
+        (lambda c: c.pop("lqr"), r"required key 'lqr' missing"),
+        (lambda c: c["setpoint"].pop("y_m"), r"setpoint: required key 'y_m' missing"),
+        (lambda c: c.pop("checksum"), r"'checksum' missing"),
+        (lambda c: c.update(checksum="md5:1234"), r"checksum: expected 'sha256:' and 64"),
+        (
+            lambda c: c.update(
+                pid={
+                    "kp": [1.0, 1.0],
+                    "ki": [0.0, 0.0],
+                    "kd": [0.0, 0.0],
+                    "derivative_filter_hz": 20.0,
+                }
+            ),
+            r"'pid' section is present but controller is 'proposed'",
+        ),
+        (
+            lambda c: c.update(controller="pid"),
+            r"controller is 'pid' but the 'pid' section is missing",
+        ),
+        (lambda c: c["safety"].update(forced=True), r"forced: true needs a non-empty 'reason'"),
+        (lambda c: c["safety"].update(passed=False), r"passed: false without forced: true"),
+        (
+            lambda c: c["safety"].update(delay_samples=1.0),
+            r"delay_samples: expected an integer, found float",
+        ),
+        (lambda c: c["safety"].update(margin=1.0), r"safety.margin: must be below 1"),
+        (lambda c: c["safety"].update(margin=-0.1), r"safety.margin: must be >= 0"),
+        (
+            lambda c: c["provenance"].update(when=[1, float("nan")]),
+            r"provenance.when\[1\]: must be finite",
+        ),
+    ],
+)
+def test_each_malformed_gain_file_is_refused_with_its_reason(
+    saved: tuple[Path, dict[str, Any]], edit: Any, message: str
+) -> None:
+    path, content = saved
+    edit(content)
+    _write(path, content)
+    with pytest.raises(ConfigError, match=message) as caught:
+        load_gains(path)
+    assert str(path) in str(caught.value)
+    assert "\n" not in str(caught.value)
+
+
+def test_pid_filter_above_nyquist_and_negative_gains_are_refused(tmp_path: Path) -> None:
+    pid = PidGains(kp=(8.0, 8.0), ki=(20.0, 20.0), kd=(0.1, 0.1), derivative_filter_hz=20.0)
+    path = tmp_path / "pid.yaml"
+    save_gains(GainSet(controller="pid", pid=pid), path)
+    content = yaml.safe_load(path.read_text())
+    content["pid"]["derivative_filter_hz"] = 100.0
+    with pytest.raises(ConfigError, match=r"below the Nyquist frequency 100.0 Hz"):
+        load_gains(_write(path, content))
+    content["pid"]["derivative_filter_hz"] = 20.0
+    content["pid"]["ki"] = [-1.0, 0.0]
+    with pytest.raises(ConfigError, match=r"pid.ki\[0\]: must be >= 0, found -1"):
+        load_gains(_write(path, content))
+
+
+def test_a_hand_edited_file_fails_its_checksum_and_says_how_to_fix_it(
+    saved: tuple[Path, dict[str, Any]],
+) -> None:
+    path, _ = saved
+    text = path.read_text().replace("max_linear_speed_m_s: 2.0", "max_linear_speed_m_s: 2.5")
+    path.write_text(text)
+    with pytest.raises(ConfigError, match="checksum mismatch") as caught:
+        load_gains(path)
+    assert "mrba-tune tune" in str(caught.value)
+    assert "--accept-edits" in str(caught.value)
+    # Re-reading without the checksum shows the edit is otherwise valid.
+    assert load_gains(path, verify_checksum=False).limits.max_linear_speed_m_s == 2.5
+
+
+def test_an_equal_value_written_differently_keeps_the_checksum(
+    saved: tuple[Path, dict[str, Any]],
+) -> None:
+    path, _ = saved
+    path.write_text(path.read_text().replace("sample_rate_hz: 200.0", "sample_rate_hz: 200"))
+    assert load_gains(path).sample_rate_hz == 200.0
+
+
+@pytest.mark.parametrize(
+    ("replacement", "message"),
+    [
+        (
+            "sample_rate_hz: !!float 200",
+            "YAML tags such as 'tag:yaml.org,2002:float' are not allowed",
+        ),
+        ("sample_rate_hz: !!python/object/apply:os.system ['true']", "invalid YAML"),
+        ("sample_rate_hz: &rate 200.0", "YAML anchors are not allowed"),
+    ],
+)
+def test_yaml_tags_and_anchors_are_refused(
+    saved: tuple[Path, dict[str, Any]], replacement: str, message: str
+) -> None:
+    path, _ = saved
+    path.write_text(path.read_text().replace("sample_rate_hz: 200.0", replacement))
+    with pytest.raises(ConfigError, match=message):
+        load_gains(path)
+
+
+def test_yaml_aliases_are_refused(saved: tuple[Path, dict[str, Any]]) -> None:
+    path, _ = saved
+    text = path.read_text().replace("x_m: 0.5", "x_m: &x 0.5").replace("y_m: 0.0", "y_m: *x")
+    path.write_text(text)
+    with pytest.raises(ConfigError, match="aliases/anchors are not allowed"):
+        load_gains(path)
+
+
+def test_a_missing_or_non_mapping_file_is_a_config_error(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="file not found"):
+        load_gains(tmp_path / "none.yaml")
+    (tmp_path / "list.yaml").write_text("- 1\n")
+    with pytest.raises(ConfigError, match="expected a mapping, found list"):
+        load_gains(tmp_path / "list.yaml")
+
+
+# --- safety: refusal, --force and its record ----------------------------------------------------
+
+
+def test_unsafe_gains_are_refused_and_nothing_is_written(tmp_path: Path) -> None:
+    path = tmp_path / "gains.yaml"
+    delay = max_stable_delay(paper_gains()) + 1
+    with pytest.raises(UnsafeGainsError, match="refused: the gains fail the safety check"):
+        save_gains(paper_gains(), path, delay_samples=delay)
+    assert not path.exists()
+    with pytest.raises(ConfigError, match="needs a reason"):
+        save_gains(paper_gains(), path, delay_samples=delay, force=True, reason="  ")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_failed_save_keeps_the_previous_file(tmp_path: Path) -> None:
+    path = tmp_path / "gains.yaml"
+    save_gains(paper_gains(), path)
+    before = path.read_text()
+    with pytest.raises(UnsafeGainsError):
+        save_gains(replace(paper_gains(), observer_form="continuous"), path)
+    assert path.read_text() == before
+
+
+def test_forced_gains_are_recorded_and_load_with_a_loud_warning(tmp_path: Path) -> None:
+    path = tmp_path / "gains.yaml"
+    unsafe = replace(paper_gains(), observer_form="continuous")
+    written = save_gains(unsafe, path, force=True, reason="bench test without a user")
+    content = yaml.safe_load(path.read_text())
+    assert content["safety"]["forced"] is True
+    assert content["safety"]["passed"] is False
+    assert content["safety"]["reason"] == "bench test without a user"
+    with pytest.warns(ForcedGainsWarning, match="FAILED the safety check.*bench test"):
+        loaded = load_gains(path)
+    assert loaded == written and loaded.observer_form == "continuous"
+
+
+def test_force_on_safe_gains_records_nothing_forced(tmp_path: Path) -> None:
+    path = tmp_path / "gains.yaml"
+    written = save_gains(paper_gains(), path, force=True, reason="habit")
+    assert written.safety == replace(written.safety, forced=False, passed=True, reason="")
+    assert load_gains(path) == written
+
+
+def test_a_file_claiming_to_be_safe_but_failing_the_check_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "gains.yaml"
+    unsafe = prepare_gains(
+        replace(paper_gains(), observer_form="continuous"), "x", force=True, reason="r"
+    )
+    write_gain_file(replace(unsafe, safety=SafetyRecord()), path)
+    with pytest.raises(UnsafeGainsError, match="says its gains passed.*fail it"):
+        load_gains(path)
+
+
+def test_malformed_in_memory_gains_are_a_config_error_before_any_check(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match=r"lqr.Q\[0\]: must be finite"):
+        save_gains(replace(paper_gains(), q=(math.nan, 1.0)), tmp_path / "g.yaml")
+    with pytest.raises(ConfigError, match="provenance.when: expected plain data"):
+        save_gains(replace(paper_gains(), provenance={"when": {1, 2}}), tmp_path / "g.yaml")
+    assert list(tmp_path.iterdir()) == []
