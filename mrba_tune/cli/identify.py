@@ -1,0 +1,160 @@
+"""Identify a wheel-motor model from drive logs (output-error least squares).
+
+Each LOG is one experiment (CSV or Parquet, columns as in INTERFACES.md); the parameters are
+shared, the initial state is estimated per log. From voltage and speed alone only ratios are
+identifiable: fix one parameter (e.g. --fix input_gain=1.42) for physical units. Without such a
+fix the first-order structures fix input_gain = 1 N m/V (a voltage-normalised model) and say so;
+the coupled structure needs --fix base_mass=KG and one torque scale (e.g. --fix input_gain=...).
+
+Structures (--model): first-order (default), first-order-dead-zone, coupled.
+--fix NAME=VALUE fixes a parameter on every channel, --fix left.NAME=VALUE on one channel.
+Without --out the model file is printed on stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+HELP = "identify a wheel-motor model from drive logs"
+
+# Flag parsing shared with ``validate``: NAME=VALUE pairs and the drive-log options.
+
+
+def name_value(text: str) -> tuple[str, str]:
+    """argparse type for ``NAME=VALUE`` (a malformed pair is a usage error, exit 2)."""
+    name, sep, value = text.partition("=")
+    if not sep or not name.strip() or not value.strip():
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    return name.strip(), value.strip()
+
+
+def name_number(text: str) -> tuple[str, float]:
+    """argparse type for ``NAME=NUMBER``."""
+    name, value = name_value(text)
+    try:
+        number = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{name}={value}: the value is not a number") from None
+    return name, number
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def add_log_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--map",
+        action="append",
+        default=[],
+        type=name_value,
+        metavar="NAME=COLUMN",
+        help="read logical column NAME (time, voltage, velocity, position, counts, with _left/"
+        "_right suffix for wheels) from COLUMN; repeatable",
+    )
+    parser.add_argument(
+        "--counts-per-rev",
+        type=positive_int,
+        default=4096,
+        metavar="N",
+        help="encoder counts per revolution for counts columns (default %(default)s)",
+    )
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("logs", nargs="+", metavar="LOG", help="drive logs (.csv or .parquet)")
+    parser.add_argument(
+        "--model",
+        default="first-order",
+        metavar="NAME",
+        help="model structure: first-order (default), first-order-dead-zone, coupled",
+    )
+    parser.add_argument(
+        "--fix",
+        action="append",
+        default=[],
+        type=name_number,
+        metavar="NAME=VALUE",
+        help="fix a parameter (SI units); NAME or CHANNEL.NAME; repeatable",
+    )
+    add_log_arguments(parser)
+    parser.add_argument("--out", metavar="MODEL.yaml", help="model file to write")
+    parser.add_argument("--report", metavar="DIR", help="write identification.html/.pdf here")
+    parser.add_argument(
+        "--loss",
+        default="linear",
+        choices=("linear", "soft_l1", "huber"),
+        help="least-squares loss (default %(default)s; soft_l1 and huber are robust)",
+    )
+    parser.add_argument(
+        "--starts", type=positive_int, default=3, help="number of starts (default %(default)s)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of the random starts")
+    parser.add_argument(
+        "--wheel-radius",
+        type=float,
+        default=None,
+        metavar="M",
+        help="wheel radius for --model coupled (default: the robot configuration's, 0.17 m)",
+    )
+    parser.add_argument(
+        "--track-width",
+        type=float,
+        default=None,
+        metavar="M",
+        help="track width for --model coupled (default: the robot configuration's, 0.56 m)",
+    )
+    parser.add_argument(
+        "--battery-voltage",
+        type=float,
+        default=24.0,
+        metavar="V",
+        help="voltages beyond this are flagged (default %(default)s V)",
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from mrba_tune.fileio import dump_yaml
+    from mrba_tune.identification import describe_fit, identify_logs
+
+    with tqdm(total=None, desc="identify", file=sys.stderr, disable=None, leave=False) as bar:
+        fit, logs = identify_logs(
+            args.logs,
+            structure=args.model,
+            fixes=dict(args.fix),
+            column_map=dict(args.map),
+            counts_per_rev=args.counts_per_rev,
+            battery_voltage_V=args.battery_voltage,
+            loss=args.loss,
+            starts=args.starts,
+            seed=args.seed,
+            wheel_radius_m=args.wheel_radius,
+            track_width_m=args.track_width,
+            progress=lambda message: (bar.set_postfix_str(message), bar.update(1)),
+        )
+    model = fit.to_motor_model()
+    report = None
+    if args.report:
+        from mrba_tune.identification_report import identification_report
+        from mrba_tune.validation import validate
+
+        report = identification_report(fit, validate(model, logs))
+    print(describe_fit(fit), file=sys.stderr)
+    if args.out:
+        model.save(args.out)
+        print(f"model written to {args.out}", file=sys.stderr)
+    else:
+        sys.stdout.write(dump_yaml(model.to_dict()))
+    if report is not None:
+        html, pdf = report.write(args.report, "identification")
+        print(f"report written to {html} and {pdf}", file=sys.stderr)
+    return 0

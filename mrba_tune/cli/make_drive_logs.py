@@ -1,0 +1,27 @@
+"""Regenerate the synthetic MRBA-like drive logs (known truth) from a seed.
+
+Writes the estimation and validation logs, the reference model files and PROVENANCE.md
+(see mrba_tune.drive_synthetic for the reference parameters, excitation and sensor noise).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+HELP = "regenerate the synthetic drive logs (known truth) from a seed"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    parser.add_argument(
+        "--seed", type=int, default=20261213, help="random seed (default %(default)s)"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    from mrba_tune.drive_synthetic import write_dataset
+
+    for path in write_dataset(args.out, seed=args.seed):
+        print(path, file=sys.stderr)
+    return 0

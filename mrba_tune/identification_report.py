@@ -1,0 +1,252 @@
+"""Report pages of the identification and the validation, built from their result objects only.
+
+:func:`identification_report` reads a :class:`~mrba_tune.identification.FitResult` (and the
+validation of the model on its own estimation logs for the figures);
+:func:`validation_report` reads a :class:`~mrba_tune.validation.ValidationResult`. Figures: the
+paper's Fig. 4 (measured and estimated wheel speed above, input voltage below) per log, and the
+residual autocorrelation and residual-voltage cross-correlation with their 99% bands.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import numpy as np
+
+from mrba_tune.identification import FitResult
+from mrba_tune.motor_model import MotorModel
+from mrba_tune.report import Report, provenance_rows, versions_text
+from mrba_tune.validation import ChannelValidation, ValidationResult, ValidationTrace
+
+MAX_PLOT_POINTS = 4000
+
+
+def _stride(n: int) -> int:
+    return max(1, int(np.ceil(n / MAX_PLOT_POINTS)))
+
+
+def speed_voltage_figure(trace: ValidationTrace, title: str) -> Any:
+    """Fig. 4 of the paper: measured vs estimated wheel speed (top), input voltage (bottom)."""
+    from matplotlib.figure import Figure
+
+    step = _stride(trace.time_s.size)
+    t = trace.time_s[::step]
+    fig = Figure(figsize=(9.0, 5.5))
+    top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=(2, 1))
+    colours = ("tab:blue", "tab:red")
+    for k, name in enumerate(trace.channel_names):
+        c = colours[k % 2]
+        top.plot(
+            t,
+            trace.measured_speed_rad_s[::step, k],
+            color=c,
+            lw=0.8,
+            alpha=0.55,
+            label=f"{name} measured",
+        )
+        top.plot(
+            t,
+            trace.simulated_speed_rad_s[::step, k],
+            color=c,
+            lw=1.2,
+            ls="--",
+            label=f"{name} estimated (free run)",
+        )
+        bottom.plot(t, trace.voltage_V[::step, k], color=c, lw=0.9, label=name)
+    top.set_ylabel("Wheel speed [rad/s]")
+    top.set_title(title, fontsize=10)
+    top.legend(fontsize=8, ncol=2, loc="upper right")
+    top.grid(alpha=0.3)
+    bottom.set_ylabel("Voltage [V]")
+    bottom.set_xlabel("Time [s]")
+    bottom.grid(alpha=0.3)
+    bottom.legend(fontsize=8, loc="upper right")
+    fig.tight_layout()
+    return fig
+
+
+def correlation_figure(channel: ChannelValidation) -> Any:
+    """Residual autocorrelation and residual-voltage cross-correlation with their 99% bands."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(9.0, 3.2))
+    axes = fig.subplots(1, 2)
+    for ax, test in zip(axes, (channel.whiteness, channel.cross_correlation), strict=False):
+        lags = np.array(test.lags)
+        values = np.array(test.values)
+        ax.vlines(lags, 0, values, color="tab:blue", lw=1.2)
+        ax.plot(lags, values, "o", ms=3, color="tab:blue")
+        ax.axhspan(-test.band, test.band, color="tab:green", alpha=0.15, label="99% band")
+        ax.axhline(0, color="black", lw=0.6)
+        verdict = "pass" if test.passed else "FAIL"
+        ax.set_title(
+            f"{test.name}: {test.outside} outside (allowed {test.allowed}) - {verdict}", fontsize=9
+        )
+        ax.set_xlabel("Lag [samples]")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("Correlation [-]")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def _parameter_rows(fit: FitResult) -> list[list[str]]:
+    rows = []
+    for owner, params in fit.parameters.items():
+        for name, e in params.items():
+            if e.fixed:
+                rows.append([owner, name, f"{e.value:.6g}", "fixed", "", e.unit])
+            else:
+                rows.append(
+                    [
+                        owner,
+                        name,
+                        f"{e.value:.6g}",
+                        f"{e.stderr:.3g}",
+                        f"[{e.lower_95:.6g}, {e.upper_95:.6g}]",
+                        e.unit,
+                    ]
+                )
+    return rows
+
+
+def _validation_rows(result: ValidationResult) -> list[list[str]]:
+    rows = []
+    for c in result.channels:
+        rows.append(
+            [
+                c.log,
+                c.channel,
+                f"{c.fit_percent_free_run:.2f}",
+                f"{c.fit_percent_k_step:.2f} (k = {c.horizon_samples}, {c.horizon_s:.3g} s)",
+                f"{c.rmse_free_run:.4g}",
+                "pass" if c.whiteness.passed else "FAIL",
+                "pass" if c.cross_correlation.passed else "FAIL",
+            ]
+        )
+    return rows
+
+
+_VALIDATION_HEADER = (
+    "log",
+    "channel",
+    "fit % free run",
+    "fit % k-step",
+    "RMSE free run [rad/s]",
+    "whiteness",
+    "cross-correlation",
+)
+
+
+def _figures(report: Report, result: ValidationResult, what: str) -> None:
+    for trace in result.traces:
+        report.figure(
+            speed_voltage_figure(trace, f"{trace.log} ({what})"),
+            caption=f"{trace.log}: measured and estimated wheel speed (free-run simulation, "
+            "initial state estimated) above, input voltage below (as the paper's Fig. 4).",
+        )
+    report.heading("Residual tests", 3)
+    for channel in result.channels:
+        report.figure(
+            correlation_figure(channel),
+            caption=f"{channel.log}, {channel.channel}: residual of the {channel.residual_output}"
+            f" (free run). Band +/- {channel.whiteness.band:.3g}.",
+        )
+
+
+def identification_report(fit: FitResult, check: ValidationResult | None = None) -> Report:
+    """The identification page: parameters, intervals, correlations, warnings, figures."""
+    report = Report("Wheel-motor identification")
+    report.heading("Summary")
+    report.paragraph(
+        f"Structure {fit.structure}, output error on {fit.measured}, {len(fit.logs)} log(s), "
+        f"{fit.samples} residuals, {fit.free_variables} free variables (parameters and "
+        f"per-log initial states). Optimiser: scipy least_squares (trf), {fit.jacobian} "
+        f"Jacobian, loss {fit.loss}, {fit.starts} start(s) per fitted channel group (final "
+        f"costs, in order: {', '.join(f'{c:.6g}' for c in fit.start_costs)}). Residual sigma "
+        f"{fit.residual_sigma:.4g}."
+    )
+    report.paragraph(
+        f"Scale: {fit.scale.get('note', '')}", "warn" if fit.scale.get("default") else ""
+    )
+    for warning in fit.warnings:
+        report.paragraph(f"Warning: {warning}", "warn")
+    report.heading("Parameters")
+    report.table(
+        ["owner", "parameter", "value", "stderr", "95% interval", "unit"],
+        _parameter_rows(fit),
+        caption="Gauss-Newton standard errors sigma^2 (J^T J)^-1, sigma^2 = SSE/(N - p); "
+        "intervals are optimistic when the residuals are coloured.",
+    )
+    if fit.covariance_names:
+        report.table(
+            ["", *fit.covariance_names],
+            [
+                [n, *(f"{x:+.3f}" for x in row)]
+                for n, row in zip(fit.covariance_names, fit.correlation, strict=False)
+            ],
+            caption="Correlation matrix of the free parameters.",
+        )
+    report.heading("Fit on the estimation logs")
+    report.table(
+        ["channel", "fit % (free run, initial state estimated)", "RMSE [rad/s]", "samples"],
+        [
+            [c, f"{v['fit_percent']:.2f}", f"{v['rmse']:.4g}", str(int(v["samples"]))]
+            for c, v in fit.fit.items()
+        ],
+    )
+    if check is not None:
+        report.table(
+            list(_VALIDATION_HEADER),
+            _validation_rows(check),
+            caption="The model on its own estimation logs (not a validation).",
+        )
+        _figures(report, check, "estimation log")
+    _provenance(report, [log["path"] for log in fit.logs])
+    return report
+
+
+def validation_report(
+    result: ValidationResult, model: MotorModel, model_path: str | None = None
+) -> Report:
+    """The validation page: fit % (free run and k-step), residual tests, Fig. 4-like figures."""
+    report = Report("Wheel-motor validation")
+    report.heading("Summary")
+    verdict = "all residual tests pass" if result.passed else "some residual tests FAIL"
+    report.paragraph(
+        f"Model structure {result.structure}: {verdict}.", "pass" if result.passed else "fail"
+    )
+    for note in result.notes:
+        report.paragraph(note)
+    report.table(
+        list(_VALIDATION_HEADER),
+        _validation_rows(result),
+        caption="Fit % = 100 (1 - ||y - y_hat|| / ||y - mean(y)||) of the wheel speed.",
+    )
+    report.heading("Model parameters")
+    rows = []
+    for channel, entry in model.channels.items():
+        for name, p in entry.parameters.items():
+            rows.append(
+                [channel, name, f"{p.value:.6g}", "fixed" if p.fixed else f"{p.stderr:.3g}", p.unit]
+            )
+    report.table(["channel", "parameter", "value", "stderr", "unit"], rows)
+    report.heading("Figures")
+    _figures(report, result, "validation log")
+    paths = [c.log for c in result.channels]
+    if model_path is not None:
+        paths = [str(model_path), *paths]
+    _provenance(report, list(dict.fromkeys(paths)))
+    return report
+
+
+def _provenance(report: Report, paths: list[str]) -> None:
+    from pathlib import Path
+
+    report.heading("Provenance")
+    existing: dict[str, str | os.PathLike[str]] = {
+        f"input {k + 1}": p for k, p in enumerate(paths) if Path(p).exists()
+    }
+    report.table(["role", "path", "SHA-256"], provenance_rows(existing))
+    report.preformatted(versions_text())

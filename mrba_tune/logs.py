@@ -1,0 +1,423 @@
+"""Drive logs: reading voltage and wheel-motion records (CSV or Parquet) and checking them.
+
+A drive log has one row a sample, SI units and named columns (INTERFACES.md):
+
+- ``time`` [s], strictly increasing at a steady rate;
+- per wheel ``<ch>`` in ``left``, ``right``: ``voltage_<ch>`` [V] and one of ``velocity_<ch>``
+  [rad/s], ``position_<ch>`` [rad] or ``counts_<ch>`` (encoder counts, ``counts_per_rev`` a
+  revolution, 4096 by default);
+- a single-axis log (one drive) drops the suffix: ``voltage`` and ``velocity`` / ``position`` /
+  ``counts``. Its channel is called ``axis``.
+
+Other column names are read through ``column_map`` (``{"voltage": "vir", "position": "qm"}``).
+When a channel has several motion columns the most direct one is used: velocity, then position,
+then counts.
+
+Position and counts are kept as a position measurement, not differentiated for the fit: the
+identification fits them on position directly (output error on the integrated model speed).
+Differentiating encoder counts amplifies the quantisation error by 1/h and colours it, which
+would make the residual tests and the Gauss-Newton intervals meaningless; the position error of
+an encoder is bounded by one count and close to white while the wheel moves. A speed is still
+derived for the equation-error initialiser, the k-step prediction and the plots, by a central
+difference followed by a zero-phase (forward-backward) Butterworth low-pass, which does not shift
+the signal in time (:func:`zero_phase_derivative`).
+
+Checks on load (each failure is a one-line :class:`~mrba_tune.errors.LogFormatError` naming the
+file, the problem and the fix): readable non-empty file, required columns present, numeric
+values, no NaN/inf, at least :data:`MIN_SAMPLES` rows, strictly increasing time, no gross gap
+(a step longer than :data:`MAX_GAP_RATIO` times the median). Sample-time jitter is reported;
+voltages beyond the battery limit are flagged as warnings, not errors.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mrba_tune.errors import LogFormatError, closest_match
+
+
+def _misspelt(wanted: str, columns: Sequence[str]) -> str:
+    """`` (is 'voltge' a misspelling?)`` for the found column closest to ``wanted``."""
+    import difflib
+
+    matches = difflib.get_close_matches(wanted, list(columns), n=1, cutoff=0.6)
+    return f" (is '{matches[0]}' a misspelling?)" if matches else ""
+
+
+MIN_SAMPLES = 50
+MAX_GAP_RATIO = 2.5
+JITTER_WARNING = 0.01
+DEFAULT_COUNTS_PER_REV = 4096
+MOTION_KINDS = ("velocity", "position", "counts")
+CHANNELS = ("left", "right")
+BASE_NAMES = ("time", "voltage", "velocity", "position", "counts")
+
+
+@dataclass(frozen=True)
+class DriveLog:
+    """One experiment: voltages and wheel motion of one or two channels.
+
+    Attributes
+    ----------
+    path : str
+        The file the log was read from (or a label for synthetic data).
+    time_s : ndarray, shape (N,)
+        Sample times [s], strictly increasing.
+    voltage_V : ndarray, shape (N, C)
+        Applied voltage per channel [V].
+    measurement : ndarray, shape (N, C)
+        The measured motion: speed [rad/s] when ``measured == "velocity"``, else angle [rad].
+    measured : str
+        ``"velocity"`` or ``"position"`` (counts are converted to an angle on load).
+    channel_names : tuple of str
+        ``("left", "right")``, ``("left",)``, ``("right",)`` or ``("axis",)``.
+    source_kind : str
+        The column kind read: ``velocity``, ``position`` or ``counts``.
+    warnings : tuple of str
+        Problems that did not stop the load (voltage beyond the battery, jitter).
+    """
+
+    path: str
+    time_s: NDArray[np.float64]
+    voltage_V: NDArray[np.float64]
+    measurement: NDArray[np.float64]
+    measured: str
+    channel_names: tuple[str, ...]
+    source_kind: str = "velocity"
+    counts_per_rev: int = DEFAULT_COUNTS_PER_REV
+    warnings: tuple[str, ...] = field(default=())
+
+    @property
+    def samples(self) -> int:
+        return int(self.time_s.shape[0])
+
+    @property
+    def sample_time_s(self) -> float:
+        """Median sample interval [s]."""
+        return float(np.median(np.diff(self.time_s)))
+
+    @property
+    def sample_rate_hz(self) -> float:
+        return 1.0 / self.sample_time_s
+
+    @property
+    def jitter(self) -> float:
+        """Standard deviation of the sample interval relative to its median."""
+        steps = np.diff(self.time_s)
+        return float(np.std(steps) / np.median(steps))
+
+    def speed_rad_s(self) -> NDArray[np.float64]:
+        """Wheel speed of shape (N, C) [rad/s]: the measurement, or its zero-phase derivative."""
+        if self.measured == "velocity":
+            return self.measurement
+        return zero_phase_derivative(self.time_s, self.measurement)
+
+    def channel(self, name: str) -> DriveLog:
+        """The log restricted to one channel."""
+        index = self.channel_names.index(name)
+        return DriveLog(
+            self.path,
+            self.time_s,
+            self.voltage_V[:, index : index + 1],
+            self.measurement[:, index : index + 1],
+            self.measured,
+            (name,),
+            self.source_kind,
+            self.counts_per_rev,
+            self.warnings,
+        )
+
+    def summary(self) -> dict[str, Any]:
+        """Plain-data description for result files (no arrays)."""
+        return {
+            "path": self.path,
+            "samples": self.samples,
+            "duration_s": float(self.time_s[-1] - self.time_s[0]),
+            "sample_rate_hz": self.sample_rate_hz,
+            "jitter": self.jitter,
+            "channels": list(self.channel_names),
+            "measured": self.measured,
+            "source_kind": self.source_kind,
+            "warnings": list(self.warnings),
+        }
+
+
+def zero_phase_derivative(
+    time_s: NDArray[np.float64], position: NDArray[np.float64], cutoff_ratio: float = 0.1
+) -> NDArray[np.float64]:
+    """Derivative of ``position`` (shape (N, C)) without time shift.
+
+    A central difference (exact for a quadratic, no delay) is followed by a second-order
+    Butterworth low-pass run forwards and backwards (zero phase), with its cutoff at
+    ``cutoff_ratio`` times the Nyquist frequency, to suppress the amplified quantisation noise.
+    """
+    from scipy.signal import butter, filtfilt
+
+    position = np.asarray(position, dtype=float)
+    derivative = np.gradient(position, time_s, axis=0)
+    if position.shape[0] <= 15:
+        return derivative
+    b, a = butter(2, cutoff_ratio)
+    return np.asarray(filtfilt(b, a, derivative, axis=0, padtype="odd"), dtype=float)
+
+
+def _read_table(path: Path) -> Any:
+    import pandas as pd
+
+    if not path.exists():
+        raise LogFormatError(f"{path}: file not found; check the path")
+    if path.stat().st_size == 0:
+        raise LogFormatError(f"{path}: file is empty; expected a header row and samples")
+    suffix = path.suffix.lower()
+    try:
+        if suffix in (".parquet", ".pq"):
+            return pd.read_parquet(path)
+        if suffix in (".csv", ".txt"):
+            return pd.read_csv(path, skipinitialspace=True)
+    except pd.errors.EmptyDataError:
+        raise LogFormatError(f"{path}: file is empty; expected a header row and samples") from None
+    except (OSError, ValueError, pd.errors.ParserError) as error:
+        first = str(error).splitlines()[0] if str(error) else type(error).__name__
+        raise LogFormatError(f"{path}: cannot parse the table ({first})") from None
+    except Exception as error:  # pyarrow raises its own error types on corrupt files
+        raise LogFormatError(f"{path}: cannot read ({type(error).__name__}: {error})") from None
+    raise LogFormatError(
+        f"{path}: unknown file type '{suffix}'; drive logs are .csv or .parquet files"
+    )
+
+
+def _resolve_columns(
+    path: Path, columns: Sequence[str], column_map: Mapping[str, str]
+) -> tuple[str, dict[str, tuple[str, str, str]]]:
+    """Return the time column and, per channel, (voltage column, motion kind, motion column)."""
+    present = set(columns)
+    logical_names = [f"{b}_{c}" for b in BASE_NAMES[1:] for c in CHANNELS] + list(BASE_NAMES)
+    for name, mapped in column_map.items():
+        if name not in logical_names:
+            raise LogFormatError(
+                f"{path}: --map name '{name}' is not a drive-log column"
+                f"{closest_match(name, logical_names)}; use one of {sorted(logical_names)}"
+            )
+        if mapped not in present:
+            raise LogFormatError(
+                f"{path}: --map {name}={mapped}: column '{mapped}' not found"
+                f"{closest_match(mapped, columns)}; found {sorted(present)}"
+            )
+
+    def column(name: str) -> str | None:
+        target = column_map.get(name, name)
+        return target if target in present else None
+
+    time_column = column("time")
+    if time_column is None:
+        raise LogFormatError(
+            f"{path}: column 'time' missing{_misspelt('time', columns)}; "
+            f"found {sorted(present)} (use --map time=COLUMN)"
+        )
+    found: dict[str, tuple[str, str, str]] = {}
+    for suffix, channel_name in [(f"_{c}", c) for c in CHANNELS] + [("", "axis")]:
+        voltage = column(f"voltage{suffix}")
+        motion = [(k, column(f"{k}{suffix}")) for k in MOTION_KINDS]
+        motion = [(k, c) for k, c in motion if c is not None]
+        if voltage is None and not motion:
+            continue
+        if voltage is None:
+            wanted = f"voltage{suffix}"
+            raise LogFormatError(
+                f"{path}: column '{wanted}' missing{_misspelt(wanted, columns)}; "
+                f"found {sorted(present)} (use --map {wanted}=COLUMN)"
+            )
+        if not motion:
+            wanted = f"velocity{suffix}"
+            raise LogFormatError(
+                f"{path}: channel '{channel_name}' has '{voltage}' but no motion column "
+                f"(velocity{suffix}, position{suffix} or counts{suffix})"
+                f"{_misspelt(wanted, columns)}; found {sorted(present)}"
+            )
+        kind, motion_column = motion[0]
+        found[channel_name] = (voltage, kind, str(motion_column))
+    if not found:
+        raise LogFormatError(
+            f"{path}: no drive channel found: need 'voltage_left'/'voltage_right' or 'voltage' "
+            f"with a velocity, position or counts column; found {sorted(present)} "
+            "(use --map NAME=COLUMN)"
+        )
+    if "axis" in found and len(found) > 1:
+        raise LogFormatError(
+            f"{path}: mixes a single-axis 'voltage' column with per-wheel columns; "
+            "keep one layout a file"
+        )
+    kinds = {kind for _, kind, _ in found.values()}
+    if len({"velocity" if k == "velocity" else "position" for k in kinds}) > 1:
+        raise LogFormatError(
+            f"{path}: channels mix velocity and position measurements ({sorted(kinds)}); "
+            "log the same quantity for every wheel"
+        )
+    return time_column, found
+
+
+def _numeric(path: Path, frame: Any, column: str) -> NDArray[np.float64]:
+    import pandas as pd
+
+    raw = frame[column]
+    values = pd.to_numeric(raw, errors="coerce")
+    bad = values.isna() & raw.notna()
+    if bool(bad.any()):
+        row = int(np.flatnonzero(bad.to_numpy())[0])
+        raise LogFormatError(
+            f"{path}: column '{column}' row {row + 1} is not a number ({raw.iloc[row]!r}); "
+            "drive logs hold numbers only"
+        )
+    array = values.to_numpy(dtype=float)
+    finite = np.isfinite(array)
+    if not finite.all():
+        row = int(np.flatnonzero(~finite)[0])
+        raise LogFormatError(
+            f"{path}: column '{column}' row {row + 1} is {array[row]} (missing, NaN or inf); "
+            "remove or fill the sample"
+        )
+    return array
+
+
+def read_drive_log(
+    path: str | os.PathLike[str],
+    column_map: Mapping[str, str] | None = None,
+    counts_per_rev: int = DEFAULT_COUNTS_PER_REV,
+    battery_voltage_V: float = 24.0,
+) -> DriveLog:
+    """Read and check one drive log (CSV or Parquet).
+
+    Parameters
+    ----------
+    path : path
+        The ``.csv`` or ``.parquet`` file.
+    column_map : mapping, optional
+        Logical column name -> column in the file, e.g. ``{"voltage": "vir", "position": "qm"}``.
+    counts_per_rev : int
+        Encoder counts per revolution for ``counts`` columns (default 4096).
+    battery_voltage_V : float
+        Voltages beyond +/- this value are flagged in :attr:`DriveLog.warnings`.
+
+    Returns
+    -------
+    DriveLog
+        ``measurement`` holds speed [rad/s] or angle [rad] (counts converted) of shape (N, C).
+
+    Raises
+    ------
+    LogFormatError
+        Naming the file and the problem, for every failed check listed in the module docstring.
+    """
+    target = Path(path)
+    if counts_per_rev <= 0:
+        raise LogFormatError(
+            f"{target}: counts per revolution must be positive, got {counts_per_rev}"
+        )
+    frame = _read_table(target)
+    columns = [str(c) for c in frame.columns]
+    frame.columns = columns
+    time_column, channels = _resolve_columns(target, columns, dict(column_map or {}))
+    if len(frame) < MIN_SAMPLES:
+        raise LogFormatError(
+            f"{target}: {len(frame)} sample rows; at least {MIN_SAMPLES} are needed to fit a model"
+        )
+    time_s = _numeric(target, frame, time_column)
+    steps = np.diff(time_s)
+    if np.any(steps <= 0):
+        row = int(np.flatnonzero(steps <= 0)[0]) + 1
+        what = "repeated" if steps[row - 1] == 0 else "decreasing"
+        raise LogFormatError(
+            f"{target}: time is {what} at row {row + 1} ({time_s[row - 1]!r} -> {time_s[row]!r}); "
+            "time must increase strictly (sort the log or drop duplicate samples)"
+        )
+    median_step = float(np.median(steps))
+    if np.max(steps) > MAX_GAP_RATIO * median_step:
+        row = int(np.argmax(steps)) + 1
+        raise LogFormatError(
+            f"{target}: gap of {steps[row - 1]:.6g} s at row {row + 1} "
+            f"(median sample interval {median_step:.6g} s); split the log at the gap"
+        )
+    warnings: list[str] = []
+    jitter = float(np.std(steps) / median_step)
+    if jitter > JITTER_WARNING:
+        warnings.append(
+            f"{target}: sample-interval jitter {100 * jitter:.2f}% of the median "
+            f"{median_step:.6g} s; the model is simulated on the logged time stamps"
+        )
+    voltages, motions, kinds = [], [], []
+    for name, (voltage_column, kind, motion_column) in channels.items():
+        voltage = _numeric(target, frame, voltage_column)
+        peak = float(np.max(np.abs(voltage)))
+        if peak > battery_voltage_V:
+            warnings.append(
+                f"{target}: channel '{name}' voltage reaches {peak:.3g} V, beyond the "
+                f"{battery_voltage_V:g} V battery limit; check the log units"
+            )
+        motion = _numeric(target, frame, motion_column)
+        if kind == "counts":
+            motion = motion * (2.0 * np.pi / counts_per_rev)
+        voltages.append(voltage)
+        motions.append(motion)
+        kinds.append(kind)
+    measured = "velocity" if kinds[0] == "velocity" else "position"
+    return DriveLog(
+        path=str(target),
+        time_s=time_s,
+        voltage_V=np.column_stack(voltages),
+        measurement=np.column_stack(motions),
+        measured=measured,
+        channel_names=tuple(channels),
+        source_kind=kinds[0],
+        counts_per_rev=counts_per_rev,
+        warnings=tuple(warnings),
+    )
+
+
+def read_drive_logs(
+    paths: Sequence[str | os.PathLike[str]],
+    column_map: Mapping[str, str] | None = None,
+    counts_per_rev: int = DEFAULT_COUNTS_PER_REV,
+    battery_voltage_V: float = 24.0,
+) -> list[DriveLog]:
+    """Read several logs (several experiments); they must have the same channels."""
+    if not paths:
+        raise LogFormatError("no drive log given; pass at least one LOG file")
+    logs = [read_drive_log(p, column_map, counts_per_rev, battery_voltage_V) for p in paths]
+    first = logs[0]
+    for log in logs[1:]:
+        if log.channel_names != first.channel_names:
+            raise LogFormatError(
+                f"{log.path}: channels {list(log.channel_names)} differ from "
+                f"{list(first.channel_names)} in {first.path}; fit logs of the same drive together"
+            )
+    return logs
+
+
+def write_drive_log(
+    path: str | os.PathLike[str],
+    time_s: NDArray[np.float64],
+    columns: Mapping[str, NDArray[np.float64]],
+    float_format: str | None = None,
+) -> None:
+    """Write a drive log (CSV or Parquet by extension) atomically; ``time`` first."""
+    import io
+
+    import pandas as pd
+
+    from mrba_tune.fileio import write_bytes_atomic, write_text_atomic
+
+    frame = pd.DataFrame({"time": np.asarray(time_s, dtype=float), **columns})
+    target = Path(path)
+    if target.suffix.lower() in (".parquet", ".pq"):
+        buffer = io.BytesIO()
+        frame.to_parquet(buffer, index=False, compression="zstd")
+        write_bytes_atomic(target, buffer.getvalue())
+    else:
+        write_text_atomic(target, frame.to_csv(index=False, float_format=float_format))

@@ -1,0 +1,47 @@
+# The paper's set-up on the shipped data: identify the wheels from the synthetic MRBA drive logs,
+# simulate the paper's gains (Q = diag(200, 200), R = I, beta = 1, 200/3, discrete LESO at 200 Hz)
+# and the PID baseline on real and generated walks, tune both controllers on the training walks,
+# check them on the held-out walks, export the gain file for ROS 2 and write the study report.
+# Run with:  mrba-tune study studies/paper.yaml     (make demo)
+# Paths are relative to this file.
+name: paper
+description: >-
+  Wang, Yuan et al., Graceful User Following for Mobile Balance Assistive Robot: paper gains,
+  PID baseline and tuned gains on the shipped walking trials.
+
+drive:
+  estimation:
+    - ../datasets/drive/synthetic/estimation_1.csv
+    - ../datasets/drive/synthetic/estimation_2.csv
+    - ../datasets/drive/synthetic/estimation_3.csv
+  validation:
+    - ../datasets/drive/synthetic/validation_1.csv
+    - ../datasets/drive/synthetic/validation_2.csv
+  structure: first-order
+  # Voltage and speed identify only ratios: fix the motor's torque constant (datasheet value).
+  fix:
+    left.input_gain: 1.42
+    right.input_gain: 1.38
+
+walking:
+  training:
+    - ../datasets/walking/generated/scenario_30s_seed1.csv
+    - ../datasets/walking/generated/scenario_30s_seed2.csv
+    - ../datasets/walking/qualisys_c3d/Qualisys.c3d
+    - ../datasets/walking/cmu_131/131_01.bvh
+  holdout:
+    - ../datasets/walking/generated/scenario_60s.csv
+    - ../datasets/walking/kineticstoolkit_c3d/walk.c3d
+    - ../datasets/walking/opensim_trc/motion_capture_walk.trc
+    - ../datasets/walking/cmu_131/131_02.bvh
+
+robot:
+  controller_rate_hz: 200.0
+  delay_samples: 0
+
+tuning:
+  objective:
+    aggregation: mean
+
+export:
+  node: mrba_user_following
