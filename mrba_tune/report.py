@@ -1,49 +1,87 @@
 """Report documents: one self-contained HTML file and a paginated vector PDF with the same content.
 
-A :class:`Report` is a list of blocks (headings, paragraphs, tables, matplotlib figures). Stage
-modules build reports from result objects (never from raw computation); this module only lays
-them out. Output is deterministic: the same report gives byte-identical HTML and PDF (fixed SVG
-hash salt, no creation dates, no random ids).
+A :class:`Report` is a list of blocks (headings, paragraphs, preformatted text, tables,
+matplotlib figures) in reading order. Stage modules build reports from result objects (never from
+raw computation); this module only lays them out, and :mod:`mrba_tune.provenance` adds the
+provenance section every report carries.
 
-HTML: figures inline as SVG, styles inline, nothing loaded from the network.
-PDF: matplotlib's PDF backend; text and tables are typeset on A4 pages, figures stay vectors.
+HTML: figures inline as SVG (text as paths, so no font is fetched), styles inline, nothing loaded
+from the network; a contents list of the level-2 and level-3 headings; wide tables scroll inside
+their own box so the page stays readable on a laptop screen.
+
+PDF: A4 pages typeset with matplotlib; a contents list with page numbers on the first page,
+numbered pages with the report title in the footer, tables that wrap their cells instead of
+running off the page (the header repeats after a page break), and each figure on a page of its
+own as vectors with its caption and page number on that page.
+
+Determinism: the same report gives byte-identical HTML and PDF. SVG ids come from a fixed hash
+salt and are prefixed per figure (unique ids in the page); the SVG metadata block (date,
+generator) is dropped; the PDF has no CreationDate and fixed Title/Creator/Producer.
 """
 
 from __future__ import annotations
 
 import html
+import html.parser
 import io
 import os
 import re
+import textwrap
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+#: The SVG id hash salt: fixed, so the same figure gives the same ids in every run.
+SVG_HASH_SALT = "mrba-tune"
+#: The PDF's Producer entry (matplotlib's default names its version; the version is in the
+#: provenance section instead, so upgrading matplotlib alone does not change the metadata).
+PDF_PRODUCER = "mrba-tune report (matplotlib PDF backend)"
+
 _CSS = """
-body{font-family:system-ui,-apple-system,'Segoe UI',Roboto,sans-serif;max-width:62rem;
-margin:2rem auto;padding:0 1rem;color:#1b1b1b;line-height:1.45}
-h1{border-bottom:2px solid #444;padding-bottom:.3rem}
-h2{margin-top:2.2rem;border-bottom:1px solid #bbb}
-table{border-collapse:collapse;margin:.8rem 0;font-size:.92rem}
-th,td{border:1px solid #bbb;padding:.25rem .6rem;text-align:right}
-th{background:#f0f0f0}td:first-child,th:first-child{text-align:left}
-figure{margin:1rem 0}figure svg{max-width:100%;height:auto}
-figcaption,caption{font-size:.9rem;color:#444;text-align:left;padding:.3rem 0}
-nav{background:#f7f7f7;border:1px solid #ddd;padding:.5rem 1.2rem}
+:root{color-scheme:light}
+body{font-family:system-ui,-apple-system,'Segoe UI',Roboto,'DejaVu Sans',sans-serif;
+max-width:64rem;margin:1.5rem auto;padding:0 1.2rem;color:#1b1b1b;line-height:1.45;font-size:16px}
+h1{border-bottom:2px solid #444;padding-bottom:.3rem;font-size:1.7rem}
+h2{margin-top:2.2rem;border-bottom:1px solid #bbb;font-size:1.35rem}
+h3{margin-top:1.6rem;font-size:1.12rem}h4{font-size:1rem}
+.table-box{overflow-x:auto;margin:.8rem 0}
+table{border-collapse:collapse;font-size:.9rem}
+th,td{border:1px solid #bbb;padding:.25rem .6rem;text-align:left;vertical-align:top}
+td.num{text-align:right;font-variant-numeric:tabular-nums;white-space:nowrap}
+td.hash{font-family:ui-monospace,Menlo,Consolas,monospace;font-size:.8rem;word-break:break-all}
+th{background:#f0f0f0}
+caption{font-size:.9rem;color:#333;text-align:left;padding:.3rem 0;caption-side:top}
+figure{margin:1.2rem 0}figure svg{max-width:100%;height:auto;display:block}
+figcaption{font-size:.9rem;color:#333;padding:.3rem 0}
+nav{background:#f7f7f7;border:1px solid #ddd;padding:.5rem 1.2rem;margin:1rem 0}
+nav ol{margin:.3rem 0;padding-left:1.4rem}
 .warn{color:#8a4b00}.fail{color:#a00000;font-weight:600}.pass{color:#006400;font-weight:600}
 code,pre{font-family:ui-monospace,Menlo,Consolas,monospace;font-size:.85rem}
 pre{background:#f7f7f7;padding:.6rem;overflow-x:auto}
+@media print{nav{display:none}figure,table{break-inside:avoid}}
 """
+
+_NUMBER = re.compile(r"^[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?( ?%)?$")
+_HASH = re.compile(r"^(sha256:)?[0-9a-f]{64}$")
+
+
+def _cell_class(text: str) -> str:
+    if _HASH.match(text):
+        return "hash"
+    return "num" if _NUMBER.match(text.strip()) else ""
 
 
 @dataclass(frozen=True)
 class Heading:
+    """A section heading; level 2 is a section, 3 a subsection (level 1 is the title)."""
+
     text: str
     level: int = 2
 
     @property
     def anchor(self) -> str:
-        return re.sub(r"[^a-z0-9]+", "-", self.text.lower()).strip("-")
+        return re.sub(r"[^a-z0-9]+", "-", self.text.lower()).strip("-") or "section"
 
 
 @dataclass(frozen=True)
@@ -58,7 +96,17 @@ class Preformatted:
 
 
 @dataclass(frozen=True)
+class BulletList:
+    """An unordered list of short statements."""
+
+    items: tuple[str, ...]
+    css_class: str = ""
+
+
+@dataclass(frozen=True)
 class Table:
+    """A table of already formatted cells; ``table_id`` names it for tests and links."""
+
     header: tuple[str, ...]
     rows: tuple[tuple[str, ...], ...]
     caption: str = ""
@@ -67,220 +115,777 @@ class Table:
 
 @dataclass(frozen=True)
 class Figure:
+    """A matplotlib figure: its inline SVG (made once) and the figure itself, for the PDF."""
+
     svg: str
-    pdf_figure: Any  # the matplotlib Figure, kept for the PDF
+    pdf_figure: Any
     caption: str = ""
     figure_id: str = ""
 
 
+Block = Heading | Paragraph | Preformatted | BulletList | Table | Figure
+
+
+def figure_svg(fig: Any) -> str:
+    """The figure as an inline ``<svg>`` element: deterministic ids, no prolog, no metadata."""
+    import matplotlib
+
+    buffer = io.StringIO()
+    with matplotlib.rc_context({"svg.hashsalt": SVG_HASH_SALT, "svg.fonttype": "path"}):
+        fig.savefig(buffer, format="svg", metadata={"Date": None}, bbox_inches="tight")
+    svg = buffer.getvalue()
+    svg = svg[svg.index("<svg") :]  # drop the XML prolog and doctype for inline use
+    # The RDF metadata names matplotlib's version and external vocabularies: not for the page.
+    return re.sub(r"\s*<metadata>.*?</metadata>", "", svg, count=1, flags=re.DOTALL)
+
+
+def _prefix_svg_ids(svg: str, prefix: str) -> str:
+    """Make every id of one inline SVG unique in the page (figures share glyph/clip ids)."""
+    svg = re.sub(r'\bid="([^"]+)"', lambda m: f'id="{prefix}{m.group(1)}"', svg)
+    svg = re.sub(r'(\bhref=)"#([^"]+)"', lambda m: f'{m.group(1)}"#{prefix}{m.group(2)}"', svg)
+    return re.sub(r"url\(#([^)]+)\)", lambda m: f"url(#{prefix}{m.group(1)})", svg)
+
+
 @dataclass
 class Report:
-    """A document under construction: add blocks in reading order, then :meth:`write`."""
+    """A document under construction: add blocks in reading order, then :meth:`write`.
+
+    Parameters
+    ----------
+    title : str
+        The document title (HTML ``<h1>`` and ``<title>``, PDF title and footer).
+    """
 
     title: str
-    blocks: list[Any] = field(default_factory=list)
+    blocks: list[Block] = field(default_factory=list)
 
     def heading(self, text: str, level: int = 2) -> None:
+        if level not in (2, 3, 4):
+            raise ValueError(f"heading level must be 2, 3 or 4, not {level}")
         self.blocks.append(Heading(text, level))
 
     def paragraph(self, text: str, css_class: str = "") -> None:
+        """Add a paragraph; ``css_class`` is one of "", "warn", "fail", "pass"."""
         self.blocks.append(Paragraph(text, css_class))
 
     def preformatted(self, text: str) -> None:
         self.blocks.append(Preformatted(text))
 
+    def bullets(self, items: Sequence[str], css_class: str = "") -> None:
+        """Add an unordered list; ``css_class`` as for :meth:`paragraph`."""
+        self.blocks.append(BulletList(tuple(str(i) for i in items), css_class))
+
     def table(
         self,
-        header: list[str] | tuple[str, ...],
-        rows: list[list[Any]] | list[tuple[Any, ...]],
+        header: Sequence[str],
+        rows: Sequence[Sequence[Any]],
         caption: str = "",
         table_id: str = "",
     ) -> None:
         """Add a table; cells are formatted with ``str`` (format numbers before passing them)."""
-        self.blocks.append(
-            Table(
-                tuple(header), tuple(tuple(str(c) for c in row) for row in rows), caption, table_id
-            )
-        )
+        header_cells = tuple(str(h) for h in header)
+        body = tuple(tuple(str(c) for c in row) for row in rows)
+        for k, row in enumerate(body):
+            if len(row) != len(header_cells):
+                raise ValueError(
+                    f"table {table_id or caption!r}: row {k} has {len(row)} cells, "
+                    f"header has {len(header_cells)}"
+                )
+        self.blocks.append(Table(header_cells, body, caption, table_id))
 
     def figure(self, fig: Any, caption: str = "", figure_id: str = "") -> None:
         """Add a matplotlib figure (kept as a vector for both outputs)."""
-        import matplotlib
+        self.blocks.append(Figure(figure_svg(fig), fig, caption, figure_id))
 
-        matplotlib.rcParams["svg.hashsalt"] = "mrba-tune"
-        buffer = io.StringIO()
-        fig.savefig(buffer, format="svg", metadata={"Date": None}, bbox_inches="tight")
-        svg = buffer.getvalue()
-        svg = svg[svg.index("<svg") :]  # drop the XML prolog and doctype for inline use
-        self.blocks.append(Figure(svg, fig, caption, figure_id))
+    def extend(self, other: Report, demote: int = 0, skip_sections: Sequence[str] = ()) -> None:
+        """Append ``other``'s blocks, headings ``demote`` levels lower (capped at 4).
 
-    # -- output ---------------------------------------------------------------------------------
+        Sections whose heading text is in ``skip_sections`` are left out with their content
+        (up to the next heading of the same or a higher level).
+        """
+        skipping_level: int | None = None
+        for block in other.blocks:
+            if isinstance(block, Heading):
+                if skipping_level is not None and block.level <= skipping_level:
+                    skipping_level = None
+                if skipping_level is None and block.text in skip_sections:
+                    skipping_level = block.level
+                if skipping_level is None:
+                    self.blocks.append(Heading(block.text, min(4, block.level + demote)))
+            elif skipping_level is None:
+                self.blocks.append(block)
+
+    # -- queries used by tests and checks --------------------------------------------------------
+    def figure_ids(self) -> list[str]:
+        return [b.figure_id for b in self.blocks if isinstance(b, Figure) and b.figure_id]
+
+    def table_ids(self) -> list[str]:
+        return [b.table_id for b in self.blocks if isinstance(b, Table) and b.table_id]
+
+    def find_table(self, table_id: str) -> Table:
+        for block in self.blocks:
+            if isinstance(block, Table) and block.table_id == table_id:
+                return block
+        raise KeyError(f"no table with id {table_id!r}; tables: {self.table_ids()}")
+
+    # -- HTML ------------------------------------------------------------------------------------
+    def _element_ids(self) -> dict[int, str]:
+        """Block index -> its unique HTML id (headings, and tables and figures with an id).
+
+        Explicit table and figure ids are allocated first (tests and links rely on them), then
+        heading anchors, each in document order; whitespace becomes ``-`` and a repeat gets
+        ``-2``, ``-3``, ... (a composed report may hold two stage reports that both name
+        ``table-1``).
+        """
+        seen: dict[str, int] = {}
+        out: dict[int, str] = {}
+
+        def allocate(index: int, base: str) -> None:
+            base = re.sub(r"\s+", "-", base.strip())  # an HTML id has no whitespace
+            candidate, count = base, 1
+            while candidate in seen:
+                count += 1
+                candidate = f"{base}-{count}"
+            seen[candidate] = 1
+            out[index] = candidate
+
+        for index, block in enumerate(self.blocks):
+            if isinstance(block, Table) and block.table_id:
+                allocate(index, block.table_id)
+            elif isinstance(block, Figure) and block.figure_id:
+                allocate(index, block.figure_id)
+        for index, block in enumerate(self.blocks):
+            if isinstance(block, Heading):
+                allocate(index, block.anchor)
+        return out
+
     def to_html(self) -> str:
         """One self-contained HTML page with a contents list."""
         esc = html.escape
-        headings = [b for b in self.blocks if isinstance(b, Heading) and b.level == 2]
+        ids = self._element_ids()
+        headings = [
+            (block, ids[index])
+            for index, block in enumerate(self.blocks)
+            if isinstance(block, Heading)
+        ]
         parts = [
             "<!DOCTYPE html>",
             '<html lang="en"><head><meta charset="utf-8">',
             '<meta name="viewport" content="width=device-width, initial-scale=1">',
+            '<meta name="generator" content="mrba-tune">',
             f"<title>{esc(self.title)}</title><style>{_CSS}</style></head><body>",
             f"<h1>{esc(self.title)}</h1>",
         ]
-        if headings:
-            parts.append("<nav><strong>Contents</strong><ol>")
-            parts += [f'<li><a href="#{h.anchor}">{esc(h.text)}</a></li>' for h in headings]
-            parts.append("</ol></nav>")
-        for block in self.blocks:
+        parts += _html_contents(headings)
+        figure_number = 0
+        for index, block in enumerate(self.blocks):
+            element_id = ids.get(index, "")
             if isinstance(block, Heading):
-                parts.append(
-                    f'<h{block.level} id="{block.anchor}">{esc(block.text)}</h{block.level}>'
-                )
+                level = block.level
+                parts.append(f'<h{level} id="{esc(element_id)}">{esc(block.text)}</h{level}>')
             elif isinstance(block, Paragraph):
                 cls = f' class="{esc(block.css_class)}"' if block.css_class else ""
                 parts.append(f"<p{cls}>{esc(block.text)}</p>")
             elif isinstance(block, Preformatted):
                 parts.append(f"<pre>{esc(block.text)}</pre>")
+            elif isinstance(block, BulletList):
+                cls = f' class="{esc(block.css_class)}"' if block.css_class else ""
+                items = "".join(f"<li>{esc(item)}</li>" for item in block.items)
+                parts.append(f"<ul{cls}>{items}</ul>")
             elif isinstance(block, Table):
-                tid = f' id="{esc(block.table_id)}"' if block.table_id else ""
-                parts.append(f"<table{tid}>")
-                if block.caption:
-                    parts.append(f"<caption>{esc(block.caption)}</caption>")
-                parts.append("<tr>" + "".join(f"<th>{esc(h)}</th>" for h in block.header) + "</tr>")
-                for row in block.rows:
-                    parts.append("<tr>" + "".join(f"<td>{esc(c)}</td>" for c in row) + "</tr>")
-                parts.append("</table>")
+                parts += _html_table(block, element_id)
             elif isinstance(block, Figure):
-                fid = f' id="{esc(block.figure_id)}"' if block.figure_id else ""
-                parts.append(f"<figure{fid}>{block.svg}")
+                figure_number += 1
+                fid = f' id="{esc(element_id)}"' if element_id else ""
+                label = f' aria-label="{esc(block.caption)}"' if block.caption else ""
+                svg = _prefix_svg_ids(block.svg, f"svg{figure_number}-")
+                svg = svg.replace("<svg ", f'<svg role="img"{label} ', 1)
+                parts.append(f"<figure{fid}>{svg}")
                 if block.caption:
                     parts.append(f"<figcaption>{esc(block.caption)}</figcaption>")
                 parts.append("</figure>")
         parts.append("</body></html>")
         return "\n".join(parts) + "\n"
 
+    # -- PDF -------------------------------------------------------------------------------------
     def to_pdf(self) -> bytes:
         """The same content as a paginated A4 PDF; figures are vector pages."""
-        import matplotlib
-
-        matplotlib.use("Agg")
         from matplotlib.backends.backend_pdf import PdfPages
 
+        pages = _PdfLayout(self.title, self.blocks).pages
         buffer = io.BytesIO()
-        metadata = {"Title": self.title, "Creator": "mrba-tune", "CreationDate": None}
+        metadata = {
+            "Title": self.title,
+            "Creator": "mrba-tune",
+            "Producer": PDF_PRODUCER,
+            "CreationDate": None,
+        }
         with PdfPages(buffer, metadata=metadata) as pdf:
-            _PdfTextPages(pdf, self.title).render(self.blocks)
+            for number, page in enumerate(pages, start=1):
+                page.render(pdf, number, len(pages), self.title)
         return buffer.getvalue()
 
     def write(self, directory: str | os.PathLike[str], stem: str) -> tuple[Path, Path]:
-        """Write ``DIR/STEM.html`` and ``DIR/STEM.pdf`` atomically; return both paths."""
+        """Write ``DIR/STEM.html`` and ``DIR/STEM.pdf`` atomically; return both paths.
+
+        Both documents are made in memory first, so a failure writes neither.
+        """
         from mrba_tune.fileio import write_bytes_atomic, write_text_atomic
 
         out = Path(directory)
+        html_text, pdf_bytes = self.to_html(), self.to_pdf()
         html_path, pdf_path = out / f"{stem}.html", out / f"{stem}.pdf"
-        write_text_atomic(html_path, self.to_html())
-        write_bytes_atomic(pdf_path, self.to_pdf())
+        write_text_atomic(html_path, html_text)
+        write_bytes_atomic(pdf_path, pdf_bytes)
         return html_path, pdf_path
 
 
-class _PdfTextPages:
-    """Flows headings, paragraphs and tables onto A4 pages; each figure gets a page of its own."""
+def _html_contents(headings: list[tuple[Heading, str]]) -> list[str]:
+    """A nested contents list of the level-2 headings and their level-3 subsections."""
+    esc = html.escape
+    shown = [(h, a) for h, a in headings if h.level in (2, 3)]
+    if not shown:
+        return []
+    parts = ["<nav><strong>Contents</strong><ol>"]
+    open_sub = False
+    open_item = False
+    for heading, anchor in shown:
+        link = f'<a href="#{anchor}">{esc(heading.text)}</a>'
+        if heading.level == 2:
+            if open_sub:
+                parts.append("</ol>")
+                open_sub = False
+            if open_item:
+                parts.append("</li>")
+            parts.append(f"<li>{link}")
+            open_item = True
+        else:
+            if not open_item:  # a subsection before any section
+                parts.append("<li>")
+                open_item = True
+            if not open_sub:
+                parts.append("<ol>")
+                open_sub = True
+            parts.append(f"<li>{link}</li>")
+    if open_sub:
+        parts.append("</ol>")
+    if open_item:
+        parts.append("</li>")
+    parts.append("</ol></nav>")
+    return ["".join(parts)]
 
-    WIDTH_IN, HEIGHT_IN = 8.27, 11.69
-    MARGIN = 0.07
-    LINE = 0.018
 
-    def __init__(self, pdf: Any, title: str) -> None:
-        self.pdf = pdf
-        self.page: Any = None
+def _html_table(table: Table, element_id: str) -> list[str]:
+    esc = html.escape
+    tid = f' id="{esc(element_id)}"' if element_id else ""
+    parts = [f'<div class="table-box"><table{tid}>']
+    if table.caption:
+        parts.append(f"<caption>{esc(table.caption)}</caption>")
+    parts.append(
+        "<thead><tr>" + "".join(f"<th>{esc(h)}</th>" for h in table.header) + "</tr></thead>"
+    )
+    parts.append("<tbody>")
+    for row in table.rows:
+        cells = []
+        for cell in row:
+            cls = _cell_class(cell)
+            cells.append(f'<td class="{cls}">{esc(cell)}</td>' if cls else f"<td>{esc(cell)}</td>")
+        parts.append("<tr>" + "".join(cells) + "</tr>")
+    parts.append("</tbody></table></div>")
+    return parts
+
+
+# ------------------------------------------------------------------------------------------------
+# PDF layout: plan every page first (so page counts and contents page numbers are known), then
+# draw. Sizes in points; y measured from the top of the page downwards.
+# ------------------------------------------------------------------------------------------------
+
+_PT_PER_IN = 72.0
+_A4_IN = (8.27, 11.69)
+_MARGIN_PT = 50.0
+_FOOTER_PT = 24.0
+#: Advance widths as a fraction of the font size (DejaVu; sans is an upper bound for prose).
+_SANS_EM = 0.58
+_MONO_EM = 0.602
+_TABLE_SIZES_PT = (8.0, 7.0, 6.0)
+_COLOURS = {"warn": "#8a4b00", "fail": "#a00000", "pass": "#006400"}
+_MIN_COLUMN_CHARS = 6
+
+
+@dataclass(frozen=True)
+class _Text:
+    y_pt: float
+    x_pt: float
+    text: str
+    size_pt: float
+    weight: str = "normal"
+    family: str = "sans-serif"
+    colour: str = "#1b1b1b"
+    align: str = "left"
+
+
+@dataclass(frozen=True)
+class _Rule:
+    y_pt: float
+    x0_pt: float
+    x1_pt: float
+    width_pt: float = 0.6
+
+
+@dataclass(frozen=True)
+class _ContentsLine:
+    """A contents entry whose page number is known only after the layout."""
+
+    y_pt: float
+    text: str
+    level: int
+    heading_index: int
+
+
+@dataclass
+class _TextPage:
+    items: list[_Text | _Rule | _ContentsLine] = field(default_factory=list)
+    contents_pages: dict[int, int] = field(default_factory=dict)
+
+    def render(self, pdf: Any, number: int, total: int, title: str) -> None:
+        from matplotlib.figure import Figure as MplFigure
+
+        width_in, height_in = _A4_IN
+        page = MplFigure(figsize=(width_in, height_in))
+        height_pt = height_in * _PT_PER_IN
+        width_pt = width_in * _PT_PER_IN
+
+        def put(x_pt: float, y_pt: float, text: str, **style: Any) -> None:
+            page.text(x_pt / width_pt, 1.0 - y_pt / height_pt, text, va="top", **style)
+
+        for item in self.items:
+            if isinstance(item, _Text):
+                put(
+                    item.x_pt,
+                    item.y_pt,
+                    item.text,
+                    fontsize=item.size_pt,
+                    weight=item.weight,
+                    family=item.family,
+                    color=item.colour,
+                    ha=item.align,
+                )
+            elif isinstance(item, _Rule):
+                y = 1.0 - item.y_pt / height_pt
+                page.add_artist(
+                    _line(page, item.x0_pt / width_pt, item.x1_pt / width_pt, y, item.width_pt)
+                )
+            else:
+                indent = _MARGIN_PT + (14.0 if item.level == 3 else 0.0)
+                size = 10.0 if item.level == 2 else 9.0
+                put(indent, item.y_pt, item.text, fontsize=size)
+                put(
+                    width_pt - _MARGIN_PT,
+                    item.y_pt,
+                    str(self.contents_pages.get(item.heading_index, "")),
+                    fontsize=size,
+                    ha="right",
+                )
+        _footer_text(page, title, number, total, 0.5 * _MARGIN_PT / height_pt)
+        pdf.savefig(page)
+
+
+def _line(page: Any, x0: float, x1: float, y: float, width_pt: float) -> Any:
+    from matplotlib.lines import Line2D
+
+    return Line2D([x0, x1], [y, y], transform=page.transFigure, color="#444", lw=width_pt)
+
+
+def _footer_text(page: Any, title: str, number: int, total: int, y: float) -> list[Any]:
+    style = {"fontsize": 8, "color": "#555", "va": "bottom"}
+    return [
+        page.text(_MARGIN_PT / (page.get_figwidth() * _PT_PER_IN), y, title, ha="left", **style),
+        page.text(
+            1.0 - _MARGIN_PT / (page.get_figwidth() * _PT_PER_IN),
+            y,
+            f"Page {number} of {total}",
+            ha="right",
+            **style,
+        ),
+    ]
+
+
+@dataclass
+class _FigurePage:
+    figure: Figure
+    headings: list[Heading] = field(default_factory=list)  # shown above the figure
+
+    def render(self, pdf: Any, number: int, total: int, title: str) -> None:
+        """The figure at its own size, with its caption and the footer added below it.
+
+        The added texts are removed again, so the figure (also used for the HTML) is unchanged.
+        """
+        fig = self.figure.pdf_figure
+        width_in, height_in = fig.get_size_inches()
+        caption_size = 9.0
+        caption = self.figure.caption
+        lines = _wrap_measured(caption, caption_size, "normal", width_in * _PT_PER_IN)
+        lines = lines if caption else []
+        line_fraction = caption_size * 1.35 / (height_in * _PT_PER_IN)
+        added = []
+        top = 1.02
+        for heading in reversed(self.headings):
+            size = {2: 13.0, 3: 11.0, 4: 10.0}[heading.level]
+            added.append(
+                fig.text(
+                    0.0, top, heading.text, fontsize=size, weight="bold", va="bottom", ha="left"
+                )
+            )
+            top += size * 1.6 / (height_in * _PT_PER_IN)
+        y = -0.03
+        if lines:
+            added.append(
+                fig.text(
+                    0.0,
+                    y,
+                    "\n".join(lines),
+                    fontsize=caption_size,
+                    va="top",
+                    ha="left",
+                    linespacing=1.35,
+                )
+            )
+            y -= line_fraction * len(lines) + 0.03
+        style = {"fontsize": 8, "color": "#555", "va": "top"}
+        added.append(fig.text(0.0, y, title, ha="left", **style))
+        added.append(fig.text(1.0, y, f"Page {number} of {total}", ha="right", **style))
+        try:
+            pdf.savefig(fig, bbox_inches="tight", pad_inches=0.4)
+        finally:
+            for artist in added:
+                artist.remove()
+
+
+class _PdfLayout:
+    """Flows the blocks onto text pages; each figure gets a page of its own."""
+
+    def __init__(self, title: str, blocks: Sequence[Block]) -> None:
+        width_in, height_in = _A4_IN
+        self.width_pt = width_in * _PT_PER_IN
+        self.height_pt = height_in * _PT_PER_IN
+        self.usable_pt = self.width_pt - 2 * _MARGIN_PT
+        self.bottom_pt = self.height_pt - _MARGIN_PT - _FOOTER_PT
+        self.pages: list[_TextPage | _FigurePage] = []
+        self.page: _TextPage | None = None
         self.y = 0.0
         self._new_page()
-        self._text(title, size=16, weight="bold")
-
-    def _new_page(self) -> None:
-        import matplotlib.pyplot as plt
-
-        if self.page is not None:
-            self.pdf.savefig(self.page)
-            plt.close(self.page)
-        self.page = plt.figure(figsize=(self.WIDTH_IN, self.HEIGHT_IN))
-        self.y = 1.0 - self.MARGIN
-
-    def _room(self, lines: float) -> None:
-        if self.y - lines * self.LINE < self.MARGIN:
-            self._new_page()
-
-    def _text(
-        self, text: str, size: float = 9.5, weight: str = "normal", family: str = "sans-serif"
-    ) -> None:
-        import textwrap
-
-        width = int(105 * 9.5 / size)
-        for raw in text.splitlines() or [""]:
-            for line in textwrap.wrap(raw, width) or [""]:
-                self._room(1.3 * size / 9.5)
-                self.page.text(
-                    self.MARGIN, self.y, line, fontsize=size, weight=weight, family=family, va="top"
-                )
-                self.y -= self.LINE * size / 9.5 * 1.25
-
-    def render(self, blocks: list[Any]) -> None:
+        self._prose(title, size=17, weight="bold")
+        self.y += 6
+        headings = [b for b in blocks if isinstance(b, Heading)]
+        self.heading_pages: dict[int, int] = {}
+        contents = [(k, h) for k, h in enumerate(headings) if h.level in (2, 3)]
+        if contents:
+            self._prose("Contents", size=12, weight="bold")
+            for k, heading in contents:
+                self._room(14)
+                assert self.page is not None
+                self.page.items.append(_ContentsLine(self.y, heading.text, heading.level, k))
+                self.y += 14
+            self.y += 10
+        heading_index = 0
+        # Headings not yet followed by content: (heading index, first item index, heading).
+        self.pending: list[tuple[int, int, Heading]] = []
         for block in blocks:
+            if not isinstance(block, (Heading, Figure)):
+                self.pending = []
             if isinstance(block, Heading):
-                self._room(3)
-                self.y -= self.LINE * 0.6
-                self._text(block.text, size=13 if block.level == 2 else 11, weight="bold")
+                pages_before = len(self.pages)
+                start = len(self.page.items) if self.page is not None else 0
+                self._heading(block)
+                if len(self.pages) != pages_before:  # the heading opened a new page
+                    self.pending, start = [], 0
+                self.pending.append((heading_index, start, block))
+                self.heading_pages[heading_index] = len(self.pages)
+                heading_index += 1
             elif isinstance(block, Paragraph):
-                self._text(block.text)
-                self.y -= self.LINE * 0.4
+                self._prose(
+                    block.text,
+                    weight="bold" if block.css_class in ("fail", "pass") else "normal",
+                    colour=_COLOURS.get(block.css_class, "#1b1b1b"),
+                )
+                self.y += 4
             elif isinstance(block, Preformatted):
-                self._text(block.text, size=8, family="monospace")
+                self._mono(block.text)
+                self.y += 4
+            elif isinstance(block, BulletList):
+                for item in block.items:
+                    self._prose(item, colour=_COLOURS.get(block.css_class, "#1b1b1b"), bullet=True)
+                    self.y += 1
+                self.y += 3
             elif isinstance(block, Table):
                 self._table(block)
             elif isinstance(block, Figure):
                 self._figure(block)
-        self.pdf.savefig(self.page)
-        import matplotlib.pyplot as plt
-
-        plt.close(self.page)
-
-    def _table(self, table: Table) -> None:
-        widths = [
-            max(len(str(c)) for c in col) for col in zip(table.header, *table.rows, strict=True)
-        ]
-
-        def fmt(cells: tuple[str, ...]) -> str:
-            return "  ".join(str(c).ljust(w) for c, w in zip(cells, widths, strict=True))
-
-        if table.caption:
-            self._text(table.caption, size=9, weight="bold")
-        self._text(fmt(table.header), size=8, family="monospace", weight="bold")
-        for row in table.rows:
-            self._text(fmt(row), size=8, family="monospace")
-        self.y -= self.LINE * 0.5
+        for page in self.pages:
+            if isinstance(page, _TextPage):
+                page.contents_pages = self.heading_pages
 
     def _figure(self, figure: Figure) -> None:
-        self.pdf.savefig(figure.pdf_figure, bbox_inches="tight")
-        if figure.caption:
-            self._text(f"Figure: {figure.caption}", size=9)
+        """A page of its own; headings directly before it move onto that page."""
+        moved: list[Heading] = []
+        if self.pending and self.page is not None:
+            del self.page.items[self.pending[0][1] :]
+            moved = [heading for _, _, heading in self.pending]
+            if not self.page.items:
+                self.pages.remove(self.page)
+        self.page = None
+        self.pages.append(_FigurePage(figure, moved))
+        for index, _, _ in self.pending:
+            self.heading_pages[index] = len(self.pages)
+        self.pending = []
+
+    # -- page management -------------------------------------------------------------------------
+    def _new_page(self) -> None:
+        self.page = _TextPage()
+        self.pages.append(self.page)
+        self.y = _MARGIN_PT
+
+    def _room(self, height_pt: float) -> None:
+        if self.page is None or self.y + height_pt > self.bottom_pt:
+            self._new_page()
+
+    def _emit(self, item: _Text | _Rule) -> None:
+        assert self.page is not None  # _room() was called first
+        self.page.items.append(item)
+
+    # -- blocks ------------------------------------------------------------------------------------
+    def _heading(self, heading: Heading) -> None:
+        size = {2: 13.0, 3: 11.0, 4: 10.0}[heading.level]
+        # Keep a heading with at least three lines of what follows.
+        self._room(size * 1.4 + 8 + 3 * 13)
+        self.y += 8
+        self._prose(heading.text, size=size, weight="bold")
+        if heading.level == 2:
+            self._emit(_Rule(self.y - 2, _MARGIN_PT, self.width_pt - _MARGIN_PT, 0.5))
+            self.y += 4
+
+    def _prose(
+        self,
+        text: str,
+        size: float = 9.5,
+        weight: str = "normal",
+        colour: str = "#1b1b1b",
+        bullet: bool = False,
+    ) -> None:
+        indent = 12.0 if bullet else 0.0
+        for raw in text.splitlines() or [""]:
+            lines = _wrap_measured(raw, size, weight, self.usable_pt - indent)
+            for k, line in enumerate(lines):
+                self._room(size * 1.35)
+                if bullet and k == 0:
+                    self._emit(_Text(self.y, _MARGIN_PT + 2, "\u2022", size, weight, colour=colour))
+                x = _MARGIN_PT + indent
+                self._emit(_Text(self.y, x, line, size, weight, "sans-serif", colour))
+                self.y += size * 1.35
+
+    def _mono(self, text: str, size: float = 8.0) -> None:
+        chars = max(10, int(self.usable_pt / (_MONO_EM * size)))
+        for raw in text.splitlines() or [""]:
+            for line in textwrap.wrap(raw, chars, drop_whitespace=False) or [""]:
+                self._room(size * 1.3)
+                self._emit(_Text(self.y, _MARGIN_PT, line, size, family="monospace"))
+                self.y += size * 1.3
+
+    def _table(self, table: Table) -> None:
+        size, widths = _table_geometry(table, self.usable_pt)
+        gap_pt = 2 * _MONO_EM * size
+        char_pt = _MONO_EM * size
+        line_pt = size * 1.3
+        numeric = [
+            bool(table.rows)
+            and all(_NUMBER.match(row[c].strip()) or not row[c].strip() for row in table.rows)
+            for c in range(len(table.header))
+        ]
+        lefts = []
+        x = _MARGIN_PT
+        for w in widths:
+            lefts.append(x)
+            x += w * char_pt + gap_pt
+        right_edge = x - gap_pt
+
+        def row_lines(cells: tuple[str, ...]) -> list[list[str]]:
+            return [
+                textwrap.wrap(cell, w, break_long_words=True, break_on_hyphens=False) or [""]
+                for cell, w in zip(cells, widths, strict=True)
+            ]
+
+        def draw_row(cells: tuple[str, ...], weight: str) -> None:
+            wrapped = row_lines(cells)
+            for k in range(max(len(c) for c in wrapped)):
+                for column, lines in enumerate(wrapped):
+                    if k < len(lines) and lines[k]:
+                        right = numeric[column] and weight == "normal"
+                        x_pt = lefts[column] + (widths[column] * char_pt if right else 0.0)
+                        self._emit(
+                            _Text(
+                                self.y,
+                                x_pt,
+                                lines[k],
+                                size,
+                                weight,
+                                "monospace",
+                                align="right" if right else "left",
+                            )
+                        )
+                self.y += line_pt
+
+        def draw_header(continued: bool) -> None:
+            if table.caption or continued:
+                caption = table.caption + (" (continued)" if continued else "")
+                self._prose(caption.strip(), size=9, weight="bold")
+            self._emit(_Rule(self.y, _MARGIN_PT, right_edge, 0.8))
+            self.y += 2
+            draw_row(table.header, "bold")
+            self._emit(_Rule(self.y, _MARGIN_PT, right_edge, 0.5))
+            self.y += 2
+
+        header_height = max(len(c) for c in row_lines(table.header)) * line_pt + 24
+        first_row = max(len(c) for c in row_lines(table.rows[0])) * line_pt if table.rows else 0
+        self._room(header_height + first_row)
+        draw_header(continued=False)
+        for row in table.rows:
+            height = max(len(c) for c in row_lines(row)) * line_pt
+            if self.y + height > self.bottom_pt:
+                self._new_page()
+                draw_header(continued=True)
+            draw_row(row, "normal")
+        self._emit(_Rule(self.y, _MARGIN_PT, right_edge, 0.8))
+        self.y += 10
+
+
+def _text_width_pt(text: str, size: float, weight: str) -> float:
+    """Advance width of ``text`` in DejaVu Sans (matplotlib's default) at ``size`` points."""
+    from matplotlib.font_manager import FontProperties, findfont, get_font
+
+    font = get_font(findfont(FontProperties(family="sans-serif", weight=weight)))
+    font.set_size(size, 72.0)
+    font.set_text(text, 0.0)
+    return float(font.get_width_height()[0]) / 64.0
+
+
+def _wrap_measured(text: str, size: float, weight: str, width_pt: float) -> list[str]:
+    """Greedy word wrap by measured width (2% slack for kerning); long words are split."""
+    limit = 0.98 * width_pt
+    lines: list[str] = []
+    current = ""
+    for word in text.split():
+        candidate = f"{current} {word}" if current else word
+        if _text_width_pt(candidate, size, weight) <= limit:
+            current = candidate
+            continue
+        if current:
+            lines.append(current)
+        current = word
+        while _text_width_pt(current, size, weight) > limit and len(current) > 1:
+            cut = len(current)
+            while cut > 1 and _text_width_pt(current[:cut], size, weight) > limit:
+                cut = max(1, int(cut * 0.9))
+            lines.append(current[:cut])
+            current = current[cut:]
+    lines.append(current)
+    return lines
+
+
+def _table_geometry(table: Table, usable_pt: float) -> tuple[float, list[int]]:
+    """Font size and column widths [characters] so the table fits the page width.
+
+    The natural widths are tried at each size of :data:`_TABLE_SIZES_PT`; if even the smallest
+    is too narrow, the widest columns are narrowed (their cells wrap) until the table fits.
+    """
+    columns = list(zip(table.header, *table.rows, strict=True))
+    natural = [max(len(c) for c in col) for col in columns]
+
+    def capacity(size: float) -> int:
+        gaps = 2 * (len(columns) - 1)
+        return int(usable_pt / (_MONO_EM * size)) - gaps
+
+    for size in _TABLE_SIZES_PT:
+        if sum(natural) <= capacity(size):
+            return size, natural
+    size = _TABLE_SIZES_PT[-1]
+    widths = list(natural)
+    room = max(capacity(size), _MIN_COLUMN_CHARS * len(widths))
+    while sum(widths) > room:
+        widest = max(range(len(widths)), key=lambda c: widths[c])
+        if widths[widest] <= _MIN_COLUMN_CHARS:
+            break
+        widths[widest] -= 1
+    return size, widths
+
+
+class _ReferenceFinder(html.parser.HTMLParser):
+    """Collects every attribute and CSS reference that could make a browser fetch something."""
+
+    FETCHING = ("src", "href", "srcset", "data", "poster", "action", "formaction", "background")
+
+    def __init__(self) -> None:
+        super().__init__(convert_charrefs=True)
+        self.references: list[str] = []
+        self._in_style = False
+
+    def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
+        self._in_style = tag == "style"
+        for name, value in attrs:
+            if value is None:
+                continue
+            local = name.split(":")[-1]  # xlink:href
+            if local in self.FETCHING and not value.startswith(("#", "data:")):
+                self.references.append(f"<{tag} {name}={value!r}>")
+            if local == "style":
+                self.references += _css_references(value)
+
+    def handle_endtag(self, tag: str) -> None:
+        if tag == "style":
+            self._in_style = False
+
+    def handle_data(self, data: str) -> None:
+        if self._in_style:
+            self.references += _css_references(data)
+
+
+def _css_references(css: str) -> list[str]:
+    found = re.findall(r"@import[^;]*", css)
+    for target in re.findall(r"url\(\s*['\"]?([^'\")]*)", css):
+        if not target.startswith(("#", "data:")):
+            found.append(f"url({target})")
+    return found
+
+
+def network_references(html_text: str) -> list[str]:
+    """Everything in an HTML page that would load a resource (empty for a self-contained page).
+
+    Reports ``src``/``href``-like attributes that are neither in-page anchors (``#id``) nor
+    embedded ``data:`` URIs, and CSS ``@import`` and ``url(...)`` that are not in-page or
+    embedded, in ``<style>`` and ``style=``.
+    """
+    finder = _ReferenceFinder()
+    finder.feed(html_text)
+    finder.close()
+    return finder.references
+
+
+def iter_tables(report: Report) -> Iterator[Table]:
+    """The tables of ``report`` in order."""
+    return (b for b in report.blocks if isinstance(b, Table))
 
 
 def provenance_rows(inputs: dict[str, str | os.PathLike[str]]) -> list[list[str]]:
-    """Rows (role, path, SHA-256) for the provenance table of a report."""
+    """Rows (role, path, SHA-256) for a provenance table (prefer :mod:`mrba_tune.provenance`)."""
     from mrba_tune.fileio import sha256_file
 
     return [[role, str(path), sha256_file(path)] for role, path in inputs.items()]
 
 
 def versions_text() -> str:
-    """Toolkit and dependency versions, one per line, for the provenance section."""
-    from importlib.metadata import PackageNotFoundError, version
-
+    """Toolkit and dependency versions, one per line (prefer :mod:`mrba_tune.provenance`)."""
     from mrba_tune import __version__
+    from mrba_tune.provenance import dependency_versions
 
     lines = [f"mrba-tune {__version__}"]
-    for package in ("numpy", "scipy", "pandas", "casadi", "control", "matplotlib", "pyyaml"):
-        try:
-            lines.append(f"{package} {version(package)}")
-        except PackageNotFoundError:
-            lines.append(f"{package} (not installed)")
+    lines += [f"{name} {version}" for name, version in dependency_versions()]
     return "\n".join(lines)
