@@ -8,6 +8,10 @@ encoders, 200 Hz controller).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from mrba_tune.motor_model import MotorModel
 
 
 @dataclass(frozen=True)
@@ -44,3 +48,34 @@ def drive_pi_gains(
     """
     kp = bandwidth_rad_s * inertia / input_gain
     return DrivePiGains(kp_V_s_rad=kp, ki_V_rad=kp * viscous_friction / inertia)
+
+
+# Nominal first-order wheel of a 24 V powered-wheelchair base (per wheel, at the wheel shaft):
+# top speed about 1.8 m/s (10.6 rad/s at r = 0.17 m) at 24 V, mechanical time constant
+# J / b = 0.25 s. For examples and tests; a real robot uses its identified model file.
+NOMINAL_WHEEL_PARAMETERS: dict[str, float] = {
+    "inertia": 0.5,  # kg m^2
+    "input_gain": 0.925,  # N m/V
+    "viscous_friction": 2.0,  # N m s/rad
+    "coulomb_friction": 1.0,  # N m
+    "torque_offset": 0.0,  # N m
+}
+
+
+def nominal_motor_model(**changes: float) -> MotorModel:
+    """A two-wheel :class:`~mrba_tune.motor_model.MotorModel` from the nominal parameters.
+
+    Keyword arguments replace nominal values (same for both wheels), e.g.
+    ``nominal_motor_model(coulomb_friction=0.0)``.
+    """
+    from mrba_tune.errors import ConfigError
+    from mrba_tune.motor_model import FIRST_ORDER_PARAMETERS, ChannelModel, MotorModel, Parameter
+
+    unknown = set(changes) - set(NOMINAL_WHEEL_PARAMETERS)
+    if unknown:
+        raise ConfigError(f"unknown wheel parameter(s) {sorted(unknown)}")
+    values = {**NOMINAL_WHEEL_PARAMETERS, **changes}
+    channel = ChannelModel(
+        {name: Parameter(values[name], 0.0, unit) for name, unit in FIRST_ORDER_PARAMETERS.items()}
+    )
+    return MotorModel("first-order", 200.0, {"left": channel, "right": channel})

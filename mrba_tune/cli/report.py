@@ -1,0 +1,119 @@
+"""Rebuild a report (HTML and PDF) from result files, without recomputing anything.
+
+Give the files the stages wrote; each is recognised by its schema (YAML/JSON) or extension:
+motor model (model.yaml), validation JSON, metrics JSON, simulation series (.json or
+.json.gz, schema mrba-tune/simulation/1: the time series behind Fig. 5 and Fig. 6), tuning
+JSON, gain files (YAML), drive logs (.csv/.parquet, checked against the model's channels) and
+human trajectories (hashed into the provenance). The files are checked against each other
+first: a drive log or validation whose channels are not the model's, a gain file tuned on
+another model, a metrics file simulated with another gain file or not from the runs of the
+series given, or a gain file that is not the tuning result are refused (exit code 3) and
+nothing is written.
+
+--kind auto (default) makes the one stage report the files describe, or the whole-study report
+when they span several stages. Output: DIR/KIND.html (one self-contained page: open it in any
+browser, no network needed) and DIR/KIND.pdf (the same content, A4, vector figures). The same
+files give byte-identical reports.
+
+Examples:
+    mrba-tune report out/model.yaml out/validation.json --out reports
+    mrba-tune report out/model.yaml out/metrics.json out/gains.yaml --kind simulation --out r
+    mrba-tune report out/*.yaml out/*.json --study studies/paper.yaml --out reports
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+
+HELP = "rebuild HTML and PDF reports from result files (no recomputation)"
+
+_KINDS = ("auto", "identification", "validation", "simulation", "tuning", "gains", "study")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags of ``mrba-tune report``."""
+    parser.add_argument(
+        "files",
+        nargs="+",
+        metavar="RESULT_FILE",
+        help="model/gain YAML, validation/metrics/tuning JSON, drive logs, trajectories",
+    )
+    parser.add_argument("--out", required=True, metavar="DIR", help="folder for KIND.html/.pdf")
+    parser.add_argument(
+        "--kind",
+        choices=_KINDS,
+        default="auto",
+        help="which report to make (default %(default)s: from the files given)",
+    )
+    parser.add_argument(
+        "--study", metavar="STUDY.yaml", help="study file the results came from (hashed)"
+    )
+    parser.add_argument("--stem", metavar="NAME", help="output file name without extension")
+    parser.add_argument(
+        "--map",
+        action="append",
+        default=[],
+        type=_name_value,
+        metavar="NAME=COLUMN",
+        help="drive logs: read logical column NAME from COLUMN (as for identify); repeatable",
+    )
+    parser.add_argument(
+        "--counts-per-rev",
+        type=_positive_int,
+        default=4096,
+        metavar="N",
+        help="drive logs: encoder counts per revolution (default %(default)s)",
+    )
+
+
+def _name_value(text: str) -> tuple[str, str]:
+    name, sep, value = text.partition("=")
+    if not sep or not name.strip() or not value.strip():
+        raise argparse.ArgumentTypeError(f"expected NAME=COLUMN, got {text!r}")
+    return name.strip(), value.strip()
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def _command(args: argparse.Namespace) -> str:
+    """The command line as given (rebuilt from the parsed flags, so it is deterministic)."""
+    words = ["mrba-tune", "report", *args.files, "--out", args.out]
+    if args.kind != "auto":
+        words += ["--kind", args.kind]
+    if args.study:
+        words += ["--study", args.study]
+    if args.stem:
+        words += ["--stem", args.stem]
+    for name, column in args.map:
+        words += ["--map", f"{name}={column}"]
+    if args.counts_per_rev != 4096:
+        words += ["--counts-per-rev", str(args.counts_per_rev)]
+    return shlex.join(words)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Parse -> rebuild_report -> print where the report went."""
+    from mrba_tune.study_report import rebuild_report
+
+    html_path, pdf_path = rebuild_report(
+        args.files,
+        args.out,
+        kind=args.kind,
+        study=args.study,
+        command=_command(args),
+        stem=args.stem,
+        column_map=dict(args.map),
+        counts_per_rev=args.counts_per_rev,
+    )
+    print(f"report written to {html_path} and {pdf_path}", file=sys.stderr)
+    return 0

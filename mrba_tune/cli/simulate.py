@@ -1,0 +1,185 @@
+"""Simulate the closed loop on human trajectories and write the metrics (and a report page).
+
+Without --gains the paper's gains are used (Q = diag(200, 200), R = I, beta = 1, 200/3 at
+200 Hz, discrete observer form). With --controller pid and no --gains, the PID baseline is tuned
+on the given trajectories by the documented grid search of mrba_tune.baseline. Unless
+--no-compare is given, the other controller is simulated too (the PID baseline next to the
+proposed controller, the paper's gains next to a PID) for Table 1 and Fig. 6; its runs are in
+the metrics file under "comparison_runs". Without --out the metrics JSON goes to stdout.
+
+Exit codes: 0 also when a run goes unstable (the metrics say "stable": false); 3 for a bad
+model, gain or trajectory file, or a set-point outside the arm's reach.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+HELP = "simulate the closed loop on human trajectories; write metrics and Table 1"
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    value = _non_negative_int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
+    return value
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--model", required=True, metavar="MODEL.yaml", help="motor model file")
+    parser.add_argument(
+        "--trajectory",
+        required=True,
+        nargs="+",
+        metavar="TRAJ",
+        help="human trajectories (CSV, C3D, BVH, TRC)",
+    )
+    parser.add_argument("--gains", metavar="GAINS.yaml", help="gain file (default: paper gains)")
+    parser.add_argument(
+        "--controller",
+        choices=("proposed", "pid"),
+        help="controller to simulate (default: the gain file's, else proposed)",
+    )
+    parser.add_argument("--out", metavar="METRICS.json", help="metrics file to write")
+    parser.add_argument("--report", metavar="DIR", help="write simulation.html/.pdf here")
+    parser.add_argument(
+        "--delay-samples",
+        type=_non_negative_int,
+        default=None,
+        metavar="N",
+        help="computation delay in controller samples (default 0)",
+    )
+    parser.add_argument(
+        "--substeps",
+        type=_positive_int,
+        default=4,
+        metavar="N",
+        help="plant integration substeps a sample (default %(default)s)",
+    )
+    parser.add_argument(
+        "--ideal-sensors", action="store_true", help="no arm or wheel encoder quantisation"
+    )
+    parser.add_argument(
+        "--no-compare", action="store_true", help="do not simulate the other controller"
+    )
+    parser.add_argument(
+        "--start",
+        choices=("rest", "walking"),
+        default="rest",
+        help="initial state: robot at rest (default), or already following a user who walks "
+        "at the trajectory's initial velocity (for recordings that begin mid-walk)",
+    )
+    parser.add_argument(
+        "--observer-input",
+        choices=("command", "measured"),
+        default="command",
+        help="what the LESO is fed: the computed v (default, as in the paper) or the v the base "
+        "applied, from its wheel encoders (no observer wind-up under saturation)",
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from mrba_tune import __version__
+    from mrba_tune.closed_loop import run_simulation_study
+    from mrba_tune.fileio import sha256_file, write_json_atomic
+    from mrba_tune.gains import load_gains
+    from mrba_tune.metrics import metrics_report
+    from mrba_tune.motor_model import MotorModel
+    from mrba_tune.provenance import command_line
+    from mrba_tune.robot import RobotConfig
+    from mrba_tune.trajectories import load_trajectory
+
+    model = MotorModel.load(args.model)
+    gains = load_gains(args.gains) if args.gains else None
+    robot = RobotConfig()
+    rate_hz = gains.sample_rate_hz if gains is not None else robot.controller_rate_hz
+    trajectories = [load_trajectory(path, sample_rate_hz=rate_hz) for path in args.trajectory]
+    with (
+        tqdm(
+            total=len(trajectories),
+            desc="simulate",
+            unit="trajectory",
+            file=sys.stderr,
+            disable=None,
+        ) as bar,
+        tqdm(desc="PID baseline grid", unit="gain set", file=sys.stderr, disable=None) as grid,
+    ):
+        study = run_simulation_study(
+            trajectories,
+            model,
+            gains=gains,
+            gains_source=f"gain file {args.gains}" if args.gains else "",
+            controller=args.controller,
+            compare=not args.no_compare,
+            robot=robot,
+            delay_samples=args.delay_samples,
+            ideal_sensors=args.ideal_sensors,
+            substeps=args.substeps,
+            start=args.start,
+            observer_input=args.observer_input,
+            progress=bar,
+            baseline_progress=grid,
+        )
+    provenance = {
+        "toolkit_version": __version__,
+        "command": command_line(),
+        "model": args.model,
+        "model_sha256": sha256_file(args.model),
+        "gains": args.gains or study.gains_source,
+        "trajectories": {path: sha256_file(path) for path in args.trajectory},
+        "controller": study.controller,
+        "comparison": study.comparison_source,
+        "delay_samples": study.delay_samples,
+        "ideal_sensors": study.ideal_sensors,
+        "start": args.start,
+        "observer_input": args.observer_input,
+    }
+    if args.gains:
+        provenance["gains_sha256"] = sha256_file(args.gains)
+    if study.baseline is not None:
+        provenance["pid_baseline"] = study.baseline
+    metrics = metrics_report(study.results, study.comparison, provenance)
+    report = None
+    if args.report:
+        from mrba_tune.simulation_report import simulation_report
+
+        inputs: dict[str, object] = {"motor model": args.model, "trajectory": list(args.trajectory)}
+        if args.gains:
+            inputs["gain file"] = args.gains
+        report = simulation_report(study, inputs, command_line())
+    for controller, summary in metrics.summary.items():
+        print(
+            f"{controller}: mean |e_x| {_cm(summary['mean_abs_ex_cm'])}, |e_y| "
+            f"{_cm(summary['mean_abs_ey_cm'])}; max |e_x| {_cm(summary['max_abs_ex_cm'])}, "
+            f"|e_y| {_cm(summary['max_abs_ey_cm'])} cm; "
+            f"{summary['stable_runs']}/{summary['runs']} runs stable",
+            file=sys.stderr,
+        )
+    payload = metrics.to_dict()
+    if args.out:
+        write_json_atomic(args.out, payload)
+        print(f"metrics written to {args.out}", file=sys.stderr)
+    else:
+        sys.stdout.write(json.dumps(payload, indent=2, allow_nan=False) + "\n")
+    if report is not None:
+        html, pdf = report.write(args.report, "simulation")
+        print(f"report written to {html} and {pdf}", file=sys.stderr)
+    return 0
+
+
+def _cm(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.2f}"

@@ -1,0 +1,1220 @@
+"""Reports rebuilt from result files, and the whole-study report composed from the stage reports.
+
+Nothing is recomputed here: every number and figure comes from a file a stage wrote. Before
+anything is drawn the files are classified (by their ``schema``), loaded with their own
+validating readers, and checked against each other (:func:`check_consistency`); a report whose
+inputs are missing or inconsistent fails with a one-line :class:`~mrba_tune.errors.ConfigError`
+(exit code 3) instead of drawing wrong figures.
+
+Result files and what they give:
+
+- motor model YAML (``mrba-tune/motor-model/1``): parameters with standard errors and 95%
+  intervals, the recorded fit, parameter correlations;
+- drive logs (CSV/Parquet): a table and a figure per log, checked against the model's channels;
+- validation JSON (``mrba-tune/validation/1``): fit %, residual tests, and Fig. 4 and the
+  correlation figures when the JSON holds its traces;
+- metrics JSON (``mrba-tune/metrics/1``): Table 1 (paper layout, reductions), per-run metrics;
+- simulation series, JSON or ``.json.gz`` (``mrba-tune/simulation/1``, written by
+  :func:`write_simulation_series`): the simulation report (Fig. 5, Fig. 6, observer, voltages);
+- tuning JSON (``mrba-tune/tuning/1``): the tuning report (sweeps, history, comparisons);
+- gain files (``mrba-tune/gains/1``): gains, observer, safety record, checksum;
+- human trajectories and the study file: hashed into the provenance.
+
+Consistency checks (each a ConfigError naming both files and the fix):
+
+- every channel of a drive log and of a validation JSON is a channel of the motor model;
+- a gain file's ``provenance.model_sha256`` equals the SHA-256 of the motor model given;
+- a metrics JSON that names the gain file it was simulated with (``provenance.gains_sha256``,
+  ``provenance.gains_checksum``, or the same keys at top level) names one of the gain files
+  given, and one that names its model (``provenance.model_sha256``) names the model given;
+- a simulation series file's recorded model and gain file match those given, and a metrics
+  file of the same runs holds the metrics those runs give (recomputed from the series);
+- the tuned gains in a tuning JSON equal those of the gain file of the same controller.
+
+A metrics JSON that does not name its gain file cannot be checked against one; the report then
+says so in a warning paragraph of its provenance section.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mrba_tune.errors import ConfigError
+from mrba_tune.report import Report
+
+PathLike = str | os.PathLike[str]
+
+KINDS = ("auto", "identification", "validation", "simulation", "tuning", "gains", "study")
+_SCHEMA_KINDS = {
+    "mrba-tune/motor-model/1": "model",
+    "mrba-tune/validation/1": "validation",
+    "mrba-tune/metrics/1": "metrics",
+    "mrba-tune/tuning/1": "tuning",
+    "mrba-tune/gains/1": "gains",
+    "mrba-tune/simulation/1": "simulation",
+}
+#: Schema of the simulation series file (:func:`write_simulation_series`).
+SIMULATION_SCHEMA = "mrba-tune/simulation/1"
+#: Relative tolerance when comparing metrics recomputed from series with a metrics file.
+METRICS_MATCH_RELATIVE_TOLERANCE = 1e-9
+#: Metrics compared between a simulation series file and a metrics file.
+_COMPARED_METRICS = (
+    "mean_abs_ex_cm",
+    "mean_abs_ey_cm",
+    "max_abs_ex_cm",
+    "max_abs_ey_cm",
+    "rms_error_cm",
+    "samples_after_onset",
+)
+_LOG_SUFFIXES = (".csv", ".parquet", ".pq")
+_TRAJECTORY_SUFFIXES = (".c3d", ".bvh", ".trc")
+#: Relative tolerance when comparing tuned gains in a tuning JSON with a gain file.
+GAIN_MATCH_RELATIVE_TOLERANCE = 1e-9
+#: Where a metrics JSON may name the gain file and model it was simulated with.
+GAIN_REFERENCE_KEYS = ("gains_sha256", "gains_checksum")
+MODEL_REFERENCE_KEYS = ("model_sha256",)
+
+TABLE_1_ID = "table-1"
+METRICS_RUNS_ID = "metrics-runs"
+GAINS_TABLE_ID = "gain-files"
+
+
+@dataclass(frozen=True)
+class ResultFiles:
+    """The result files of one report, sorted by kind (paths as given)."""
+
+    model: str | None = None
+    validation: tuple[str, ...] = ()
+    metrics: tuple[str, ...] = ()
+    tuning: str | None = None
+    gains: tuple[str, ...] = ()
+    logs: tuple[str, ...] = ()
+    trajectories: tuple[str, ...] = ()
+    study: str | None = None
+    simulations: tuple[str, ...] = ()
+
+    def roles(self) -> dict[str, list[str]]:
+        """Role -> paths, for :func:`mrba_tune.provenance.add_provenance`."""
+        out = {
+            "motor model": [self.model] if self.model else [],
+            "drive log": list(self.logs),
+            "validation result": list(self.validation),
+            "human trajectory": list(self.trajectories),
+            "metrics": list(self.metrics),
+            "simulation series": list(self.simulations),
+            "tuning result": [self.tuning] if self.tuning else [],
+            "gain file": list(self.gains),
+        }
+        return {role: paths for role, paths in out.items() if paths}
+
+
+@dataclass(frozen=True)
+class LoadedResults:
+    """The loaded, cross-checked result objects (see :func:`load_results`)."""
+
+    files: ResultFiles
+    model: Any = None  # MotorModel
+    validation: tuple[Any, ...] = ()  # ValidationResult, one per file
+    metrics: tuple[Any, ...] = ()  # MetricsReport, one per file
+    tuning: Any = None  # TuningResult
+    gains: tuple[Any, ...] = ()  # GainSet, one per file
+    gain_checksums: tuple[str, ...] = ()
+    logs: tuple[Any, ...] = ()  # DriveLog, one per file
+    simulations: tuple[Any, ...] = ()  # SimulationStudy, one per series file
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+
+# ------------------------------------------------------------------------------------------------
+# Classify and load
+# ------------------------------------------------------------------------------------------------
+
+
+def _schema_of(path: Path) -> str | None:
+    from mrba_tune.fileio import read_json, read_yaml
+
+    content = read_json(path) if path.suffix.lower() == ".json" else read_yaml(path)
+    if isinstance(content, dict) and isinstance(content.get("schema"), str):
+        return str(content["schema"])
+    return None
+
+
+def classify_result_files(paths: Sequence[PathLike], study: PathLike | None = None) -> ResultFiles:
+    """Sort result files by kind from their ``schema`` (YAML/JSON) or extension (logs).
+
+    Raises
+    ------
+    ConfigError
+        A file is missing, has an unknown schema or extension, or a kind that allows one file
+        (model, tuning) is given twice.
+    """
+    kinds: dict[str, list[str]] = {
+        k: []
+        for k in ("model", "validation", "metrics", "tuning", "gains", "logs", "traj", "simulation")
+    }
+    for given in paths:
+        path = Path(given)
+        if not path.is_file():
+            raise ConfigError(f"{path}: result file not found")
+        suffix = (
+            "".join(path.suffixes[-2:]).lower()
+            if path.name.endswith(".gz")
+            else (path.suffix.lower())
+        )
+        if suffix == ".json.gz":
+            kinds["simulation"].append(str(given))
+        elif suffix in (".json", ".yaml", ".yml"):
+            schema = _schema_of(path)
+            if schema not in _SCHEMA_KINDS:
+                hint = " (a study file goes with --study)" if schema is None else ""
+                raise ConfigError(
+                    f"{path}: not a mrba-tune result file (schema {schema!r}){hint}; expected "
+                    f"one of {sorted(_SCHEMA_KINDS)}"
+                )
+            kinds[_SCHEMA_KINDS[schema]].append(str(given))
+        elif suffix in _LOG_SUFFIXES:
+            kinds["traj" if _is_trajectory_csv(path) else "logs"].append(str(given))
+        elif suffix in _TRAJECTORY_SUFFIXES:
+            kinds["traj"].append(str(given))
+        else:
+            raise ConfigError(
+                f"{path}: unknown result file type '{suffix}'; give model/gain YAML, "
+                "validation/metrics/tuning JSON, drive logs (.csv/.parquet) or trajectories"
+            )
+    for single in ("model", "tuning"):
+        if len(kinds[single]) > 1:
+            raise ConfigError(
+                f"{kinds[single][1]}: a second {single} file (first {kinds[single][0]}); a report "
+                f"describes one {single}"
+            )
+    return ResultFiles(
+        model=kinds["model"][0] if kinds["model"] else None,
+        validation=tuple(kinds["validation"]),
+        metrics=tuple(kinds["metrics"]),
+        tuning=kinds["tuning"][0] if kinds["tuning"] else None,
+        gains=tuple(kinds["gains"]),
+        logs=tuple(kinds["logs"]),
+        trajectories=tuple(kinds["traj"]),
+        study=None if study is None else str(study),
+        simulations=tuple(kinds["simulation"]),
+    )
+
+
+def _is_trajectory_csv(path: Path) -> bool:
+    """A CSV whose header has x, y and heading is a human trajectory, not a drive log."""
+    if path.suffix.lower() != ".csv":
+        return False
+    try:
+        with open(path, encoding="utf-8") as handle:
+            header = handle.readline()
+    except (OSError, UnicodeDecodeError):
+        return False
+    columns = {c.strip() for c in header.split(",")}
+    return {"x", "y", "heading"} <= columns
+
+
+def load_results(
+    files: ResultFiles,
+    column_map: Mapping[str, str] | None = None,
+    counts_per_rev: int | None = None,
+) -> LoadedResults:
+    """Load every result file with its own validating reader, then :func:`check_consistency`."""
+    from mrba_tune.fileio import read_json, read_yaml, sha256_file
+    from mrba_tune.gains import GainSet, gains_checksum
+    from mrba_tune.metrics import MetricsReport
+    from mrba_tune.motor_model import MotorModel
+    from mrba_tune.tuning import TuningResult
+    from mrba_tune.validation import ValidationResult
+
+    model = MotorModel.load(files.model) if files.model else None
+    validation = []
+    for path in files.validation:
+        data = read_json(path)
+        try:
+            validation.append(ValidationResult.from_dict(data))
+        except (KeyError, TypeError, ValueError) as error:
+            raise ConfigError(f"{path}: malformed validation result ({error})") from None
+    metrics = []
+    for path in files.metrics:
+        try:
+            metrics.append(MetricsReport.from_dict(read_json(path)))
+        except ConfigError as error:
+            raise ConfigError(f"{path}: {error}") from None
+        except (KeyError, TypeError, ValueError) as error:
+            raise ConfigError(f"{path}: malformed metrics file ({error})") from None
+    tuning = None
+    if files.tuning:
+        try:
+            tuning = TuningResult.from_dict(read_json(files.tuning))
+        except ConfigError as error:
+            raise ConfigError(f"{files.tuning}: {error}") from None
+    gains = []
+    for path in files.gains:
+        # The gain file's own checks (checksum, safety record) run when a robot would load it;
+        # a report describes the file as it is, so only its structure is validated here.
+        gains.append(GainSet.from_dict(read_yaml(path), str(path)))
+    logs = []
+    if files.logs:
+        from mrba_tune.logs import read_drive_log
+
+        options: dict[str, Any] = {"column_map": dict(column_map or {})}
+        if counts_per_rev is not None:
+            options["counts_per_rev"] = counts_per_rev
+        logs = [read_drive_log(path, **options) for path in files.logs]
+    loaded = LoadedResults(
+        files=files,
+        logs=tuple(logs),
+        simulations=tuple(read_simulation_series(path) for path in files.simulations),
+        model=model,
+        validation=tuple(validation),
+        metrics=tuple(metrics),
+        tuning=tuning,
+        gains=tuple(gains),
+        gain_checksums=tuple(gains_checksum(g) for g in gains),
+    )
+    notes = check_consistency(
+        loaded,
+        model_sha256=sha256_file(files.model) if files.model else None,
+        gain_sha256=tuple(sha256_file(p) for p in files.gains),
+    )
+    return LoadedResults(**{**loaded.__dict__, "notes": tuple(notes)})
+
+
+# ------------------------------------------------------------------------------------------------
+# Consistency checks
+# ------------------------------------------------------------------------------------------------
+
+
+def _channel_matches(channel: str, model_channels: Sequence[str], single: bool) -> bool:
+    return channel in model_channels or ("axis" in model_channels and single)
+
+
+def metrics_references(path: PathLike) -> dict[str, str]:
+    """The gain-file and model references a metrics JSON records (key -> value).
+
+    Looked up in ``provenance`` and at top level: :data:`GAIN_REFERENCE_KEYS` and
+    :data:`MODEL_REFERENCE_KEYS`. A ``sha256:`` prefix is kept as written.
+    """
+    from mrba_tune.fileio import read_json
+
+    data = read_json(path)
+    found: dict[str, str] = {}
+    places = [data]
+    if isinstance(data.get("provenance"), dict):
+        places.append(data["provenance"])
+    for place in places:
+        for key in (*GAIN_REFERENCE_KEYS, *MODEL_REFERENCE_KEYS):
+            if isinstance(place.get(key), str):
+                found[key] = place[key]
+    return found
+
+
+def _bare(digest: str) -> str:
+    return digest.removeprefix("sha256:")
+
+
+def check_consistency(
+    loaded: LoadedResults,
+    model_sha256: str | None = None,
+    gain_sha256: Sequence[str] = (),
+) -> list[str]:
+    """Check the result files against each other; return notes on what could not be checked.
+
+    Raises
+    ------
+    ConfigError
+        Missing or inconsistent inputs (see the module docstring for the list of checks).
+    """
+    files = loaded.files
+    notes: list[str] = []
+    model_channels = tuple(loaded.model.channel_names) if loaded.model is not None else ()
+    if (files.logs or files.validation) and loaded.model is None:
+        raise ConfigError(
+            f"{(files.logs or files.validation)[0]}: drive logs and validation results need the "
+            "motor model they describe; add the model YAML to the result files"
+        )
+    for path, log in zip(files.logs, loaded.logs, strict=True):
+        single = len(log.channel_names) == 1
+        for channel in log.channel_names:
+            if not _channel_matches(channel, model_channels, single):
+                raise ConfigError(
+                    f"{path}: channel '{channel}' is not in the motor model {files.model} "
+                    f"(channels {list(model_channels)}); give the model identified from "
+                    "logs of this drive"
+                )
+    for path, result in zip(files.validation, loaded.validation, strict=True):
+        log_channels: dict[str, set[str]] = {}
+        for entry in result.channels:
+            log_channels.setdefault(entry.log, set()).add(entry.channel)
+        for log_name, channels in log_channels.items():
+            for channel in sorted(channels):
+                if not _channel_matches(channel, model_channels, len(channels) == 1):
+                    raise ConfigError(
+                        f"{path}: validation of channel '{channel}' (log {log_name}) does not "
+                        f"match the motor model {files.model} (channels {list(model_channels)}); "
+                        "give the model that was validated"
+                    )
+        if loaded.model is not None and result.structure != loaded.model.structure:
+            raise ConfigError(
+                f"{path}: validates a '{result.structure}' model but {files.model} is "
+                f"'{loaded.model.structure}'; give the model that was validated"
+            )
+    for path, gains in zip(files.gains, loaded.gains, strict=True):
+        recorded = gains.provenance.get("model_sha256")
+        tuned_on = _bare(recorded) if isinstance(recorded, str) else None
+        if model_sha256 is not None and tuned_on is not None and tuned_on != model_sha256:
+            raise ConfigError(
+                f"{path}: tuned on a motor model with SHA-256 {tuned_on[:12]}..., but "
+                f"{files.model} has {model_sha256[:12]}...; give the model the gains were "
+                "tuned on"
+            )
+    gain_ids = {_bare(c) for c in loaded.gain_checksums} | set(gain_sha256)
+    for path in files.metrics:
+        references = metrics_references(path)
+        gain_refs = [v for k, v in references.items() if k in GAIN_REFERENCE_KEYS]
+        if gain_refs and files.gains and not any(_bare(v) in gain_ids for v in gain_refs):
+            raise ConfigError(
+                f"{path}: simulated with gain file {_bare(gain_refs[0])[:12]}..., which is none "
+                f"of the gain files given ({', '.join(files.gains)}); rerun 'mrba-tune simulate "
+                "--gains' with the gain file you report on, or give the gain file it used"
+            )
+        if files.gains and not gain_refs:
+            notes.append(
+                f"{path} does not record which gain file it was simulated with, so its numbers "
+                f"could not be checked against {', '.join(files.gains)}."
+            )
+        model_ref = references.get("model_sha256")
+        if model_ref is not None and model_sha256 is not None and _bare(model_ref) != model_sha256:
+            raise ConfigError(
+                f"{path}: simulated with a motor model with SHA-256 {_bare(model_ref)[:12]}..., "
+                f"but {files.model} has {model_sha256[:12]}...; give the model it was simulated "
+                "with"
+            )
+    for path, series in zip(files.simulations, loaded.simulations, strict=True):
+        _check_series(path, series, files, loaded, model_sha256, gain_ids)
+    if loaded.tuning is not None:
+        for path, gains in zip(files.gains, loaded.gains, strict=True):
+            label = "tuned" if gains.controller == "proposed" else "tuned_pid"
+            _check_tuned_gains(files.tuning or "", path, loaded.tuning.gains.get(label), gains)
+    return notes
+
+
+def _check_series(
+    path: str,
+    series: Any,
+    files: ResultFiles,
+    loaded: LoadedResults,
+    model_sha256: str | None,
+    gain_ids: set[str],
+) -> None:
+    """A simulation series file against the model, the gain files and the metrics files."""
+    from mrba_tune.metrics import run_metrics
+
+    recorded = series_references(path)
+    model_ref = recorded.get("model_sha256")
+    if model_ref is not None and model_sha256 is not None and _bare(model_ref) != model_sha256:
+        raise ConfigError(
+            f"{path}: simulated with a motor model with SHA-256 {_bare(model_ref)[:12]}..., but "
+            f"{files.model} has {model_sha256[:12]}...; give the model it was simulated with"
+        )
+    gain_refs = [v for k, v in recorded.items() if k in GAIN_REFERENCE_KEYS]
+    if gain_refs and files.gains and not any(_bare(v) in gain_ids for v in gain_refs):
+        raise ConfigError(
+            f"{path}: simulated with gain file {_bare(gain_refs[0])[:12]}..., which is none of "
+            f"the gain files given ({', '.join(files.gains)})"
+        )
+    if not files.metrics:
+        return
+    runs = (*series.results, *series.comparison)
+    for metrics_path, metrics in zip(files.metrics, loaded.metrics, strict=True):
+        recorded_runs = {
+            (r.trajectory, r.controller): r for r in (*metrics.runs, *metrics.comparison_runs)
+        }
+        if set(recorded_runs) != {(r.trajectory, r.controller) for r in runs}:
+            continue  # metrics of other runs: described separately
+        for run in runs:
+            mine, theirs = run_metrics(run), recorded_runs[(run.trajectory, run.controller)]
+            for key in _COMPARED_METRICS:
+                a, b = getattr(mine, key), getattr(theirs, key)
+                same = (a is None and b is None) or (
+                    a is not None
+                    and b is not None
+                    and math.isclose(a, b, rel_tol=METRICS_MATCH_RELATIVE_TOLERANCE)
+                )
+                if not same:
+                    raise ConfigError(
+                        f"{metrics_path}: {run.controller} on '{run.trajectory}' has {key} = {b} "
+                        f"but the runs in {path} give {a}; the metrics are not from these runs"
+                    )
+
+
+def series_references(path: PathLike) -> dict[str, str]:
+    """The model and gain-file references recorded in a simulation series file."""
+    recorded = _read_series_json(Path(path)).get("provenance") or {}
+    keys = (*GAIN_REFERENCE_KEYS, *MODEL_REFERENCE_KEYS)
+    return {k: str(recorded[k]) for k in keys if isinstance(recorded.get(k), str)}
+
+
+def _gain_values(gains: Any) -> dict[str, float]:
+    """Natural gain values of a gain set under the names a tuning JSON uses."""
+    if gains.controller == "pid" and gains.pid is not None:
+        p = gains.pid
+        return {
+            "kp_x": p.kp[0],
+            "kp_y": p.kp[1],
+            "ki_x": p.ki[0],
+            "ki_y": p.ki[1],
+            "kd_x": p.kd[0],
+            "kd_y": p.kd[1],
+        }
+    return {
+        "k_x": gains.k[0],
+        "k_y": gains.k[1],
+        "q_x": gains.q[0],
+        "q_y": gains.q[1],
+        "r_x": gains.r[0],
+        "r_y": gains.r[1],
+        "beta_1": gains.beta[0],
+        "beta_2": gains.beta[1],
+        "beta_3": gains.beta[2],
+        "beta_4": gains.beta[3],
+    }
+
+
+def _check_tuned_gains(
+    tuning_path: str, gains_path: str, tuned: Mapping[str, Any] | None, gains: Any
+) -> None:
+    if not tuned:
+        raise ConfigError(
+            f"{tuning_path}: has no tuned '{gains.controller}' gains to compare with {gains_path}"
+        )
+    for name, value in _gain_values(gains).items():
+        if name not in tuned or not isinstance(tuned[name], (int, float)):
+            continue
+        reference = float(tuned[name])
+        if not math.isclose(value, reference, rel_tol=GAIN_MATCH_RELATIVE_TOLERANCE):
+            raise ConfigError(
+                f"{gains_path}: {name} = {value:.6g} but the tuning result {tuning_path} found "
+                f"{name} = {reference:.6g}; the gain file is not from this tuning run"
+            )
+
+
+# ------------------------------------------------------------------------------------------------
+# Sections built from result objects
+# ------------------------------------------------------------------------------------------------
+
+
+def _cm(value: Any) -> str:
+    return "n/a" if value is None else f"{float(value):.2f}"
+
+
+#: Columns of Table 1, the same layout as :mod:`mrba_tune.simulation_report`'s (paper layout).
+TABLE_1_HEADER = (
+    "",
+    "PID |e_x| [cm]",
+    "PID |e_y| [cm]",
+    "proposed |e_x| [cm]",
+    "proposed |e_y| [cm]",
+    "reduction e_x",
+    "reduction e_y",
+    "paper |e_x| PID / proposed",
+    "paper |e_y| PID / proposed",
+)
+
+
+def table_1_rows(summary: Mapping[str, Mapping[str, Any]]) -> list[list[str]]:
+    """Rows of the paper's Table 1 from the ``summary`` of a metrics file.
+
+    Rows "Avg." and "Max." (mean and max |e_x|, |e_y| after the walking onset, pooled over the
+    runs of each controller), PID then proposed, then the reductions 100 (PID - proposed) / PID
+    and the paper's own numbers: the same cells as
+    :func:`mrba_tune.simulation_report.table_1_rows` gives for the study the file came from.
+    """
+    from mrba_tune.metrics import reduction_percent
+    from mrba_tune.simulation_report import PAPER_TABLE_1
+
+    pid, proposed = summary.get("pid", {}), summary.get("proposed", {})
+    rows = []
+    for label, stat in (("Avg.", "mean"), ("Max.", "max")):
+        keys = (f"{stat}_abs_ex_cm", f"{stat}_abs_ey_cm")
+        row = [label]
+        row += [_cm(pid.get(k)) for k in keys]
+        row += [_cm(proposed.get(k)) for k in keys]
+        row += [_percent(reduction_percent(pid.get(k), proposed.get(k))) for k in keys]
+        row += [f"{PAPER_TABLE_1['pid'][k]:.2f} / {PAPER_TABLE_1['proposed'][k]:.2f}" for k in keys]
+        rows.append(row)
+    return rows
+
+
+def _percent(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.1f} %"
+
+
+def metrics_section(report: Report, metrics: Any, source: str) -> None:
+    """Table 1 (``table_id="table-1"``) and the per-run table (``"metrics-runs"``).
+
+    ``metrics`` is a :class:`~mrba_tune.metrics.MetricsReport`; ``source`` names its file.
+    Its own provenance (simulation settings) is listed under the tables.
+    """
+    report.table(
+        TABLE_1_HEADER,
+        table_1_rows(metrics.summary),
+        caption=f"Table 1 (paper layout) from {source}: pooled over all samples after the walking "
+        "onset of every trajectory; reductions are 100 (PID - proposed) / PID as in the paper. "
+        "The paper's numbers come from its own, unpublished recordings and robot.",
+        table_id=TABLE_1_ID,
+    )
+    run_header = [
+        "trajectory",
+        "controller",
+        "stable",
+        "duration [s]",
+        "path [m]",
+        "mean |e_x| [cm]",
+        "mean |e_y| [cm]",
+        "max |e_x| [cm]",
+        "max |e_y| [cm]",
+        "RMS error [cm]",
+        "saturated [s]",
+        "arm limit events",
+    ]
+    run_rows = [
+        [
+            run.trajectory,
+            run.controller,
+            "yes" if run.stable else f"no ({run.stop_reason})",
+            f"{run.duration_s:.2f}",
+            f"{run.human_path_m:.2f}",
+            _cm(run.mean_abs_ex_cm),
+            _cm(run.mean_abs_ey_cm),
+            _cm(run.max_abs_ex_cm),
+            _cm(run.max_abs_ey_cm),
+            _cm(run.rms_error_cm),
+            f"{run.voltage_saturation_s:.2f}",
+            str(run.travel_limit_events),
+        ]
+        for run in (*metrics.runs, *metrics.comparison_runs)
+    ]
+    report.table(
+        run_header,
+        run_rows,
+        caption=f"Per-run metrics from {source}.",
+        table_id=METRICS_RUNS_ID,
+    )
+    recorded = getattr(metrics, "provenance", None) or {}
+    settings = [
+        f"{key}: {recorded[key]}"
+        for key in (
+            "command",
+            "controller",
+            "gains",
+            "comparison",
+            "delay_samples",
+            "ideal_sensors",
+            "toolkit_version",
+        )
+        if key in recorded
+    ]
+    if settings:
+        report.paragraph(f"Recorded in {source}:")
+        report.bullets(settings)
+    if any(not run.stable for run in (*metrics.runs, *metrics.comparison_runs)):
+        report.paragraph(
+            "Some runs went unstable and stopped early; their errors up to the stop are in the "
+            "pooled numbers.",
+            "fail",
+        )
+
+
+def gains_section(
+    report: Report, paths: Sequence[str], gains: Sequence[Any], checksums: Sequence[str]
+) -> None:
+    """One table of every gain file: controller, gains, observer, limits, safety, checksum."""
+    rows = []
+    for path, gain_set, checksum in zip(paths, gains, checksums, strict=True):
+        pid = gain_set.pid
+        values = (
+            f"kp {list(pid.kp)}, ki {list(pid.ki)}, kd {list(pid.kd)}"
+            if gain_set.controller == "pid" and pid is not None
+            else f"K {[round(k, 6) for k in gain_set.k]}, Q {list(gain_set.q)}, "
+            f"R {list(gain_set.r)}"
+        )
+        safety = gain_set.safety
+        verdict = "FORCED" if safety.forced else ("passed" if safety.passed else "failed")
+        rows.append(
+            [
+                path,
+                gain_set.controller,
+                f"{gain_set.sample_rate_hz:g}",
+                values,
+                f"{gain_set.observer_form} {[round(b, 6) for b in gain_set.beta]}",
+                verdict,
+                checksum,
+            ]
+        )
+    report.table(
+        ["gain file", "controller", "rate [Hz]", "gains", "observer", "safety check", "checksum"],
+        rows,
+        caption="Gain files described by this report (checksum over the file's canonical "
+        "content, as the robot checks it).",
+        table_id=GAINS_TABLE_ID,
+    )
+    for path, gain_set in zip(paths, gains, strict=True):
+        if gain_set.safety.forced:
+            report.paragraph(
+                f"{path}: these gains FAILED the safety check and were written with --force "
+                f"(reason: {gain_set.safety.reason}). Do not run them with a person attached "
+                "unless you have checked them yourself.",
+                "fail",
+            )
+
+
+# ------------------------------------------------------------------------------------------------
+# Stage and study reports
+# ------------------------------------------------------------------------------------------------
+
+
+def _validation_part(loaded: LoadedResults) -> Report:
+    from mrba_tune.identification_report import validation_report
+
+    part = Report("Validation")
+    for path, result in zip(loaded.files.validation, loaded.validation, strict=True):
+        stage = validation_report(result, loaded.model, loaded.files.model)
+        part.heading(f"Validation: {path}")
+        if not result.traces:
+            part.paragraph(
+                f"{path} holds no time series, so the measured-vs-estimated figures (Fig. 4) "
+                "are not drawn; write the validation JSON with its traces to include them.",
+                "warn",
+            )
+        # The model's parameters have their own section in the composed report.
+        part.extend(stage, demote=1, skip_sections=("Provenance", "Model parameters"))
+    return part
+
+
+def _model_part(loaded: LoadedResults) -> Report:
+    """Parameters with standard errors and 95% intervals, fit, correlations: from the model file."""
+    part = Report("Motor model")
+    model = loaded.model
+    part.heading("Motor model")
+    part.paragraph(
+        f"{loaded.files.model}: structure {model.structure}, sample rate "
+        f"{model.sample_rate_hz:g} Hz, channels {', '.join(model.channel_names)}."
+    )
+    rows = []
+    for channel, entry in model.channels.items():
+        for name, p in entry.parameters.items():
+            if p.fixed:
+                stderr, interval = "fixed", ""
+            else:
+                half = Z_95 * p.stderr
+                stderr, interval = (
+                    f"{p.stderr:.3g}",
+                    f"[{p.value - half:.6g}, {p.value + half:.6g}]",
+                )
+            rows.append([channel, name, f"{p.value:.6g}", stderr, interval, p.unit])
+    part.table(
+        ["channel", "parameter", "value", "stderr", "95% interval", "unit"],
+        rows,
+        caption="Identified wheel-motor parameters; 95% interval = value +/- 1.96 stderr "
+        "(Gauss-Newton; optimistic when the residuals are coloured).",
+        table_id="model-parameters",
+    )
+    fit_rows = [
+        [channel, *(_fit_cell(entry.fit.get(key)) for key in _FIT_KEYS)]
+        for channel, entry in model.channels.items()
+        if entry.fit
+    ]
+    if fit_rows:
+        part.table(
+            ["channel", "fit % (estimation logs, free run)", "RMSE [rad/s]", "samples"],
+            fit_rows,
+            caption="Fit recorded in the model file (on its own estimation logs).",
+            table_id="model-fit",
+        )
+    for channel, entry in model.channels.items():
+        if not entry.covariance_names:
+            continue
+        deviations = [
+            math.sqrt(max(entry.covariance[k][k], 0.0)) for k in range(len(entry.covariance))
+        ]
+        part.table(
+            ["", *entry.covariance_names],
+            [
+                [
+                    name,
+                    *(
+                        _correlation(entry.covariance[i][j], deviations[i], deviations[j])
+                        for j in range(len(entry.covariance_names))
+                    ),
+                ]
+                for i, name in enumerate(entry.covariance_names)
+            ],
+            caption=f"Correlation of the free parameters of channel {channel}.",
+            table_id=f"model-correlation-{channel}",
+        )
+    return part
+
+
+Z_95 = 1.959963984540054
+_FIT_KEYS = ("fit_percent", "rmse", "samples")
+
+
+def _fit_cell(value: Any) -> str:
+    if isinstance(value, bool) or value is None:
+        return "n/a"
+    if isinstance(value, int):
+        return str(value)
+    return f"{float(value):.4g}" if isinstance(value, float) else str(value)
+
+
+def _correlation(covariance: float, sigma_a: float, sigma_b: float) -> str:
+    if sigma_a <= 0 or sigma_b <= 0:
+        return "n/a"
+    return f"{covariance / (sigma_a * sigma_b):+.3f}"
+
+
+def _logs_part(loaded: LoadedResults) -> Report:
+    """The drive data: one row and one figure (speed above, voltage below) per log."""
+    import numpy as np
+
+    part = Report("Drive logs")
+    part.heading("Drive logs")
+    rows = []
+    for path, log in zip(loaded.files.logs, loaded.logs, strict=True):
+        speed = log.speed_rad_s()
+        rows.append(
+            [
+                path,
+                ", ".join(log.channel_names),
+                str(log.samples),
+                f"{log.sample_rate_hz:.4g}",
+                f"{float(log.time_s[-1] - log.time_s[0]):.2f}",
+                log.source_kind,
+                f"[{float(np.min(log.voltage_V)):.3g}, {float(np.max(log.voltage_V)):.3g}]",
+                f"[{float(np.min(speed)):.3g}, {float(np.max(speed)):.3g}]",
+            ]
+        )
+    part.table(
+        [
+            "log",
+            "channels",
+            "samples",
+            "rate [Hz]",
+            "duration [s]",
+            "measured",
+            "voltage range [V]",
+            "speed range [rad/s]",
+        ],
+        rows,
+        caption="Drive logs read for this report (excitation: the voltage and speed ranges).",
+        table_id="drive-logs",
+    )
+    for k, (path, log) in enumerate(zip(loaded.files.logs, loaded.logs, strict=True)):
+        for warning in log.warnings:
+            part.paragraph(f"{path}: {warning}", "warn")
+        part.figure(
+            _log_figure(log),
+            caption=f"{path}: measured wheel speed (above) and applied voltage (below).",
+            figure_id=f"drive-log-{k + 1}",
+        )
+    return part
+
+
+MAX_PLOT_POINTS = 4000
+
+
+def _log_figure(log: Any) -> Any:
+    from matplotlib.figure import Figure
+
+    step = max(1, -(-log.samples // MAX_PLOT_POINTS))  # ceil: at most MAX_PLOT_POINTS a line
+    time_s = log.time_s[::step]
+    speed = log.speed_rad_s()[::step]
+    voltage = log.voltage_V[::step]
+    fig = Figure(figsize=(9.0, 4.6))
+    top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=(2, 1))
+    for index, name in enumerate(log.channel_names):
+        top.plot(time_s, speed[:, index], lw=0.8, label=name)
+        bottom.plot(time_s, voltage[:, index], lw=0.8, label=name)
+    top.set_ylabel("Wheel speed [rad/s]")
+    bottom.set_ylabel("Voltage [V]")
+    bottom.set_xlabel("Time [s]")
+    for axis in (top, bottom):
+        axis.grid(alpha=0.3)
+        axis.legend(fontsize=8, loc="upper right")
+    fig.tight_layout()
+    return fig
+
+
+def _simulation_part(loaded: LoadedResults) -> Report:
+    """Per series file the simulation report (Fig. 5, Fig. 6, Table 1, ...); per metrics file
+    that no series file reproduces, Table 1 and the run table."""
+    from mrba_tune.simulation_report import simulation_report
+
+    part = Report("Closed-loop simulation")
+    covered: set[tuple[tuple[str, str], ...]] = set()
+    for path, series in zip(loaded.files.simulations, loaded.simulations, strict=True):
+        part.heading(f"Closed-loop simulation: {path}")
+        part.extend(simulation_report(series), demote=1, skip_sections=("Provenance",))
+        covered.add(
+            tuple(
+                sorted((r.trajectory, r.controller) for r in (*series.results, *series.comparison))
+            )
+        )
+    for path, metrics in zip(loaded.files.metrics, loaded.metrics, strict=True):
+        runs = tuple(
+            sorted((r.trajectory, r.controller) for r in (*metrics.runs, *metrics.comparison_runs))
+        )
+        if runs in covered:
+            continue  # checked equal to a series file above: its tables are already shown
+        part.heading(f"Closed-loop metrics: {path}")
+        metrics_section(part, metrics, path)
+    return part
+
+
+# ------------------------------------------------------------------------------------------------
+# The simulation series file: the time series behind a metrics file, so Fig. 5 and Fig. 6 can be
+# redrawn without simulating again
+# ------------------------------------------------------------------------------------------------
+
+
+def write_simulation_series(
+    path: PathLike, study: Any, provenance: Mapping[str, Any] | None = None
+) -> None:
+    """Write a :class:`~mrba_tune.closed_loop.SimulationStudy` as a series file (JSON).
+
+    Schema :data:`SIMULATION_SCHEMA`; full gain sets (not a summary), every time series of
+    every run at full precision. A name ending in ``.json.gz`` is gzip-compressed (with a zero
+    timestamp, so the bytes are reproducible). ``provenance`` should hold ``model_sha256`` and
+    ``gains_sha256`` as the metrics file's does, so the report can check them.
+    """
+    import gzip
+    import json
+
+    from mrba_tune.fileio import write_bytes_atomic
+
+    baseline = study.baseline
+    payload = {
+        "schema": SIMULATION_SCHEMA,
+        "controller": study.controller,
+        "gains": study.gains.to_dict(),
+        "gains_source": study.gains_source,
+        "results": [r.to_dict() for r in study.results],
+        "comparison_gains": None
+        if study.comparison_gains is None
+        else study.comparison_gains.to_dict(),
+        "comparison_source": study.comparison_source,
+        "comparison": [r.to_dict() for r in study.comparison],
+        "baseline": None
+        if baseline is None
+        else {k: v for k, v in baseline.items() if k != "candidates"},
+        "delay_samples": study.delay_samples,
+        "ideal_sensors": study.ideal_sensors,
+        "battery_voltage_V": study.battery_voltage_V,
+        "provenance": dict(provenance or {}),
+    }
+    text = json.dumps(payload, sort_keys=True, allow_nan=False, separators=(",", ":")) + "\n"
+    data = text.encode("utf-8")
+    if str(path).endswith(".gz"):
+        data = gzip.compress(data, mtime=0)
+    write_bytes_atomic(path, data)
+
+
+def _read_series_json(path: Path) -> dict[str, Any]:
+    import gzip
+    import json
+
+    try:
+        raw = path.read_bytes()
+        if path.name.endswith(".gz"):
+            raw = gzip.decompress(raw)
+        data = json.loads(raw.decode("utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found") from None
+    except (OSError, UnicodeDecodeError, ValueError, EOFError) as error:
+        raise ConfigError(f"{path}: cannot read the simulation series ({error})") from None
+    if not isinstance(data, dict) or data.get("schema") != SIMULATION_SCHEMA:
+        raise ConfigError(f"{path}: expected schema {SIMULATION_SCHEMA!r}")
+    return data
+
+
+def read_simulation_series(path: PathLike) -> Any:
+    """Read a series file back into a :class:`~mrba_tune.closed_loop.SimulationStudy`."""
+    from mrba_tune.closed_loop import SimulationResult, SimulationStudy
+    from mrba_tune.gains import GainSet
+
+    where = str(path)
+    data = _read_series_json(Path(path))
+    try:
+        comparison_gains = data.get("comparison_gains")
+        return SimulationStudy(
+            controller=str(data["controller"]),
+            gains=GainSet.from_dict(data["gains"], f"{where}: gains"),
+            gains_source=str(data["gains_source"]),
+            results=tuple(SimulationResult.from_dict(r) for r in data["results"]),
+            comparison_gains=None
+            if comparison_gains is None
+            else GainSet.from_dict(comparison_gains, f"{where}: comparison_gains"),
+            comparison_source=str(data["comparison_source"]),
+            comparison=tuple(SimulationResult.from_dict(r) for r in data["comparison"]),
+            baseline=data.get("baseline"),
+            delay_samples=int(data["delay_samples"]),
+            ideal_sensors=bool(data["ideal_sensors"]),
+            battery_voltage_V=float(data["battery_voltage_V"]),
+        )
+    except ConfigError as error:
+        raise ConfigError(f"{where}: {error}") from None
+    except (KeyError, TypeError, ValueError) as error:
+        raise ConfigError(f"{where}: malformed simulation series ({error!r})") from None
+
+
+def _tuning_part(loaded: LoadedResults) -> Report:
+    from mrba_tune.tuning_report import tuning_report
+
+    part = Report("Tuning")
+    part.heading(f"Tuning: {loaded.files.tuning}")
+    part.extend(tuning_report(loaded.tuning), demote=1, skip_sections=("Provenance",))
+    return part
+
+
+def _gains_part(loaded: LoadedResults) -> Report:
+    part = Report("Gain files")
+    part.heading("Gain files")
+    gains_section(part, loaded.files.gains, loaded.gains, loaded.gain_checksums)
+    return part
+
+
+def resolve_kind(files: ResultFiles, kind: str = "auto") -> str:
+    """The report kind ``auto`` stands for: the one stage the files make, else ``study``."""
+    if kind != "auto":
+        if kind not in KINDS:
+            raise ConfigError(f"unknown report kind '{kind}'; choose one of {list(KINDS)}")
+        return kind
+    stages = [
+        name
+        for name, present in (
+            ("validation", bool(files.validation)),
+            ("simulation", bool(files.metrics or files.simulations)),
+            ("tuning", files.tuning is not None),
+        )
+        if present
+    ]
+    if len(stages) > 1 or files.study is not None:
+        return "study"
+    if stages:
+        return stages[0]
+    if files.model is not None:
+        return "identification"
+    if files.gains:
+        return "gains"
+    raise ConfigError(
+        "no result files given; give model, validation, metrics, tuning or gain files"
+    )
+
+
+def compose_report(
+    loaded: LoadedResults,
+    kind: str = "auto",
+    command: str | Sequence[str] | None = None,
+    title: str | None = None,
+) -> Report:
+    """The report of ``kind`` from loaded, checked results (see :data:`KINDS`).
+
+    ``auto`` gives the one stage report the files make, or the study report when they span
+    several stages.
+    """
+    from mrba_tune.provenance import add_provenance
+
+    files = loaded.files
+    kind = resolve_kind(files, kind)
+    needs = {
+        "identification": ("model", files.model is not None),
+        "validation": ("validation JSON", bool(files.validation)),
+        "simulation": (
+            "metrics JSON or simulation series",
+            bool(files.metrics or files.simulations),
+        ),
+        "tuning": ("tuning JSON", files.tuning is not None),
+        "gains": ("gain file", bool(files.gains)),
+    }
+    if kind in needs and not needs[kind][1]:
+        raise ConfigError(f"a {kind} report needs a {needs[kind][0]} among the result files")
+    titles = {
+        "identification": "Wheel-motor model",
+        "validation": "Wheel-motor validation",
+        "simulation": "Closed-loop simulation",
+        "tuning": "MRBA gain tuning",
+        "gains": "Gain files",
+        "study": "MRBA study report",
+    }
+    report = Report(title or titles[kind])
+    parts: list[Report] = []
+    if kind in ("study", "identification", "validation") and loaded.model is not None:
+        parts.append(_model_part(loaded))
+    if kind in ("study", "identification", "validation") and files.logs:
+        parts.append(_logs_part(loaded))
+    if kind in ("study", "validation") and files.validation:
+        parts.append(_validation_part(loaded))
+    if kind in ("study", "simulation") and (files.metrics or files.simulations):
+        parts.append(_simulation_part(loaded))
+    if kind in ("study", "tuning") and files.tuning is not None:
+        parts.append(_tuning_part(loaded))
+    if files.gains:
+        parts.append(_gains_part(loaded))
+    if kind == "study":
+        report.heading("Summary")
+        findings = _study_summary(loaded)
+        report.bullets([text for text, css in findings if not css])
+        failures = [text for text, css in findings if css]
+        if failures:
+            report.bullets(failures, "fail")
+    for part in parts:
+        report.extend(part)
+    add_provenance(
+        report, command=command, inputs=files.roles(), study=files.study, notes=loaded.notes
+    )
+    return report
+
+
+def _study_summary(loaded: LoadedResults) -> list[tuple[str, str]]:
+    """(statement, css class) per finding, for the summary list of the study report."""
+    lines: list[tuple[str, str]] = []
+    if loaded.model is not None:
+        lines.append(
+            (
+                f"Motor model {loaded.files.model}: {loaded.model.structure}, channels "
+                f"{', '.join(loaded.model.channel_names)}.",
+                "",
+            )
+        )
+    for path, result in zip(loaded.files.validation, loaded.validation, strict=True):
+        verdict = "all residual tests pass" if result.passed else "some residual tests FAIL"
+        lines.append((f"Validation {path}: {verdict}.", "" if result.passed else "fail"))
+    for path, metrics in zip(loaded.files.metrics, loaded.metrics, strict=True):
+        for controller, summary in sorted(metrics.summary.items()):
+            stable = bool(summary.get("all_stable"))
+            lines.append(
+                (
+                    f"Closed loop {path}, {controller}: {summary.get('runs')} run(s), "
+                    f"{'all stable' if stable else 'NOT all stable'}, mean |e_x| "
+                    f"{_cm(summary.get('mean_abs_ex_cm'))} cm, mean |e_y| "
+                    f"{_cm(summary.get('mean_abs_ey_cm'))} cm.",
+                    "" if stable else "fail",
+                )
+            )
+    if loaded.tuning is not None:
+        lines.append((f"Tuning {loaded.files.tuning}: {loaded.tuning.status}.", ""))
+    for path, gains in zip(loaded.files.gains, loaded.gains, strict=True):
+        if gains.safety.forced:
+            verdict, css = "FORCED past a failed safety check", "fail"
+        elif gains.safety.passed:
+            verdict, css = "safety check passed", ""
+        else:
+            verdict, css = "safety check failed", "fail"
+        lines.append((f"Gain file {path} ({gains.controller}): {verdict}.", css))
+    return lines
+
+
+def build_study_report(
+    *,
+    model: PathLike,
+    validation: Sequence[PathLike] = (),
+    metrics: Sequence[PathLike] = (),
+    simulations: Sequence[PathLike] = (),
+    tuning: PathLike | None = None,
+    gains: Sequence[PathLike] = (),
+    logs: Sequence[PathLike] = (),
+    trajectories: Sequence[PathLike] = (),
+    study: PathLike | None = None,
+    command: str | Sequence[str] | None = None,
+    title: str | None = None,
+) -> Report:
+    """The whole-study report from the files each stage wrote (nothing is recomputed).
+
+    Parameters
+    ----------
+    model : path
+        The motor model YAML (``mrba-tune/motor-model/1``).
+    validation : paths
+        Validation JSON files (``mrba-tune/validation/1``).
+    metrics : paths
+        Metrics JSON files (``mrba-tune/metrics/1``): Table 1 and per-run metrics.
+    simulations : paths
+        Simulation series files (:func:`write_simulation_series`, schema
+        ``mrba-tune/simulation/1``): Fig. 5, Fig. 6, observer and voltage figures; checked
+        against the metrics files of the same runs.
+    tuning : path, optional
+        The tuning JSON (``mrba-tune/tuning/1``).
+    gains : paths
+        Gain files (``mrba-tune/gains/1``) the study exported.
+    logs, trajectories : paths
+        Drive logs and human trajectories the study read (hashed; logs are checked against
+        the model's channels).
+    study : path, optional
+        The study file (hashed into the provenance).
+    command : str or sequence, optional
+        The command line; ``None`` records "(library call)".
+    title : str, optional
+        Defaults to "MRBA study report".
+
+    Raises
+    ------
+    ConfigError
+        A file is missing, malformed, or inconsistent with another (module docstring).
+    """
+    files = ResultFiles(
+        model=str(model),
+        validation=tuple(str(p) for p in validation),
+        metrics=tuple(str(p) for p in metrics),
+        simulations=tuple(str(p) for p in simulations),
+        tuning=None if tuning is None else str(tuning),
+        gains=tuple(str(p) for p in gains),
+        logs=tuple(str(p) for p in logs),
+        trajectories=tuple(str(p) for p in trajectories),
+        study=None if study is None else str(study),
+    )
+    for path in (
+        files.model,
+        *files.validation,
+        *files.metrics,
+        *files.simulations,
+        *files.gains,
+        *files.logs,
+        *files.trajectories,
+        files.tuning,
+        files.study,
+    ):
+        if path is not None and not Path(path).is_file():
+            raise ConfigError(f"{path}: result file not found; run the stage that writes it")
+    return compose_report(load_results(files), "study", command, title)
+
+
+def write_study_report(directory: PathLike, stem: str = "study", **files: Any) -> tuple[Path, Path]:
+    """:func:`build_study_report` with ``files``, written to ``DIR/STEM.html`` and ``.pdf``."""
+    return build_study_report(**files).write(directory, stem)
+
+
+def rebuild_report(
+    paths: Sequence[PathLike],
+    directory: PathLike,
+    kind: str = "auto",
+    study: PathLike | None = None,
+    command: str | Sequence[str] | None = None,
+    stem: str | None = None,
+    column_map: Mapping[str, str] | None = None,
+    counts_per_rev: int | None = None,
+) -> tuple[Path, Path]:
+    """Classify, load and check result files, then write the report (``mrba-tune report``).
+
+    Returns the HTML and PDF paths; the file stem defaults to the report kind (``study``,
+    ``validation``, ``simulation``, ...). Nothing is written when a check fails.
+    """
+    files = classify_result_files(paths, study)
+    loaded = load_results(files, column_map=column_map, counts_per_rev=counts_per_rev)
+    resolved = resolve_kind(files, kind)
+    report = compose_report(loaded, resolved, command)
+    return report.write(directory, stem or resolved)
