@@ -53,6 +53,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="controller to simulate (default: the gain file's, else proposed)",
     )
     parser.add_argument("--out", metavar="METRICS.json", help="metrics file to write")
+    parser.add_argument(
+        "--settings",
+        metavar="FILE",
+        help="robot and arm settings (YAML with 'robot' and 'arm' sections; default: built-in)",
+    )
     parser.add_argument("--report", metavar="DIR", help="write simulation.html/.pdf here")
     parser.add_argument(
         "--delay-samples",
@@ -100,12 +105,12 @@ def run(args: argparse.Namespace) -> int:
     from mrba_tune.metrics import metrics_report
     from mrba_tune.motor_model import MotorModel
     from mrba_tune.provenance import command_line
-    from mrba_tune.robot import RobotConfig
+    from mrba_tune.settings import load_settings
     from mrba_tune.trajectories import load_trajectory
 
     model = MotorModel.load(args.model)
     gains = load_gains(args.gains) if args.gains else None
-    robot = RobotConfig()
+    robot, arm = load_settings(args.settings)
     rate_hz = gains.sample_rate_hz if gains is not None else robot.controller_rate_hz
     trajectories = [load_trajectory(path, sample_rate_hz=rate_hz) for path in args.trajectory]
     with (
@@ -126,6 +131,7 @@ def run(args: argparse.Namespace) -> int:
             controller=args.controller,
             compare=not args.no_compare,
             robot=robot,
+            arm=arm,
             delay_samples=args.delay_samples,
             ideal_sensors=args.ideal_sensors,
             substeps=args.substeps,
@@ -147,7 +153,10 @@ def run(args: argparse.Namespace) -> int:
         "ideal_sensors": study.ideal_sensors,
         "start": args.start,
         "observer_input": args.observer_input,
+        "settings": args.settings,
     }
+    if args.settings:
+        provenance["settings_sha256"] = sha256_file(args.settings)
     if args.gains:
         provenance["gains_sha256"] = sha256_file(args.gains)
     if study.baseline is not None:

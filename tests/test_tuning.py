@@ -1,0 +1,282 @@
+"""Tuning: configuration validation, the variable map, the stability constraint, aggregation, the
+result round trip and a small end-to-end run (local and on a Dask LocalCluster)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from test_differentiable_loop import gentle_walk, reference_model
+
+from mrba_tune.errors import ConfigError
+from mrba_tune.gains import paper_gains
+from mrba_tune.robot import RobotConfig
+from mrba_tune.stability import bandwidth_to_beta, spectral_radius
+from mrba_tune.tuning import (
+    STATUS_CONVERGED,
+    STATUS_FAILED,
+    EvaluationSetup,
+    TuningConfig,
+    TuningResult,
+    aggregate,
+    characteristic_polynomial,
+    evaluate_exact,
+    loop_plant,
+    schur_cohn_reflections,
+    stability_constraints,
+    sweep_points,
+    tune,
+    variable_map,
+)
+
+
+# -- configuration -----------------------------------------------------------------------------
+def test_default_config_round_trips() -> None:
+    config = TuningConfig()
+    assert TuningConfig.from_dict(config.to_dict()) == config
+    custom = TuningConfig.from_dict(
+        {
+            "variables": {
+                "observer_parameterisation": "betas",
+                "free": ["k_x", "beta_2"],
+                "bounds": {"k_x": [3, 30]},
+            },
+            "objective": {"aggregation": "cvar", "cvar_level": 0.7, "effort_weight": 0.2},
+            "constraints": {"stability_margin": 0.01},
+            "sweep": {"sweep_method": "grid", "sweep_points": 9},
+            "seed": 4,
+        }
+    )
+    assert TuningConfig.from_dict(custom.to_dict()) == custom
+    assert custom.bounds["k_x"] == (3.0, 30.0) and custom.free == ("k_x", "beta_2")
+
+
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        ({"objectve": {}}, "did you mean 'objective'"),
+        ({"objective": {"traking_weight": 1}}, "did you mean 'tracking_weight'"),
+        ({"variables": {"bounds": {"k_x": [30, 3]}}}, "lower bound 30.0 is not below"),
+        ({"variables": {"bounds": {"k_x": [3, 3]}}}, "not below"),
+        ({"variables": {"bounds": {"kx": [3, 30]}}}, "did you mean 'k_x'"),
+        ({"variables": {"bounds": {"k_x": [0, 30]}}}, "must be a finite number > 0"),
+        ({"variables": {"bounds": {"k_x": [3]}}}, "expected \\[lower, upper\\]"),
+        ({"variables": {"free": ["k_xx"]}}, "did you mean 'k_x'"),
+        ({"variables": {"free": []}}, "at least one"),
+        ({"objective": {"tracking_weight": 0}}, "tracking_weight: must be a finite number > 0"),
+        ({"objective": {"effort_weight": -1}}, "effort_weight: must be"),
+        ({"objective": {"jerk_weight": math.nan}}, "jerk_weight: must be"),
+        ({"objective": {"aggregation": "median"}}, "aggregation"),
+        ({"objective": {"cvar_level": 1.0}}, "cvar_level"),
+        ({"constraints": {"stability_margin": 1.5}}, "below 1"),
+        ({"sweep": {"sweep_points": 0}}, "sweep_points: must be >= 1"),
+        ({"sweep": {"sweep_method": "random"}}, "sweep_method"),
+        ({"optimiser": {"max_iterations": 2.5}}, "whole number"),
+        ({"evaluation": {"delays": []}}, "delays"),
+        ({"loop": {"smoothing": {"coulomb_speed": 1}}}, "did you mean 'coulomb_speed_rad_s'"),
+        ([1, 2], "expected a mapping"),
+    ],
+)
+def test_bad_config_is_a_config_error(data: object, message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        TuningConfig.from_dict(data, where="study.yaml: tuning")
+
+
+def test_budget_must_be_positive() -> None:
+    assert TuningConfig().with_budget(7).max_iterations == 7
+    with pytest.raises(ConfigError, match="--budget"):
+        TuningConfig().with_budget(0)
+
+
+# -- variables ---------------------------------------------------------------------------------
+def test_variable_map_reports_q_r_and_bandwidth_betas() -> None:
+    config = TuningConfig()
+    base = paper_gains()
+    vmap = variable_map(config, "proposed", base)
+    natural = {
+        "k_x": 10.0,
+        "k_y": 20.0,
+        "observer_bandwidth_x_rad_s": 30.0,
+        "observer_bandwidth_y_rad_s": 60.0,
+    }
+    gains = vmap.gain_set(vmap.natural(vmap.scaled(natural)), base, {})
+    assert gains.q == pytest.approx((100.0, 400.0)) and gains.r == (1.0, 1.0)
+    assert gains.k == pytest.approx((10.0, 20.0))
+    assert gains.beta[:2] == pytest.approx(bandwidth_to_beta(30.0, "discrete", 0.005))
+    assert gains.beta[2:] == pytest.approx(bandwidth_to_beta(60.0, "discrete", 0.005))
+    lower, upper = vmap.scaled_bounds
+    assert np.all(lower < upper)
+
+
+def test_fixed_variables_keep_the_base_values() -> None:
+    config = TuningConfig.from_dict(
+        {"variables": {"observer_parameterisation": "betas", "free": ["k_x"]}}
+    )
+    base = paper_gains()
+    vmap = variable_map(config, "proposed", base)
+    gains = vmap.gain_set(vmap.natural([math.log(5.0)]), base, {})
+    assert gains.k[0] == pytest.approx(5.0) and gains.k[1] == pytest.approx(base.k[1])
+    assert gains.beta == pytest.approx(base.beta)
+
+
+def test_sweep_points_lie_inside_the_bounds_and_grid_has_full_size() -> None:
+    base = paper_gains()
+    config = TuningConfig(sweep_points=16)
+    vmap = variable_map(config, "proposed", base)
+    points = sweep_points(vmap, config, np.random.default_rng(0))
+    lower, upper = vmap.scaled_bounds
+    assert points.shape == (16, 4) and np.all(points >= lower) and np.all(points <= upper)
+    # Latin hypercube: one point in each of the 16 strata of every variable
+    strata = np.floor((points - lower) / (upper - lower) * 16).astype(int)
+    assert all(sorted(strata[:, i]) == list(range(16)) for i in range(4))
+    grid = sweep_points(
+        vmap, dataclasses.replace(config, sweep_method="grid"), np.random.default_rng(0)
+    )
+    assert grid.shape == (16, 4)
+
+
+# -- stability constraint ----------------------------------------------------------------------
+@settings(max_examples=40, deadline=None)
+@given(
+    st.lists(st.floats(-0.99, 0.99), min_size=2, max_size=5),
+    st.floats(0.3, 1.2),
+)
+def test_schur_cohn_agrees_with_root_magnitudes(roots: list[float], radius: float) -> None:
+    matrix = np.diag(roots) + np.diag(np.full(len(roots) - 1, 0.7), 1)  # same eigenvalues
+    coefficients = characteristic_polynomial(matrix)
+    np.testing.assert_allclose(coefficients, np.poly(roots), atol=1e-9)
+    largest = max(abs(r) for r in roots)
+    if min(abs(abs(r) - radius) for r in roots) < 1e-6:
+        return  # a root on the circle: the boundary case, where the recursion is singular
+    inside = all(k * k < 1 for k in schur_cohn_reflections(coefficients, radius))
+    assert inside == (largest < radius)
+
+
+def test_stability_constraints_match_the_numeric_spectral_radius() -> None:
+    import casadi as ca
+
+    model = reference_model()
+    robot = RobotConfig()
+    base = paper_gains()
+    plant = loop_plant(model, robot, base, "proposed", TuningConfig())
+    vmap = variable_map(TuningConfig(), "proposed", base)
+    z = ca.SX.sym("z", vmap.size)
+    function = ca.Function(
+        "g",
+        [z],
+        [ca.vertcat(*stability_constraints(vmap, vmap.theta_symbolic(z), plant, [], 0.95, 0.999))],
+    )
+    for natural, expected in (
+        (
+            {
+                "k_x": 14.0,
+                "k_y": 14.0,
+                "observer_bandwidth_x_rad_s": 40.0,
+                "observer_bandwidth_y_rad_s": 40.0,
+            },
+            True,
+        ),
+        (
+            {
+                "k_x": 9.0,
+                "k_y": 14.0,
+                "observer_bandwidth_x_rad_s": 40.0,
+                "observer_bandwidth_y_rad_s": 40.0,
+            },
+            False,
+        ),  # 1 - 9 h = 0.955 > 0.95
+    ):
+        gains = vmap.gain_set(natural, base, {})
+        assert (spectral_radius(gains, 0) <= 0.95) == expected
+        values = np.asarray(function(vmap.scaled(natural))).ravel()
+        assert bool(np.all(values > 0)) == expected
+
+
+# -- aggregation and result --------------------------------------------------------------------
+def test_aggregation_by_hand() -> None:
+    costs = [1.0, 2.0, 3.0, 10.0]
+    assert aggregate(costs, TuningConfig(aggregation="mean")) == pytest.approx(4.0)
+    assert aggregate(costs, TuningConfig(aggregation="worst")) == pytest.approx(10.0)
+    # CVaR at 0.75 of four equally likely values: the worst quarter, 10
+    assert aggregate(costs, TuningConfig(aggregation="cvar", cvar_level=0.75)) == pytest.approx(10)
+    # CVaR at 0.5: mean of the worst half, (3 + 10) / 2
+    assert aggregate(costs, TuningConfig(aggregation="cvar", cvar_level=0.5)) == pytest.approx(6.5)
+    assert aggregate([1.0, math.inf], TuningConfig()) == math.inf
+
+
+def test_empty_training_set_and_holdout_equal_training_are_config_errors() -> None:
+    model = reference_model()
+    walk = gentle_walk(1.5, "a")
+    with pytest.raises(ConfigError, match="empty"):
+        tune(model, [], [walk])
+    with pytest.raises(ConfigError, match="equals the training set"):
+        tune(model, [walk], [walk])
+
+
+def small_config(**changes: object) -> TuningConfig:
+    base = TuningConfig(
+        sweep_points=3,
+        starts=1,
+        max_iterations=3,
+        folds=2,
+        robustness_samples=1,
+        delays=(0, 1),
+        workers=1,
+        stability_margin=0.05,
+    )
+    # a box inside the stable region of the reference wheel (spectral radius <= 0.95 needs
+    # k >= 10 and w_o >= 10.3 rad/s; the PID's integrator mode needs ki / kp >~ 1)
+    bounds = dict(base.bounds)
+    bounds.update(
+        k_x=(11.0, 25.0),
+        k_y=(11.0, 25.0),
+        observer_bandwidth_x_rad_s=(15.0, 50.0),
+        observer_bandwidth_y_rad_s=(15.0, 50.0),
+        kp_x=(5.0, 12.0),
+        kp_y=(5.0, 12.0),
+        ki_x=(15.0, 30.0),
+        ki_y=(15.0, 30.0),
+        kd_x=(0.005, 0.05),
+        kd_y=(0.005, 0.05),
+    )
+    return dataclasses.replace(base, bounds=bounds, **changes)
+
+
+def test_small_tuning_run_improves_on_its_start_and_round_trips() -> None:
+    model = reference_model()
+    training = [gentle_walk(1.5, "a"), gentle_walk(1.8, "b")]
+    holdout = [gentle_walk(1.6, "c")]
+    result, tuned, tuned_pid = tune(model, training, holdout, small_config())
+    assert result.status in (STATUS_CONVERGED, STATUS_FAILED)
+    assert TuningResult.from_dict(result.to_dict()) == result
+    assert tuned.controller == "proposed" and tuned_pid.controller == "pid"
+    sets = {(r["set"], r["controller"]) for r in result.per_trajectory}
+    assert ("holdout", "tuned") in sets and ("training", "tuned_pid") in sets
+    # the kept optimum is at least as good as the best sweep start on the exact simulator
+    start = min(c for c in result.sweep["proposed"]["objective"] if c is not None)
+    assert result.summary["training/tuned"]["objective"] <= start + 1e-12
+    assert len(result.cross_validation) == 2
+    assert {r["kind"] for r in result.robustness} == {"delay", "motor_sample"}
+    assert {r["gain"] for r in result.sensitivity} >= {"k_x", "kp_y"}
+    assert spectral_radius(tuned, 0) <= 0.95 + 1e-9
+
+
+def test_sweep_on_a_dask_local_cluster_matches_local_evaluation() -> None:
+    distributed = pytest.importorskip("distributed")
+    model = reference_model()
+    robot = RobotConfig()
+    base = paper_gains()
+    plant = loop_plant(model, robot, base, "proposed", TuningConfig())
+    setup = EvaluationSetup(model, robot, plant, (gentle_walk(1.2, "a"),), TuningConfig())
+    gain_sets = [base, dataclasses.replace(base, q=(100.0, 100.0))]
+    local = evaluate_exact(setup, gain_sets)
+    with (
+        distributed.LocalCluster(n_workers=1, processes=False, dashboard_address=None) as cluster,
+        distributed.Client(cluster) as client,
+    ):
+        remote = evaluate_exact(setup, gain_sets, scheduler=client)
+    assert [r[0]["cost"] for r in remote] == pytest.approx([r[0]["cost"] for r in local])
