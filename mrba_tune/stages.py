@@ -85,9 +85,13 @@ class StageRunner:
             return False
         hashes = record.get("outputs", {})
         for path in outputs:
-            if not path.exists() or hashes.get(str(path)) != sha256_file(path):
+            if not path.exists() or hashes.get(self._name(path)) != sha256_file(path):
                 return False
         return True
+
+    def _name(self, path: Path) -> str:
+        # Relative to the folder that holds the records, so a copied or moved folder is reused.
+        return os.path.relpath(path, self.state_dir.parent)
 
     def run(
         self,
@@ -110,7 +114,7 @@ class StageRunner:
                 raise RuntimeError(f"stage '{name}' did not write {missing}")
             write_json_atomic(
                 self._record_path(name),
-                {"key": key, "outputs": {str(p): sha256_file(p) for p in output_paths}},
+                {"key": key, "outputs": {self._name(p): sha256_file(p) for p in output_paths}},
             )
         outcome = StageOutcome(
             name, key, reused, time.perf_counter() - start, tuple(str(p) for p in output_paths)

@@ -24,16 +24,18 @@ drive:
     right.input_gain: 1.38
 
 walking:
+  # Tuning walks start from standing (generated scenario in all the paper's modes, CMU start-walk-stop).
   training:
     - ../datasets/walking/generated/scenario_30s_seed1.csv
-    - ../datasets/walking/generated/scenario_30s_seed2.csv
-    - ../datasets/walking/qualisys_c3d/Qualisys.c3d
     - ../datasets/walking/cmu_131/131_01.bvh
+  # Held out: a longer generated scenario with another seed, the other CMU walk, and the three
+  # lab trials that begin mid-stride (the robot starts at rest behind a walking person).
   holdout:
     - ../datasets/walking/generated/scenario_60s.csv
+    - ../datasets/walking/cmu_131/131_02.bvh
+    - ../datasets/walking/qualisys_c3d/Qualisys.c3d
     - ../datasets/walking/kineticstoolkit_c3d/walk.c3d
     - ../datasets/walking/opensim_trc/motion_capture_walk.trc
-    - ../datasets/walking/cmu_131/131_02.bvh
 
 robot:
   controller_rate_hz: 200.0
@@ -42,6 +44,16 @@ robot:
 tuning:
   objective:
     aggregation: mean
+  sweep:
+    sweep_points: 24
+  optimiser:
+    starts: 2
+    max_iterations: 30
+  evaluation:
+    folds: 2
+    robustness_samples: 2
+    delays: [0, 1, 2]
+  seed: 0
 
 export:
   node: mrba_user_following

@@ -41,6 +41,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--scheduler", metavar="ADDRESS", help="run the sweeps on this Dask scheduler"
     )
+    parser.add_argument(
+        "--settings",
+        metavar="FILE",
+        help="robot settings (YAML with a 'robot' section, as for simulate; default: built-in)",
+    )
     parser.add_argument("--seed", type=int, help="random seed of the sweep and the draws")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
 
@@ -53,9 +58,11 @@ def run(args: argparse.Namespace) -> int:
     from mrba_tune.errors import NumericalError
     from mrba_tune.fileio import write_json_atomic
     from mrba_tune.gains import prepare_gains, save_gains
+    from mrba_tune.settings import load_settings
     from mrba_tune.stability import actuators_from_model
     from mrba_tune.tuning import STATUS_CONVERGED, run_tuning
 
+    robot, _arm = load_settings(args.settings)
     job = run_tuning(
         args.model,
         args.trajectory,
@@ -65,6 +72,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         scheduler=args.scheduler,
         progress=not args.no_progress,
+        robot=robot,
     )
     out = Path(args.out)
     json_path = out.with_name(out.stem + ".tuning.json")
