@@ -352,12 +352,9 @@ class Controller:
         cls, path: str | os.PathLike[str], arm: ArmGeometry | None = None
     ) -> Controller:
         """Load and validate a gain file (schema, ranges, checksum), then build the controller."""
-        from mrba_tune import gains as gains_module
+        from mrba_tune.gains import load_gains
 
-        load = getattr(gains_module, "load_gains", None)
-        if load is None:
-            raise ConfigError(f"{path}: this toolkit version cannot read gain files yet")
-        return cls(load(path), arm)
+        return cls(load_gains(path), arm)
 
     @property
     def sample_period_s(self) -> float:

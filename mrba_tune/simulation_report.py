@@ -18,7 +18,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from mrba_tune.closed_loop import SimulationResult, SimulationStudy
-from mrba_tune.metrics import reduction_percent, run_metrics, summarise
+from mrba_tune.metrics import run_metrics, summarise
 from mrba_tune.report import Report
 
 TABLE_1_ID = "table-1"
@@ -44,10 +44,6 @@ def _cm(value: float | None) -> str:
     return "n/a" if value is None else f"{value:.2f}"
 
 
-def _percent(value: float | None) -> str:
-    return "n/a" if value is None else f"{value:.1f} %"
-
-
 def _runs_by_controller(study: SimulationStudy) -> dict[str, tuple[SimulationResult, ...]]:
     runs = {study.controller: study.results}
     if study.comparison:
@@ -57,19 +53,10 @@ def _runs_by_controller(study: SimulationStudy) -> dict[str, tuple[SimulationRes
 
 def table_1_rows(study: SimulationStudy) -> list[list[str]]:
     """Rows of Table 1 (paper layout): Avg. and Max., PID then proposed, then reductions."""
+    from mrba_tune.study_report import table_1_rows as rows_from_summary
+
     runs = _runs_by_controller(study)
-    summary = summarise([r for results in runs.values() for r in results])
-    pid, proposed = summary.get("pid", {}), summary.get("proposed", {})
-    rows = []
-    for label, stat in (("Avg.", "mean"), ("Max.", "max")):
-        keys = (f"{stat}_abs_ex_cm", f"{stat}_abs_ey_cm")
-        row = [label]
-        row += [_cm(pid.get(k)) for k in keys]
-        row += [_cm(proposed.get(k)) for k in keys]
-        row += [_percent(reduction_percent(pid.get(k), proposed.get(k))) for k in keys]
-        row += [f"{PAPER_TABLE_1['pid'][k]:.2f} / {PAPER_TABLE_1['proposed'][k]:.2f}" for k in keys]
-        rows.append(row)
-    return rows
+    return rows_from_summary(summarise([r for results in runs.values() for r in results]))
 
 
 def simulation_report(

@@ -461,28 +461,9 @@ def series_references(path: PathLike) -> dict[str, str]:
 
 def _gain_values(gains: Any) -> dict[str, float]:
     """Natural gain values of a gain set under the names a tuning JSON uses."""
-    if gains.controller == "pid" and gains.pid is not None:
-        p = gains.pid
-        return {
-            "kp_x": p.kp[0],
-            "kp_y": p.kp[1],
-            "ki_x": p.ki[0],
-            "ki_y": p.ki[1],
-            "kd_x": p.kd[0],
-            "kd_y": p.kd[1],
-        }
-    return {
-        "k_x": gains.k[0],
-        "k_y": gains.k[1],
-        "q_x": gains.q[0],
-        "q_y": gains.q[1],
-        "r_x": gains.r[0],
-        "r_y": gains.r[1],
-        "beta_1": gains.beta[0],
-        "beta_2": gains.beta[1],
-        "beta_3": gains.beta[2],
-        "beta_4": gains.beta[3],
-    }
+    from mrba_tune.tuning import natural_gains
+
+    return natural_gains(gains)
 
 
 def _check_tuned_gains(

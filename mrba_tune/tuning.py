@@ -847,10 +847,9 @@ def stability_constraints(
             def pid_matrix(
                 delay: int, actuator: Any, kp: Any = kp, ki: Any = ki, kd: Any = kd
             ) -> Any:
-                names, following = stability._pid_rows(
+                return stability.pid_closed_loop_matrix_casadi(
                     kp, ki, kd, plant.derivative_filter_hz, h, delay, actuator
                 )
-                return stability._assemble(names, following, 0.0, lambda rows: ca.blockcat(rows))
 
             build = pid_matrix
         else:
@@ -1537,9 +1536,9 @@ def tune(
     sensitivity = _sensitivity(config, setup, base, outcomes, workers, scheduler)
     timing["total"] = time.perf_counter() - started
     gains_table = {
-        "paper": _natural_gains(base),
-        "tuned": _natural_gains(tuned_gains),
-        "tuned_pid": _natural_gains(pid_gains),
+        "paper": natural_gains(base),
+        "tuned": natural_gains(tuned_gains),
+        "tuned_pid": natural_gains(pid_gains),
     }
     result = TuningResult(
         status=status,
@@ -1565,7 +1564,8 @@ def _cpu_count() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
-def _natural_gains(gains: GainSet) -> dict[str, float]:
+def natural_gains(gains: GainSet) -> dict[str, float]:
+    """The gains under the names a tuning JSON uses (k_x, q_x, ..., beta_1..4 or kp_x, ...)."""
     if gains.controller == "pid" and gains.pid is not None:
         p = gains.pid
         return {
