@@ -370,15 +370,17 @@ def write_if_changed(path: Path, text: str) -> None:
 def table_1_summary(result: StudyResult) -> str:
     """The paper's Table 1 (mean and max |e_x|, |e_y| after walking onset, cm) for the study.
 
-    Rows: PID baseline and paper gains (all trajectories, from ``metrics_paper.json``) and the
-    tuned gains on the evaluation set (``metrics_tuned.json``).
+    Rows: PID baseline and paper gains on all walks (``metrics_paper.json``) and the tuned gains
+    on the held-out walks (``metrics_tuned.json``); errors pooled over every sample after onset.
     """
     from mrba_tune.fileio import read_json
 
     lines = [
         "Table 1 (errors after walking onset, cm)   mean|e_x|  mean|e_y|   max|e_x|   max|e_y|"
     ]
-    for label, filename in (("", "metrics_paper.json"), ("tuned, ", "metrics_tuned.json")):
+    names = {"pid": "PID baseline", "proposed": "paper gains"}
+    files = (("all walks", "metrics_paper.json", names), ("held-out", "metrics_tuned.json", None))
+    for where, filename, labels in files:
         path = result.output / filename
         if not path.exists():
             continue
@@ -390,5 +392,6 @@ def table_1_summary(result: StudyResult) -> str:
             cells = "".join(
                 f"{v:11.2f}" if isinstance(v, (int, float)) else f"{'-':>11}" for v in values
             )
-            lines.append(f"{(label + key)[:40]:40s} {cells}")
+            label = f"{labels[key] if labels else 'tuned ' + key}, {where}"
+            lines.append(f"{label[:40]:40s} {cells}")
     return "\n".join(lines)

@@ -47,8 +47,9 @@ tuning:
   sweep:
     sweep_points: 24
   optimiser:
-    starts: 2
-    max_iterations: 30
+    starts: 1
+    max_iterations: 60
+    tolerance: 1.0e-3
   evaluation:
     folds: 2
     robustness_samples: 2
