@@ -11,6 +11,7 @@ import yaml
 from test_differentiable_loop import gentle_walk, reference_model
 
 from mrba_tune.cli import main
+from mrba_tune.fileio import sha256_file
 from mrba_tune.gains import load_gains
 
 SMALL = {
@@ -146,5 +147,7 @@ def test_budget_exhausted_exits_4_and_keeps_the_best_stable_point_marked(
     assert tuning["status"] == "failed-best-stable-kept"
     assert {r["set"] for r in tuning["per_trajectory"]} == {"training", "holdout"}
     assert len(tuning["sweep"]["proposed"]["points"]) == 2
-    assert (tmp_path / "report" / "tuning.html").is_file()
+    page = (tmp_path / "report" / "tuning.html").read_text(encoding="utf-8")
+    assert "Provenance" in page
+    assert sha256_file(out / "gains.yaml") in page  # the report names the gain file it describes
     assert "holdout/tuned" in captured.out

@@ -15,6 +15,7 @@ Example:
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 HELP = "tune Q, R and observer gains (and a PID baseline) over trajectories with CasADi"
 
@@ -88,9 +89,21 @@ def run(args: argparse.Namespace) -> int:
     save_gains(tuned, out, delay_samples=delay, actuator=actuators)
     save_gains(tuned_pid, pid_path, delay_samples=delay, actuator=actuators)
     if args.report:
+        from mrba_tune.provenance import add_provenance, command_line
         from mrba_tune.tuning_report import tuning_report
 
-        tuning_report(job.result).write(Path(args.report), "tuning")
+        report = tuning_report(job.result)
+        inputs: dict[str, Any] = {"motor model": args.model, "training": list(args.trajectory)}
+        if args.holdout:
+            inputs["held-out"] = list(args.holdout)
+        if args.config:
+            inputs["tuning settings"] = args.config
+        if args.settings:
+            inputs["robot settings"] = args.settings
+        inputs["gain file"] = str(out)
+        inputs["PID gain file"] = str(pid_path)
+        add_provenance(report, command=command_line(), inputs=inputs)
+        report.write(Path(args.report), "tuning")
     for key, row in job.result.summary.items():
         objective = row["objective"]
         print(
