@@ -68,21 +68,10 @@ def ros2_parameters(
     itself forced keeps its reason as ``safety.gain_file_reason``. ``delay_samples`` is the
     delay the export checked (default: the gain file's).
     """
-    params: dict[str, Any] = {
-        "gain_schema": SCHEMA,
-        "controller": gains.controller,
-        "sample_rate_hz": float(gains.sample_rate_hz),
-        "setpoint": {"x_m": float(gains.setpoint_x_m), "y_m": float(gains.setpoint_y_m)},
-        "lqr": {
-            "Q": [float(v) for v in gains.q],
-            "R": [float(v) for v in gains.r],
-            "K": [float(v) for v in gains.k],
-        },
-        "observer": {"form": gains.observer_form, "beta": [float(v) for v in gains.beta]},
-    }
-    if gains.pid is not None:
-        params["pid"] = gains.pid.to_dict()
-    params["limits"] = gains.limits.to_dict()
+    # The gain file's own content, without its safety record and provenance (written below).
+    content = gains.to_dict()
+    del content["safety"], content["provenance"]
+    params: dict[str, Any] = {"gain_schema": content.pop("schema"), **content}
     safety: dict[str, Any] = {
         "passed": bool(gains.safety.passed and not forced),
         "forced": bool(forced or gains.safety.forced),
