@@ -19,18 +19,9 @@ import argparse
 import sys
 
 from mrba_tune.cli import usage_error
+from mrba_tune.cli._arguments import non_negative_int
 
 HELP = "export a gain file as a ROS 2 parameter file (or re-sign a gain file)"
-
-
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, found {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, found {value}")
-    return value
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -60,7 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--delay-samples",
-        type=_non_negative_int,
+        type=non_negative_int,
         metavar="N",
         help="computation delay to check [samples] (default: the gain file's)",
     )

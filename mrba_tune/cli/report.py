@@ -27,6 +27,8 @@ import argparse
 import shlex
 import sys
 
+from mrba_tune.cli._arguments import add_log_arguments
+
 HELP = "rebuild HTML and PDF reports from result files (no recomputation)"
 
 _KINDS = ("auto", "identification", "validation", "simulation", "tuning", "gains", "study")
@@ -51,38 +53,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--study", metavar="STUDY.yaml", help="study file the results came from (hashed)"
     )
     parser.add_argument("--stem", metavar="NAME", help="output file name without extension")
-    parser.add_argument(
-        "--map",
-        action="append",
-        default=[],
-        type=_name_value,
-        metavar="NAME=COLUMN",
-        help="drive logs: read logical column NAME from COLUMN (as for identify); repeatable",
-    )
-    parser.add_argument(
-        "--counts-per-rev",
-        type=_positive_int,
-        default=4096,
-        metavar="N",
-        help="drive logs: encoder counts per revolution (default %(default)s)",
-    )
-
-
-def _name_value(text: str) -> tuple[str, str]:
-    name, sep, value = text.partition("=")
-    if not sep or not name.strip() or not value.strip():
-        raise argparse.ArgumentTypeError(f"expected NAME=COLUMN, got {text!r}")
-    return name.strip(), value.strip()
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return value
+    add_log_arguments(parser)
 
 
 def _command(args: argparse.Namespace) -> str:

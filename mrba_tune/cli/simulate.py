@@ -17,24 +17,9 @@ import argparse
 import json
 import sys
 
+from mrba_tune.cli._arguments import non_negative_int, positive_int
+
 HELP = "simulate the closed loop on human trajectories; write metrics and Table 1"
-
-
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    value = _non_negative_int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
-    return value
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -61,14 +46,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--report", metavar="DIR", help="write simulation.html/.pdf here")
     parser.add_argument(
         "--delay-samples",
-        type=_non_negative_int,
+        type=non_negative_int,
         default=None,
         metavar="N",
         help="computation delay in controller samples (default 0)",
     )
     parser.add_argument(
         "--substeps",
-        type=_positive_int,
+        type=positive_int,
         default=4,
         metavar="N",
         help="plant integration substeps a sample (default %(default)s)",

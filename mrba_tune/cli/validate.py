@@ -13,7 +13,7 @@ import argparse
 import json
 import sys
 
-from mrba_tune.cli.identify import add_log_arguments, positive_int
+from mrba_tune.cli._arguments import add_log_arguments, positive_int
 
 HELP = "validate a motor model on held-out drive logs"
 

@@ -1,0 +1,65 @@
+"""argparse value types and flag groups shared by several commands (a bad value is exit 2)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def name_value(text: str) -> tuple[str, str]:
+    """argparse type for ``NAME=VALUE`` (a malformed pair is a usage error, exit 2)."""
+    name, sep, value = text.partition("=")
+    if not sep or not name.strip() or not value.strip():
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    return name.strip(), value.strip()
+
+
+def name_number(text: str) -> tuple[str, float]:
+    """argparse type for ``NAME=NUMBER``."""
+    name, value = name_value(text)
+    try:
+        number = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{name}={value}: the value is not a number") from None
+    return name, number
+
+
+def positive_int(text: str) -> int:
+    """argparse type for an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def add_log_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--map NAME=COLUMN`` and ``--counts-per-rev N``: how to read drive logs."""
+    parser.add_argument(
+        "--map",
+        action="append",
+        default=[],
+        type=name_value,
+        metavar="NAME=COLUMN",
+        help="read logical column NAME (time, voltage, velocity, position, counts, with _left/"
+        "_right suffix for wheels) from COLUMN; repeatable",
+    )
+    parser.add_argument(
+        "--counts-per-rev",
+        type=positive_int,
+        default=4096,
+        metavar="N",
+        help="encoder counts per revolution for counts columns (default %(default)s)",
+    )
+
+
+def non_negative_int(text: str) -> int:
+    """argparse type for an integer >= 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
+    return value
