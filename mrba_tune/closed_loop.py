@@ -62,24 +62,29 @@ from mrba_tune.controller import (
     Controller,
     ControllerParameters,
     ControllerState,
-    clip_command,
     controller_step,
     initial_state,
+    limit_command,
 )
 from mrba_tune.errors import BadInputError, ConfigError, closest_match
-from mrba_tune.gains import GainSet
-from mrba_tune.motor_model import MotorModel, first_order_step
-from mrba_tune.robot import RobotConfig, drive_pi_gains
+from mrba_tune.gains import OBSERVER_INPUTS, GainSet
+from mrba_tune.motor_model import MotorModel
+from mrba_tune.plant import (
+    DEFAULT_SUBSTEPS,
+    DriveState,
+    Plant,
+    advance_sample,
+    base_velocity,
+    encoder_counts,
+    initial_drive_state,
+    wheel_references,
+)
+from mrba_tune.robot import RobotConfig
 
 Array = NDArray[np.float64]
 
-# Default substeps of the plant integration per controller sample (COMMON.md step 8).
-DEFAULT_SUBSTEPS = 4
 # A position error this large [m] means the person has left the arm's reach by far.
 DEFAULT_DIVERGENCE_ERROR_M = 0.5
-# The Coulomb term of the drive's feed-forward acts only above this reference [rad/s]: a
-# rounding-level reference (1e-15) of a robot at rest must not switch a full tau_c / k_u on.
-FEEDFORWARD_DEADBAND_RAD_S = 1e-9
 
 
 class TrajectoryLike(Protocol):
@@ -220,75 +225,6 @@ class SimulationResult:
 # --------------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class BasePlant:
-    """Fixed numbers of the base: wheels (left, right) shape (2,), drive PI, geometry, timing."""
-
-    sample_period_s: float
-    wheel_radius_m: float
-    track_width_m: float
-    battery_voltage_V: float
-    counts_per_rev: int
-    inertia: Array
-    input_gain: Array
-    viscous_friction: Array
-    coulomb_friction: Array
-    torque_offset: Array
-    drive_kp_V_s_rad: Array
-    drive_ki_V_rad: Array
-    drive_feedforward: bool
-
-    @classmethod
-    def build(cls, model: MotorModel, robot: RobotConfig) -> BasePlant:
-        """Check the robot configuration and the identified model, and combine them."""
-        checks = {
-            "wheel_radius_m": robot.wheel_radius_m,
-            "track_width_m": robot.track_width_m,
-            "battery_voltage_V": robot.battery_voltage_V,
-            "controller_rate_hz": robot.controller_rate_hz,
-            "drive_bandwidth_rad_s": robot.drive_bandwidth_rad_s,
-            "wheel_encoder_counts_per_rev": robot.wheel_encoder_counts_per_rev,
-        }
-        for name, value in checks.items():
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ConfigError(f"robot configuration: {name} must be > 0, found {value!r}")
-        p = model.wheel_parameters()
-        for name in ("inertia", "input_gain", "viscous_friction"):
-            if not np.all(np.isfinite(p[name]) & (p[name] > 0)):
-                raise ConfigError(
-                    f"motor model: {name} must be > 0 for both wheels, found {p[name].tolist()}"
-                )
-        for name in ("coulomb_friction", "torque_offset"):
-            if not np.all(np.isfinite(p[name])):
-                raise ConfigError(f"motor model: {name} must be finite, found {p[name].tolist()}")
-        if np.any(p["coulomb_friction"] < 0):
-            raise ConfigError("motor model: coulomb_friction must be >= 0")
-        drive = [
-            drive_pi_gains(
-                float(p["inertia"][i]),
-                float(p["input_gain"][i]),
-                float(p["viscous_friction"][i]),
-                robot.drive_bandwidth_rad_s,
-            )
-            for i in range(2)
-        ]
-        return cls(
-            sample_period_s=1.0 / robot.controller_rate_hz,
-            wheel_radius_m=float(robot.wheel_radius_m),
-            track_width_m=float(robot.track_width_m),
-            battery_voltage_V=float(robot.battery_voltage_V),
-            counts_per_rev=int(robot.wheel_encoder_counts_per_rev),
-            inertia=p["inertia"],
-            input_gain=p["input_gain"],
-            viscous_friction=p["viscous_friction"],
-            coulomb_friction=p["coulomb_friction"],
-            torque_offset=p["torque_offset"],
-            drive_kp_V_s_rad=np.array([pi.kp_V_s_rad for pi in drive]),
-            drive_ki_V_rad=np.array([pi.ki_V_rad for pi in drive]),
-            drive_feedforward=bool(robot.drive_feedforward),
-        )
-
-
 def relative_pose(human_world: Array, robot_world: Array) -> Array:
     """Paper eq. 1: pose of the human in the robot frame, (B, 3) from two (B, 3) world poses.
 
@@ -320,112 +256,6 @@ def robot_frame_velocity(velocity_world: Array, robot_heading_rad: Array) -> Arr
     c, s = np.cos(robot_heading_rad), np.sin(robot_heading_rad)
     vx, vy = velocity_world[:, 0], velocity_world[:, 1]
     return np.stack([c * vx + s * vy, -s * vx + c * vy], axis=-1)
-
-
-def wheel_references(command: Array, plant: BasePlant) -> Array:
-    """Wheel-speed references (B, 2) [rad/s] for (v_r, w_r) (B, 2)."""
-    half = 0.5 * plant.track_width_m
-    v, w = command[:, 0], command[:, 1]
-    return np.stack([(v - w * half), (v + w * half)], axis=-1) / plant.wheel_radius_m
-
-
-def base_velocity(wheel_speed_rad_s: Array, plant: BasePlant) -> Array:
-    """(v [m/s], w [rad/s]) of the base (B, 2) from wheel speeds (B, 2)."""
-    left, right = wheel_speed_rad_s[:, 0], wheel_speed_rad_s[:, 1]
-    r = plant.wheel_radius_m
-    return np.stack([r * (left + right) / 2.0, r * (right - left) / plant.track_width_m], axis=-1)
-
-
-def encoder_counts(wheel_angle_rad: Array, plant: BasePlant) -> Array:
-    """Whole encoder counts (as floats) of the wheel angles: floor(angle cpr / 2 pi)."""
-    return np.floor(wheel_angle_rad * (plant.counts_per_rev / (2.0 * math.pi)))
-
-
-def drive_voltage(
-    reference_rad_s: Array, measured_rad_s: Array, integral: Array, plant: BasePlant
-) -> tuple[Array, NDArray[np.bool_], Array]:
-    """The drive's wheel-speed PI with feed-forward, saturation and conditional integration.
-
-    Returns the applied voltages (B, 2) [V], the saturation flags (B, 2) and the next integral
-    (B, 2) [rad]; the integral integrates h (w_ref - w) only while the wheel is not saturated.
-    The feed-forward is (b w_ref + tau_c sgn(w_ref) + tau_0) / k_u, with sgn taken as 0 for
-    |w_ref| <= :data:`FEEDFORWARD_DEADBAND_RAD_S`.
-    """
-    speed_error = reference_rad_s - measured_rad_s
-    raw = plant.drive_kp_V_s_rad * speed_error + plant.drive_ki_V_rad * integral
-    if plant.drive_feedforward:
-        raw = (
-            raw
-            + (
-                plant.viscous_friction * reference_rad_s
-                + plant.coulomb_friction
-                * np.where(
-                    np.abs(reference_rad_s) > FEEDFORWARD_DEADBAND_RAD_S,
-                    np.sign(reference_rad_s),
-                    0.0,
-                )
-                + plant.torque_offset
-            )
-            / plant.input_gain
-        )
-    limit = plant.battery_voltage_V
-    voltage = np.clip(raw, -limit, limit)
-    saturated = np.abs(raw) > limit
-    next_integral = np.where(saturated, integral, integral + plant.sample_period_s * speed_error)
-    return voltage, saturated, next_integral
-
-
-def _mean_speed(start: Array, end: Array, voltage: Array, dt: float, plant: BasePlant) -> Array:
-    """Mean wheel speed over a substep of the first-order model, from its end points.
-
-    From the ODE, the integral of w over the substep is
-    ((k_u V - tau_0 - tau_c s) dt - J (w_end - w_start)) / b while the sign s of w stays fixed;
-    when the speed crosses or sticks at zero under Coulomb friction, the trapezoid is used.
-    """
-    sign = np.sign(start)
-    fixed_sign = (plant.coulomb_friction == 0.0) | ((sign != 0.0) & (np.sign(end) == sign))
-    torque = (plant.input_gain * voltage - plant.torque_offset - plant.coulomb_friction * sign) * dt
-    exact = (torque - plant.inertia * (end - start)) / (plant.viscous_friction * dt)
-    return np.where(fixed_sign, exact, 0.5 * (start + end))
-
-
-def plant_step(
-    robot_world: Array,
-    wheel_speed_rad_s: Array,
-    wheel_angle_rad: Array,
-    voltage_V: Array,
-    plant: BasePlant,
-    substeps: int,
-) -> tuple[Array, Array, Array]:
-    """Advance the base over one sample with the voltages held.
-
-    Returns robot pose (B, 3), wheel speeds (B, 2) and wheel angles (B, 2) at the next sample.
-    """
-    dt = plant.sample_period_s / substeps
-    x, y, heading = robot_world[:, 0], robot_world[:, 1], robot_world[:, 2]
-    speed, angle = wheel_speed_rad_s, wheel_angle_rad
-    r, track = plant.wheel_radius_m, plant.track_width_m
-    for _ in range(substeps):
-        end = first_order_step(
-            speed,
-            voltage_V,
-            dt,
-            plant.inertia,
-            plant.input_gain,
-            plant.viscous_friction,
-            plant.coulomb_friction,
-            plant.torque_offset,
-        )
-        mean = _mean_speed(speed, end, voltage_V, dt, plant)
-        linear = r * (mean[:, 0] + mean[:, 1]) / 2.0
-        angular = r * (mean[:, 1] - mean[:, 0]) / track
-        midpoint = heading + angular * dt / 2.0
-        x = x + linear * dt * np.cos(midpoint)
-        y = y + linear * dt * np.sin(midpoint)
-        heading = heading + angular * dt
-        angle = angle + mean * dt
-        speed = end
-    return np.stack([x, y, heading], axis=-1), speed, angle
 
 
 # --------------------------------------------------------------------------------------------
@@ -491,9 +321,9 @@ def _check_setup(
     substeps: int,
     divergence_error_m: float,
     start: str = "rest",
-    observer_input: str = "command",
+    observer_input: str | None = None,
 ) -> None:
-    if observer_input not in OBSERVER_INPUTS:
+    if observer_input is not None and observer_input not in OBSERVER_INPUTS:
         raise ConfigError(
             f"observer_input {observer_input!r} unknown"
             f"{closest_match(observer_input, OBSERVER_INPUTS)}; expected one of "
@@ -548,16 +378,14 @@ def _divergence_reason(error_norm_m: float, threshold_m: float, time_s: float) -
 
 
 START_MODES = ("rest", "walking")
-OBSERVER_INPUTS = ("command", "measured")
 
 
 @dataclass(frozen=True)
 class _Start:
     """Initial wheel, drive and controller state of B rows (arrays (B, 2))."""
 
-    wheel_speed: Array
-    previous_angle: Array
-    drive_integral: Array
+    drive: DriveState
+    previous_angle: Array  # wheel angle one controller sample back (the encoder speed at t_0)
     d_hat: Array
     integral: Array
     command: Array  # what the delay line holds before the first computed command
@@ -567,44 +395,49 @@ def _start_state(
     human_pose: Array,
     human_velocity: Array,
     parameters: ControllerParameters,
-    plant: BasePlant,
+    plant: Plant,
     start: str,
 ) -> _Start:
     """The specification's start at rest, or a start in steady following of a walking user.
 
     ``walking``: the base already moves so that the relative pose stays at the set-point under
-    the user's initial velocity d_0 (robot frame): w_0 = d_y / x_d, v_0 = d_x + y_d w_0 (clipped
-    to the limits); wheels at those speeds with the drive in steady state, the LESO converged
-    (d_hat = d_0), the PID integrator holding v = -d_0 (ki I = d_0), and the delay line full of
-    the steady command. For recordings that begin mid-walk.
+    the user's initial velocity d_0 (robot frame): w_0 = d_y / x_d, v_0 = d_x + y_d w_0 (scaled
+    into the limits); wheels at those speeds with the drive in steady state, the LESO converged
+    (d_hat = d_0), the PID integrator holding v = -d_0 (ki I = d_0), and the delay line (the
+    plant's and the controller's history) full of the steady command. For recordings that
+    begin mid-walk.
     """
     rows = human_pose.shape[0]
     zeros = np.zeros((rows, 2))
     if start == "rest":
-        return _Start(zeros, zeros, zeros, zeros, zeros, zeros)
+        return _Start(initial_drive_state(zeros, plant), zeros, zeros, zeros, zeros)
     d0 = robot_frame_velocity(human_velocity, human_pose[:, 2])
     x_d, y_d = parameters.setpoint_m[:, 0], parameters.setpoint_m[:, 1]
     angular = d0[:, 1] / x_d
-    command, _ = clip_command(
+    command, _ = limit_command(
         np.stack([d0[:, 0] + y_d * angular, angular], axis=-1),
         parameters.max_linear_speed_m_s,
         parameters.max_angular_speed_rad_s,
     )
     wheel = wheel_references(command, plant)
-    if plant.drive_feedforward:
-        drive_integral = zeros
-    else:
-        steady_V = (
-            plant.viscous_friction * wheel
-            + plant.coulomb_friction * np.sign(wheel)
-            + plant.torque_offset
-        ) / plant.input_gain
-        drive_integral = steady_V / plant.drive_ki_V_rad
     with np.errstate(divide="ignore", invalid="ignore"):
         integral = np.where(
             parameters.is_pid[:, None] & (parameters.ki > 0), d0 / parameters.ki, 0.0
         )
-    return _Start(wheel, -wheel * plant.sample_period_s, drive_integral, d0, integral, command)
+    return _Start(
+        initial_drive_state(wheel, plant), -wheel * plant.sample_period_s, d0, integral, command
+    )
+
+
+def _measured_wheel_speed(
+    angle: Array, previous_angle: Array, plant: Plant, quantised: bool
+) -> Array:
+    """Wheel speeds (B, 2) the follower computes from its encoders over the last sample."""
+    h = plant.sample_period_s
+    if quantised:
+        counts = encoder_counts(angle, plant) - encoder_counts(previous_angle, plant)
+        return counts * (2.0 * math.pi / (plant.counts_per_rev * h))
+    return (angle - previous_angle) / h
 
 
 # --------------------------------------------------------------------------------------------
@@ -626,7 +459,7 @@ def simulate(
     substeps: int = DEFAULT_SUBSTEPS,
     divergence_error_m: float = DEFAULT_DIVERGENCE_ERROR_M,
     start: str = "rest",
-    observer_input: str = "command",
+    observer_input: str | None = None,
 ) -> SimulationResult:
     """Simulate one trajectory with one gain set, one controller sample at a time.
 
@@ -656,8 +489,11 @@ def simulate(
         "rest" (the specification): wheels at rest, d_hat = 0, integrators 0. "walking": the
         robot already follows a user who walks at the trajectory's initial velocity (for
         recordings that begin mid-walk; see ``_start_state``).
-    observer_input : {"command", "measured"}
-        What the LESO is fed: the v computed at this step (the paper and the specification), or
+    observer_input : {"applied", "command", "measured"}, optional
+        Overrides the gain set's ``observer_input`` (what the LESO is fed,
+        :mod:`mrba_tune.controller`); the controller's history is delayed by the same
+        ``delay_samples`` as the plant (the delay is known to the controller). Formerly: the v
+        computed at this step (the paper and the specification), or
         the v the base applied as measured by its wheel encoders (no observer wind-up when the
         drives saturate).
 
@@ -680,9 +516,9 @@ def simulate(
     quantise_wheels = (
         (not ideal_sensors) if quantise_wheel_encoders is None else quantise_wheel_encoders
     )
-    plant = BasePlant.build(model, robot)
+    plant = Plant.build(model, robot, arm, delay_samples=n_d, substeps=substeps)
     human = _check_trajectory(trajectory, robot.controller_rate_hz)
-    controller = Controller.from_gains(gains, arm)
+    controller = Controller(gains, arm, observer_input=observer_input, delay_samples=n_d)
     setpoint = np.array([[gains.setpoint_x_m, gains.setpoint_y_m]])
     h = plant.sample_period_s
     steps = human.pose.shape[0]
@@ -690,10 +526,8 @@ def simulate(
 
     robot_pose = initial_robot_pose(human.pose[:1], setpoint)
     begin = _start_state(human.pose[:1], human.velocity[:1], controller.parameters, plant, start)
-    wheel_speed = begin.wheel_speed
-    wheel_angle = np.zeros((1, 2))
+    drive = begin.drive
     previous_angle = begin.previous_angle
-    drive_integral = begin.drive_integral
     computed: list[Array] = []
     stop_reason = ""
     done = steps
@@ -721,33 +555,23 @@ def simulate(
                     k,
                 )
                 break
-            # 6. measured wheel speeds from the wheel encoders (known at t_k, used in 3 and 7)
-            if quantise_wheels:
-                counts = encoder_counts(wheel_angle, plant) - encoder_counts(previous_angle, plant)
-                measured_speed = counts * (2.0 * math.pi / (plant.counts_per_rev * h))
-            else:
-                measured_speed = (wheel_angle - previous_angle) / h
-            # 3. the controller (observer state inside)
-            if k == 0:
-                controller.initialise(x_m, y_m, begin.d_hat[0], begin.integral[0])
-            estimate = controller.state
-            observed = (
-                None
-                if observer_input == "command"
-                else base_velocity(measured_speed, plant)[0].tolist()
+            # 6. measured wheel speeds from the wheel encoders (known at t_k, used in 3)
+            measured_speed = _measured_wheel_speed(
+                drive.wheel_angle, previous_angle, plant, quantise_wheels
             )
-            controller.step_pose(x_m, y_m, observed)
+            # 3. the controller (observer state and command history inside)
+            if k == 0:
+                controller.initialise(x_m, y_m, begin.d_hat[0], begin.integral[0], begin.command[0])
+            estimate = controller.state
+            controller.step_pose(x_m, y_m, base_velocity(measured_speed, plant)[0].tolist())
             output = controller.last_output
             assert output is not None and estimate is not None  # set by initialise, step_pose
             # 4. computation delay
             computed.append(output.command)
             applied = computed[k - n_d] if k >= n_d else begin.command
-            # 5. wheel references
+            # 5. wheel references; 7.-8. the drive and the wheels over [t_k, t_k+1)
             reference = wheel_references(applied, plant)
-            # 7. the drive's PI per wheel
-            voltage, saturated, drive_integral = drive_voltage(
-                reference, measured_speed, drive_integral, plant
-            )
+            outcome = advance_sample(robot_pose, drive, reference, plant, quantise_wheels)
             row = {
                 "time_s": time_s,
                 "human_pose_world": human_pose[0],
@@ -762,11 +586,11 @@ def simulate(
                 "command_clipped": output.clipped[0],
                 "applied_command": applied[0],
                 "wheel_reference_rad_s": reference[0],
-                "wheel_speed_rad_s": wheel_speed[0],
+                "wheel_speed_rad_s": drive.wheel_speed[0],
                 "measured_wheel_speed_rad_s": measured_speed[0],
-                "voltage_V": voltage[0],
-                "voltage_saturated": saturated[0],
-                "robot_velocity": base_velocity(wheel_speed, plant)[0],
+                "voltage_V": outcome.voltage_V[0],
+                "voltage_saturated": outcome.saturated[0],
+                "robot_velocity": base_velocity(drive.wheel_speed, plant)[0],
                 "x_hat_m": estimate.x_hat[0],
                 "d_hat_m_s": estimate.d_hat[0],
                 "disturbance_m_s": robot_frame_velocity(
@@ -775,11 +599,8 @@ def simulate(
             }
             for name, value in row.items():
                 record[name][k] = value
-            # 8. the plant over [t_k, t_k+1) with the voltages held
-            previous_angle = wheel_angle
-            robot_pose, wheel_speed, wheel_angle = plant_step(
-                robot_pose, wheel_speed, wheel_angle, voltage, plant, substeps
-            )
+            previous_angle = drive.wheel_angle
+            robot_pose, drive = outcome.pose, outcome.state
     return _result(
         human,
         gains.controller,
@@ -859,7 +680,7 @@ def simulate_batch(
     substeps: int = DEFAULT_SUBSTEPS,
     divergence_error_m: float = DEFAULT_DIVERGENCE_ERROR_M,
     start: str = "rest",
-    observer_input: str = "command",
+    observer_input: str | None = None,
     record: str | Sequence[str] = "metrics",
 ) -> BatchSimulationResult:
     """Simulate every gain set on every trajectory at once (numpy, vectorised over the pairs).
@@ -902,12 +723,14 @@ def simulate_batch(
     quantise_wheels = (
         (not ideal_sensors) if quantise_wheel_encoders is None else quantise_wheel_encoders
     )
-    plant = BasePlant.build(model, robot)
+    plant = Plant.build(model, robot, arm, delay_samples=n_d, substeps=substeps)
     humans = [_check_trajectory(t, robot.controller_rate_hz) for t in trajectories]
     n_gains, n_traj = len(gain_sets), len(humans)
     batch = n_gains * n_traj
     parameters = ControllerParameters.from_gains(
-        [g for g in gain_sets for _ in range(n_traj)]  # row = g * n_traj + t
+        [g for g in gain_sets for _ in range(n_traj)],  # row = g * n_traj + t
+        observer_input=observer_input,
+        delay_samples=n_d,
     )
     lengths = np.array([h.pose.shape[0] for h in humans] * n_gains)
     steps = int(lengths.max())
@@ -925,10 +748,8 @@ def simulate_batch(
 
     robot_pose = initial_robot_pose(human_pose[0], setpoint)
     begin = _start_state(human_pose[0], human_velocity[0], parameters, plant, start)
-    wheel_speed = begin.wheel_speed
-    wheel_angle = np.zeros((batch, 2))
+    drive = begin.drive
     previous_angle = begin.previous_angle
-    drive_integral = begin.drive_integral
     state: ControllerState | None = None
     computed: list[Array] = []
     running = np.ones(batch, dtype=bool)
@@ -960,21 +781,20 @@ def simulate_batch(
             estimate = (
                 state
                 if state is not None
-                else initial_state(measured[:, :2], parameters, begin.d_hat, begin.integral)
+                else initial_state(
+                    measured[:, :2], parameters, begin.d_hat, begin.integral, begin.command
+                )
             )
-            if quantise_wheels:
-                counts = encoder_counts(wheel_angle, plant) - encoder_counts(previous_angle, plant)
-                measured_speed = counts * (2.0 * math.pi / (plant.counts_per_rev * h))
-            else:
-                measured_speed = (wheel_angle - previous_angle) / h
-            observed = None if observer_input == "command" else base_velocity(measured_speed, plant)
-            output = controller_step(estimate, measured[:, :2], parameters, observed)
+            measured_speed = _measured_wheel_speed(
+                drive.wheel_angle, previous_angle, plant, quantise_wheels
+            )
+            output = controller_step(
+                estimate, measured[:, :2], parameters, base_velocity(measured_speed, plant)
+            )
             computed.append(output.command)
             applied = computed[k - n_d] if k >= n_d else begin.command
             reference = wheel_references(applied, plant)
-            voltage, saturated, next_integral = drive_voltage(
-                reference, measured_speed, drive_integral, plant
-            )
+            outcome = advance_sample(robot_pose, drive, reference, plant, quantise_wheels)
             values = {
                 "time_s": np.full(batch, time_s),
                 "human_pose_world": human_pose[k],
@@ -989,30 +809,29 @@ def simulate_batch(
                 "command_clipped": output.clipped,
                 "applied_command": applied,
                 "wheel_reference_rad_s": reference,
-                "wheel_speed_rad_s": wheel_speed,
+                "wheel_speed_rad_s": drive.wheel_speed,
                 "measured_wheel_speed_rad_s": measured_speed,
-                "voltage_V": voltage,
-                "voltage_saturated": saturated,
-                "robot_velocity": base_velocity(wheel_speed, plant),
+                "voltage_V": outcome.voltage_V,
+                "voltage_saturated": outcome.saturated,
+                "robot_velocity": base_velocity(drive.wheel_speed, plant),
                 "x_hat_m": estimate.x_hat,
                 "d_hat_m_s": estimate.d_hat,
                 "disturbance_m_s": robot_frame_velocity(human_velocity[k], robot_pose[:, 2]),
             }
             for name in names:
                 series[name][k] = values[name]
-            next_pose, next_speed, next_angle = plant_step(
-                robot_pose, wheel_speed, wheel_angle, voltage, plant, substeps
-            )
             # Rows that have stopped keep their (finite) state from here on.
             keep = running[:, None]
-            robot_pose = np.where(keep, next_pose, robot_pose)
-            previous_angle = np.where(keep, wheel_angle, previous_angle)
-            wheel_speed = np.where(keep, next_speed, wheel_speed)
-            wheel_angle = np.where(keep, next_angle, wheel_angle)
-            drive_integral = np.where(keep, next_integral, drive_integral)
+            robot_pose = np.where(keep, outcome.pose, robot_pose)
+            previous_angle = np.where(keep, drive.wheel_angle, previous_angle)
+            drive = outcome.state.where(running, drive)
             state = ControllerState(
                 *(
-                    np.where(keep, getattr(output.state, f.name), getattr(estimate, f.name))
+                    np.where(
+                        keep if f.name != "command_history" else keep[:, :, None],
+                        getattr(output.state, f.name),
+                        getattr(estimate, f.name),
+                    )
                     for f in fields(ControllerState)
                 )
             )
@@ -1063,7 +882,7 @@ class SimulationStudy:
     ideal_sensors: bool = False
     battery_voltage_V: float = 24.0
     start: str = "rest"
-    observer_input: str = "command"
+    observer_input: str = "applied"
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -1100,7 +919,7 @@ class SimulationStudy:
             ideal_sensors=bool(data.get("ideal_sensors", False)),
             battery_voltage_V=float(data.get("battery_voltage_V", 24.0)),
             start=str(data.get("start", "rest")),
-            observer_input=str(data.get("observer_input", "command")),
+            observer_input=str(data.get("observer_input", "applied")),
         )
 
 
@@ -1118,7 +937,7 @@ def run_simulation_study(
     ideal_sensors: bool = False,
     substeps: int = DEFAULT_SUBSTEPS,
     start: str = "rest",
-    observer_input: str = "command",
+    observer_input: str | None = None,
     progress: Any = None,
     baseline_progress: Any = None,
 ) -> SimulationStudy:
@@ -1215,5 +1034,5 @@ def run_simulation_study(
         ideal_sensors=bool(ideal_sensors),
         battery_voltage_V=float(robot.battery_voltage_V),
         start=start,
-        observer_input=observer_input,
+        observer_input=observer_input or gains.observer_input,
     )

@@ -10,16 +10,29 @@ One controller step, at sample k, on the measured relative pose (x_m, y_m)::
     e     = (x_m - x_d, y_m - y_d)
     v     = -K e - d_hat                              (proposed)
     v     = -(kp e + ki integral(e) + kd de/dt_f)     (PID baseline, no feed-forward)
-    v_r   = -v_x - (y_m / x_m) v_y,   w_r = -v_y / x_m (u = M(x)^-1 v)
-    (v_r, w_r) clipped to the gain file's limits
-    LESO  x_hat += h (v + d_hat) - l_1 e_obs,  d_hat -= l_2 e_obs,  e_obs = x_hat - x_m
+    u     = (v_r, w_r) = (-v_x - (y_m / x_m) v_y, -v_y / x_m)      (u = M(x)^-1 v)
+    u     scaled by s = min(1, v_max / |v_r|, w_max / |w_r|)       (the limits, direction kept)
+    LESO  x_hat += h (v_o + d_hat) - l_1 e_obs,  d_hat -= l_2 e_obs,  e_obs = x_hat - x_m,
+          then |d_hat| clamped to D_HAT_LIMIT_M_S per axis
 
 with per-step observer gains (l_1, l_2) = (beta_1, beta_2) in the discrete form and
 (h beta_1, h beta_2) in the continuous form (forward Euler of the paper's equations read
-literally; see :mod:`mrba_tune.gains`). The observer is fed the v computed at this step. The PID
-derivative is the first-order low-pass (pole exp(-2 pi f_c h), f_c = derivative_filter_hz) of
-the backward difference of e; its integrator integrates h e only in steps where
-the command was not clipped (anti-windup by conditional integration).
+literally; see :mod:`mrba_tune.gains`). What the observer is fed as v_o is the gain set's
+``observer_input``:
+
+- ``applied`` (default): v_o = M(x_m) u[k - n_d], the command after the limits, delayed by the
+  computation delay n_d the controller knows (the base is executing u[k - n_d] now). Under
+  saturation the LESO then sees what the base was given and cannot wind up;
+- ``command``: v_o = v, the unclipped v computed at this step (the paper's eq. 14 read
+  literally; it winds up when a limit binds and ignores the delay);
+- ``measured``: v_o = M(x_m) (v, w) of the base as measured by the wheel encoders.
+
+Why the limits scale u instead of clipping v_r and w_r separately: M(x) (s u) = s v, so the
+linearised axes keep the direction the law asked for; clipping one component alone can reverse
+x' (at (0.3, 0.3) m it makes the base drive towards a person already inside the set-point).
+The PID derivative is the first-order low-pass (pole exp(-2 pi f_c h), f_c =
+derivative_filter_hz) of the backward difference of e; its integrator integrates h e only in
+steps where the command was not limited (anti-windup by conditional integration).
 
 Everything here is plain numpy on arrays with a leading batch axis B, so the per-step
 simulator, the batched simulator and the robot run the same arithmetic: what is simulated is
@@ -40,13 +53,15 @@ from numpy.typing import NDArray
 
 from mrba_tune.arm import ArmGeometry, forward_kinematics
 from mrba_tune.errors import BadInputError, ConfigError
-from mrba_tune.gains import GainSet
+from mrba_tune.gains import OBSERVER_FORMS, OBSERVER_INPUTS, GainSet
 
 Array = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
 CONTROLLERS = ("proposed", "pid")
-OBSERVER_FORMS = ("discrete", "continuous")
+#: |d_hat| per axis is clamped to this [m/s]: a walking person's pelvis moves well below it, so
+#: a larger estimate is wind-up or a fault, never a human velocity to chase.
+D_HAT_LIMIT_M_S = 3.0
 
 
 def design_lqr_gain(q: Sequence[float], r: Sequence[float]) -> Array:
@@ -103,14 +118,26 @@ class ControllerParameters:
     max_linear_speed_m_s: Array  # (B,)
     max_angular_speed_rad_s: Array  # (B,)
     min_x_m: Array  # (B,)
+    observer_input: NDArray[np.int64]  # (B,) index into OBSERVER_INPUTS
+    delay_samples: int = 0  # n_d the 'applied' observer input is delayed by
 
     @property
     def batch_size(self) -> int:
         return int(self.is_pid.shape[0])
 
     @classmethod
-    def from_gains(cls, gain_sets: Sequence[GainSet]) -> ControllerParameters:
-        """Stack gain sets (all at the same sample rate) into batch parameters."""
+    def from_gains(
+        cls,
+        gain_sets: Sequence[GainSet],
+        *,
+        observer_input: str | None = None,
+        delay_samples: int | None = None,
+    ) -> ControllerParameters:
+        """Stack gain sets (all at the same sample rate and delay) into batch parameters.
+
+        ``observer_input`` and ``delay_samples`` override the gain sets' own (a study of the
+        variants, or a simulation with another delay than the one the gains were made for).
+        """
         if not gain_sets:
             raise ConfigError("no gain sets given")
         rates = {float(g.sample_rate_hz) for g in gain_sets}
@@ -119,6 +146,25 @@ class ControllerParameters:
         rate = rates.pop()
         if not (math.isfinite(rate) and rate > 0):
             raise ConfigError(f"gain set sample_rate_hz must be > 0, found {rate}")
+        if observer_input is not None and observer_input not in OBSERVER_INPUTS:
+            raise ConfigError(
+                f"observer input {observer_input!r} unknown; expected one of "
+                f"{list(OBSERVER_INPUTS)}"
+            )
+        delays = {int(g.delay_samples) for g in gain_sets} if delay_samples is None else set()
+        if len(delays) > 1:
+            raise ConfigError(f"gain sets are for different delays {sorted(delays)}; use one")
+        n_d = int(delay_samples) if delay_samples is not None else delays.pop()
+        if n_d < 0:
+            raise ConfigError(f"delay_samples must be >= 0, found {n_d}")
+        inputs = []
+        for g in gain_sets:
+            chosen = observer_input or g.observer_input
+            if chosen not in OBSERVER_INPUTS:
+                raise ConfigError(
+                    f"observer input {chosen!r} unknown; expected one of {list(OBSERVER_INPUTS)}"
+                )
+            inputs.append(OBSERVER_INPUTS.index(chosen))
         h = 1.0 / rate
         rows = [_parameter_row(g, h) for g in gain_sets]
 
@@ -139,6 +185,8 @@ class ControllerParameters:
             max_linear_speed_m_s=stack(8),
             max_angular_speed_rad_s=stack(9),
             min_x_m=stack(10),
+            observer_input=np.array(inputs, dtype=np.int64),
+            delay_samples=n_d,
         )
 
 
@@ -191,6 +239,9 @@ class ControllerState:
     integral: Array  # PID integral of e [m s]
     derivative: Array  # PID filtered de/dt [m/s]
     previous_error: Array  # e of the previous step [m]
+    # (B, n_d, 2) the last n_d commands (v_r, w_r) sent, oldest first: what the base executes
+    # now is the oldest (the 'applied' observer input).
+    command_history: Array
 
 
 @dataclass(frozen=True)
@@ -207,6 +258,8 @@ class ControllerOutput:
     linear_input: Array
     clipped: BoolArray
     refused: BoolArray
+    observer_input: Array  # (B, 2) the v_o the LESO was fed
+    d_hat_clamped: BoolArray  # (B,) the d_hat clamp was active
 
 
 def initial_state(
@@ -214,17 +267,21 @@ def initial_state(
     parameters: ControllerParameters,
     d_hat: Array | None = None,
     integral: Array | None = None,
+    command: Array | None = None,
 ) -> ControllerState:
     """Observer at the measured position (B, 2); d_hat and the PID integral at 0 unless given
-    (B, 2 each, e.g. to start while the user already walks); the PID derivative at 0."""
+    (B, 2 each, e.g. to start while the user already walks); the PID derivative at 0; the
+    command history full of ``command`` (B, 2; default zero: the base at rest)."""
     position = np.asarray(measured_m, dtype=float)
     zeros = np.zeros_like(position)
+    held = zeros if command is None else np.asarray(command, dtype=float)
     return ControllerState(
         x_hat=position.copy(),
         d_hat=zeros.copy() if d_hat is None else np.asarray(d_hat, dtype=float).copy(),
         integral=zeros.copy() if integral is None else np.asarray(integral, dtype=float).copy(),
         derivative=zeros.copy(),
         previous_error=position - parameters.setpoint_m,
+        command_history=np.repeat(held[:, None, :], parameters.delay_samples, axis=1),
     )
 
 
@@ -251,13 +308,18 @@ def observer_update(
     )
 
 
-def clip_command(
+def limit_command(
     command: Array, max_linear_speed_m_s: Array, max_angular_speed_rad_s: Array
 ) -> tuple[Array, BoolArray]:
-    """Clip (v_r, w_r) of shape (B, 2) to the limits; also return where a limit was active."""
+    """Scale (v_r, w_r) of shape (B, 2) into the limits, both by one factor
+    s = min(1, v_max / |v_r|, w_max / |w_r|), so M(x) u keeps its direction (module docstring).
+    Also return where a limit was active (B,)."""
     limit = np.stack([max_linear_speed_m_s, max_angular_speed_rad_s], axis=-1)
-    clipped = np.clip(command, -limit, limit)
-    return clipped, np.asarray(np.any(clipped != command, axis=-1))
+    magnitude = np.abs(command)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratios = np.where(magnitude > limit, limit / magnitude, 1.0)
+    scale = np.min(ratios, axis=-1)
+    return command * scale[:, None], np.asarray(scale < 1.0)
 
 
 def observer_input_from_base_velocity(base_velocity: Array, x_m: Array, y_m: Array) -> Array:
@@ -275,10 +337,10 @@ def controller_step(
 ) -> ControllerOutput:
     """One sample of B controllers on the measured relative position ``measured_m`` (B, 2).
 
-    The LESO is fed the v computed at this step (the paper), or, if ``base_velocity`` (B, 2)
-    is given, the v the base actually applied (from its wheel encoders), which cannot wind up
-    when the drives saturate. Rows whose x_m is below ``min_x_m`` (or not finite) are refused:
-    zero command, state kept.
+    ``base_velocity`` (B, 2), the base's (v [m/s], w [rad/s]) from its wheel encoders, is
+    needed by rows whose observer input is ``measured``. Rows whose x_m is below ``min_x_m``
+    (or not finite) are refused: zero command, state kept (the zero command enters the
+    history: it is what the base is given).
     """
     h = parameters.sample_period_s
     x_m, y_m = measured_m[:, 0], measured_m[:, 1]
@@ -293,14 +355,25 @@ def controller_step(
     pid = -(parameters.kp * error + parameters.ki * state.integral + parameters.kd * derivative)
     linear_input = np.where(parameters.is_pid[:, None], pid, proposed)
     raw = linearising_command(linear_input, safe[:, 0], safe[:, 1])
-    command, clipped = clip_command(
+    command, clipped = limit_command(
         raw, parameters.max_linear_speed_m_s, parameters.max_angular_speed_rad_s
     )
-    observer_input = (
-        linear_input
-        if base_velocity is None
-        else observer_input_from_base_velocity(base_velocity, safe[:, 0], safe[:, 1])
+    command = np.where(refused[:, None], 0.0, command)
+    mode = parameters.observer_input
+    executing = state.command_history[:, 0] if parameters.delay_samples > 0 else command
+    observer_input = np.where(
+        (mode == 1)[:, None],
+        linear_input,
+        observer_input_from_base_velocity(executing, safe[:, 0], safe[:, 1]),
     )
+    if np.any(mode == 2):
+        if base_velocity is None:
+            raise ConfigError("observer input 'measured' needs the measured base velocity")
+        observer_input = np.where(
+            (mode == 2)[:, None],
+            observer_input_from_base_velocity(base_velocity, safe[:, 0], safe[:, 1]),
+            observer_input,
+        )
     x_hat, d_hat = observer_update(
         state.x_hat,
         state.d_hat,
@@ -310,17 +383,32 @@ def controller_step(
         parameters.observer_disturbance_gain,
         h,
     )
+    bounded = np.clip(d_hat, -D_HAT_LIMIT_M_S, D_HAT_LIMIT_M_S)
+    d_hat_clamped = np.any(bounded != d_hat, axis=-1)
     integral = np.where(clipped[:, None], state.integral, state.integral + h * error)
     keep = refused[:, None]
+    history = (
+        np.concatenate([state.command_history[:, 1:], command[:, None, :]], axis=1)
+        if parameters.delay_samples > 0
+        else state.command_history
+    )
     next_state = ControllerState(
         x_hat=np.where(keep, state.x_hat, x_hat),
-        d_hat=np.where(keep, state.d_hat, d_hat),
+        d_hat=np.where(keep, state.d_hat, bounded),
         integral=np.where(keep, state.integral, integral),
         derivative=np.where(keep, state.derivative, derivative),
         previous_error=np.where(keep, state.previous_error, error),
+        command_history=history,
     )
-    command = np.where(keep, 0.0, command)
-    return ControllerOutput(next_state, command, linear_input, clipped & ~refused, refused)
+    return ControllerOutput(
+        next_state,
+        command,
+        linear_input,
+        clipped & ~refused,
+        refused,
+        observer_input,
+        d_hat_clamped & ~refused,
+    )
 
 
 class Controller:
@@ -335,10 +423,19 @@ class Controller:
     (0.2828, 0.0)
     """
 
-    def __init__(self, gains: GainSet, arm: ArmGeometry | None = None) -> None:
+    def __init__(
+        self,
+        gains: GainSet,
+        arm: ArmGeometry | None = None,
+        *,
+        observer_input: str | None = None,
+        delay_samples: int | None = None,
+    ) -> None:
         self.gains = gains
         self.arm = arm if arm is not None else ArmGeometry()
-        self.parameters = ControllerParameters.from_gains([gains])
+        self.parameters = ControllerParameters.from_gains(
+            [gains], observer_input=observer_input, delay_samples=delay_samples
+        )
         self.state: ControllerState | None = None
         self.last_output: ControllerOutput | None = None
 
@@ -371,16 +468,21 @@ class Controller:
         y_m: float,
         d_hat_m_s: Sequence[float] = (0.0, 0.0),
         integral_m_s: Sequence[float] = (0.0, 0.0),
+        command: Sequence[float] = (0.0, 0.0),
     ) -> None:
         """Start the observer at (x_m, y_m) with the given d_hat and PID integral.
 
         Without this call the first :meth:`step` starts with d_hat = 0 and the integral at 0.
         """
-        values = np.array([x_m, y_m, *d_hat_m_s, *integral_m_s], dtype=float)
-        if values.shape != (6,) or not np.all(np.isfinite(values)):
-            raise BadInputError(f"controller initial state must be 6 finite numbers: {values}")
+        values = np.array([x_m, y_m, *d_hat_m_s, *integral_m_s, *command], dtype=float)
+        if values.shape != (8,) or not np.all(np.isfinite(values)):
+            raise BadInputError(f"controller initial state must be 8 finite numbers: {values}")
         self.state = initial_state(
-            values[None, :2], self.parameters, values[None, 2:4], values[None, 4:6]
+            values[None, :2],
+            self.parameters,
+            values[None, 2:4],
+            values[None, 4:6],
+            values[None, 6:8],
         )
         self.last_output = None
 

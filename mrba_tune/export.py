@@ -307,7 +307,9 @@ def export_gains(
 
         robot = RobotConfig()
         if drive_bandwidth_rad_s is not None:
-            robot = replace(robot, drive_bandwidth_rad_s=float(drive_bandwidth_rad_s))
+            robot = replace(
+                robot, drive=replace(robot.drive, bandwidth_rad_s=float(drive_bandwidth_rad_s))
+            )
         actuators = actuators_from_model(MotorModel.load(model_path), robot)
     delay = gains.safety.delay_samples if delay_samples is None else int(delay_samples)
     if format == "ros2":

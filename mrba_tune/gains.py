@@ -48,6 +48,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from mrba_tune.errors import ConfigError, UnsafeGainsError, reject_unknown_keys
+from mrba_tune.drive import DriveModel
 
 if TYPE_CHECKING:
     from collections.abc import Iterable, Mapping, Sequence
@@ -57,6 +58,11 @@ if TYPE_CHECKING:
 SCHEMA = "mrba-tune/gains/1"
 CONTROLLERS = ("proposed", "pid")
 OBSERVER_FORMS = ("discrete", "continuous")
+#: What the LESO is fed as v (``observer.input``): ``applied``, M(x) times the command after the
+#: limits, delayed by the computation delay (what the base was given; the default);
+#: ``command``, the unclipped v the law computed (the paper's eq. 14 read literally);
+#: ``measured``, M(x) times the base velocity from the wheel encoders.
+OBSERVER_INPUTS = ("applied", "command", "measured")
 CHECKSUM_PREFIX = "sha256:"
 #: Relative tolerance of the stored K against sqrt(Q / R).
 K_RELATIVE_TOLERANCE = 1e-9
@@ -279,6 +285,11 @@ class GainSet:
     limits: ControllerLimits = field(default_factory=ControllerLimits)
     provenance: dict[str, Any] = field(default_factory=dict)
     safety: SafetyRecord = field(default_factory=SafetyRecord)
+    observer_input: str = "applied"  # one of OBSERVER_INPUTS
+    # The actuator the gains are for: the computation delay [samples] the controller accounts
+    # for (the 'applied' observer input is delayed by it) and the drive model (None: not recorded).
+    delay_samples: int = 0
+    drive: DriveModel | None = None
 
     @property
     def k(self) -> tuple[float, float]:
@@ -400,9 +411,17 @@ class GainSet:
         )
 
 
-def paper_gains(setpoint_x_m: float = 0.5, setpoint_y_m: float = 0.0) -> GainSet:
-    """The paper's gains: Q = diag(200, 200), R = I, beta = (1, 200/3, 1, 200/3) at 200 Hz."""
-    return GainSet(setpoint_x_m=setpoint_x_m, setpoint_y_m=setpoint_y_m)
+def paper_gains(
+    setpoint_x_m: float = 0.5, setpoint_y_m: float = 0.0, observer_input: str = "command"
+) -> GainSet:
+    """The paper's gains: Q = diag(200, 200), R = I, beta = (1, 200/3, 1, 200/3) at 200 Hz.
+
+    The observer input defaults to ``command`` (the v the law computed: the paper's eq. 14 read
+    literally); pass ``observer_input="applied"`` for the toolkit's default reading.
+    """
+    return GainSet(
+        setpoint_x_m=setpoint_x_m, setpoint_y_m=setpoint_y_m, observer_input=observer_input
+    )
 
 
 # --------------------------------------------------------------------------------------------

@@ -10,8 +10,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+from mrba_tune.drive import DEFAULT_DRIVE, DriveModel
+
 if TYPE_CHECKING:
     from mrba_tune.motor_model import MotorModel
+
+#: Hard ceilings on the speed limits a gain file may set [m/s, rad/s]. A powered wheelchair base
+#: like the MRBA's tops out near 1.8 m/s (10.6 rad/s wheels at 24 V); a follower that may command
+#: more than 2 m/s or 3 rad/s behind a person with poor balance is refused, whatever its file says.
+MAX_LINEAR_SPEED_CEILING_M_S = 2.0
+MAX_ANGULAR_SPEED_CEILING_RAD_S = 3.0
 
 
 @dataclass(frozen=True)
@@ -25,29 +33,8 @@ class RobotConfig:
     controller_rate_hz: float = 200.0
     # Computation delay between sampling the arm and applying the command, in controller samples.
     delay_samples: int = 0
-    # Wheel-speed loop of the motor driver (PI with anti-windup at the controller rate).
-    drive_bandwidth_rad_s: float = 30.0
-    drive_feedforward: bool = True  # add the identified model's steady-state voltage
-
-
-@dataclass(frozen=True)
-class DrivePiGains:
-    """Per-wheel PI gains of the wheel-speed loop: V = kp (w_ref - w) + ki int(w_ref - w) dt."""
-
-    kp_V_s_rad: float
-    ki_V_rad: float
-
-
-def drive_pi_gains(
-    inertia: float, input_gain: float, viscous_friction: float, bandwidth_rad_s: float
-) -> DrivePiGains:
-    """PI by pole-zero cancellation of the first-order wheel ``k_u / (J s + b)``.
-
-    The integral time J/b cancels the mechanical pole and kp = bandwidth J / k_u leaves a
-    first-order closed loop with the requested bandwidth (continuous-time design).
-    """
-    kp = bandwidth_rad_s * inertia / input_gain
-    return DrivePiGains(kp_V_s_rad=kp, ki_V_rad=kp * viscous_friction / inertia)
+    # The motor driver's wheel-speed loop (mrba_tune.drive: presets ideal, paper, default, ...).
+    drive: DriveModel = DEFAULT_DRIVE
 
 
 # Nominal first-order wheel of a 24 V powered-wheelchair base (per wheel, at the wheel shaft):

@@ -326,15 +326,15 @@ class ActuatorModel:
         feedforward: bool = True,
     ) -> ActuatorModel:
         """The wheel plus the drive PI designed by :func:`mrba_tune.robot.drive_pi_gains`."""
-        from mrba_tune.robot import drive_pi_gains
+        from mrba_tune.drive import drive_pi_gains
 
-        pi = drive_pi_gains(inertia, input_gain, viscous_friction, drive_bandwidth_rad_s)
+        kp, ki = drive_pi_gains(inertia, input_gain, viscous_friction, drive_bandwidth_rad_s)
         return cls(
             float(inertia),
             float(input_gain),
             float(viscous_friction),
-            pi.kp_V_s_rad,
-            pi.ki_V_rad,
+            float(kp),
+            float(ki),
             bool(feedforward),
         )
 
@@ -370,8 +370,8 @@ def actuators_from_model(model: MotorModel, robot: RobotConfig) -> tuple[Actuato
             channel.value("inertia"),
             channel.value("input_gain"),
             channel.value("viscous_friction"),
-            robot.drive_bandwidth_rad_s,
-            robot.drive_feedforward,
+            robot.drive.bandwidth_rad_s,
+            robot.drive.feedforward,
         )
         for channel in model.channels.values()
     )

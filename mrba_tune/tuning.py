@@ -398,18 +398,12 @@ def loop_plant(
     model: Any, robot: Any, base: GainSet, controller: str, config: TuningConfig
 ) -> LoopPlant:
     """The fixed loop numbers from a motor model, a robot configuration and a base gain set."""
-    from mrba_tune.robot import drive_pi_gains
+    from mrba_tune.drive import drive_pi_gains
 
     p = model.wheel_parameters()
-    pi = [
-        drive_pi_gains(
-            float(p["inertia"][i]),
-            float(p["input_gain"][i]),
-            float(p["viscous_friction"][i]),
-            robot.drive_bandwidth_rad_s,
-        )
-        for i in range(2)
-    ]
+    kp, ki = drive_pi_gains(
+        p["inertia"], p["input_gain"], p["viscous_friction"], robot.drive.bandwidth_rad_s
+    )
 
     def pair(name: str) -> tuple[float, float]:
         return (float(p[name][0]), float(p[name][1]))
@@ -424,9 +418,9 @@ def loop_plant(
         viscous_friction=pair("viscous_friction"),
         coulomb_friction=pair("coulomb_friction"),
         torque_offset=pair("torque_offset"),
-        drive_kp_V_s_rad=(pi[0].kp_V_s_rad, pi[1].kp_V_s_rad),
-        drive_ki_V_rad=(pi[0].ki_V_rad, pi[1].ki_V_rad),
-        drive_feedforward=robot.drive_feedforward,
+        drive_kp_V_s_rad=(float(kp[0]), float(kp[1])),
+        drive_ki_V_rad=(float(ki[0]), float(ki[1])),
+        drive_feedforward=robot.drive.feedforward,
         setpoint_x_m=base.setpoint_x_m,
         setpoint_y_m=base.setpoint_y_m,
         max_linear_speed_m_s=base.limits.max_linear_speed_m_s,

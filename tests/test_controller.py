@@ -188,7 +188,15 @@ def test_runtime_controller_encoders_and_pose_agree() -> None:
 def test_runtime_controller_enforces_limits() -> None:
     controller = Controller.from_gains(paper_gains())
     v_r, w_r = controller.step((0.8, 0.25))  # 30 cm ahead and 25 cm aside: large command
-    assert abs(v_r) == pytest.approx(2.0) and abs(w_r) == pytest.approx(3.0)
+    # By hand: e = (0.3, 0.25), v = -k e with k = sqrt(200); u = M(x)^-1 v gives
+    # v_r = k e_x + (y / x) k e_y = 4.2426 + 1.1049 = 5.3475 m/s, w_r = k e_y / x = 4.4194 rad/s.
+    # Both are scaled by one factor, min(2 / 5.3475, 3 / 4.4194) = 0.37400, so the direction of
+    # (v_r, w_r) is kept and the linear limit binds.
+    k = 200.0**0.5
+    raw_v, raw_w = k * 0.3 + (0.25 / 0.8) * k * 0.25, k * 0.25 / 0.8
+    scale = min(2.0 / raw_v, 3.0 / raw_w)
+    assert v_r == pytest.approx(2.0) and v_r == pytest.approx(scale * raw_v)
+    assert w_r == pytest.approx(scale * raw_w) and w_r == pytest.approx(1.652892561983471)
 
 
 def test_runtime_controller_refusals() -> None:
@@ -243,7 +251,7 @@ def test_runtime_controller_from_gain_file_steps_like_the_gain_set(tmp_path) -> 
 
 
 def test_observer_fed_the_measured_base_velocity() -> None:
-    controller = Controller.from_gains(paper_gains())
+    controller = Controller.from_gains(paper_gains(observer_input="measured"))
     controller.initialise(0.5, 0.02, (0.1, -0.05))
     controller.step_pose(0.52, 0.02, base_velocity=(0.3, 0.1))
     state = controller.state
@@ -256,5 +264,5 @@ def test_observer_fed_the_measured_base_velocity() -> None:
     np.testing.assert_allclose(state.d_hat[0], np.array([0.1, -0.05]) - (200 / 3) * error)
     with pytest.raises(BadInputError, match="not finite"):
         controller.step_pose(0.5, 0.0, base_velocity=(math.inf, 0.0))
-    with pytest.raises(BadInputError, match="6 finite numbers"):
+    with pytest.raises(BadInputError, match="8 finite numbers"):
         controller.initialise(0.5, math.nan)

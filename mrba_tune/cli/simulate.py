@@ -14,6 +14,7 @@ model, gain or trajectory file, or a set-point outside the arm's reach.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 
@@ -41,7 +42,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--settings",
         metavar="FILE",
-        help="robot and arm settings (YAML with 'robot' and 'arm' sections; default: built-in)",
+        help="robot, arm and simulation settings (YAML with 'robot', 'arm' and 'simulation' "
+        "sections, e.g. studies/settings/paper.yaml for the paper's conditions; default: "
+        "built-in)",
+    )
+    parser.add_argument(
+        "--drive",
+        metavar="PRESET",
+        help="drive model preset (ideal, paper, default, pi-200hz); overrides the settings' "
+        "robot.drive",
     )
     parser.add_argument("--report", metavar="DIR", help="write simulation.html/.pdf here")
     parser.add_argument(
@@ -54,9 +63,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--substeps",
         type=positive_int,
-        default=4,
+        default=1,
         metavar="N",
-        help="plant integration substeps a sample (default %(default)s)",
+        help="plant integration substeps a drive period (default %(default)s)",
     )
     parser.add_argument(
         "--ideal-sensors", action="store_true", help="no arm or wheel encoder quantisation"
@@ -67,16 +76,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--start",
         choices=("rest", "walking"),
-        default="rest",
+        default=None,
         help="initial state: robot at rest (default), or already following a user who walks "
         "at the trajectory's initial velocity (for recordings that begin mid-walk)",
     )
     parser.add_argument(
         "--observer-input",
-        choices=("command", "measured"),
-        default="command",
-        help="what the LESO is fed: the computed v (default, as in the paper) or the v the base "
-        "applied, from its wheel encoders (no observer wind-up under saturation)",
+        choices=("applied", "command", "measured"),
+        default=None,
+        help="what the LESO is fed (default: the gain file's observer.input; the paper's gains: "
+        "command): applied = the command after the limits, delayed like the plant's input; "
+        "command = the computed v (the paper read literally; winds up under saturation); "
+        "measured = the base velocity from the wheel encoders",
     )
 
 
@@ -90,12 +101,18 @@ def run(args: argparse.Namespace) -> int:
     from mrba_tune.metrics import metrics_report
     from mrba_tune.motor_model import MotorModel
     from mrba_tune.provenance import command_line
-    from mrba_tune.settings import load_settings
+    from mrba_tune.drive import drive_from_setting
+    from mrba_tune.settings import load_settings_file
     from mrba_tune.trajectories import load_trajectory
 
     model = MotorModel.load(args.model)
     gains = load_gains(args.gains) if args.gains else None
-    robot, arm = load_settings(args.settings)
+    settings = load_settings_file(args.settings)
+    robot, arm = settings.robot, settings.arm
+    if args.drive:
+        robot = dataclasses.replace(robot, drive=drive_from_setting(args.drive, "--drive"))
+    start = args.start or settings.simulation.start or "rest"
+    observer_input = args.observer_input or settings.simulation.observer_input
     rate_hz = gains.sample_rate_hz if gains is not None else robot.controller_rate_hz
     trajectories = [load_trajectory(path, sample_rate_hz=rate_hz) for path in args.trajectory]
     with (
@@ -120,8 +137,8 @@ def run(args: argparse.Namespace) -> int:
             delay_samples=args.delay_samples,
             ideal_sensors=args.ideal_sensors,
             substeps=args.substeps,
-            start=args.start,
-            observer_input=args.observer_input,
+            start=start,
+            observer_input=observer_input,
             progress=bar,
             baseline_progress=grid,
         )
@@ -136,8 +153,9 @@ def run(args: argparse.Namespace) -> int:
         "comparison": study.comparison_source,
         "delay_samples": study.delay_samples,
         "ideal_sensors": study.ideal_sensors,
-        "start": args.start,
-        "observer_input": args.observer_input,
+        "start": start,
+        "observer_input": study.observer_input,
+        "drive": robot.drive.to_dict(),
         "settings": args.settings,
     }
     if args.settings:
