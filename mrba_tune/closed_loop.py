@@ -19,31 +19,39 @@ Two implementations of the same loop:
 - :func:`simulate_batch`: the same loop vectorised over many (gain set, trajectory) pairs at
   once (trajectories of different length are padded and masked), for tuning.
 
-Both call the same arm, controller, drive and plant functions; a test shows they agree.
+Both call the same arm, controller and plant functions (the one :class:`mrba_tune.plant.Plant`,
+built from (model, robot, arm), and :func:`mrba_tune.plant.advance_sample`); a test shows they
+agree.
 
-Plant details (decided here, matched by :mod:`mrba_tune.differentiable_loop`): each sample is
-split into ``substeps`` equal substeps; wheel speeds advance by the exact first-order step
-(:func:`mrba_tune.motor_model.first_order_step`); the mean wheel speed over a substep is the
-exact integral of the first-order solution (trapezoid when the speed crosses or sticks at zero
-under Coulomb friction); the robot pose follows the unicycle with that mean speed at the
-midpoint heading; wheel angles integrate the same mean. Ideal sensors: the arm returns the true
-pose and the measured wheel speed is the exact wheel-angle increment of the last sample over h.
+Plant details (decided here, matched by :mod:`mrba_tune.differentiable_loop`): the motor
+driver's speed loop runs at its own rate (:mod:`mrba_tune.drive`, ``robot.drive``), each drive
+period split into ``substeps``; wheel speeds advance by the exact first-order step
+(:func:`mrba_tune.motor_model.first_order_step`); the mean wheel speed over a step is the exact
+integral of the first-order solution (trapezoid when the speed crosses or sticks at zero under
+Coulomb friction); the robot pose follows the unicycle on the exact arc; wheel angles integrate
+the same mean. The ``ideal`` drive makes the base follow (v_r, w_r) exactly. Ideal sensors: the
+arm returns the true pose and the measured wheel speed is the exact wheel-angle increment of
+the last sample over h.
 
 Runs that go unstable stop early and are reported (``stable=False`` with a reason), never as a
 crash or NaN: the position error leaving the arm's reach by far (``divergence_error_m``),
-non-finite states, or the person closer than the controller's ``min_x_m`` (it refuses to act).
+non-finite states, the person closer than the controller's ``min_x_m`` (it refuses to act), or
+d_hat reaching its clamp (:data:`mrba_tune.controller.D_HAT_LIMIT_M_S`: the runtime controller
+stops the base there, so the simulation stops too). "Unstable" here is the nonlinear outcome; a
+linearly unstable loop usually ends at the clamp in a limit cycle bounded by the limits, and a
+linearly stable loop can still wind up under saturation. :mod:`mrba_tune.stability` gives the
+linear verdict; keep the two apart.
 
-Options beyond the specification (defaults are the specification):
+Assumptions that are the toolkit's, not the paper's (each an option, defaults in brackets):
 
-- ``delay_samples`` (default ``RobotConfig.delay_samples`` = 0). Kept at 0: with the drive loop
-  at 30 rad/s the paper's gains have closed-loop spectral radius 0.9976 at 0 samples and are
-  unstable from 1 sample on (1.027, 1.047 at 1, 2), in the linear analysis
-  (:mod:`mrba_tune.stability`) and in this simulator alike;
-- ``start="walking"``: begin in steady following of a user who already walks (recordings that
-  start mid-walk) instead of from rest;
-- ``observer_input="measured"``: feed the LESO the v the base applied (wheel encoders) instead
-  of the v computed (the paper). The paper's form winds up when the drives saturate: d_hat
-  absorbs the speed the base cannot deliver, and the loop diverges.
+- the drive (``robot.drive``, [``default``]: 60 rad/s speed loop at 1 kHz on an encoder
+  difference, 24 V); the paper's conditions are the ``paper`` preset;
+- ``delay_samples`` [``robot.delay_samples`` = 0]: computation delay; the controller knows it
+  (the ``applied`` observer input is delayed by the same amount);
+- ``observer_input`` [the gain set's; the paper's gains: ``command``]: what the LESO is fed;
+- ``start`` [``rest``]: ``walking`` begins in steady following of a user who already walks
+  (recordings that start mid-walk);
+- limits scale (v_r, w_r) by one factor (:func:`mrba_tune.controller.limit_command`).
 """
 
 from __future__ import annotations
@@ -59,6 +67,7 @@ from numpy.typing import NDArray
 
 from mrba_tune.arm import ArmGeometry, in_workspace, measure
 from mrba_tune.controller import (
+    D_HAT_LIMIT_M_S,
     Controller,
     ControllerParameters,
     ControllerState,
@@ -380,6 +389,13 @@ def _divergence_reason(error_norm_m: float, threshold_m: float, time_s: float) -
 START_MODES = ("rest", "walking")
 
 
+def _clamp_reason(time_s: float) -> str:
+    return (
+        f"d_hat reached its clamp ({D_HAT_LIMIT_M_S} m/s) at t = {time_s:.3f} s: observer "
+        "wind-up or a limit cycle; the runtime controller stops the base here"
+    )
+
+
 @dataclass(frozen=True)
 class _Start:
     """Initial wheel, drive and controller state of B rows (arrays (B, 2))."""
@@ -599,6 +615,9 @@ def simulate(
             }
             for name, value in row.items():
                 record[name][k] = value
+            if bool(output.d_hat_clamped[0]):
+                stop_reason, done = _clamp_reason(time_s), k + 1
+                break
             previous_angle = drive.wheel_angle
             robot_pose, drive = outcome.pose, outcome.state
     return _result(
@@ -820,6 +839,11 @@ def simulate_batch(
             }
             for name in names:
                 series[name][k] = values[name]
+            clamped = running & output.d_hat_clamped
+            for row in np.flatnonzero(clamped).tolist():
+                reasons[row] = _clamp_reason(time_s)
+            done[clamped] = k + 1
+            running &= ~clamped
             # Rows that have stopped keep their (finite) state from here on.
             keep = running[:, None]
             robot_pose = np.where(keep, outcome.pose, robot_pose)
@@ -1002,25 +1026,24 @@ def run_simulation_study(
     gain_sets = [gains] + ([other] if other is not None else [])
     results: list[SimulationResult] = []
     comparison: list[SimulationResult] = []
-    for trajectory in trajectories:
-        batch = simulate_batch(
-            [trajectory],
-            model,
-            gain_sets,
-            robot,
-            arm,
-            ideal_sensors=ideal_sensors,
-            delay_samples=n_d,
-            substeps=substeps,
-            start=start,
-            observer_input=observer_input,
-            record="full",
-        )
-        results.append(batch.runs[0][0])
-        if other is not None:
-            comparison.append(batch.runs[1][0])
-        if progress is not None:
-            progress.update(1)
+    # One batch for every (gain set, trajectory) pair: the loop is vectorised over the rows.
+    batch = simulate_batch(
+        list(trajectories),
+        model,
+        gain_sets,
+        robot,
+        arm,
+        ideal_sensors=ideal_sensors,
+        delay_samples=n_d,
+        substeps=substeps,
+        start=start,
+        observer_input=observer_input,
+        record="full",
+    )
+    results = list(batch.runs[0])
+    comparison = list(batch.runs[1]) if other is not None else []
+    if progress is not None:
+        progress.update(len(trajectories))
     return SimulationStudy(
         controller=chosen,
         gains=gains,

@@ -47,8 +47,8 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from mrba_tune.errors import ConfigError, UnsafeGainsError, reject_unknown_keys
 from mrba_tune.drive import DriveModel
+from mrba_tune.errors import ConfigError, UnsafeGainsError, reject_unknown_keys
 
 if TYPE_CHECKING:
     from collections.abc import Iterable, Mapping, Sequence

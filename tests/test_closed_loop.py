@@ -15,6 +15,8 @@ from mrba_tune.closed_loop import (
     simulate,
     simulate_batch,
 )
+from mrba_tune.controller import D_HAT_LIMIT_M_S
+from mrba_tune.drive import DRIVE_PRESETS
 from mrba_tune.errors import BadInputError, ConfigError
 from mrba_tune.gains import GainSet, PidGains, paper_gains
 from mrba_tune.robot import RobotConfig, nominal_motor_model
@@ -22,6 +24,9 @@ from mrba_tune.trajectories import HumanTrajectory
 
 RATE_HZ = 200.0
 MODEL = nominal_motor_model()
+# The first release's drive (PI at 200 Hz on a one-sample encoder difference, 30 rad/s): the
+# slowest preset, on which the delay cases below go unstable.
+SLOW_DRIVE = RobotConfig(drive=DRIVE_PRESETS["pi-200hz"])
 
 
 def walk(
@@ -72,11 +77,17 @@ def assert_same_run(a: SimulationResult, b: SimulationResult, tolerance: float) 
 
 
 @pytest.mark.parametrize(
-    ("delay_samples", "substeps", "gain_count", "observer_input"),
-    [(0, 4, 4, "command"), (1, 4, 2, "command"), (2, 2, 2, "command"), (1, 4, 2, "measured")],
+    ("delay_samples", "substeps", "gain_count", "observer_input", "drive"),
+    [
+        (0, 1, 4, "command", "default"),
+        (1, 2, 2, "applied", "ideal"),
+        (2, 2, 2, "applied", "paper"),
+        (1, 1, 2, "measured", "pi-200hz"),
+        (2, 1, 2, "applied", "default"),
+    ],
 )
 def test_batched_loop_agrees_with_the_per_step_loop(
-    delay_samples: int, substeps: int, gain_count: int, observer_input: str
+    delay_samples: int, substeps: int, gain_count: int, observer_input: str, drive: str
 ) -> None:
     trajectories = [
         walk("straight", 1.0),
@@ -89,11 +100,12 @@ def test_batched_loop_agrees_with_the_per_step_loop(
         "substeps": substeps,
         "observer_input": observer_input,
     }
-    batch = simulate_batch(trajectories, MODEL, gain_sets, record="full", **options)
+    robot = RobotConfig(drive=DRIVE_PRESETS[drive])
+    batch = simulate_batch(trajectories, MODEL, gain_sets, robot, record="full", **options)
     assert len(batch.runs) == gain_count and len(batch.runs[0]) == 3
     for g, gains in enumerate(gain_sets):
         for t, trajectory in enumerate(trajectories):
-            single = simulate(trajectory, MODEL, gains, **options)  # type: ignore[arg-type]
+            single = simulate(trajectory, MODEL, gains, robot, **options)  # type: ignore[arg-type]
             assert single.samples == trajectory.time_s.size
             assert_same_run(batch.runs[g][t], single, 1e-9)
 
@@ -101,11 +113,13 @@ def test_batched_loop_agrees_with_the_per_step_loop(
 def test_batched_loop_agrees_when_a_row_goes_unstable() -> None:
     trajectories = [walk("long", 2.5), walk("short", 1.0)]
     gain_sets = [dataclasses.replace(paper_gains(), q=(900.0, 900.0)), slower_proposed()]
-    batch = simulate_batch(trajectories, MODEL, gain_sets, delay_samples=5, record="full")
+    batch = simulate_batch(
+        trajectories, MODEL, gain_sets, SLOW_DRIVE, delay_samples=5, record="full"
+    )
     assert not batch.runs[0][0].stable and batch.runs[1][0].stable
     for g, gains in enumerate(gain_sets):
         for t, trajectory in enumerate(trajectories):
-            single = simulate(trajectory, MODEL, gains, delay_samples=5)
+            single = simulate(trajectory, MODEL, gains, SLOW_DRIVE, delay_samples=5)
             assert_same_run(batch.runs[g][t], single, 1e-9)
 
 
@@ -170,9 +184,11 @@ def test_delay_shifts_the_applied_command(delay_samples: int) -> None:
 
 def test_unstable_run_stops_early_and_is_reported() -> None:
     trajectory = walk("w", 4.0)
-    result = simulate(trajectory, MODEL, paper_gains(), delay_samples=2, ideal_sensors=True)
+    result = simulate(
+        trajectory, MODEL, paper_gains(), SLOW_DRIVE, delay_samples=2, ideal_sensors=True
+    )
     assert not result.stable
-    assert "left the arm's reach" in result.stop_reason
+    assert "d_hat reached its clamp" in result.stop_reason
     assert 0 < result.samples < trajectory.time_s.size
     for name in SERIES:
         assert np.all(np.isfinite(getattr(result, name).astype(float)))
@@ -180,11 +196,13 @@ def test_unstable_run_stops_early_and_is_reported() -> None:
 
 def test_person_too_close_is_reported_not_raised() -> None:
     # A person walking backwards into the robot faster than it can reverse.
-    t = np.arange(0.0, 2.0, 1 / RATE_HZ)
-    x = -np.clip(t - 0.2, 0, None) * 3.0
+    # (accelerating at 2 m/s^2, so the LESO tracks the person without overshooting its clamp)
+    t = np.arange(0.0, 1.5, 1 / RATE_HZ)
+    x = -(np.clip(t - 0.2, 0, None) ** 2)
     trajectory = HumanTrajectory("backwards", t, x, 0 * t, 0 * t, RATE_HZ, 0.2)
-    limits = dataclasses.replace(paper_gains().limits, max_linear_speed_m_s=0.3)
-    result = simulate(trajectory, MODEL, dataclasses.replace(paper_gains(), limits=limits))
+    gains = paper_gains(observer_input="applied")
+    limits = dataclasses.replace(gains.limits, max_linear_speed_m_s=0.3)
+    result = simulate(trajectory, MODEL, dataclasses.replace(gains, limits=limits))
     assert not result.stable and "closer than min_x_m" in result.stop_reason
 
 
@@ -195,7 +213,7 @@ def test_linear_analysis_and_simulation_agree_on_stability() -> None:
     from mrba_tune.stability import actuators_from_model, bandwidth_to_beta, spectral_radius
 
     model = nominal_motor_model(coulomb_friction=0.0)
-    robot = RobotConfig()
+    robot = SLOW_DRIVE
     actuator = actuators_from_model(model, robot)[0]
     trajectory = walk("w", 5.0, stop_s=3.0)
     beta_1, beta_2 = bandwidth_to_beta(30.0, "discrete", 1.0 / RATE_HZ)
@@ -355,7 +373,9 @@ def test_simulation_study_round_trip() -> None:
 def test_observer_fed_the_measured_velocity_does_not_wind_up() -> None:
     # The user walks at 2.2 m/s, faster than the base's top speed (about 1.8 m/s): the drives
     # saturate. Fed the computed v, the LESO attributes the missing speed to the user and d_hat
-    # winds up; fed the base velocity from the wheel encoders it keeps estimating the user.
+    # winds up to its clamp; fed the applied command (3 m/s, within the controller's limit) it
+    # cannot see the drive's voltage limit either and also reaches the clamp; fed the base
+    # velocity from the wheel encoders it keeps estimating the user.
     t = np.arange(0.0, 1.0, 1 / RATE_HZ)
     trajectory = HumanTrajectory("fast", t, 2.2 * t, 0 * t, 0 * t, RATE_HZ, 0.0)
     model = nominal_motor_model()
@@ -363,15 +383,32 @@ def test_observer_fed_the_measured_velocity_does_not_wind_up() -> None:
     gains = dataclasses.replace(paper_gains(), limits=limits)
     runs = {
         source: simulate(trajectory, model, gains, start="walking", observer_input=source)
-        for source in ("command", "measured")
+        for source in ("command", "applied", "measured")
     }
     for result in runs.values():
         assert result.voltage_saturated[50:].all()
-    wound_up = runs["command"].d_hat_m_s[-1, 0]
-    assert wound_up > 4.0
+    # The runtime controller stops the base when d_hat reaches its clamp; so does the simulation.
+    for wound_up in (runs["command"], runs["applied"]):
+        assert not wound_up.stable and "d_hat reached its clamp" in wound_up.stop_reason
+        assert wound_up.d_hat_m_s[-1, 0] < D_HAT_LIMIT_M_S < wound_up.d_hat_m_s[-1, 0] + 0.5
+    assert runs["measured"].stable
     np.testing.assert_allclose(runs["measured"].d_hat_m_s[-50:, 0], 2.2, atol=0.1)
     with pytest.raises(ConfigError, match="observer_input"):
-        simulate(trajectory, model, gains, observer_input="applied")
+        simulate(trajectory, model, gains, observer_input="apply")
+
+
+def test_applied_observer_input_does_not_wind_up_on_the_controller_limit() -> None:
+    # Same walk, the controller's limit (2 m/s) binds before the drive's. Fed the unclipped v the
+    # LESO winds up to its clamp; fed the applied (limited) command it stays near the user's
+    # speed: it is off only by what the drive fails to deliver of the 2 m/s (about 0.2 m/s).
+    t = np.arange(0.0, 1.0, 1 / RATE_HZ)
+    trajectory = HumanTrajectory("fast", t, 2.2 * t, 0 * t, 0 * t, RATE_HZ, 0.0)
+    model = nominal_motor_model()
+    command = simulate(trajectory, model, paper_gains(), start="walking")
+    applied = simulate(trajectory, model, paper_gains(observer_input="applied"), start="walking")
+    assert not command.stable and "d_hat reached its clamp" in command.stop_reason
+    assert applied.stable and abs(applied.d_hat_m_s[-1, 0] - 2.2) < 0.2
+    assert applied.command_clipped[50:].all()
 
 
 def test_pid_baseline_saturation_budget_boundary() -> None:

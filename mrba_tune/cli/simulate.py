@@ -96,12 +96,12 @@ def run(args: argparse.Namespace) -> int:
 
     from mrba_tune import __version__
     from mrba_tune.closed_loop import run_simulation_study
+    from mrba_tune.drive import drive_from_setting
     from mrba_tune.fileio import sha256_file, write_json_atomic
     from mrba_tune.gains import load_gains
     from mrba_tune.metrics import metrics_report
     from mrba_tune.motor_model import MotorModel
     from mrba_tune.provenance import command_line
-    from mrba_tune.drive import drive_from_setting
     from mrba_tune.settings import load_settings_file
     from mrba_tune.trajectories import load_trajectory
 

@@ -1,0 +1,159 @@
+"""The paper's conditions first, then one change at a time.
+
+The paper's Table 1 comes from a near-ideal actuator, the LESO fed the v the law computed, no
+computation delay and walks that start from stepping in place. Every other choice in a
+simulation of this robot is ours (the drive, the delay, what the observer is fed, the voltage
+limit, how a walk starts). :func:`condition_table` runs the paper's gains and a fairly tuned PID
+(the documented baseline procedure of :mod:`mrba_tune.baseline`, tuned under the same row's
+conditions on walks other than the ones evaluated) under the paper's conditions and then under
+each change applied alone, so a reader sees which assumption moves which number.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from mrba_tune.arm import ArmGeometry
+from mrba_tune.closed_loop import TrajectoryLike, simulate_batch
+from mrba_tune.drive import DRIVE_PRESETS
+from mrba_tune.gains import paper_gains
+from mrba_tune.metrics import summarise
+from mrba_tune.motor_model import MotorModel
+from mrba_tune.robot import RobotConfig
+
+
+@dataclass(frozen=True)
+class Condition:
+    """One row's conditions: a drive preset, delay, observer input, start and walk set."""
+
+    name: str
+    description: str
+    drive: str = "paper"
+    saturation: bool | None = None  # override the preset's voltage saturation
+    delay_samples: int = 0
+    observer_input: str = "command"
+    start: str = "rest"
+    walks: str = "stepping"  # "stepping": walks that start stepping in place; "mid-stride"
+
+    def robot(self, base: RobotConfig) -> RobotConfig:
+        drive = DRIVE_PRESETS[self.drive]
+        if self.saturation is not None:
+            drive = dataclasses.replace(drive, saturation=self.saturation)
+        return dataclasses.replace(base, drive=drive, delay_samples=self.delay_samples)
+
+
+#: The paper's conditions, then each change alone.
+CONDITIONS: tuple[Condition, ...] = (
+    Condition("paper conditions", "drive paper, LESO fed the computed v, no delay, rest start"),
+    Condition("24 V saturation", "drive paper with the battery limit on", saturation=True),
+    Condition("default drive", "60 rad/s speed loop at 1 kHz, encoder speed, 24 V", "default"),
+    Condition("slow drive", "30 rad/s PI at 200 Hz on a one-count difference, 24 V", "pi-200hz"),
+    Condition("delay 1 sample", "5 ms computation delay", delay_samples=1),
+    Condition("delay 2 samples", "10 ms computation delay", delay_samples=2),
+    Condition(
+        "observer: applied", "LESO fed the limited, delayed command", observer_input="applied"
+    ),
+    Condition(
+        "observer: measured", "LESO fed the wheel-encoder velocity", observer_input="measured"
+    ),
+    Condition(
+        "mid-stride walks",
+        "walks that begin mid-stride, robot already following",
+        start="walking",
+        walks="mid-stride",
+    ),
+    Condition(
+        "mid-stride, start at rest",
+        "walks that begin mid-stride, robot at rest",
+        walks="mid-stride",
+    ),
+)
+
+
+@dataclass(frozen=True)
+class ConditionRow:
+    """Pooled Table 1 figures of the paper's gains and the PID under one condition."""
+
+    condition: Condition
+    paper: dict[str, Any]  # summarise_runs of the paper's gains
+    pid: dict[str, Any]  # summarise_runs of the PID baseline
+    pid_gains: dict[str, Any]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "condition": dataclasses.asdict(self.condition),
+            "paper": self.paper,
+            "pid": self.pid,
+            "pid_gains": self.pid_gains,
+        }
+
+
+def condition_table(
+    model: MotorModel,
+    stepping_walks: Sequence[TrajectoryLike],
+    mid_stride_walks: Sequence[TrajectoryLike],
+    pid_training: Sequence[TrajectoryLike],
+    robot: RobotConfig | None = None,
+    arm: ArmGeometry | None = None,
+    conditions: Sequence[Condition] = CONDITIONS,
+    progress: Callable[[str], None] | None = None,
+) -> list[ConditionRow]:
+    """Simulate the paper's gains and the PID baseline under each condition (module docstring).
+
+    The PID baseline is tuned per condition (its drive, delay and start) on ``pid_training``,
+    walks that are not evaluated, so its numbers are not in-sample.
+    """
+    from mrba_tune.baseline import tune_pid_baseline
+
+    base = robot if robot is not None else RobotConfig()
+    rows = []
+    for condition in conditions:
+        if progress is not None:
+            progress(condition.name)
+        walks = stepping_walks if condition.walks == "stepping" else mid_stride_walks
+        if not walks:
+            continue
+        row_robot = condition.robot(base)
+        baseline = tune_pid_baseline(pid_training, model, row_robot, arm, start=condition.start)
+        gains = paper_gains(observer_input=condition.observer_input)
+        runs = simulate_batch(
+            walks, model, [gains, baseline.gains], row_robot, arm, start=condition.start
+        ).runs
+        rows.append(
+            ConditionRow(
+                condition,
+                summarise(runs[0])["proposed"],
+                summarise(runs[1])["pid"],
+                baseline.gains.pid.to_dict() if baseline.gains.pid is not None else {},
+            )
+        )
+    return rows
+
+
+def condition_markdown(rows: Sequence[ConditionRow]) -> str:
+    """The rows as a Markdown table (pooled mean / max |e_x|, |e_y| in cm, stable runs)."""
+    lines = [
+        "| condition (one change from the paper's) | controller | mean \\|e_x\\| | mean \\|e_y\\| "
+        "| max \\|e_x\\| | max \\|e_y\\| | stable runs |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        for label, summary in (("paper gains", row.paper), ("PID baseline", row.pid)):
+            first = (
+                f"{row.condition.name}: {row.condition.description}"
+                if label == "paper gains"
+                else ""
+            )
+            lines.append(
+                f"| {first} | {label} | {_cm(summary['mean_abs_ex_cm'])} | "
+                f"{_cm(summary['mean_abs_ey_cm'])} | {_cm(summary['max_abs_ex_cm'])} | "
+                f"{_cm(summary['max_abs_ey_cm'])} | {summary['stable_runs']}/{summary['runs']} |"
+            )
+    return "\n".join(lines)
+
+
+def _cm(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.2f}"
