@@ -319,17 +319,19 @@ def fit_speed_step(
     tau = t[start:] - t[start]
     response = (y[start:] - before) / size
     span = float(tau[-1])
+    # Positive parameters by their logs; the delay as a square (it may be zero).
+    first_delay = math.sqrt(0.02 * span)
     if order == 1:
-        x0 = np.array([math.log(5.0 / span), 0.0, 1.0])
+        x0 = np.array([math.log(5.0 / span), first_delay, 1.0])
 
         def model(x: Array) -> Array:
-            return step_response(tau, 1, math.exp(x[0]), 0.0, max(x[1], 0.0), x[2])
+            return step_response(tau, 1, math.exp(x[0]), 0.0, x[1] ** 2, x[2])
 
     else:
-        x0 = np.array([math.log(5.0 / span), math.log(0.7), 0.0, 1.0])
+        x0 = np.array([math.log(5.0 / span), math.log(0.7), first_delay, 1.0])
 
         def model(x: Array) -> Array:
-            return step_response(tau, 2, math.exp(x[0]), math.exp(x[1]), max(x[2], 0.0), x[3])
+            return step_response(tau, 2, math.exp(x[0]), math.exp(x[1]), x[2] ** 2, x[3])
 
     solution = least_squares(lambda x: model(x) - response, x0, method="lm")
     x = solution.x
@@ -338,7 +340,5 @@ def fit_speed_step(
     spread = float(np.linalg.norm(y[start:] - np.mean(y[start:])))
     fit = 100.0 * (1.0 - float(np.linalg.norm(residual)) / spread) if spread > 0 else 0.0
     if order == 1:
-        return SpeedStepFit(1, math.exp(x[0]), None, max(float(x[1]), 0.0), float(x[2]), rmse, fit)
-    return SpeedStepFit(
-        2, math.exp(x[0]), math.exp(x[1]), max(float(x[2]), 0.0), float(x[3]), rmse, fit
-    )
+        return SpeedStepFit(1, math.exp(x[0]), None, float(x[1]) ** 2, float(x[2]), rmse, fit)
+    return SpeedStepFit(2, math.exp(x[0]), math.exp(x[1]), float(x[2]) ** 2, float(x[3]), rmse, fit)
