@@ -56,8 +56,15 @@ def test_simulate_writes_metrics_and_report(files: dict[str, Path]) -> None:
     assert data["schema"] == "mrba-tune/metrics/1"
     (run,) = data["runs"]
     assert run["controller"] == "proposed" and run["trajectory"] == "walk"
-    for key in ("mean_abs_ex_cm", "max_abs_ey_cm", "rms_error_cm", "duration_s", "human_path_m"):
-        assert isinstance(run[key], float)
+    # Known by construction of the walk: 1.2 s at 200 Hz (240 samples), and the pelvis path is
+    # the ramped 0.6 m/s forward motion (0.3 s still, 0.5 s ramp, then steady), 0.6 * (1.2 -
+    # 0.3 - 0.25) = 0.39 m, plus the 2 cm lateral sway (within the light smoothing's tolerance).
+    assert run["duration_s"] == pytest.approx(240 / RATE_HZ)
+    assert run["human_path_m"] == pytest.approx(0.39, abs=0.02)
+    # a single run: the pooled summary is the run's own numbers
+    for key in ("mean_abs_ex_cm", "max_abs_ey_cm", "rms_error_cm"):
+        assert data["summary"]["proposed"][key] == pytest.approx(run[key], rel=1e-12)
+    assert 0.0 < run["mean_abs_ex_cm"] <= run["max_abs_ex_cm"] < 5.0
     assert run["stable"] is True
     assert data["comparison_runs"][0]["controller"] == "pid"
     assert set(data["summary"]) == {"proposed", "pid"}
@@ -99,7 +106,9 @@ def test_unstable_run_is_reported_with_exit_code_zero(
     code = main([*argv, "--no-compare", "--delay-samples", "3", "--ideal-sensors"])
     assert code == 0
     (run,) = json.loads(capsys.readouterr().out)["runs"]
-    assert run["stable"] is False and "arm's reach" in run["stop_reason"]
+    # Three samples of delay on the default drive: the paper's gains fed the computed v enter a
+    # limit cycle; d_hat reaches its clamp and the run stops there, as the runtime would.
+    assert run["stable"] is False and "d_hat reached its clamp" in run["stop_reason"]
 
 
 def test_unknown_controller_is_a_usage_error(files: dict[str, Path]) -> None:
