@@ -78,9 +78,11 @@ class ConditionRow:
     """Pooled Table 1 figures of the paper's gains and the PID under one condition."""
 
     condition: Condition
-    paper: dict[str, Any]  # summarise_runs of the paper's gains
-    pid: dict[str, Any]  # summarise_runs of the PID baseline
+    paper: dict[str, Any]  # metrics.summarise of the paper's gains
+    pid: dict[str, Any]  # metrics.summarise of the PID baseline
     pid_gains: dict[str, Any]
+    # (trajectory, stop time [s], reason) of every run that stopped early, per controller
+    stops: dict[str, list[tuple[str, float, str]]] = dataclasses.field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -88,6 +90,7 @@ class ConditionRow:
             "paper": self.paper,
             "pid": self.pid,
             "pid_gains": self.pid_gains,
+            "stops": {key: [list(stop) for stop in value] for key, value in self.stops.items()},
         }
 
 
@@ -122,35 +125,55 @@ def condition_table(
         runs = simulate_batch(
             walks, model, [gains, baseline.gains], row_robot, arm, start=condition.start
         ).runs
+        stops = {
+            label: [
+                (r.trajectory, float(r.time_s[-1]) if r.samples else 0.0, r.stop_reason)
+                for r in results
+                if not r.stable
+            ]
+            for label, results in (("paper", runs[0]), ("pid", runs[1]))
+        }
         rows.append(
             ConditionRow(
                 condition,
                 summarise(runs[0])["proposed"],
                 summarise(runs[1])["pid"],
                 baseline.gains.pid.to_dict() if baseline.gains.pid is not None else {},
+                stops,
             )
         )
     return rows
 
 
 def condition_markdown(rows: Sequence[ConditionRow]) -> str:
-    """The rows as a Markdown table (pooled mean / max |e_x|, |e_y| in cm, stable runs)."""
+    """The rows as a Markdown table (pooled mean / max |e_x|, |e_y| in cm, stable runs).
+
+    Where a run stopped early (the person lost, or d_hat at its clamp, where the runtime
+    controller stops the base), the errors are not comparable and the cells say so instead."""
     lines = [
         "| condition (one change from the paper's) | controller | mean \\|e_x\\| | mean \\|e_y\\| "
         "| max \\|e_x\\| | max \\|e_y\\| | stable runs |",
         "|---|---|---|---|---|---|---|",
     ]
     for row in rows:
-        for label, summary in (("paper gains", row.paper), ("PID baseline", row.pid)):
-            first = (
-                f"{row.condition.name}: {row.condition.description}"
-                if label == "paper gains"
-                else ""
-            )
+        for key, label, summary in (
+            ("paper", "paper gains", row.paper),
+            ("pid", "PID baseline", row.pid),
+        ):
+            first = f"{row.condition.name}: {row.condition.description}" if key == "paper" else ""
+            stable = f"{summary['stable_runs']}/{summary['runs']}"
+            stops = row.stops.get(key, [])
+            if stops:
+                when = ", ".join(f"{t:.1f} s" for _, t, _ in stops)
+                lines.append(
+                    f"| {first} | {label} | stopped | stopped | stopped | stopped | {stable} "
+                    f"(stopped at {when}) |"
+                )
+                continue
             lines.append(
                 f"| {first} | {label} | {_cm(summary['mean_abs_ex_cm'])} | "
                 f"{_cm(summary['mean_abs_ey_cm'])} | {_cm(summary['max_abs_ex_cm'])} | "
-                f"{_cm(summary['max_abs_ey_cm'])} | {summary['stable_runs']}/{summary['runs']} |"
+                f"{_cm(summary['max_abs_ey_cm'])} | {stable} |"
             )
     return "\n".join(lines)
 

@@ -1,0 +1,59 @@
+"""The one-change-at-a-time table: each row runs what its conditions say."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from mrba_tune.closed_loop import simulate_batch
+from mrba_tune.conditions import CONDITIONS, Condition, condition_markdown, condition_table
+from mrba_tune.drive import DRIVE_PRESETS
+from mrba_tune.gains import paper_gains
+from mrba_tune.robot import RobotConfig, nominal_motor_model
+from mrba_tune.trajectories import HumanTrajectory
+
+RATE_HZ = 200.0
+
+
+def walk(name: str, duration_s: float, speed_m_s: float) -> HumanTrajectory:
+    t = np.arange(0.0, duration_s, 1 / RATE_HZ)
+    ramp = np.clip((t - 0.2) / 0.4, 0, 1)
+    x = np.cumsum(speed_m_s * ramp) / RATE_HZ
+    return HumanTrajectory(name, t, x, 0.02 * np.sin(5 * t) * ramp, 0 * t, RATE_HZ, 0.2)
+
+
+def test_each_row_is_the_paper_conditions_with_one_change() -> None:
+    paper = CONDITIONS[0]
+    for condition in CONDITIONS[1:]:
+        changed = {
+            f.name
+            for f in dataclasses.fields(Condition)
+            if f.name not in ("name", "description")
+            and getattr(condition, f.name) != getattr(paper, f.name)
+        }
+        # one assumption, except the mid-stride rows, which change the walks (and their start)
+        assert len(changed) == 1 or changed <= {"walks", "start"}, (condition.name, changed)
+
+
+def test_condition_rows_are_the_simulations_they_name() -> None:
+    model = nominal_motor_model()
+    walks = [walk("a", 1.5, 0.5)]
+    training = [walk("t", 1.2, 0.6)]
+    rows = condition_table(
+        model,
+        walks,
+        walks,
+        training,
+        conditions=[CONDITIONS[0], Condition("delay 2", "", delay_samples=2)],
+    )
+    assert [row.condition.name for row in rows] == ["paper conditions", "delay 2"]
+    for row in rows:
+        robot = RobotConfig(drive=DRIVE_PRESETS["paper"], delay_samples=row.condition.delay_samples)
+        (direct,) = simulate_batch(walks, model, [paper_gains()], robot).runs[0]
+        error = np.abs(direct.error_m[direct.time_s >= direct.walking_onset_s]) * 100
+        assert row.paper["mean_abs_ex_cm"] == float(np.mean(error[:, 0]))
+        assert row.paper["max_abs_ey_cm"] == float(np.max(error[:, 1]))
+        assert row.pid_gains["kp"][0] > 0
+    table = condition_markdown(rows)
+    assert table.count("\n") == 2 + 2 * len(rows) - 1 and "| paper gains |" in table
