@@ -45,7 +45,7 @@ class Condition:
         return dataclasses.replace(base, drive=drive, delay_samples=self.delay_samples)
 
 
-#: The paper's conditions, then each change alone.
+#: The paper's conditions, then each change alone, then two rows with two changes (named so).
 CONDITIONS: tuple[Condition, ...] = (
     Condition("paper conditions", "drive paper, LESO fed the computed v, no delay, rest start"),
     Condition("24 V saturation", "drive paper with the battery limit on", saturation=True),
@@ -69,6 +69,20 @@ CONDITIONS: tuple[Condition, ...] = (
         "mid-stride, start at rest",
         "walks that begin mid-stride, robot at rest",
         walks="mid-stride",
+    ),
+    # Then the toolkit's remedy, two changes at once: the limit that breaks the paper's reading,
+    # and the observer input that survives it.
+    Condition(
+        "24 V, observer: applied",
+        "two changes: the battery limit on, and the LESO fed the limited command",
+        saturation=True,
+        observer_input="applied",
+    ),
+    Condition(
+        "toolkit defaults",
+        "two changes: default drive and the applied observer input",
+        "default",
+        observer_input="applied",
     ),
 )
 

@@ -32,8 +32,12 @@ def test_each_row_is_the_paper_conditions_with_one_change() -> None:
             if f.name not in ("name", "description")
             and getattr(condition, f.name) != getattr(paper, f.name)
         }
-        # one assumption, except the mid-stride rows, which change the walks (and their start)
-        assert len(changed) == 1 or changed <= {"walks", "start"}, (condition.name, changed)
+        # one assumption, except the mid-stride rows, which change the walks (and their start),
+        # and the rows that say they make two changes
+        if condition.description.startswith("two changes"):
+            assert len(changed) == 2, condition.name
+        else:
+            assert len(changed) == 1 or changed <= {"walks", "start"}, (condition.name, changed)
 
 
 def test_condition_rows_are_the_simulations_they_name() -> None:
