@@ -4,15 +4,28 @@ A :class:`HumanTrajectory` is the pelvis of the user in the WORLD frame (x, y in
 radians, unwrapped), sampled uniformly at the controller rate from ``time_s = 0``. It drives the
 closed loop (the robot follows it) and is what the paper's Table 1 is measured on.
 
-Readers, chosen by file extension (:func:`load_trajectory`):
+Readers, chosen by file extension (:func:`load_trajectory`); every reader ends with the same
+plausibility check (:func:`check_plausible_motion`: no coordinate beyond 10 km, no pelvis faster
+than 10 m/s, a warning above 3 m/s):
 
 - ``.csv``: the project's own format (``time`` [s], ``x`` [m], ``y`` [m], ``heading`` [rad]).
 - ``.c3d`` (ezc3d): pelvis = centroid of the four waist markers (Qualisys ``L_IAS R_IAS L_IPS
-  R_IPS``, Vicon ``LASI RASI LPSI RPSI`` or OpenSim ``L.ASIS R.ASIS L.PSIS R.PSIS`` by default).
-- ``.trc`` (OpenSim): the same marker sets; a three-marker pelvis (two ASIS and one sacral marker)
+  R_IPS``, Vicon ``LASI RASI LPSI RPSI`` or OpenSim ``L.ASIS R.ASIS L.PSIS R.PSIS`` by default,
+  and the other sets in :data:`DEFAULT_MARKER_SETS`), names compared without a ``Subject:``
+  prefix, case or separators (``Subject1:LASI``, ``l_asis``); the unit from ``POINT:UNITS``.
+- ``.trc`` (OpenSim): the same marker sets, the unit from the header's ``Units`` (mm, cm, m; mm
+  when absent, said in the notes); a three-marker pelvis (two ASIS and one sacral marker)
   is accepted and the centroid is then the midpoint of the ASIS midpoint and the sacral marker,
   which is where the four-marker centroid lies when the sacral marker sits between the PSIS.
-- ``.bvh``: the root (or ``Hips``) joint translation, heading from its rotation.
+- ``.bvh``: forward kinematics of the skeleton. The pelvis is the joint closest to the root whose
+  children are a left and a right hip or upper-leg joint (``Hips``/``pelvis``/``Root`` over
+  ``LeftUpLeg``, ``LHipJoint``, ``thigh_l``, ``UpperLeg_L``, ``l_hip``, ``LeftHip`` ...; or
+  ``pelvis_joint``), so a static root above it is handled; its world position is the path, taken
+  from whichever joints carry translation (position channels replace the OFFSET, the rest
+  translation). The heading is the line between the two hip centres. The up axis is the one the
+  legs hang along; the length unit is the one that makes thigh + shank an adult's leg
+  (:data:`LEG_LENGTH_RANGE_M`), or ``length_unit_m``. A frame time written rounded
+  (``.0083333``) is read as the whole rate it means (120 Hz).
 
 Conventions, the same for every reader:
 
@@ -70,6 +83,12 @@ DEFAULT_MARKER_SETS: tuple[tuple[str, ...], ...] = (
     ("L.ASIS", "R.ASIS", "L.PSIS", "R.PSIS"),  # OpenSim examples
     ("L.ASIS", "R.ASIS", "V.Sacral"),  # OpenSim gait2354 example (no PSIS markers)
     ("LASI", "RASI", "SACR"),  # Plug-in Gait with a sacral marker
+    ("L_ASIS", "R_ASIS", "L_PSIS", "R_PSIS"),  # Qualisys sports/gait sets, CAST, OpenSim models
+    ("LeftASIS", "RightASIS", "LeftPSIS", "RightPSIS"),
+    ("WaistLFront", "WaistRFront", "WaistLBack", "WaistRBack"),  # Qualisys animation set
+    ("LFWT", "RFWT", "LBWT", "RBWT"),  # Vicon/CMU full-body (front and back waist)
+    ("L_ASIS", "R_ASIS", "SACR"),
+    ("LASI", "RASI", "SACRUM"),
 )
 
 _LENGTH_UNITS_M = {"m": 1.0, "mm": 1e-3, "cm": 1e-2, "dm": 1e-1, "in": 0.0254, "inch": 0.0254}
@@ -257,6 +276,7 @@ def load_trajectory(
     max_gap_s: float = 0.1,
     smoothing_hz: float | None = None,
     length_unit_m: float | None = None,
+    pelvis_joint: str | None = None,
 ) -> HumanTrajectory:
     """Read a human pelvis trajectory and resample it to the controller rate.
 
@@ -276,7 +296,13 @@ def load_trajectory(
         Zero-phase low-pass cut-off applied before resampling [Hz]; 0 switches it off.
         Default: none for CSV, :data:`MARKER_SMOOTHING_HZ` for marker files and BVH.
     length_unit_m : float, optional
-        BVH length unit in metres. Default: detected from the root height (CMU units, m, cm, mm).
+        Metres per file unit of a motion-capture file (:func:`parse_length_unit` reads names).
+        Default: a BVH file's unit is detected from its leg length (m, CMU units, in, cm, mm);
+        C3D and TRC files declare theirs (``POINT:UNITS``, the header's ``Units``), which this
+        overrides. A CSV trajectory is in metres by definition and ignores it (a note says so).
+    pelvis_joint : str, optional
+        BVH pelvis joint. Default: the joint closest to the root whose children are a left and a
+        right hip or upper-leg joint.
 
     Returns
     -------
@@ -287,8 +313,8 @@ def load_trajectory(
     ------
     TrajectoryFormatError
         Missing file, unknown extension, NaN samples, non-increasing time, a trajectory shorter
-        than :data:`MIN_DURATION_S`, missing waist markers, or a marker gap longer than
-        ``max_gap_s``.
+        than :data:`MIN_DURATION_S`, missing waist markers, a marker gap longer than
+        ``max_gap_s``, or an implausible pelvis motion (:func:`check_plausible_motion`).
     """
     target = Path(path)
     if not (sample_rate_hz > 0 and math.isfinite(sample_rate_hz)):
@@ -308,16 +334,24 @@ def load_trajectory(
         )
     if not target.is_file():
         raise TrajectoryFormatError(f"{target}: file not found; check the path")
+    if length_unit_m is not None and not (math.isfinite(length_unit_m) and length_unit_m > 0):
+        raise TrajectoryFormatError(
+            f"{target}: length unit {length_unit_m} m is not positive; pass e.g. 0.01 for cm"
+        )
     notes: list[str] = []
+    if pelvis_joint is not None and suffix != ".bvh":
+        notes.append(f"pelvis joint '{pelvis_joint}' ignored: it names a BVH joint")
     if suffix == ".csv":
         time_s, x_m, y_m, heading_rad = _read_csv(target)
         default_smoothing: float | None = None
+        if length_unit_m is not None:
+            notes.append("length unit ignored: a trajectory CSV is in metres")
     elif suffix == ".bvh":
-        time_s, x_m, y_m, heading_rad = _read_bvh(target, length_unit_m, notes)
+        time_s, x_m, y_m, heading_rad = _read_bvh(target, length_unit_m, notes, pelvis_joint)
         default_smoothing = MARKER_SMOOTHING_HZ
     else:
         reader = _read_c3d if suffix == ".c3d" else _read_trc
-        labels, time_s, points_m = reader(target)
+        labels, time_s, points_m = reader(target, length_unit_m, notes)
         time_s, x_m, y_m, heading_rad = _pelvis_from_markers(
             target, labels, time_s, points_m, markers, max_gap_s, notes
         )
@@ -400,6 +434,7 @@ def trajectory_from_samples(
             "record a longer trial"
         )
     notes = list(notes)
+    notes += check_plausible_motion(where, time, arrays["x"], arrays["y"])
     if time[0] != 0.0:
         notes.append(f"time shifted by {-float(time[0]):g} s to start at 0")
     time = time - time[0]
@@ -431,6 +466,63 @@ def trajectory_from_samples(
         source=source,
         notes=tuple(notes),
     )
+
+
+#: Largest pelvis coordinate accepted [m] (a lab or a recorded walk spans metres, not km).
+MAX_COORDINATE_M = 1e4
+#: A human pelvis does not move faster than this [m/s] (sprinters peak near 10 m/s).
+MAX_PELVIS_SPEED_M_S = 10.0
+#: Faster than this [m/s] is no walk of a person who needs balance assistance: a warning.
+WARN_PELVIS_SPEED_M_S = 3.0
+#: Shortest span the pelvis speed is measured over [s], so marker jitter at 1 kHz is not a speed.
+SPEED_SPAN_S = 0.02
+
+
+def check_plausible_motion(
+    where: str,
+    time_s: NDArray[np.float64],
+    x_m: NDArray[np.float64],
+    y_m: NDArray[np.float64],
+) -> list[str]:
+    """Refuse a pelvis path no person can make; return warnings for one few people make.
+
+    Errors (:class:`TrajectoryFormatError`, naming ``where`` and the time in the file's clock):
+    a coordinate beyond :data:`MAX_COORDINATE_M`, or a speed above :data:`MAX_PELVIS_SPEED_M_S`
+    measured over at least :data:`SPEED_SPAN_S` (a 50 m jump in one sample, a unit mistake).
+    Warning (returned): a peak speed above :data:`WARN_PELVIS_SPEED_M_S`.
+    """
+    for label, values in (("x", x_m), ("y", y_m)):
+        far = np.flatnonzero(np.abs(values) > MAX_COORDINATE_M)
+        if far.size:
+            k = int(far[0])
+            raise TrajectoryFormatError(
+                f"{where}: {label} = {values[k]:.6g} m at t = {time_s[k]:.6g} s, beyond "
+                f"{MAX_COORDINATE_M:g} m from the origin: no recorded walk spans that; check the "
+                "file's units and values"
+            )
+    median_step = float(np.median(np.diff(time_s)))
+    span = max(1, int(math.ceil(SPEED_SPAN_S / median_step - 1e-9))) if median_step > 0 else 1
+    span = min(span, time_s.size - 1)
+    distance = np.hypot(x_m[span:] - x_m[:-span], y_m[span:] - y_m[:-span])
+    speed = distance / (time_s[span:] - time_s[:-span])
+    k = int(np.argmax(speed))
+    peak = float(speed[k])
+    if peak > MAX_PELVIS_SPEED_M_S:
+        # Name the largest single step inside the fastest span: where a jump is.
+        steps = np.hypot(np.diff(x_m[k : k + span + 1]), np.diff(y_m[k : k + span + 1]))
+        j = k + int(np.argmax(steps))
+        raise TrajectoryFormatError(
+            f"{where}: the pelvis moves {float(np.max(steps)):.4g} m between t = "
+            f"{time_s[j]:.6g} s and t = {time_s[j + 1]:.6g} s ({peak:.4g} m/s over "
+            f"{time_s[k + span] - time_s[k]:.3g} s); a human pelvis does not exceed "
+            f"{MAX_PELVIS_SPEED_M_S:g} m/s: check for a jump, a marker swap or the length unit"
+        )
+    if peak > WARN_PELVIS_SPEED_M_S:
+        return [
+            f"warning: peak pelvis speed {peak:.3g} m/s at t = {time_s[k]:.6g} s is faster than "
+            f"{WARN_PELVIS_SPEED_M_S:g} m/s (running, not walking): check the file"
+        ]
+    return []
 
 
 def _resample(
@@ -530,7 +622,26 @@ def _read_csv(
     return out[0], out[1], out[2], out[3]
 
 
-def _read_c3d(path: Path) -> tuple[list[str], NDArray[np.float64], NDArray[np.float64]]:
+def _declared_unit_m(
+    path: Path, declared: str, where: str, override_m: float | None, notes: list[str]
+) -> float:
+    """Metres per unit: the override when given (said in the notes), else the declared unit."""
+    if override_m is not None:
+        notes.append(
+            f"length unit {override_m} m per file unit given; the file declares {declared!r}"
+        )
+        return override_m
+    if declared not in _LENGTH_UNITS_M:
+        raise TrajectoryFormatError(
+            f"{path}: {where} is '{declared}'; expected one of {sorted(_LENGTH_UNITS_M)} "
+            "(or pass --length-unit)"
+        )
+    return _LENGTH_UNITS_M[declared]
+
+
+def _read_c3d(
+    path: Path, length_unit_m: float | None = None, notes: list[str] | None = None
+) -> tuple[list[str], NDArray[np.float64], NDArray[np.float64]]:
     """Marker labels, frame times [s] and points (frames, markers, 3) [m]; invalid -> NaN."""
     import ezc3d
 
@@ -542,19 +653,22 @@ def _read_c3d(path: Path) -> tuple[list[str], NDArray[np.float64], NDArray[np.fl
     labels = [str(label).strip() for label in point["LABELS"]["value"]]
     rate_hz = float(np.asarray(point["RATE"]["value"]).reshape(-1)[0])
     unit = str(point["UNITS"]["value"][0]).strip().lower() if "UNITS" in point else "mm"
-    if unit not in _LENGTH_UNITS_M:
-        raise TrajectoryFormatError(
-            f"{path}: POINT:UNITS is '{unit}'; expected one of {sorted(_LENGTH_UNITS_M)}"
-        )
+    scale = _declared_unit_m(
+        path, unit, "POINT:UNITS", length_unit_m, [] if notes is None else notes
+    )
+    if not (math.isfinite(rate_hz) and rate_hz > 0):
+        raise TrajectoryFormatError(f"{path}: POINT:RATE is {rate_hz} Hz; expected a positive rate")
     data = np.asarray(content["data"]["points"], dtype=float)[:3]  # (3, markers, frames)
     residuals = np.asarray(content["data"]["meta_points"]["residuals"], dtype=float)[0]
-    points = np.transpose(data, (2, 1, 0)) * _LENGTH_UNITS_M[unit]
+    points = np.transpose(data, (2, 1, 0)) * scale
     points[(residuals.T < 0)] = np.nan  # C3D marks an invalid sample by a negative residual
     time_s = np.arange(points.shape[0]) / rate_hz
     return labels, time_s, points
 
 
-def _read_trc(path: Path) -> tuple[list[str], NDArray[np.float64], NDArray[np.float64]]:
+def _read_trc(
+    path: Path, length_unit_m: float | None = None, notes: list[str] | None = None
+) -> tuple[list[str], NDArray[np.float64], NDArray[np.float64]]:
     """Marker labels, times [s] and points (frames, markers, 3) [m] from an OpenSim TRC file."""
     try:
         lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
@@ -566,11 +680,12 @@ def _read_trc(path: Path) -> tuple[list[str], NDArray[np.float64], NDArray[np.fl
         )
     # Header fields are separated by one or more tabs (OpenSim pads them).
     header = dict(zip(lines[1].split(), lines[2].split(), strict=False))
-    unit = header.get("Units", "mm").lower()
-    if unit not in _LENGTH_UNITS_M:
-        raise TrajectoryFormatError(
-            f"{path}: Units '{unit}' in the header; expected one of {sorted(_LENGTH_UNITS_M)}"
-        )
+    unit = header.get("Units", "mm").strip().lower()
+    if "Units" not in header and length_unit_m is None and notes is not None:
+        notes.append("the TRC header has no Units field; millimetres assumed (OpenSim's default)")
+    scale = _declared_unit_m(
+        path, unit, "the header's Units", length_unit_m, [] if notes is None else notes
+    )
     try:
         rate_hz = float(header.get("DataRate", "nan"))
     except ValueError:
@@ -595,7 +710,7 @@ def _read_trc(path: Path) -> tuple[list[str], NDArray[np.float64], NDArray[np.fl
         regular = (table[:, 0] - table[0, 0]) / rate_hz + time_s[0]
         if np.all(np.isfinite(time_s)) and np.max(np.abs(regular - time_s)) < 0.5 / rate_hz:
             time_s = regular
-    points = table[:, 2:].reshape(len(rows), len(names), 3) * _LENGTH_UNITS_M[unit]
+    points = table[:, 2:].reshape(len(rows), len(names), 3) * scale
     return names, time_s, points
 
 
@@ -653,10 +768,26 @@ def _pelvis_from_markers(
     return time_s, centre_2d[:, 0], centre_2d[:, 1], heading
 
 
+def _marker_key(label: str) -> str:
+    """A marker label compared loosely: subject prefix, case and separators dropped.
+
+    ``Subject1:LASI``, ``L_ASIS``, ``l.asis`` and ``LASIS`` -> ``lasi``/``lasis``; Vicon Nexus
+    writes ``Subject:LASI``, Qualisys ``L_IAS``, OpenSim ``L.ASIS``.
+    """
+    return re.sub(r"[\s._\-]", "", label.split(":")[-1]).lower()
+
+
 def _choose_marker_set(
     path: Path, labels: Sequence[str], markers: Sequence[str] | None
 ) -> tuple[str, ...]:
-    found = set(labels)
+    """The waist markers to use, as labels of the file (exact names first, then loose ones)."""
+    loose: dict[str, str] = {}
+    for label in labels:
+        loose.setdefault(_marker_key(label), label)
+
+    def resolve(name: str) -> str | None:
+        return name if name in labels else loose.get(_marker_key(name))
+
     if markers is not None:
         wanted = tuple(markers)
         if len(wanted) not in (3, 4):
@@ -668,11 +799,12 @@ def _choose_marker_set(
     else:
         candidates = DEFAULT_MARKER_SETS
     for candidate in candidates:
-        if all(name in found for name in candidate):
-            return candidate
+        chosen = [resolve(name) for name in candidate]
+        if all(label is not None for label in chosen) and len(set(chosen)) == len(chosen):
+            return tuple(label for label in chosen if label is not None)
     # The set with most names found; among equals the four-marker set (the paper's).
-    best = max(candidates, key=lambda c: (sum(name in found for name in c), len(c)))
-    missing = [name for name in best if name not in found]
+    best = max(candidates, key=lambda c: (sum(resolve(n) is not None for n in c), len(c)))
+    missing = [name for name in best if resolve(name) is None]
     pelvis_like = [
         label for label in labels if re.search(r"AS|PS|IAS|IPS|SAC|PEL", label, re.IGNORECASE)
     ]
@@ -748,85 +880,6 @@ def _horizontal_axes(
     return np.vstack([x_axis, sign * y_axis])
 
 
-def _read_bvh(
-    path: Path, length_unit_m: float | None, notes: list[str]
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Root translation (horizontal, Y up) and heading from the root rotation of a BVH file."""
-    try:
-        text = path.read_text(encoding="utf-8", errors="replace")
-    except OSError as error:
-        raise TrajectoryFormatError(f"{path}: cannot read ({error})") from None
-    head, separator, motion = text.partition("MOTION")
-    if not separator or "ROOT" not in head:
-        raise TrajectoryFormatError(f"{path}: not a BVH file (no ROOT/MOTION sections)")
-    tokens = head.split()
-    channel_count = 0
-    root_channels: list[str] = []
-    joint_offsets: dict[str, NDArray[np.float64]] = {}
-    current: str | None = None
-    stack: list[str] = []
-    i = 0
-    while i < len(tokens):
-        token = tokens[i]
-        if token in ("ROOT", "JOINT"):
-            current = tokens[i + 1]
-            i += 2
-            continue
-        if token == "End":
-            current = None
-            i += 2
-            continue
-        if token == "{":
-            stack.append(current or "")
-        elif token == "}":
-            stack.pop()
-        elif token == "OFFSET" and current is not None and current not in joint_offsets:
-            joint_offsets[current] = np.array([float(v) for v in tokens[i + 1 : i + 4]])
-            i += 4
-            continue
-        elif token == "CHANNELS":
-            count = int(tokens[i + 1])
-            names = tokens[i + 2 : i + 2 + count]
-            if not root_channels:
-                root_channels = names
-            channel_count += count
-            i += 2 + count
-            continue
-        i += 1
-    lines = motion.strip().splitlines()
-    try:
-        frame_count = int(lines[0].split(":")[1])
-        frame_time_s = float(lines[1].split(":")[1])
-        frames = np.array([[float(v) for v in line.split()] for line in lines[2:] if line.strip()])
-    except (IndexError, ValueError):
-        raise TrajectoryFormatError(f"{path}: malformed MOTION section") from None
-    if frames.ndim != 2 or frames.shape[1] != channel_count or frames.shape[0] != frame_count:
-        raise TrajectoryFormatError(
-            f"{path}: MOTION has {frames.shape} numbers; the header promises {frame_count} "
-            f"frames of {channel_count} channels"
-        )
-    position_names = ("Xposition", "Yposition", "Zposition")
-    if not all(name in root_channels for name in position_names):
-        raise TrajectoryFormatError(f"{path}: the root joint has no position channels")
-    position = np.column_stack([frames[:, root_channels.index(n)] for n in position_names])
-    if length_unit_m is None:
-        length_unit_m, unit_name = _bvh_length_unit(path, float(np.median(position[:, 1])))
-        notes.append(f"BVH length unit taken as {unit_name} ({length_unit_m} m) from root height")
-    position = position * length_unit_m
-    rotation = np.tile(np.eye(3), (frames.shape[0], 1, 1))
-    for index, name in enumerate(root_channels):
-        if name.endswith("rotation"):
-            angle = np.radians(frames[:, index])
-            rotation = rotation @ _axis_rotation(name[0], angle)
-    left_local = _bvh_left_vector(path, joint_offsets)
-    left_world = rotation @ left_local  # (frames, 3), file coordinates, Y up
-    # Y up: world x = X, world y = -Z (right-handed about +Y).
-    left_2d = np.column_stack([left_world[:, 0], -left_world[:, 2]])
-    heading = np.unwrap(np.arctan2(-left_2d[:, 0], left_2d[:, 1]))
-    time_s = np.arange(frames.shape[0], dtype=float) * frame_time_s
-    return time_s, position[:, 0], -position[:, 2], np.asarray(heading, dtype=float)
-
-
 def _axis_rotation(axis: str, angle_rad: NDArray[np.float64]) -> NDArray[np.float64]:
     """Rotation matrices (frames, 3, 3) about one file axis."""
     c, s = np.cos(angle_rad), np.sin(angle_rad)
@@ -839,29 +892,367 @@ def _axis_rotation(axis: str, angle_rad: NDArray[np.float64]) -> NDArray[np.floa
     return np.moveaxis(np.array(rows), (0, 1), (1, 2))
 
 
-def _bvh_left_vector(path: Path, offsets: dict[str, NDArray[np.float64]]) -> NDArray[np.float64]:
-    """Left-hip minus right-hip offset in the root frame (the left-right line of the pelvis)."""
-    pairs = (("LeftHip", "RightHip"), ("LeftUpLeg", "RightUpLeg"), ("LHipJoint", "RHipJoint"))
-    for left, right in pairs:
-        if left in offsets and right in offsets:
-            vector = offsets[left] - offsets[right]
-            return vector / float(np.linalg.norm(vector))
+@dataclass
+class _BvhJoint:
+    """One joint of a BVH hierarchy (rest offset in the parent frame, file units)."""
+
+    name: str
+    parent: int
+    offset: NDArray[np.float64]
+    channels: list[str]
+    first_channel: int
+    children: list[int] = field(default_factory=list)
+    end_offsets: list[NDArray[np.float64]] = field(default_factory=list)
+
+
+_SIDE_TOKENS = {"l": "left", "left": "left", "r": "right", "right": "right"}
+_LEG_TOKENS = {"hip", "hipjoint", "upleg", "upperleg", "thigh", "leg", "femur", "uplegroot"}
+
+
+def _name_tokens(name: str) -> list[str]:
+    """Lower-case words of a joint name: ``LeftUpLeg`` -> left, up, leg; ``thigh_l`` -> thigh, l."""
+    base = re.split(r"[:|]", name)[-1]  # namespaces: mixamorig:LeftUpLeg, Subject|LHip
+    words = re.findall(r"[A-Z]+(?=[A-Z][a-z])|[A-Z]?[a-z]+|[A-Z]+|\d+", base)
+    return [word.lower() for word in words]
+
+
+def _leg_side(name: str) -> str | None:
+    """``left`` / ``right`` when the joint name reads as a hip or upper-leg joint, else None."""
+    tokens = _name_tokens(name)
+    sides = {_SIDE_TOKENS[t] for t in tokens if t in _SIDE_TOKENS}
+    joined = "".join(t for t in tokens if t not in _SIDE_TOKENS)
+    leggy = any(t in _LEG_TOKENS for t in tokens) or joined in _LEG_TOKENS
+    if len(sides) == 1 and leggy:
+        return sides.pop()
+    return None
+
+
+def _parse_bvh(path: Path) -> tuple[list[_BvhJoint], NDArray[np.float64], float]:
+    """Joints (file order, parents first), frames (F, channels) and the frame time [s]."""
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace")
+    except OSError as error:
+        raise TrajectoryFormatError(f"{path}: cannot read ({error})") from None
+    head, separator, motion = text.partition("MOTION")
+    if not separator or "ROOT" not in head:
+        raise TrajectoryFormatError(f"{path}: not a BVH file (no ROOT/MOTION sections)")
+    tokens = head.split()
+    joints: list[_BvhJoint] = []
+    stack: list[int] = []  # joint index per open brace; -2 for an End Site block
+    pending: int | None = None  # joint (or -2) whose '{' comes next
+    channel_count = 0
+    i = 0
+    try:
+        while i < len(tokens):
+            token = tokens[i]
+            if token in ("ROOT", "JOINT"):
+                parent = next((j for j in reversed(stack) if j >= 0), -1)
+                joints.append(_BvhJoint(tokens[i + 1], parent, np.zeros(3), [], channel_count))
+                if parent >= 0:
+                    joints[parent].children.append(len(joints) - 1)
+                pending = len(joints) - 1
+                i += 2
+                continue
+            if token == "End":
+                pending = -2
+                i += 2
+                continue
+            if token == "{":
+                stack.append(-1 if pending is None else pending)
+                pending = None
+            elif token == "}":
+                stack.pop()
+            elif token == "OFFSET":
+                offset = np.array([float(v) for v in tokens[i + 1 : i + 4]])
+                if stack and stack[-1] == -2:
+                    owner = next(j for j in reversed(stack) if j >= 0)
+                    joints[owner].end_offsets.append(offset)
+                elif stack and stack[-1] >= 0:
+                    joints[stack[-1]].offset = offset
+                i += 4
+                continue
+            elif token == "CHANNELS":
+                count = int(tokens[i + 1])
+                joints[stack[-1]].channels = tokens[i + 2 : i + 2 + count]
+                joints[stack[-1]].first_channel = channel_count
+                channel_count += count
+                i += 2 + count
+                continue
+            i += 1
+    except (IndexError, ValueError, StopIteration):
+        raise TrajectoryFormatError(f"{path}: malformed HIERARCHY section") from None
+    if not joints:
+        raise TrajectoryFormatError(f"{path}: not a BVH file (no ROOT/MOTION sections)")
+    lines = motion.strip().splitlines()
+    try:
+        frame_count = int(lines[0].split(":")[1])
+        frame_time_s = float(lines[1].split(":")[1])
+        frames = np.array([[float(v) for v in line.split()] for line in lines[2:] if line.strip()])
+    except (IndexError, ValueError):
+        raise TrajectoryFormatError(f"{path}: malformed MOTION section") from None
+    if frames.ndim != 2 or frames.shape[1] != channel_count or frames.shape[0] != frame_count:
+        raise TrajectoryFormatError(
+            f"{path}: MOTION has {frames.shape} numbers; the header promises {frame_count} "
+            f"frames of {channel_count} channels"
+        )
+    if not (math.isfinite(frame_time_s) and frame_time_s > 0):
+        raise TrajectoryFormatError(
+            f"{path}: Frame Time {frame_time_s} s is not positive; fix the MOTION header"
+        )
+    return joints, frames, frame_time_s
+
+
+def _bvh_pelvis(path: Path, joints: list[_BvhJoint], pelvis_joint: str | None) -> int:
+    """The pelvis: the joint closest to the root with a left and a right hip/leg child."""
+    names = [joint.name for joint in joints]
+    if pelvis_joint is not None:
+        if pelvis_joint not in names:
+            from mrba_tune.errors import closest_match
+
+            raise TrajectoryFormatError(
+                f"{path}: pelvis joint '{pelvis_joint}' not in the file"
+                f"{closest_match(pelvis_joint, names)}; joints are {names[:30]}"
+            )
+        index = names.index(pelvis_joint)
+        sides = {_leg_side(joints[c].name) for c in joints[index].children}
+        if not {"left", "right"} <= sides:
+            raise TrajectoryFormatError(
+                f"{path}: pelvis joint '{pelvis_joint}' has no left and right hip/leg children "
+                f"(children {[joints[c].name for c in joints[index].children]}); name the joint "
+                "whose children are the hips"
+            )
+        return index
+
+    def depth(index: int) -> int:
+        return 0 if joints[index].parent < 0 else 1 + depth(joints[index].parent)
+
+    candidates = [
+        index
+        for index, joint in enumerate(joints)
+        if {"left", "right"} <= {_leg_side(joints[c].name) for c in joint.children}
+    ]
+    if not candidates:
+        legs = [name for name in names if _leg_side(name)]
+        raise TrajectoryFormatError(
+            f"{path}: no joint with a left and a right hip/leg child (joints read as legs: "
+            f"{legs[:10]}; joints {names[:12]}); pass the pelvis joint: --pelvis-joint NAME"
+        )
+    return min(candidates, key=depth)
+
+
+def _bvh_hip_children(joints: list[_BvhJoint], pelvis: int) -> tuple[int, int]:
+    """The pelvis's left and right leg children (the first of each side)."""
+    children = joints[pelvis].children
+    left = next(c for c in children if _leg_side(joints[c].name) == "left")
+    right = next(c for c in children if _leg_side(joints[c].name) == "right")
+    return left, right
+
+
+def _bvh_hip_centre(joints: list[_BvhJoint], hip: int) -> int:
+    """The first joint of a leg chain away from the pelvis (CMU puts a zero-offset joint first)."""
+    index = hip
+    while not np.any(joints[index].offset) and joints[index].children:
+        index = _bvh_next_in_chain(joints, index)
+    return index
+
+
+def _bvh_next_in_chain(joints: list[_BvhJoint], index: int) -> int:
+    """The child with the most descendants (the leg, not a twist bone or a marker joint)."""
+
+    def descendants(joint: int) -> int:
+        return sum(1 + descendants(c) for c in joints[joint].children)
+
+    return max(joints[index].children, key=descendants)
+
+
+def _bvh_leg_length(joints: list[_BvhJoint], hip: int) -> float:
+    """Thigh plus shank length of the leg starting at ``hip`` [file units].
+
+    Follows the leg chain (the child with the most descendants at each joint) down to its end
+    and sums the two longest consecutive segments: thigh and shank are the two long bones of a
+    leg, whatever the rig puts between the pelvis and the hip or below the ankle.
+    """
+
+    lengths: list[float] = []
+    index = hip
+    while True:
+        joint = joints[index]
+        if not joint.children:
+            lengths += [float(np.linalg.norm(o)) for o in joint.end_offsets[:1]]
+            break
+        index = _bvh_next_in_chain(joints, index)
+        lengths.append(float(np.linalg.norm(joints[index].offset)))
+    if len(lengths) < 2:
+        return float(sum(lengths))
+    return max(lengths[k] + lengths[k + 1] for k in range(len(lengths) - 1))
+
+
+#: Plausible adult thigh + shank length [m] (0.245 + 0.246 of body height 1.2-2.1 m, Winter).
+LEG_LENGTH_RANGE_M = (0.55, 1.05)
+#: Length units tried for a BVH file, by name; their ranges of plausible leg length in file
+#: units do not overlap, so at most one fits.
+BVH_LENGTH_UNITS_M: dict[str, float] = {
+    "m": 1.0,
+    "cmu": CMU_UNIT_M,
+    "in": 0.0254,
+    "cm": 0.01,
+    "mm": 0.001,
+}
+
+
+def _bvh_length_unit(path: Path, leg_length: float) -> tuple[float, str]:
+    """Length unit [m] from the leg length of the skeleton in file units."""
+    low, high = LEG_LENGTH_RANGE_M
+    for name, unit_m in BVH_LENGTH_UNITS_M.items():
+        if low <= leg_length * unit_m <= high:
+            label = "CMU units" if name == "cmu" else name
+            return unit_m, label
     raise TrajectoryFormatError(
-        f"{path}: no left/right hip joints ({[p[0] for p in pairs]}) to take the heading from"
+        f"{path}: cannot tell the BVH length unit: the legs (thigh + shank) are {leg_length:g} "
+        f"file units long, which is no adult leg ({low}-{high} m) in any of "
+        f"{sorted(BVH_LENGTH_UNITS_M)}; pass it: --length-unit m|cm|mm|in|cmu|METRES"
     )
 
 
-def _bvh_length_unit(path: Path, root_height: float) -> tuple[float, str]:
-    """Length unit from the median root (pelvis) height, expected 0.7-1.2 m."""
-    for unit_m, name in ((1.0, "m"), (CMU_UNIT_M, "CMU units"), (0.0254, "in"), (0.01, "cm")):
-        if 0.6 <= root_height * unit_m <= 1.3:
-            return unit_m, name
-    if 0.6 <= root_height * 1e-3 <= 1.3:
-        return 1e-3, "mm"
-    raise TrajectoryFormatError(
-        f"{path}: cannot tell the BVH length unit from the root height {root_height:g}; "
-        "pass length_unit_m"
+def parse_length_unit(text: str | float) -> float:
+    """Metres per file unit from a name (m, cm, mm, in, inch, cmu) or a positive number.
+
+    Raises
+    ------
+    ValueError
+        For an unknown name or a number that is not positive and finite.
+    """
+    if isinstance(text, (int, float)) and not isinstance(text, bool):
+        value = float(text)
+    else:
+        name = str(text).strip().lower()
+        known = {**_LENGTH_UNITS_M, "cmu": CMU_UNIT_M}
+        if name in known:
+            return known[name]
+        try:
+            value = float(name)
+        except ValueError:
+            raise ValueError(
+                f"length unit {text!r}: use one of {sorted(known)} or metres per file unit"
+            ) from None
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"length unit {text!r}: metres per file unit must be positive")
+    return value
+
+
+def _bvh_world_transforms(
+    joints: list[_BvhJoint], frames: NDArray[np.float64], wanted: set[int]
+) -> dict[int, tuple[NDArray[np.float64], NDArray[np.float64]]]:
+    """World rotation (F, 3, 3) and position (F, 3) [file units] of the wanted joints.
+
+    Local transform of a joint: translation = its position channels where it has them (they
+    replace the OFFSET, the rest translation), else the OFFSET; rotation = the product of its
+    rotation channels in the order listed (``Zrotation Xrotation Yrotation`` is Rz Rx Ry).
+    """
+    needed: set[int] = set()
+    for index in wanted:
+        while index >= 0 and index not in needed:
+            needed.add(index)
+            index = joints[index].parent
+    count = frames.shape[0]
+    out: dict[int, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
+    for index in sorted(needed):  # parents come before their children in a BVH file
+        joint = joints[index]
+        translation = np.tile(joint.offset, (count, 1))
+        rotation = np.tile(np.eye(3), (count, 1, 1))
+        for k, channel in enumerate(joint.channels):
+            values = frames[:, joint.first_channel + k]
+            kind = channel.lower()
+            if kind.endswith("position"):
+                translation[:, "xyz".index(kind[0])] = values
+            elif kind.endswith("rotation"):
+                rotation = rotation @ _axis_rotation(kind[0], np.radians(values))
+        if joint.parent >= 0:
+            parent_rotation, parent_position = out[joint.parent]
+            position = parent_position + np.einsum("fij,fj->fi", parent_rotation, translation)
+            rotation = parent_rotation @ rotation
+        else:
+            position = translation
+        out[index] = (rotation, position)
+    return out
+
+
+def _read_bvh(
+    path: Path,
+    length_unit_m: float | None,
+    notes: list[str],
+    pelvis_joint: str | None = None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Pelvis path and heading from a BVH file by forward kinematics (module docstring)."""
+    joints, frames, frame_time_s = _parse_bvh(path)
+    pelvis = _bvh_pelvis(path, joints, pelvis_joint)
+    left_hip, right_hip = (
+        _bvh_hip_centre(joints, hip) for hip in _bvh_hip_children(joints, pelvis)
     )
+    if length_unit_m is None:
+        leg = 0.5 * (_bvh_leg_length(joints, left_hip) + _bvh_leg_length(joints, right_hip))
+        length_unit_m, unit_name = _bvh_length_unit(path, leg)
+        notes.append(
+            f"BVH length unit taken as {unit_name} ({length_unit_m} m) from the leg length "
+            f"({leg:.4g} file units thigh + shank); --length-unit overrides"
+        )
+    # The ankle end of each leg chain gives the up axis (legs hang below the pelvis on average).
+    feet = [_bvh_chain_end(joints, hip) for hip in (left_hip, right_hip)]
+    world = _bvh_world_transforms(joints, frames, {pelvis, left_hip, right_hip, *feet})
+    if not any(
+        joints[j].channels and any(c.lower().endswith("position") for c in joints[j].channels)
+        for j in _bvh_ancestors(joints, pelvis)
+    ):
+        raise TrajectoryFormatError(
+            f"{path}: no joint at or above the pelvis '{joints[pelvis].name}' has position "
+            "channels, so the pelvis never moves; export the root translation"
+        )
+    pelvis_position = world[pelvis][1]
+    down = np.median(0.5 * (world[feet[0]][1] + world[feet[1]][1]) - pelvis_position, axis=0)
+    norm = float(np.linalg.norm(down))
+    up = int(np.argmax(np.abs(down))) if norm > 0 else -1
+    if up < 0 or abs(down[up]) < 0.7 * norm:
+        raise TrajectoryFormatError(
+            f"{path}: cannot tell the up axis from the legs (pelvis-to-feet direction {down}); "
+            "check the skeleton"
+        )
+    sign = -float(np.sign(down[up]))
+    eye = np.eye(3)
+    x_axis, y_axis = {0: (eye[1], eye[2]), 1: (eye[0], -eye[2]), 2: (eye[0], eye[1])}[up]
+    horizontal = np.vstack([x_axis, sign * y_axis])
+    if up != 1 or sign < 0:
+        notes.append(f"BVH up axis is {'-' if sign < 0 else '+'}{'XYZ'[up]} (from the legs)")
+    if joints[pelvis].parent >= 0:
+        notes.append(
+            f"pelvis joint '{joints[pelvis].name}' (below the root '{joints[0].name}'), found "
+            "as the joint whose children are the hips"
+        )
+    centre = (pelvis_position * length_unit_m) @ horizontal.T
+    left_2d = (world[left_hip][1] - world[right_hip][1]) @ horizontal.T
+    heading = np.unwrap(np.arctan2(-left_2d[:, 0], left_2d[:, 1]))
+    rate_hz = 1.0 / frame_time_s
+    if abs(rate_hz - round(rate_hz)) < 1e-4 * rate_hz:
+        # Frame Time is written rounded (".0083333" for 120 Hz): use the whole rate it means.
+        rate_hz = float(round(rate_hz))
+    time_s = np.arange(frames.shape[0], dtype=float) / rate_hz
+    return time_s, centre[:, 0], centre[:, 1], np.asarray(heading, dtype=float)
+
+
+def _bvh_ancestors(joints: list[_BvhJoint], index: int) -> list[int]:
+    """The joint and every joint above it."""
+    out = []
+    while index >= 0:
+        out.append(index)
+        index = joints[index].parent
+    return out
+
+
+def _bvh_chain_end(joints: list[_BvhJoint], hip: int) -> int:
+    """The last joint of the leg chain from ``hip`` (the child with most descendants each step)."""
+    index = hip
+    while joints[index].children:
+        index = _bvh_next_in_chain(joints, index)
+    return index
 
 
 # --------------------------------------------------------------------------------------------

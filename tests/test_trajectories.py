@@ -63,7 +63,7 @@ def waist_markers_world(x_m, y_m, heading_rad, height_m=0.95):
 
 def write_trc(path: Path, time_s, markers_world, names=OPENSIM_NAMES, unit="mm") -> Path:
     """OpenSim TRC (Y up, file Z = -world y) from world markers in metres."""
-    scale = {"mm": 1000.0, "m": 1.0}[unit]
+    scale = {"mm": 1000.0, "cm": 100.0, "m": 1.0}[unit]
     frames, count, _ = markers_world.shape
     rate = (frames - 1) / (time_s[-1] - time_s[0])
     lines = [
@@ -360,6 +360,30 @@ def test_mm_and_m_files_give_the_same_trajectory(tmp_path):
     np.testing.assert_allclose(from_c3d.y_m, in_m.y_m, atol=1e-5)
 
 
+@pytest.mark.parametrize(
+    "names",
+    [
+        ("Subject1:LASI", "Subject1:RASI", "Subject1:LPSI", "Subject1:RPSI"),  # Vicon Nexus
+        ("L_ASIS", "R_ASIS", "L_PSIS", "R_PSIS"),  # Qualisys gait / CAST
+        ("WaistLFront", "WaistRFront", "WaistLBack", "WaistRBack"),  # Qualisys animation
+        ("l.asis", "r.asis", "l.psis", "r.psis"),  # lower-case OpenSim
+    ],
+)
+def test_marker_name_families_and_cm_units(tmp_path, names):
+    time_s, x, y, _ = straight_walk(rate_hz=100.0)
+    heading = 0.1 * np.sin(2 * np.pi * 0.9 * time_s)
+    markers = waist_markers_world(x, y, heading)
+    path = write_trc(tmp_path / "walk.trc", time_s, markers, names=names, unit="cm")
+    loaded = load_trajectory(path, sample_rate_hz=100.0, smoothing_hz=0.0)
+    np.testing.assert_allclose(loaded.x_m, x, atol=1e-6)
+    np.testing.assert_allclose(loaded.y_m, y, atol=1e-6)
+    np.testing.assert_allclose(loaded.heading_rad, heading, atol=1e-5)
+    # An explicit unit overrides the header (here: the file read as if in millimetres).
+    as_mm = load_trajectory(path, sample_rate_hz=100.0, smoothing_hz=0.0, length_unit_m=1e-3)
+    np.testing.assert_allclose(as_mm.x_m, 0.1 * x, atol=1e-6)
+    assert any("the file declares 'cm'" in note for note in as_mm.notes)
+
+
 def test_synthetic_markers_recover_the_true_pelvis_pose(tmp_path):
     """Heading convention: walking along +x gives heading ~0; a turned pelvis is recovered."""
     time_s, x, y, _ = straight_walk(rate_hz=100.0)
@@ -374,12 +398,24 @@ def test_synthetic_markers_recover_the_true_pelvis_pose(tmp_path):
 
 
 def test_heading_pointing_backwards_is_flipped_and_said(tmp_path):
-    time_s, x, y, heading = straight_walk(rate_hz=100.0)
+    """Swapped left/right labels: the raw heading is the truth + pi, turned back by pi."""
+    time_s, x, y, _ = straight_walk(rate_hz=100.0)
+    heading = 0.1 * np.sin(2 * np.pi * 0.9 * time_s)  # the truth, walking along +x
     markers = waist_markers_world(x, y, heading)
     swapped = markers[:, [1, 0, 3, 2], :]  # left and right labels exchanged
-    loaded = load_trajectory(write_trc(tmp_path / "swap.trc", time_s, swapped))
-    assert abs(np.mean(loaded.heading_rad)) < 0.05 or abs(np.mean(loaded.heading_rad)) > 6.2
+    loaded = load_trajectory(
+        write_trc(tmp_path / "swap.trc", time_s, swapped), sample_rate_hz=100.0, smoothing_hz=0.0
+    )
+    # Equal to the truth modulo 2 pi (the unwrapped start may sit at 0 or 2 pi) ...
+    turns = (loaded.heading_rad - heading) / (2 * np.pi)
+    np.testing.assert_allclose(turns, np.round(turns[0]), atol=1e-6)
+    # ... and not the unflipped heading, which differs from the truth by pi everywhere.
     assert any("turned by pi" in note for note in loaded.notes)
+    unflipped = load_trajectory(
+        write_trc(tmp_path / "plain.trc", time_s, markers), sample_rate_hz=100.0, smoothing_hz=0.0
+    )
+    np.testing.assert_allclose(unflipped.heading_rad, heading, atol=1e-6)
+    assert not any("turned by pi" in note for note in unflipped.notes)
 
 
 def test_missing_waist_markers_are_named(tmp_path):
@@ -550,17 +586,19 @@ def test_malformed_files_are_refused(tmp_path, name, content, message):
         load_trajectory(path)
 
 
-def test_bvh_with_an_implausible_root_height_asks_for_the_unit(tmp_path):
+def test_bvh_with_implausible_legs_asks_for_the_unit(tmp_path):
+    """The CMU skeleton with every OFFSET divided by 5: no unit makes those legs an adult's."""
+    import re
+
     text = CMU.read_text()
     head, _, motion = text.partition("MOTION")
-    lines = motion.strip().splitlines()
-    frames = []
-    for line in lines[2:]:
-        values = line.split()
-        values[1] = "3.0"  # root height 3 units: no unit gives 0.6-1.3 m
-        frames.append(" ".join(values))
+
+    def shrink(match: re.Match[str]) -> str:
+        return "OFFSET " + " ".join(f"{float(v) / 5:.6f}" for v in match.group(1).split())
+
+    head = re.sub(r"OFFSET ([-\d.\s]+?)(?=\n)", shrink, head)
     path = tmp_path / "tiny.bvh"
-    path.write_text(head + "MOTION\n" + "\n".join(lines[:2] + frames) + "\n")
-    with pytest.raises(TrajectoryFormatError, match="pass length_unit_m"):
+    path.write_text(head + "MOTION" + motion)
+    with pytest.raises(TrajectoryFormatError, match=r"tiny\.bvh: cannot tell .*--length-unit"):
         load_trajectory(path)
     assert load_trajectory(path, length_unit_m=0.3).duration_s == pytest.approx(8.275, abs=0.01)
