@@ -44,7 +44,14 @@ _TOP_KEYS = (
     "export",
 )
 _DRIVE_KEYS = ("estimation", "validation", "structure", "fix", "map", "counts_per_rev")
-_WALKING_KEYS = ("training", "holdout", "sample_rate_hz")
+_WALKING_KEYS = (
+    "training",
+    "holdout",
+    "sample_rate_hz",
+    "pelvis_joint",
+    "pelvis_markers",
+    "length_unit",
+)
 _SIMULATION_KEYS = ("substeps", "ideal_sensors", "start")
 _EXPORT_KEYS = ("node", "layout")
 
@@ -71,6 +78,40 @@ class Study:
     export_node: str = "mrba_user_following"
     export_layout: str = "nested"
     description: str = ""
+    # Flags for reading the walks (walking.pelvis_joint, pelvis_markers, length_unit).
+    trajectory_flags: tuple[str, ...] = ()
+
+
+def _trajectory_flags(walking: dict[str, Any], where: str) -> tuple[str, ...]:
+    """``walking`` overrides for motion capture as simulate/tune flags, checked here."""
+    from mrba_tune.trajectories import parse_length_unit
+
+    flags: list[str] = []
+    joint = walking.get("pelvis_joint")
+    if joint is not None:
+        if not isinstance(joint, str) or not joint.strip():
+            raise ConfigError(f"{where}: walking.pelvis_joint: expected a joint name")
+        flags += ["--pelvis-joint", joint]
+    markers = walking.get("pelvis_markers")
+    if markers is not None:
+        if (
+            not isinstance(markers, list)
+            or len(markers) not in (3, 4)
+            or not all(isinstance(m, str) and m and "," not in m for m in markers)
+        ):
+            raise ConfigError(
+                f"{where}: walking.pelvis_markers: expected a list of 4 waist marker names "
+                "(left/right anterior, left/right posterior) or 3 (left/right anterior, sacral)"
+            )
+        flags += ["--pelvis-markers", ",".join(markers)]
+    unit = walking.get("length_unit")
+    if unit is not None:
+        try:
+            parse_length_unit(unit)
+        except ValueError as error:
+            raise ConfigError(f"{where}: walking.length_unit: {error}") from None
+        flags += ["--length-unit", str(unit)]
+    return tuple(flags)
 
 
 def _mapping(value: Any, where: str) -> dict[str, Any]:
@@ -156,6 +197,7 @@ def load_study(path: str | os.PathLike[str], output: str | os.PathLike[str] | No
         counts_per_rev=counts,
         training=training,
         holdout=holdout,
+        trajectory_flags=_trajectory_flags(walking, where),
         robot=robot,
         arm=arm,
         simulation=simulation,
@@ -259,6 +301,7 @@ def run_study(
         sim_flags.append("--ideal-sensors")
     if "start" in study.simulation:
         sim_flags += ["--start", str(study.simulation["start"])]
+    sim_flags += list(study.trajectory_flags)
 
     identify = ["identify", *map(str, study.estimation_logs), "--model", study.structure]
     for name, value in study.fix:
@@ -275,7 +318,7 @@ def run_study(
     if study.holdout:
         tune += ["--holdout", *map(str, study.holdout)]
     tune += ["--config", str(tuning_file), "--out", str(gains), "--report", str(out)]
-    tune += [*settings_flags]
+    tune += [*settings_flags, *study.trajectory_flags]
     evaluate = ["simulate", "--model", str(model), "--gains", str(gains)]
     evaluate += ["--trajectory", *map(str, evaluation_set), "--out", str(metrics_tuned)]
     evaluate += ["--no-compare"]

@@ -1792,11 +1792,13 @@ def run_tuning(
     scheduler: str | None = None,
     progress: bool = False,
     robot: Any = None,
+    trajectory_options: dict[str, Any] | None = None,
 ) -> TuningJob:
     """Load the model, trajectories and tuning config from files and run :func:`tune`.
 
     ``config`` is a :class:`TuningConfig`, the mapping of a study's ``tuning`` section, or the
-    path of a YAML file holding that mapping.
+    path of a YAML file holding that mapping. ``trajectory_options`` are passed to
+    :func:`mrba_tune.trajectories.load_trajectory` (pelvis joint or markers, length unit).
     """
     from pathlib import Path
 
@@ -1828,11 +1830,13 @@ def run_tuning(
     robot = robot if robot is not None else RobotConfig()
     model = MotorModel.load(model_path)
     rate = robot.controller_rate_hz
+    options = dict(trajectory_options or {})
     training = _unique_names(
-        [load_trajectory(p, sample_rate_hz=rate) for p in trajectory_paths], trajectory_paths
+        [load_trajectory(p, sample_rate_hz=rate, **options) for p in trajectory_paths],
+        trajectory_paths,
     )
     holdout = _unique_names(
-        [load_trajectory(p, sample_rate_hz=rate) for p in holdout_paths], holdout_paths
+        [load_trajectory(p, sample_rate_hz=rate, **options) for p in holdout_paths], holdout_paths
     )
     result, tuned, tuned_pid = tune(
         model, training, holdout, config, robot, scheduler=scheduler, progress=progress

@@ -262,6 +262,14 @@ def test_speed_limit_boundary():
     assert not any("peak pelvis speed" in note for note in walk.notes)
 
 
+def _nominal_model(tmp_path: Path) -> Path:
+    from mrba_tune.robot import nominal_motor_model
+
+    model = tmp_path / "model.yaml"
+    nominal_motor_model().save(model)
+    return model
+
+
 def test_cli_refuses_an_implausible_trajectory_with_exit_3(tmp_path, capsys):
     from mrba_tune.cli import main
 
@@ -269,12 +277,79 @@ def test_cli_refuses_an_implausible_trajectory_with_exit_3(tmp_path, capsys):
     x[200:] += 50.0
     path = tmp_path / "jump.csv"
     lines = ["time,x,y,heading"] + [
-        f"{t!r},{a!r},{b!r},{c!r}" for t, a, b, c in zip(time_s, x, y, heading, strict=True)
+        f"{t:.6f},{a:.6f},{b:.6f},{c:.6f}" for t, a, b, c in zip(time_s, x, y, heading, strict=True)
     ]
     path.write_text("\n".join(lines) + "\n")
-    model = Path(__file__).resolve().parents[1] / "datasets" / "drive" / "synthetic"
-    del model  # the trajectory is refused before the model is needed
-    code = main(["simulate", "--model", str(tmp_path / "none.yaml"), "--trajectory", str(path)])
-    err = capsys.readouterr().err
+    out = tmp_path / "metrics.json"
+    argv = ["simulate", "--model", str(_nominal_model(tmp_path)), "--trajectory", str(path)]
+    code = main([*argv, "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
     assert code == 3
-    assert "jump.csv" in err or "none.yaml" in err
+    assert len(err) == 1 and "jump.csv: the pelvis moves 50.01 m between t = 1.99 s" in err[0]
+    assert not out.exists()
+
+
+def test_cli_simulates_a_bvh_walk_end_to_end(tmp_path, capsys):
+    """simulate on a BVH from a rig with a rotated static root, in inches, at 30 Hz."""
+    import json
+
+    from mrba_tune.cli import main
+
+    rig = RIGS["static-rotated-root-inch-30hz"]
+    walk = write_bvh(tmp_path / "walk.bvh", rig, duration_s=3.0)
+    model = _nominal_model(tmp_path)
+    out = tmp_path / "metrics.json"
+    base = ["simulate", "--model", str(model), "--trajectory", str(walk), "--no-compare"]
+    base += ["--start", "walking", "--observer-input", "measured"]
+    assert main([*base, "--pelvis-joint", "pelvis", "--out", str(out)]) == 0
+    (run,) = json.loads(out.read_text())["runs"]
+    assert run["trajectory"] == "walk"
+    assert run["duration_s"] == pytest.approx(3.0 + 1 / 200)  # 601 samples at 200 Hz
+    # The chosen path: from (0, 0) to (3, 0.9) m, sway smoothed away by human_path_m.
+    assert run["human_path_m"] == pytest.approx(math.hypot(3.0, 0.9), rel=0.01)
+    capsys.readouterr()
+    # Read as metres, the inch walk is 39 times too fast: refused, naming file and flag's cause.
+    refused = tmp_path / "refused.json"
+    assert main([*base, "--length-unit", "m", "--out", str(refused)]) == 3
+    err = capsys.readouterr().err
+    assert "walk.bvh: the pelvis moves" in err and "length unit" in err
+    assert not refused.exists()
+    # A bad flag value is a usage error.
+    assert main([*base, "--length-unit", "furlong"]) == 2
+    assert "length unit 'furlong'" in capsys.readouterr().err
+    assert main([*base, "--pelvis-joint", "Pelvis"]) == 3
+    assert "'Pelvis' not in the file" in capsys.readouterr().err
+
+
+def test_study_walking_keys_become_flags(tmp_path):
+    from mrba_tune.errors import ConfigError
+    from mrba_tune.fileio import dump_yaml
+    from mrba_tune.study import load_study
+
+    (tmp_path / "log.csv").write_text("time,voltage,velocity\n")
+    (tmp_path / "walk.bvh").write_text("")
+    study = {
+        "name": "s",
+        "drive": {"estimation": ["log.csv"], "validation": ["log.csv"]},
+        "walking": {
+            "training": ["walk.bvh"],
+            "pelvis_joint": "pelvis",
+            "pelvis_markers": ["LASI", "RASI", "SACR"],
+            "length_unit": "in",
+        },
+    }
+    path = tmp_path / "s.yaml"
+    path.write_text(dump_yaml(study))
+    flags = load_study(path).trajectory_flags
+    assert flags == (
+        "--pelvis-joint",
+        "pelvis",
+        "--pelvis-markers",
+        "LASI,RASI,SACR",
+        "--length-unit",
+        "in",
+    )
+    study["walking"]["length_unit"] = "furlong"
+    path.write_text(dump_yaml(study))
+    with pytest.raises(ConfigError, match="walking.length_unit: length unit 'furlong'"):
+        load_study(path)

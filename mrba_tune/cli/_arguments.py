@@ -63,3 +63,56 @@ def non_negative_int(text: str) -> int:
     if value < 0:
         raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
     return value
+
+
+def length_unit(text: str) -> float:
+    """argparse type for ``--length-unit``: m, cm, mm, in, cmu, or metres per file unit."""
+    from mrba_tune.trajectories import parse_length_unit
+
+    try:
+        return parse_length_unit(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def marker_names(text: str) -> tuple[str, ...]:
+    """argparse type for ``--pelvis-markers LA,RA,LP,RP`` (or ``LA,RA,SACRAL``)."""
+    names = tuple(name.strip() for name in text.split(","))
+    if len(names) not in (3, 4) or not all(names):
+        raise argparse.ArgumentTypeError(
+            f"expected 4 comma-separated waist markers (left/right anterior, left/right "
+            f"posterior) or 3 (left/right anterior, sacral), got {text!r}"
+        )
+    return names
+
+
+def add_trajectory_arguments(parser: argparse.ArgumentParser) -> None:
+    """How motion-capture trajectories are read: pelvis joint or markers, length unit."""
+    group = parser.add_argument_group("reading motion capture")
+    group.add_argument(
+        "--pelvis-joint",
+        metavar="NAME",
+        help="BVH pelvis joint (default: the joint whose children are the left and right hips)",
+    )
+    group.add_argument(
+        "--pelvis-markers",
+        type=marker_names,
+        metavar="LA,RA,LP,RP",
+        help="C3D/TRC waist markers (default: Qualisys, Plug-in Gait, OpenSim names and others)",
+    )
+    group.add_argument(
+        "--length-unit",
+        type=length_unit,
+        metavar="UNIT",
+        help="length unit of BVH/C3D/TRC files: m, cm, mm, in, cmu or metres per unit "
+        "(default: BVH from the leg length, C3D/TRC as the file declares)",
+    )
+
+
+def trajectory_options(args: argparse.Namespace) -> dict[str, object]:
+    """The keyword arguments of ``load_trajectory`` that the flags above set."""
+    return {
+        "pelvis_joint": args.pelvis_joint,
+        "markers": args.pelvis_markers,
+        "length_unit_m": args.length_unit,
+    }

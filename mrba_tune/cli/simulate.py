@@ -17,7 +17,12 @@ import argparse
 import json
 import sys
 
-from mrba_tune.cli._arguments import non_negative_int, positive_int
+from mrba_tune.cli._arguments import (
+    add_trajectory_arguments,
+    non_negative_int,
+    positive_int,
+    trajectory_options,
+)
 
 HELP = "simulate the closed loop on human trajectories; write metrics and Table 1"
 
@@ -31,6 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="TRAJ",
         help="human trajectories (CSV, C3D, BVH, TRC)",
     )
+    add_trajectory_arguments(parser)
     parser.add_argument("--gains", metavar="GAINS.yaml", help="gain file (default: paper gains)")
     parser.add_argument(
         "--controller",
@@ -97,7 +103,11 @@ def run(args: argparse.Namespace) -> int:
     gains = load_gains(args.gains) if args.gains else None
     robot, arm = load_settings(args.settings)
     rate_hz = gains.sample_rate_hz if gains is not None else robot.controller_rate_hz
-    trajectories = [load_trajectory(path, sample_rate_hz=rate_hz) for path in args.trajectory]
+    options = trajectory_options(args)
+    trajectories = [
+        load_trajectory(path, sample_rate_hz=rate_hz, **options)  # type: ignore[arg-type]
+        for path in args.trajectory
+    ]
     with (
         tqdm(
             total=len(trajectories),

@@ -17,6 +17,8 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from mrba_tune.cli._arguments import add_trajectory_arguments, trajectory_options
+
 HELP = "tune Q, R and observer gains (and a PID baseline) over trajectories with CasADi"
 
 
@@ -29,6 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--holdout", nargs="+", default=[], metavar="TRAJ", help="held-out trajectories"
     )
+    add_trajectory_arguments(parser)
     parser.add_argument(
         "--out", default="tuned_gains.yaml", metavar="GAINS.yaml", help="gain file to write"
     )
@@ -74,6 +77,7 @@ def run(args: argparse.Namespace) -> int:
         scheduler=args.scheduler,
         progress=not args.no_progress,
         robot=robot,
+        trajectory_options=trajectory_options(args),
     )
     out = Path(args.out)
     json_path = out.with_name(out.stem + ".tuning.json")
