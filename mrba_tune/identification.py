@@ -130,6 +130,7 @@ class FitResult:
     logs: tuple[dict[str, Any], ...]
     coupling_geometry: dict[str, float] = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
+    axis: str = "rotary"
 
     def value(self, owner: str, name: str) -> float:
         return self.parameters[owner][name].value
@@ -138,6 +139,7 @@ class FitResult:
         return {
             "schema": "mrba-tune/fit-result/1",
             "structure": self.structure,
+            "axis": self.axis,
             "sample_rate_hz": self.sample_rate_hz,
             "channel_names": list(self.channel_names),
             "parameters": {
@@ -194,6 +196,7 @@ class FitResult:
             logs=tuple(dict(x) for x in data["logs"]),
             coupling_geometry={k: float(v) for k, v in data.get("coupling_geometry", {}).items()},
             warnings=tuple(data.get("warnings", ())),
+            axis=str(data.get("axis", "rotary")),
         )
 
     def to_motor_model(self) -> MotorModel:
@@ -239,14 +242,16 @@ class FitResult:
                     "matrix": [list(r) for r in self.covariance],
                 },
             }
-        return MotorModel(self.structure, self.sample_rate_hz, channels, extra)
+        return MotorModel(self.structure, self.sample_rate_hz, channels, extra, self.axis)
 
 
 # ---------------------------------------------------------------------------------------------
 # Model structure as a parameterised discrete step
-def qualified_units(structure: str, channel_names: Sequence[str]) -> dict[str, str]:
+def qualified_units(
+    structure: str, channel_names: Sequence[str], axis: str = "rotary"
+) -> dict[str, str]:
     """``owner.parameter`` -> unit for every parameter of ``structure`` on these channels."""
-    units = channel_parameter_units(structure)
+    units = channel_parameter_units(structure, axis)
     out = {f"{c}.{p}": u for c in channel_names for p, u in units.items()}
     if structure == "coupled":
         out.update({f"coupling.{p}": u for p, u in COUPLING_PARAMETERS.items()})
@@ -465,7 +470,7 @@ def parse_fixes(
 
 
 def _scale_decision(
-    structure: str, channel_names: Sequence[str], fixed: dict[str, float]
+    structure: str, channel_names: Sequence[str], fixed: dict[str, float], axis: str = "rotary"
 ) -> dict[str, Any]:
     """Make the scale explicit: which fixed parameter sets the units (adds the default fix)."""
     if structure == "coupled":
@@ -487,6 +492,9 @@ def _scale_decision(
             "note": f"the fixed base mass and {', '.join(torque_scale)} set the scale; all "
             "parameters are in physical units",
         }
+    gain_unit, forces, length = (
+        ("N/V", "forces", "m") if axis == "linear" else ("N m/V", "torques", "rad")
+    )
     decisions: dict[str, str | None] = {}
     for channel in channel_names:
         setters = [
@@ -505,10 +513,11 @@ def _scale_decision(
             "fixed_parameter": DEFAULT_SCALE[0],
             "value": DEFAULT_SCALE[1],
             "default": True,
-            "note": "no scale-setting parameter was fixed, so input_gain = 1 N m/V was fixed by "
-            "default: a voltage-normalised model whose torques read as volt-equivalents and "
-            "inertia as V s^2/rad. Only ratios are identifiable from voltage and speed; give "
-            "--fix input_gain=VALUE (or another known parameter) for physical units",
+            "note": f"no scale-setting parameter was fixed, so input_gain = 1 {gain_unit} was "
+            f"fixed by default: a voltage-normalised model whose {forces} read as "
+            f"volt-equivalents and inertia as V s^2/{length}. Only ratios are identifiable from "
+            "voltage and speed; give --fix input_gain=VALUE (or another known parameter) for "
+            "physical units",
         }
     set_by = sorted({v for v in decisions.values() if v is not None})
     defaulted = [c for c, v in decisions.items() if v is None]
@@ -544,6 +553,7 @@ def identify(
     wheel_radius_m: float | None = None,
     track_width_m: float | None = None,
     progress: Callable[[str], None] | None = None,
+    axis: str = "rotary",
 ) -> FitResult:
     """Fit a model structure to one or more drive logs (one log = one experiment).
 
@@ -565,6 +575,10 @@ def identify(
         Seed of the random starts.
     wheel_radius_m, track_width_m : float, optional
         Geometry of the coupled structure (default :class:`mrba_tune.robot.RobotConfig`).
+    axis : {"rotary", "linear"}
+        What the logs measure: wheel angles [rad] and speeds [rad/s], or the position [m] and
+        speed [m/s] of a linear axis. The fit is the same; the parameter units are kg m^2, N m/V,
+        N m s/rad, N m, N m or kg, N/V, N s/m, N, N.
 
     Returns
     -------
@@ -588,7 +602,14 @@ def identify(
     if starts < 1:
         raise ConfigError(f"starts must be >= 1, got {starts}")
     channel_names = logs[0].channel_names
-    units = qualified_units(structure, channel_names)  # raises on unknown structure
+    units = qualified_units(structure, channel_names, axis)  # raises on unknown structure/axis
+    if axis == "linear":
+        counted = [log.path for log in logs if log.source_kind == "counts"]
+        if counted:
+            raise ConfigError(
+                f"{counted[0]}: encoder counts are converted with counts per revolution, which "
+                "a linear axis does not have; log the position in metres (position column)"
+            )
     if structure == "coupled" and set(channel_names) != {"left", "right"}:
         raise ConfigError(
             f"{logs[0].path}: the coupled structure needs left and right channels, "
@@ -601,7 +622,7 @@ def identify(
         )
     position = measured == {"position"}
     fixed = parse_fixes(fixes or {}, structure, channel_names)
-    scale = _scale_decision(structure, channel_names, fixed)
+    scale = _scale_decision(structure, channel_names, fixed, axis)
     config = RobotConfig()
     for label, value in (("wheel radius", wheel_radius_m), ("track width", track_width_m)):
         if value is not None and not (np.isfinite(value) and value > 0):
@@ -695,6 +716,7 @@ def identify(
         logs=tuple(log.summary() for log in logs),
         coupling_geometry=geometry if structure == "coupled" else {},
         warnings=tuple(dict.fromkeys(warnings)),
+        axis=axis,
     )
 
 
@@ -963,9 +985,15 @@ def identify_logs(
 
 def describe_fit(fit: FitResult) -> str:
     """A short text summary: parameters with 95% intervals, fit %, scale note and warnings."""
+    from mrba_tune.motor_model import SIGNAL_UNITS
+
+    signals = SIGNAL_UNITS.get(fit.axis, SIGNAL_UNITS["rotary"])
+    output_unit = signals["position" if fit.measured == "position" else "speed"]
     lines = [
-        f"structure {fit.structure}, {len(fit.logs)} log(s), {fit.samples} residuals, "
-        f"output error on {fit.measured}, residual sigma {fit.residual_sigma:.4g}",
+        f"structure {fit.structure}, {fit.axis} axis ({signals['position_name']} in "
+        f"{signals['position']}, speed in {signals['speed']}), {len(fit.logs)} log(s), "
+        f"{fit.samples} residuals, output error on {fit.measured}, residual sigma "
+        f"{fit.residual_sigma:.4g} {output_unit}",
         f"scale: {fit.scale.get('note', '')}",
     ]
     for owner, params in fit.parameters.items():

@@ -4,8 +4,10 @@ First-order structure (INTERFACES.md), per wheel::
 
     inertia * w' = input_gain * V - viscous_friction * w - coulomb_friction * sgn(w) - torque_offset
 
-Units: rotary kg m^2, N m/V, N m s/rad, N m, N m (a linear axis reads the same numbers in kg, N/V,
-N s/m, N, N). The voltage is held constant over a sample (zero-order hold), and the step is the
+Units: rotary kg m^2, N m/V, N m s/rad, N m, N m; a linear axis (the model file's ``axis:
+linear``) has the same equation in kg, N/V, N s/m, N, N with speeds in m/s and positions in m
+(:attr:`MotorModel.units` gives the labels). The voltage is held constant over a sample
+(zero-order hold), and the step is the
 exact solution of the piecewise-linear ODE over that sample, including a zero crossing and
 sticking at zero speed when the drive torque cannot overcome Coulomb friction. It is exact at any
 sample rate, so there is no integration error to discuss at 200 Hz.
@@ -55,6 +57,35 @@ FIRST_ORDER_PARAMETERS: dict[str, str] = {
     "coulomb_friction": "N m",
     "torque_offset": "N m",
 }
+#: The same parameters of a linear (prismatic) axis: mass, force constant, forces.
+LINEAR_PARAMETERS: dict[str, str] = {
+    "inertia": "kg",
+    "input_gain": "N/V",
+    "viscous_friction": "N s/m",
+    "coulomb_friction": "N",
+    "torque_offset": "N",
+}
+#: Kinds of axis a model describes (the model file's ``axis``; rotary when absent).
+AXIS_KINDS = ("rotary", "linear")
+#: Units and names of the signals of each axis kind, for labels and reports.
+SIGNAL_UNITS: dict[str, dict[str, str]] = {
+    "rotary": {
+        "position": "rad",
+        "speed": "rad/s",
+        "position_name": "angle",
+        "speed_name": "speed",
+        "position_label": "Wheel angle [rad]",
+        "speed_label": "Wheel speed [rad/s]",
+    },
+    "linear": {
+        "position": "m",
+        "speed": "m/s",
+        "position_name": "position",
+        "speed_name": "speed",
+        "position_label": "Position [m]",
+        "speed_label": "Speed [m/s]",
+    },
+}
 DEAD_ZONE_PARAMETER = ("dead_zone", "V")
 COUPLING_PARAMETERS: dict[str, str] = {"base_mass": "kg", "yaw_inertia": "kg m^2"}
 # Parameters whose value sets the common scale of all torques and inertias.
@@ -62,7 +93,24 @@ SCALE_PARAMETERS = (*FIRST_ORDER_PARAMETERS, "base_mass", "yaw_inertia")
 STRUCTURES = ("first-order", "first-order-dead-zone", "coupled")
 
 
-def channel_parameter_units(structure: str) -> dict[str, str]:
+def check_axis(axis: str, structure: str | None = None) -> str:
+    """``axis`` if it is a known axis kind that ``structure`` allows, else :class:`ConfigError`."""
+    from mrba_tune.errors import closest_match
+
+    if axis not in AXIS_KINDS:
+        raise ConfigError(
+            f"unknown axis kind '{axis}'{closest_match(axis, AXIS_KINDS)}; use one of "
+            f"{list(AXIS_KINDS)}"
+        )
+    if axis == "linear" and structure == "coupled":
+        raise ConfigError(
+            "the coupled structure couples two wheels through the base: it is rotary; use "
+            "first-order or first-order-dead-zone for a linear axis"
+        )
+    return axis
+
+
+def channel_parameter_units(structure: str, axis: str = "rotary") -> dict[str, str]:
     """Per-channel parameter names and units of a structure (raises ConfigError if unknown)."""
     if structure not in STRUCTURES:
         from mrba_tune.errors import closest_match
@@ -71,7 +119,8 @@ def channel_parameter_units(structure: str) -> dict[str, str]:
             f"unknown model structure '{structure}'{closest_match(structure, STRUCTURES)}; "
             f"known structures are {list(STRUCTURES)}"
         )
-    units = dict(FIRST_ORDER_PARAMETERS)
+    check_axis(axis, structure)
+    units = dict(LINEAR_PARAMETERS if axis == "linear" else FIRST_ORDER_PARAMETERS)
     if structure == "first-order-dead-zone":
         units[DEAD_ZONE_PARAMETER[0]] = DEAD_ZONE_PARAMETER[1]
     return units
@@ -126,16 +175,34 @@ class ChannelModel:
 
 @dataclass(frozen=True)
 class MotorModel:
-    """A wheel-motor model for one or two channels, as stored in the model file."""
+    """A wheel-motor model for one or two channels, as stored in the model file.
+
+    ``axis`` is ``rotary`` (wheels: kg m^2, N m/V, ..., speeds in rad/s) or ``linear`` (a
+    prismatic axis: kg, N/V, N s/m, N, N, speeds in m/s); the equations are the same.
+    """
 
     structure: str
     sample_rate_hz: float
     channels: dict[str, ChannelModel]
     extra: dict[str, Any] = field(default_factory=dict)
+    axis: str = "rotary"
 
     @property
     def channel_names(self) -> tuple[str, ...]:
         return tuple(self.channels)
+
+    @property
+    def units(self) -> dict[str, str]:
+        """Units of this model for labels and reports.
+
+        Keys: every parameter name (``inertia`` ... ``dead_zone``) -> its unit, and
+        ``position``, ``speed`` (units), ``position_name``, ``speed_name`` (words) and
+        ``position_label``, ``speed_label`` (axis labels such as ``Speed [m/s]``).
+        """
+        units = dict(SIGNAL_UNITS[self.axis])
+        units.update(LINEAR_PARAMETERS if self.axis == "linear" else FIRST_ORDER_PARAMETERS)
+        units[DEAD_ZONE_PARAMETER[0]] = DEAD_ZONE_PARAMETER[1]
+        return units
 
     def wheel_parameters(self) -> dict[str, NDArray[np.float64]]:
         """First-order parameters of the (left, right) wheels as arrays of shape (2,).
@@ -156,6 +223,11 @@ class MotorModel:
         return own
 
     def _own_wheel_parameters(self) -> dict[str, NDArray[np.float64]]:
+        if self.axis != "rotary":
+            raise ConfigError(
+                f"the motor model is a {self.axis} axis (kg, N/V, N s/m, N, N): it cannot drive "
+                "the robot's wheels; identify the wheel drives (rotary) for simulate and tune"
+            )
         if "left" in self.channels and "right" in self.channels:
             names = ("left", "right")
         elif "axis" in self.channels:
@@ -259,7 +331,9 @@ class MotorModel:
             channels[name] = _with_values(
                 channel, dict(zip(channel.covariance_names, draw, strict=False))
             )
-        return MotorModel(self.structure, self.sample_rate_hz, channels, dict(self.extra))
+        return MotorModel(
+            self.structure, self.sample_rate_hz, channels, dict(self.extra), self.axis
+        )
 
     def _sample_joint(self, rng: np.random.Generator, joint: dict[str, Any]) -> MotorModel:
         import copy
@@ -290,7 +364,7 @@ class MotorModel:
         }
         extra = dict(self.extra)
         extra["coupling"] = coupling
-        return MotorModel(self.structure, self.sample_rate_hz, channels, extra)
+        return MotorModel(self.structure, self.sample_rate_hz, channels, extra, self.axis)
 
     def to_dict(self) -> dict[str, Any]:
         channels: dict[str, Any] = {}
@@ -308,6 +382,7 @@ class MotorModel:
         out: dict[str, Any] = {
             "schema": SCHEMA,
             "structure": self.structure,
+            "axis": self.axis,
             "sample_rate_hz": float(self.sample_rate_hz),
             "channels": channels,
         }
@@ -320,7 +395,7 @@ class MotorModel:
             raise ConfigError(f"{where}: expected a mapping at the top level")
         if data.get("schema") != SCHEMA:
             raise ConfigError(f"{where}: schema is {data.get('schema')!r}, expected {SCHEMA!r}")
-        known = ("schema", "structure", "sample_rate_hz", "channels")
+        known = ("schema", "structure", "axis", "sample_rate_hz", "channels")
         extra = {k: v for k, v in data.items() if k not in known}
         channels_in = data.get("channels")
         if not isinstance(channels_in, dict) or not channels_in:
@@ -346,7 +421,12 @@ class MotorModel:
             rate = float(data["sample_rate_hz"])
         except (KeyError, TypeError, ValueError):
             raise ConfigError(f"{where}: 'sample_rate_hz' missing or not a number") from None
-        return cls(str(data.get("structure", "")), rate, channels, extra)
+        structure = str(data.get("structure", ""))
+        try:
+            axis = check_axis(str(data.get("axis", "rotary")), structure)
+        except ConfigError as error:
+            raise ConfigError(f"{where}: axis: {error}") from None
+        return cls(structure, rate, channels, extra, axis)
 
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write the model file atomically."""

@@ -10,10 +10,16 @@ named next to the number:
 - **k-step-ahead fit %**: for every sample t the model is restarted at t - k from the measured
   speed at t - k (for position logs the zero-phase derivative of the position) and simulated k
   samples on the measured voltage. Default k = 20 samples (0.1 s at 200 Hz).
-- **Residual tests** (MATLAB ``resid``) on the free-run residual of the fitted output (speed for
-  velocity logs, angle for position logs): the normalised autocorrelation for lags 1..25 and the
+- **Residual tests** (MATLAB ``resid``): the normalised autocorrelation for lags 1..25 and the
   cross-correlation with the input voltage for lags 0..25 (voltage leading the residual), each
-  against the 99% band +/- 2.576 / sqrt(N). With 25 or 26 lags a white residual crosses a 99%
+  against the 99% band +/- 2.576 / sqrt(N). The residual is, for velocity logs, the free-run
+  speed residual; for position logs, the one-step-ahead prediction error of the position (from
+  the measured position one sample earlier plus the model's free-run motion over the sample)
+  divided by the sample time: a speed residual. The free-run position residual integrates every
+  small speed error, so its autocorrelation is near 1 at every lag even for the true model; the
+  differenced one is white apart from lag 1 (-1/2 for white position noise, so the whiteness
+  test of position logs starts at lag 2). The residual used is named in ``residual_output``.
+With 25 or 26 lags a white residual crosses a 99%
   band at one lag fairly often (22% of the time), so a test passes when at most ``allowed`` lags
   lie outside, ``allowed`` being the smallest count a white residual exceeds with probability
   below 1% (binomial; 2 for 25 or 26 lags).
@@ -313,7 +319,13 @@ def validate(
         f"residual tests: lags 1..{lags} (autocorrelation) and 0..{lags} (voltage leading), "
         "99% band, pass when at most the binomially allowed number of lags lie outside",
     ]
+    units = model.units
     for log in logs:
+        if model.axis == "linear" and log.source_kind == "counts":
+            raise ConfigError(
+                f"{log.path}: encoder counts are converted with counts per revolution, which a "
+                "linear axis does not have; log the position in metres (position column)"
+            )
         if log.samples <= horizon_samples + lags + 1:
             raise ConfigError(
                 f"{log.path}: {log.samples} samples is too short to validate with horizon "
@@ -352,22 +364,28 @@ def validate(
             predicted[:, cols] = _k_step(
                 speed_rollout, view, p, measured_speed[:, cols], horizon_samples
             )
-            output_residual = (states[:, nc:] if position else states[:, :nc]) - meas
+            if position:
+                residual, test_voltage = _position_residual(log, states[:, nc:] - meas)
+                residual_voltage = test_voltage[:, cols]
+                first_lag = 2
+            else:
+                residual, residual_voltage = states[:, :nc] - meas, log.voltage_V[:, cols]
+                first_lag = 1
             for k, _channel in enumerate(group):
                 column = cols[k]
-                e = output_residual[:, k]
+                e = residual[:, k]
                 y = measured_speed[:, column]
                 ahead = slice(horizon_samples, None)
                 white = _test(
                     "autocorrelation",
-                    np.arange(1, lags + 1),
-                    residual_autocorrelation(e, lags),
+                    np.arange(first_lag, lags + 1),
+                    residual_autocorrelation(e, lags)[first_lag - 1 :],
                     e.size,
                 )
                 cross = _test(
                     "cross-correlation with voltage",
                     np.arange(0, lags + 1),
-                    cross_correlation(e, log.voltage_V[:, column], lags),
+                    cross_correlation(e, residual_voltage[:, k], lags),
                     e.size,
                 )
                 results.append(
@@ -382,7 +400,12 @@ def validate(
                         rmse_free_run=float(np.sqrt(np.mean((y - simulated[:, column]) ** 2))),
                         initial_speed_rad_s=float(x0[k]),
                         initial_state="estimated by least squares (parameters fixed)",
-                        residual_output="angle [rad]" if position else "speed [rad/s]",
+                        residual_output=(
+                            f"one-step-ahead {units['position_name']} prediction error / h "
+                            f"[{units['speed']}]"
+                            if position
+                            else f"{units['speed_name']} [{units['speed']}]"
+                        ),
                         whiteness=white,
                         cross_correlation=cross,
                     )
@@ -402,9 +425,28 @@ def validate(
         if position:
             notes.append(
                 f"{log.path}: position log; measured speed is the zero-phase derivative of the "
-                "position, residual tests use the angle residual"
+                f"position; residual tests use the one-step-ahead {units['position_name']} "
+                "prediction error (measured previous position plus the model's motion over the "
+                f"sample) divided by the sample time, a speed residual [{units['speed']}]; "
+                "whiteness from lag 2, since differencing white position noise gives lag 1 "
+                "an autocorrelation of -1/2 (the free-run position residual integrates every "
+                "small speed error and is never white)"
             )
     return ValidationResult(model.structure, tuple(results), lags, tuple(notes), tuple(traces))
+
+
+def _position_residual(
+    log: DriveLog, angle_residual: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Speed residual of a position log and the voltage aligned with it, shapes (N - 1, C).
+
+    ``e[t] = ((y[t] - y[t-1]) - (y_sim[t] - y_sim[t-1])) / h``: the error of predicting the
+    position at t from the measured position at t - 1 and the model's motion over the sample
+    (the one-step-ahead prediction error), divided by the sample time h. For a right model and
+    white position noise it is the differenced noise: lag 1 autocorrelation -1/2, zero beyond.
+    """
+    dt = np.diff(log.time_s)[:, None]
+    return np.diff(angle_residual, axis=0) / dt, log.voltage_V[1:]
 
 
 def _estimate_initial_state(

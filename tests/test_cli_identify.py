@@ -182,3 +182,51 @@ def test_validate_bad_model_file_exits_3(
     assert main(["validate", str(model), str(wheel_logs[1]), "--out", str(out)]) == 3
     assert str(model) in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_linear_axis_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """identify --axis linear on a 1 kHz carriage log in metres, then validate it."""
+    from mrba_tune.drive_synthetic import excitation, simulate_truth
+    from mrba_tune.motor_model import LINEAR_PARAMETERS, ChannelModel, Parameter
+
+    truth = {"inertia": 2.0, "input_gain": 5.0, "viscous_friction": 10.0}
+    truth |= {"coulomb_friction": 1.5, "torque_offset": 0.2}
+    parameters = {k: Parameter(v, 0.0, LINEAR_PARAMETERS[k], True) for k, v in truth.items()}
+    model = MotorModel("first-order", 1000.0, {"axis": ChannelModel(parameters)}, axis="linear")
+    rng = np.random.default_rng(11)
+    paths = []
+    for name, seconds in (("carriage_est.csv", 12.0), ("carriage_val.csv", 8.0)):
+        time_s = np.arange(int(seconds * 1000)) / 1000.0
+        voltage = np.round(excitation(rng, time_s, "mixed", 10.0), 3)
+        _, position = simulate_truth(time_s, voltage[:, None], model, substeps=4)
+        measured = position[:, 0] + 5e-6 * rng.standard_normal(time_s.size)  # 5 um noise
+        write_drive_log(tmp_path / name, time_s, {"u_V": voltage, "x_m": measured})
+        paths.append(tmp_path / name)
+    out = tmp_path / "carriage.yaml"
+    flags = ["--map", "voltage=u_V", "--map", "position=x_m"]
+    code = main(
+        ["identify", str(paths[0]), *flags, "--axis", "linear", "--fix", "input_gain=5"]
+        + ["--starts", "1", "--out", str(out)]
+    )
+    err = capsys.readouterr().err
+    assert code == 0, err
+    assert "linear axis (position in m, speed in m/s)" in err
+    assert "axis.viscous_friction = " in err and " N s/m  stderr" in err
+    fitted = MotorModel.load(out)
+    assert fitted.axis == "linear"
+    for name, value in truth.items():
+        parameter = fitted.channels["axis"].parameters[name]
+        assert parameter.value == pytest.approx(value, rel=0.02), name
+        assert parameter.unit == LINEAR_PARAMETERS[name]
+    report = tmp_path / "validation.json"
+    assert main(["validate", str(out), str(paths[1]), *flags, "--out", str(report)]) == 0
+    (channel,) = json.loads(report.read_text())["channels"]
+    assert channel["residual_output"] == "one-step-ahead position prediction error / h [m/s]"
+    assert channel["fit_percent_free_run"] > 99
+    assert channel["whiteness"]["passed"] and channel["cross_correlation"]["passed"]
+    # A linear axis cannot be a wheel model: simulate refuses it with exit 3.
+    walk = tmp_path / "walk.csv"
+    walk.write_text("time,x,y,heading\n" + "".join(f"{k / 100},0,0,0\n" for k in range(200)))
+    capsys.readouterr()
+    assert main(["simulate", "--model", str(out), "--trajectory", str(walk)]) == 3
+    assert "cannot drive the robot's wheels" in capsys.readouterr().err

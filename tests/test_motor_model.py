@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mrba_tune.drive_synthetic import reference_model
+from mrba_tune.errors import ConfigError
 from mrba_tune.motor_model import (
     ChannelModel,
     MotorModel,
@@ -242,3 +243,67 @@ def test_coupled_wheel_parameters_give_the_straight_line_inertia() -> None:
     np.testing.assert_allclose(
         symmetric.wheel_step(w, np.array([10.0, 10.0]), 0.005), first, rtol=1e-4
     )
+
+
+# ---------------------------------------------------------------- linear axes (issue 13)
+
+
+def _linear_axis():
+    from mrba_tune.motor_model import LINEAR_PARAMETERS, ChannelModel, MotorModel, Parameter
+
+    values = {"inertia": 2.0, "input_gain": 5.0, "viscous_friction": 10.0}
+    values |= {"coulomb_friction": 1.5, "torque_offset": 0.2}
+    parameters = {k: Parameter(v, 0.0, LINEAR_PARAMETERS[k], True) for k, v in values.items()}
+    return MotorModel("first-order", 1000.0, {"axis": ChannelModel(parameters)}, axis="linear")
+
+
+def test_linear_axis_round_trips_and_names_its_units(tmp_path):
+    from mrba_tune.motor_model import MotorModel
+
+    model = _linear_axis()
+    path = tmp_path / "axis.yaml"
+    model.save(path)
+    text = path.read_text()
+    assert "axis: linear" in text and "unit: N s/m" in text
+    loaded = MotorModel.load(path)
+    assert loaded.axis == "linear"
+    assert loaded.units["speed_label"] == "Speed [m/s]"
+    assert loaded.units["position"] == "m"
+    assert [loaded.units[k] for k in ("inertia", "input_gain", "viscous_friction")] == [
+        "kg",
+        "N/V",
+        "N s/m",
+    ]
+    assert loaded.units["coulomb_friction"] == "N" and loaded.units["torque_offset"] == "N"
+
+
+def test_rotary_is_the_default_and_named_in_the_file(tmp_path):
+    from mrba_tune.motor_model import MotorModel
+    from mrba_tune.robot import nominal_motor_model
+
+    model = nominal_motor_model()
+    assert model.axis == "rotary"
+    assert model.units["speed_label"] == "Wheel speed [rad/s]"
+    assert model.units["viscous_friction"] == "N m s/rad"
+    data = model.to_dict()
+    assert data["axis"] == "rotary"
+    del data["axis"]  # files written before the key existed are rotary
+    assert MotorModel.from_dict(data).axis == "rotary"
+
+
+def test_bad_axis_kinds_are_refused():
+    from mrba_tune.motor_model import MotorModel
+
+    data = _linear_axis().to_dict()
+    with pytest.raises(ConfigError, match=r"axis: unknown axis kind 'prismatic'"):
+        MotorModel.from_dict({**data, "axis": "prismatic"})
+    with pytest.raises(ConfigError, match="coupled structure .* is rotary"):
+        MotorModel.from_dict({**data, "structure": "coupled"})
+
+
+def test_a_linear_axis_cannot_drive_the_wheels():
+    model = _linear_axis()
+    with pytest.raises(ConfigError, match="linear axis .* cannot drive the robot's wheels"):
+        model.wheel_parameters()
+    with pytest.raises(ConfigError, match="cannot drive"):
+        model.wheel_step(np.zeros(2), np.zeros(2), 0.005)

@@ -107,3 +107,79 @@ def test_constant_speed_log_gives_null_fit_percent_in_json() -> None:
     assert payload["channels"][0]["fit_percent_free_run"] is None
     again = ValidationResult.from_dict(payload)
     assert np.isnan(again.channels[0].fit_percent_free_run)
+
+
+# ---------------------------------------------------------------- position logs (issue 13)
+
+#: A linear axis (kg, N/V, N s/m, N, N): a 2 kg carriage, time constant 0.2 s.
+LINEAR = {
+    "inertia": 2.0,
+    "input_gain": 5.0,
+    "viscous_friction": 10.0,
+    "coulomb_friction": 1.5,
+    "torque_offset": 0.2,
+}
+
+
+def _linear_model(values: dict[str, float] | None = None):
+    from mrba_tune.motor_model import LINEAR_PARAMETERS, ChannelModel, MotorModel, Parameter
+
+    values = values or LINEAR
+    parameters = {k: Parameter(v, 0.0, LINEAR_PARAMETERS[k], True) for k, v in values.items()}
+    return MotorModel("first-order", 500.0, {"axis": ChannelModel(parameters)}, axis="linear")
+
+
+def _position_log(seed: int, noise_m: float, duration_s: float = 20.0):
+    """A linear-axis position log [m] with white Gaussian position noise (known truth)."""
+    from mrba_tune.drive_synthetic import excitation, simulate_truth
+    from mrba_tune.logs import DriveLog
+
+    rng = np.random.default_rng(seed)
+    time_s = np.arange(int(duration_s * 500)) / 500.0
+    voltage = np.round(excitation(rng, time_s, "mixed", 10.0), 3)[:, None]
+    _, position = simulate_truth(time_s, voltage, _linear_model(), substeps=10)
+    measured = position + noise_m * rng.standard_normal(position.shape)
+    return DriveLog("linear.csv", time_s, voltage, measured, "position", ("axis",), "position")
+
+
+def test_position_residual_is_the_differenced_position_error() -> None:
+    from mrba_tune.logs import DriveLog
+    from mrba_tune.validation import _position_residual
+
+    time_s = np.array([0.0, 0.5, 1.0, 2.0])
+    log = DriveLog("h.csv", time_s, np.ones((4, 1)), np.zeros((4, 1)), "position", ("axis",), "")
+    residual, voltage = _position_residual(log, np.array([[0.0], [1.0], [3.0], [2.0]]))
+    # (1 - 0) / 0.5, (3 - 1) / 0.5, (2 - 3) / 1
+    np.testing.assert_allclose(residual[:, 0], [2.0, 4.0, -1.0])
+    assert voltage.shape == (3, 1)
+
+
+def test_true_linear_model_passes_on_a_noisy_position_log_and_wrong_ones_fail() -> None:
+    """White position noise: the true model's speed residual is white from lag 2 on."""
+    log = _position_log(seed=3, noise_m=2e-5)
+    right = validate(_linear_model(), [log])
+    (channel,) = right.channels
+    assert channel.residual_output == "one-step-ahead position prediction error / h [m/s]"
+    assert channel.whiteness.lags[0] == 2 and len(channel.whiteness.lags) == 24
+    assert channel.whiteness.passed and channel.cross_correlation.passed, channel
+    assert any("one-step-ahead position prediction error" in note for note in right.notes)
+    for name, factor in (("coulomb_friction", 0.0), ("inertia", 1.1), ("viscous_friction", 1.05)):
+        wrong = validate(_linear_model({**LINEAR, name: LINEAR[name] * factor}), [log])
+        assert not wrong.passed, name
+        assert not wrong.channels[0].cross_correlation.passed, name
+
+
+def test_axis_quantised_position_log_true_model_passes_the_cross_correlation() -> None:
+    """The shipped 4096-count axis log: the true model's residual is uncorrelated with the
+    voltage (it fails whiteness: quantisation at steady speed is periodic, not white)."""
+    from pathlib import Path
+
+    from mrba_tune.logs import read_drive_log
+    from mrba_tune.motor_model import MotorModel
+
+    data = Path(__file__).resolve().parents[1] / "datasets" / "drive" / "synthetic"
+    model = MotorModel.load(data / "reference_axis.yaml")
+    log = read_drive_log(data / "axis_validation.csv")
+    (channel,) = validate(model, [log]).channels
+    assert channel.cross_correlation.outside == 0
+    assert channel.residual_output == "one-step-ahead angle prediction error / h [rad/s]"

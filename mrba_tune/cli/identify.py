@@ -7,6 +7,8 @@ fix the first-order structures fix input_gain = 1 N m/V (a voltage-normalised mo
 the coupled structure needs --fix base_mass=KG and one torque scale (e.g. --fix input_gain=...).
 
 Structures (--model): first-order (default), first-order-dead-zone, coupled.
+--axis linear reads the logs as a linear axis: position [m], velocity [m/s]; the parameters are
+then in kg, N/V, N s/m, N, N (the same equation with force for torque and mass for inertia).
 --fix NAME=VALUE fixes a parameter on every channel, --fix left.NAME=VALUE on one channel.
 Without --out the model file is printed on stdout.
 """
@@ -36,6 +38,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=name_number,
         metavar="NAME=VALUE",
         help="fix a parameter (SI units); NAME or CHANNEL.NAME; repeatable",
+    )
+    parser.add_argument(
+        "--axis",
+        choices=("rotary", "linear"),
+        default="rotary",
+        help="rotary wheels (rad, rad/s; kg m^2, N m/V, N m s/rad, N m, N m; the default) or a "
+        "linear axis (m, m/s; kg, N/V, N s/m, N, N); written into the model file",
     )
     add_log_arguments(parser)
     parser.add_argument("--out", metavar="MODEL.yaml", help="model file to write")
@@ -92,6 +101,7 @@ def run(args: argparse.Namespace) -> int:
             seed=args.seed,
             wheel_radius_m=args.wheel_radius,
             track_width_m=args.track_width,
+            axis=args.axis,
             progress=lambda message: (bar.set_postfix_str(message), bar.update(1)),
         )
     model = fit.to_motor_model()
