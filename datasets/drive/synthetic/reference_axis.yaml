@@ -1,5 +1,6 @@
 schema: mrba-tune/motor-model/1
 structure: first-order
+axis: rotary
 sample_rate_hz: 500.0
 channels:
   axis:
