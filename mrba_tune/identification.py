@@ -955,15 +955,17 @@ def identify_logs(
     column_map: Mapping[str, str] | None = None,
     counts_per_rev: int = 4096,
     battery_voltage_V: float = 24.0,
+    topics: Mapping[str, str] | None = None,
     **options: Any,
 ) -> tuple[FitResult, list[DriveLog]]:
     """Read drive logs and :func:`identify` them; errors name the first log file.
 
-    ``options`` are passed to :func:`identify` (jacobian, loss, starts, seed, geometry,
-    progress). Returns the fit and the logs it was made from.
+    A path may be a ROS 2 bag (:mod:`mrba_tune.ros_bag`); ``topics`` then names its voltage
+    and motion topics. ``options`` are passed to :func:`identify` (jacobian, loss, starts,
+    seed, geometry, progress, axis). Returns the fit and the logs it was made from.
     """
-    from mrba_tune.logs import read_drive_logs
     from mrba_tune.motor_model import STRUCTURES
+    from mrba_tune.ros_bag import read_drive_sources
 
     where = str(paths[0]) if paths else "identify"
     if structure not in STRUCTURES:
@@ -971,7 +973,7 @@ def identify_logs(
             f"{where}: unknown --model '{structure}'{closest_match(structure, STRUCTURES)}; "
             f"known structures are {list(STRUCTURES)}"
         )
-    logs = read_drive_logs(paths, column_map, counts_per_rev, battery_voltage_V)
+    logs = read_drive_sources(paths, column_map, counts_per_rev, battery_voltage_V, topics)
     try:
         parse_fixes(fixes or {}, structure, logs[0].channel_names)
     except ConfigError as error:

@@ -321,6 +321,23 @@ def read_drive_log(
             f"{target}: counts per revolution must be positive, got {counts_per_rev}"
         )
     frame = _read_table(target)
+    return drive_log_from_frame(frame, target, column_map, counts_per_rev, battery_voltage_V)
+
+
+def drive_log_from_frame(
+    frame: Any,
+    path: str | os.PathLike[str],
+    column_map: Mapping[str, str] | None = None,
+    counts_per_rev: int = DEFAULT_COUNTS_PER_REV,
+    battery_voltage_V: float = 24.0,
+    warnings: Sequence[str] = (),
+) -> DriveLog:
+    """Check a table already in memory (a pandas DataFrame) exactly as :func:`read_drive_log`.
+
+    For readers of other containers (ROS 2 bags): ``path`` names the source in messages;
+    ``warnings`` are the reader's own, carried into :attr:`DriveLog.warnings`.
+    """
+    target = Path(path)
     columns = [str(c) for c in frame.columns]
     frame.columns = columns
     time_column, channels = _resolve_columns(target, columns, dict(column_map or {}))
@@ -344,7 +361,7 @@ def read_drive_log(
             f"{target}: gap of {steps[row - 1]:.6g} s at row {row + 1} "
             f"(median sample interval {median_step:.6g} s); split the log at the gap"
         )
-    warnings: list[str] = []
+    warnings = list(warnings)
     jitter = float(np.std(steps) / median_step)
     if jitter > JITTER_WARNING:
         warnings.append(

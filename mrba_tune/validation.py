@@ -518,12 +518,13 @@ def validate_logs(
     counts_per_rev: int = 4096,
     battery_voltage_V: float = 24.0,
     horizon_samples: int = DEFAULT_HORIZON_SAMPLES,
+    topics: Mapping[str, str] | None = None,
 ) -> tuple[MotorModel, ValidationResult]:
-    """Load a model file and held-out logs and :func:`validate`."""
-    from mrba_tune.logs import read_drive_logs
+    """Load a model file and held-out logs (files, or ROS 2 bags with ``topics``); validate."""
+    from mrba_tune.ros_bag import read_drive_sources
 
     model = MotorModel.load(model_path)
-    logs = read_drive_logs(paths, column_map, counts_per_rev, battery_voltage_V)
+    logs = read_drive_sources(paths, column_map, counts_per_rev, battery_voltage_V, topics)
     return model, validate(model, logs, horizon_samples)
 
 

@@ -116,3 +116,18 @@ def trajectory_options(args: argparse.Namespace) -> dict[str, object]:
         "markers": args.pelvis_markers,
         "length_unit_m": args.length_unit,
     }
+
+
+def add_bag_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--topic ROLE=/TOPIC``: read LOG arguments that are ROS 2 bags."""
+    parser.add_argument(
+        "--topic",
+        action="append",
+        default=[],
+        type=name_value,
+        metavar="ROLE=/TOPIC",
+        help="for ROS 2 bag logs: voltage=/TOPIC (std_msgs/Float64MultiArray, one entry per "
+        "joint) and velocity=/TOPIC or position=/TOPIC (sensor_msgs/JointState); with a bag, "
+        "--map left=JOINT --map right=JOINT names the joints (needs: pip install "
+        "'mrba-tune[ros]')",
+    )

@@ -18,7 +18,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from mrba_tune.cli._arguments import add_log_arguments, name_number, positive_int
+from mrba_tune.cli._arguments import add_bag_arguments, add_log_arguments, name_number, positive_int
 
 HELP = "identify a wheel-motor model from drive logs"
 
@@ -47,6 +47,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "linear axis (m, m/s; kg, N/V, N s/m, N, N); written into the model file",
     )
     add_log_arguments(parser)
+    add_bag_arguments(parser)
     parser.add_argument("--out", metavar="MODEL.yaml", help="model file to write")
     parser.add_argument("--report", metavar="DIR", help="write identification.html/.pdf here")
     parser.add_argument(
@@ -95,6 +96,7 @@ def run(args: argparse.Namespace) -> int:
             fixes=dict(args.fix),
             column_map=dict(args.map),
             counts_per_rev=args.counts_per_rev,
+            topics=_topics(args.topic),
             battery_voltage_V=args.battery_voltage,
             loss=args.loss,
             starts=args.starts,
@@ -121,3 +123,10 @@ def run(args: argparse.Namespace) -> int:
         html, pdf = report.write(args.report, "identification")
         print(f"report written to {html} and {pdf}", file=sys.stderr)
     return 0
+
+
+def _topics(pairs: list[tuple[str, str]]) -> dict[str, str] | None:
+    """The checked ``--topic`` roles, or None without any."""
+    from mrba_tune.ros_bag import parse_topics
+
+    return parse_topics(pairs) if pairs else None

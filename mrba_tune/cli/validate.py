@@ -13,7 +13,7 @@ import argparse
 import json
 import sys
 
-from mrba_tune.cli._arguments import add_log_arguments, positive_int
+from mrba_tune.cli._arguments import add_bag_arguments, add_log_arguments, positive_int
 
 HELP = "validate a motor model on held-out drive logs"
 
@@ -22,6 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("model", metavar="MODEL.yaml", help="motor model file")
     parser.add_argument("logs", nargs="+", metavar="LOG", help="held-out drive logs")
     add_log_arguments(parser)
+    add_bag_arguments(parser)
     parser.add_argument(
         "--horizon",
         type=positive_int,
@@ -49,6 +50,7 @@ def run(args: argparse.Namespace) -> int:
         args.logs,
         column_map=dict(args.map),
         counts_per_rev=args.counts_per_rev,
+        topics=_topics(args.topic),
         battery_voltage_V=args.battery_voltage,
         horizon_samples=args.horizon,
     )
@@ -68,3 +70,10 @@ def run(args: argparse.Namespace) -> int:
         html, pdf = report.write(args.report, "validation")
         print(f"report written to {html} and {pdf}", file=sys.stderr)
     return 0
+
+
+def _topics(pairs: list[tuple[str, str]]) -> dict[str, str] | None:
+    """The checked ``--topic`` roles, or None without any."""
+    from mrba_tune.ros_bag import parse_topics
+
+    return parse_topics(pairs) if pairs else None
