@@ -366,6 +366,108 @@ class MotorModel:
         extra["coupling"] = coupling
         return MotorModel(self.structure, self.sample_rate_hz, channels, extra, self.axis)
 
+    def _mass_matrix(self) -> NDArray[np.float64]:
+        """The inertia (mass) matrix of the channels: diagonal, or the coupled wheels' M_w."""
+        inertia = np.array([self.channels[c].value("inertia") for c in self.channel_names])
+        if self.structure != "coupled":
+            return np.diag(inertia)
+        coupling = self.coupling_values()
+        r, track = coupling["wheel_radius_m"], coupling["track_width_m"]
+        m = coupling["base_mass"] * r**2 / 4.0
+        i = coupling["yaw_inertia"] * r**2 / track**2
+        return np.array([[inertia[0] + m + i, m - i], [m - i, inertia[1] + m + i]])
+
+    def _channel_values(self, name: str) -> NDArray[np.float64]:
+        return np.array(
+            [
+                self.channels[c].value(name) if name in self.channels[c].parameters else 0.0
+                for c in self.channel_names
+            ]
+        )
+
+    def to_control(self) -> Any:
+        """The model as a python-control nonlinear I/O system (continuous time).
+
+        States and outputs ``speed_<channel>`` [rad/s or m/s], inputs ``voltage_<channel>`` [V];
+        ``M w' = k_u dz(V) - b w - tau_c sgn(w) - tau_0`` with M the inertia (mass) matrix
+        (diagonal, or the coupled wheels' M_w) and dz the dead-zone when the model has one. Use it
+        with ``control.input_output_response``, or linearise it (:meth:`to_state_space`).
+
+        Returns
+        -------
+        control.NonlinearIOSystem
+        """
+        import control
+
+        names = self.channel_names
+        inverse_mass = np.linalg.inv(self._mass_matrix())
+        gain, viscous = self._channel_values("input_gain"), self._channel_values("viscous_friction")
+        coulomb, offset = (
+            self._channel_values("coulomb_friction"),
+            self._channel_values("torque_offset"),
+        )
+        dead_zone = self._channel_values("dead_zone")
+
+        def update(t: float, x: Any, u: Any, params: Any) -> NDArray[np.float64]:
+            w, v = np.asarray(x, dtype=float), np.asarray(u, dtype=float)
+            drive = gain * dead_zone_voltage(v, dead_zone)
+            torque = drive - viscous * w - coulomb * np.sign(w) - offset
+            return np.asarray(inverse_mass @ torque)
+
+        return control.nlsys(
+            update,
+            lambda t, x, u, params: np.asarray(x, dtype=float),
+            inputs=[f"voltage_{c}" for c in names],
+            outputs=[f"speed_{c}" for c in names],
+            states=[f"speed_{c}" for c in names],
+            name=f"motor_model_{self.structure}",
+        )
+
+    def to_state_space(self, channel: str | None = None) -> Any:
+        """The linearisation as a python-control ``StateSpace`` (continuous time).
+
+        Linearised about any speed away from zero and voltages outside the dead-zone, where
+        Coulomb friction and the offset are constant torques that set the operating point but not
+        the dynamics: ``A = -M^-1 diag(b)``, ``B = M^-1 diag(k_u)``, ``C = I``, ``D = 0``. For one
+        first-order channel this is ``k_u / (J s + b)``.
+
+        Parameters
+        ----------
+        channel : str, optional
+            One channel's system (first-order structures); default: all channels (the coupled
+            structure always gives both wheels, which its mass matrix couples).
+
+        Returns
+        -------
+        control.StateSpace
+        """
+        import control
+
+        names = self.channel_names
+        inverse_mass = np.linalg.inv(self._mass_matrix())
+        a = -inverse_mass @ np.diag(self._channel_values("viscous_friction"))
+        b = inverse_mass @ np.diag(self._channel_values("input_gain"))
+        if channel is not None:
+            if channel not in names:
+                raise ConfigError(f"motor model has no channel '{channel}'; it has {list(names)}")
+            if self.structure == "coupled":
+                raise ConfigError(
+                    "the coupled structure's wheels share one mass matrix: linearise both "
+                    "(channel=None)"
+                )
+            k = names.index(channel)
+            a, b, names = a[k : k + 1, k : k + 1], b[k : k + 1, k : k + 1], (channel,)
+        return control.ss(
+            a,
+            b,
+            np.eye(len(names)),
+            np.zeros((len(names), len(names))),
+            inputs=[f"voltage_{c}" for c in names],
+            outputs=[f"speed_{c}" for c in names],
+            states=[f"speed_{c}" for c in names],
+            name=f"motor_model_{self.structure}_linear",
+        )
+
     def to_dict(self) -> dict[str, Any]:
         channels: dict[str, Any] = {}
         for name, channel in self.channels.items():

@@ -307,3 +307,73 @@ def test_a_linear_axis_cannot_drive_the_wheels():
         model.wheel_parameters()
     with pytest.raises(ConfigError, match="cannot drive"):
         model.wheel_step(np.zeros(2), np.zeros(2), 0.005)
+
+
+# ---------------------------------------------------------------- python-control (issue 13)
+
+
+def _two_wheels() -> MotorModel:
+    right = {**PARAMS, "inertia": 0.9, "viscous_friction": 2.5}
+    channels = {
+        name: ChannelModel({k: Parameter(v, 0.0, "", True) for k, v in values.items()})
+        for name, values in (("left", PARAMS), ("right", right))
+    }
+    return MotorModel("first-order", 200.0, channels)
+
+
+def test_state_space_is_the_hand_transfer_function() -> None:
+    """One channel: k_u / (J s + b), evaluated by hand at a few frequencies."""
+    import control
+
+    model = _two_wheels()
+    system = model.to_state_space("left")
+    assert isinstance(system, control.StateSpace)
+    assert system.input_labels == ["voltage_left"] and system.output_labels == ["speed_left"]
+    omega = np.array([0.0, 0.5, 3.97, 40.0])
+    hand = 1.42 / (0.78 * 1j * omega + 3.1)
+    got = np.array([complex(system(1j * w)) for w in omega])
+    np.testing.assert_allclose(got, hand, rtol=1e-12)
+    np.testing.assert_allclose(system.poles(), [-3.1 / 0.78], rtol=1e-12)
+    np.testing.assert_allclose(control.dcgain(system), 1.42 / 3.1, rtol=1e-12)
+    both = model.to_state_space()
+    np.testing.assert_allclose(both.A, np.diag([-3.1 / 0.78, -2.5 / 0.9]), rtol=1e-12)
+    np.testing.assert_allclose(both.B, np.diag([1.42 / 0.78, 1.42 / 0.9]), rtol=1e-12)
+    with pytest.raises(ConfigError, match="no channel 'middle'"):
+        model.to_state_space("middle")
+
+
+def test_nonlinear_system_matches_the_hand_step_response() -> None:
+    """From rest at 10 V: w(t) = w_ss (1 - exp(-b t / J)), w_ss = (k_u V - tau_c - tau_0) / b."""
+    import control
+
+    system = _two_wheels().to_control()
+    t = np.linspace(0.0, 2.0, 201)
+    voltage = np.full((2, t.size), 10.0)
+    response = control.input_output_response(
+        system, t, voltage, [0.0, 0.0], solve_ivp_kwargs={"rtol": 1e-10, "atol": 1e-12}
+    )
+    for k, (inertia, viscous) in enumerate(((0.78, 3.1), (0.9, 2.5))):
+        steady = (1.42 * 10.0 - 1.5 - 0.1) / viscous
+        hand = steady * (1.0 - np.exp(-viscous * t / inertia))
+        np.testing.assert_allclose(response.outputs[k], hand, atol=1e-6)
+    # Its numerical linearisation away from zero speed is the analytic state space.
+    linear = system.linearize([1.0, -1.0], [10.0, -10.0])
+    np.testing.assert_allclose(linear.A, _two_wheels().to_state_space().A, rtol=1e-6)
+    np.testing.assert_allclose(linear.B, _two_wheels().to_state_space().B, rtol=1e-6)
+
+
+def test_coupled_state_space_uses_the_mass_matrix() -> None:
+    model = reference_model("coupled")
+    coupling = model.coupling_values()
+    r, track = coupling["wheel_radius_m"], coupling["track_width_m"]
+    m = coupling["base_mass"] * r**2 / 4
+    i = coupling["yaw_inertia"] * r**2 / track**2
+    j = [model.channels[c].value("inertia") for c in ("left", "right")]
+    mass = np.array([[j[0] + m + i, m - i], [m - i, j[1] + m + i]])
+    b = np.diag([model.channels[c].value("viscous_friction") for c in ("left", "right")])
+    k = np.diag([model.channels[c].value("input_gain") for c in ("left", "right")])
+    system = model.to_state_space()
+    np.testing.assert_allclose(system.A, -np.linalg.solve(mass, b), rtol=1e-12)
+    np.testing.assert_allclose(system.B, np.linalg.solve(mass, k), rtol=1e-12)
+    with pytest.raises(ConfigError, match="linearise both"):
+        model.to_state_space("left")
