@@ -37,6 +37,7 @@ from numpy.typing import NDArray
 
 from mrba_tune.motor_model import (
     FIRST_ORDER_PARAMETERS,
+    LINEAR_PARAMETERS,
     ChannelModel,
     MotorModel,
     Parameter,
@@ -71,6 +72,18 @@ REFERENCE_AXIS: dict[str, float] = {
 }
 """A small geared DC servo axis for the single-axis position log (time constant 0.2 s)."""
 
+REFERENCE_LINEAR: dict[str, float] = {
+    "inertia": 2.0,
+    "input_gain": 5.0,
+    "viscous_friction": 10.0,
+    "coulomb_friction": 1.5,
+    "torque_offset": 0.2,
+}
+"""A linear (prismatic) axis: a 2 kg carriage on a belt drive (kg, N/V, N s/m, N, N; J/b 0.2 s)."""
+
+#: Resolution of the linear axis's position scale [m] (an optical linear encoder).
+LINEAR_RESOLUTION_M = 1e-6
+
 REFERENCE_COUPLING: dict[str, float] = {"base_mass": 100.0, "yaw_inertia": 12.0}
 """Base mass [kg] and yaw inertia [kg m^2] for coupled-structure truth (with wheel inertia 0.05)."""
 
@@ -84,6 +97,10 @@ def reference_model(structure: str = "first-order") -> MotorModel:
     if structure == "axis":
         channels = {"axis": _channel(REFERENCE_AXIS)}
         return MotorModel("first-order", 500.0, channels, {"reference": "REFERENCE_AXIS"})
+    if structure == "linear":
+        channels = {"axis": _channel(REFERENCE_LINEAR, LINEAR_PARAMETERS)}
+        reference: dict[str, Any] = {"reference": "REFERENCE_LINEAR"}
+        return MotorModel("first-order", 1000.0, channels, reference, axis="linear")
     if structure == "coupled":
         wheels = {c: {**p, "inertia": 0.05} for c, p in REFERENCE_WHEELS.items()}
         extra = {
@@ -101,8 +118,10 @@ def reference_model(structure: str = "first-order") -> MotorModel:
     return MotorModel("first-order", 200.0, channels, {"reference": "REFERENCE_WHEELS"})
 
 
-def _channel(values: Mapping[str, float]) -> ChannelModel:
-    units = dict(FIRST_ORDER_PARAMETERS)
+def _channel(
+    values: Mapping[str, float], parameter_units: Mapping[str, str] = FIRST_ORDER_PARAMETERS
+) -> ChannelModel:
+    units = dict(parameter_units)
     units["dead_zone"] = "V"
     return ChannelModel({k: Parameter(float(v), 0.0, units[k], True) for k, v in values.items()})
 
@@ -282,6 +301,9 @@ def make_log(
             )
         elif sensor == "counts":
             columns[f"counts{suffix(c)}"] = np.floor(angle[:, k] * COUNTS_PER_REV / (2 * np.pi))
+        elif sensor == "position" and model.axis == "linear":
+            counts = np.floor(angle[:, k] / LINEAR_RESOLUTION_M)
+            columns[f"position{suffix(c)}"] = counts * LINEAR_RESOLUTION_M
         elif sensor == "position":
             counts = np.floor(angle[:, k] * COUNTS_PER_REV / (2 * np.pi))
             columns[f"position{suffix(c)}"] = counts * (2 * np.pi / COUNTS_PER_REV)
@@ -303,7 +325,11 @@ DATASET: tuple[tuple[str, str, float, float, tuple[str, ...], str], ...] = (
     ("counts_validation.parquet", "wheels", 40.0, 200.0, ("steps", "mixed"), "counts"),
     ("axis_estimation.csv", "axis", 30.0, 500.0, ("mixed",), "position"),
     ("axis_validation.csv", "axis", 20.0, 500.0, ("steps",), "position"),
+    ("linear_estimation.csv", "linear", 20.0, 1000.0, ("mixed",), "position"),
+    ("linear_validation.csv", "linear", 10.0, 1000.0, ("mixed",), "position"),
 )
+#: Peak excitation voltage per model [V].
+PEAK_V = {"wheels": 20.0, "axis": 10.0, "linear": 4.0}
 
 
 def write_dataset(directory: str | os.PathLike[str], seed: int = SEED) -> list[Path]:
@@ -314,16 +340,20 @@ def write_dataset(directory: str | os.PathLike[str], seed: int = SEED) -> list[P
     out = Path(directory)
     rng = np.random.default_rng(seed)
     written: list[Path] = []
-    models = {"wheels": reference_model(), "axis": reference_model("axis")}
+    models = {
+        "wheels": reference_model(),
+        "axis": reference_model("axis"),
+        "linear": reference_model("linear"),
+    }
     for name, which, duration, rate, kinds, sensor in DATASET:
-        peak = 20.0 if which == "wheels" else 10.0
-        log = make_log(rng, models[which], duration, rate, kinds, sensor, peak_V=peak)
-        precision = "%.7g" if sensor != "velocity" else "%.6g"
+        log = make_log(rng, models[which], duration, rate, kinds, sensor, peak_V=PEAK_V[which])
+        precision = {"velocity": "%.6g"}.get(sensor, "%.7g" if which != "linear" else "%.9g")
         write_drive_log(out / name, log.time_s, log.columns, float_format=precision)
         written.append(out / name)
     models["wheels"].save(out / "reference_wheels.yaml")
     models["axis"].save(out / "reference_axis.yaml")
-    written += [out / "reference_wheels.yaml", out / "reference_axis.yaml"]
+    models["linear"].save(out / "reference_linear.yaml")
+    written += [out / f"reference_{n}.yaml" for n in ("wheels", "axis", "linear")]
     write_text_atomic(out / "PROVENANCE.md", provenance_text(seed))
     written.append(out / "PROVENANCE.md")
     return written
@@ -360,21 +390,27 @@ def provenance_text(seed: int) -> str:
         "The same values are in `reference_wheels.yaml` and `reference_axis.yaml` (model files, "
         "all parameters marked fixed).",
         "",
+        "Linear axis (`axis: linear`, `reference_linear.yaml`): a 2 kg carriage, "
+        + ", ".join(f"{p} {REFERENCE_LINEAR[p]:g} {u}" for p, u in LINEAR_PARAMETERS.items())
+        + f"; J/b = 0.2 s; position from a {LINEAR_RESOLUTION_M * 1e6:g} um linear scale [m].",
+        "",
         "## Files",
         "| file | channels | duration | rate | excitation | sensor |",
         "|---|---|---|---|---|---|",
     ]
     for name, which, duration, rate, kinds, sensor in DATASET:
-        chans = "left, right" if which == "wheels" else "single axis"
+        chans = {"wheels": "left, right", "axis": "single axis"}.get(which, "linear axis")
         lines.append(
             f"| {name} | {chans} | {duration:g} s | {rate:g} Hz | {' / '.join(kinds)} | {sensor} |"
         )
     lines += [
         "",
-        "Voltages: within +/- 20 V (wheels) or 10 V (axis), rounded to 1 mV, logged as applied. "
+        "Voltages: within +/- 20 V (wheels), 10 V (axis) or 4 V (linear axis), rounded to 1 mV, "
+        "logged as applied. "
         f"`velocity` = true speed + white Gaussian noise ({VELOCITY_NOISE_RAD_S} rad/s). "
         f"`counts` = floor(angle * {COUNTS_PER_REV} / 2 pi) (quantisation only). "
-        f"`position` = the angle quantised to {COUNTS_PER_REV} counts a revolution [rad].",
+        f"`position` = the angle quantised to {COUNTS_PER_REV} counts a revolution [rad] "
+        f"(linear axis: floor(x / {LINEAR_RESOLUTION_M:g} m) * {LINEAR_RESOLUTION_M:g} m).",
         "",
         "Identifiability: voltage and speed identify only ratios; fix one parameter "
         "(e.g. `--fix left.input_gain=1.42 --fix right.input_gain=1.38`) to recover the table "

@@ -37,6 +37,7 @@ coloured residuals (the intervals are then optimistic).
 from __future__ import annotations
 
 import dataclasses
+import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -967,6 +968,10 @@ def identify_logs(
     from mrba_tune.motor_model import STRUCTURES
     from mrba_tune.ros_bag import read_drive_sources
 
+    note = ""
+    if options.get("axis") is None:
+        options["axis"], note = declared_axis(column_map or {})
+
     where = str(paths[0]) if paths else "identify"
     if structure not in STRUCTURES:
         raise ConfigError(
@@ -979,10 +984,47 @@ def identify_logs(
     except ConfigError as error:
         raise ConfigError(f"{where}: {error}") from None
     try:
-        return identify(logs, structure, fixes, **options), logs
+        fit = identify(logs, structure, fixes, **options)
     except ConfigError as error:
         message = str(error)
         raise ConfigError(message if message.startswith(where) else f"{where}: {message}") from None
+    if note:
+        fit = dataclasses.replace(fit, warnings=(*fit.warnings, note))
+    return fit, logs
+
+
+#: Unit words at the end of a column name that declare the axis kind (``x_m``, ``v [m/s]``).
+_LINEAR_UNIT = re.compile(r"(?:^|[_\s\[(])m(?:_s|/s)?[\])]?$")
+_ROTARY_UNIT = re.compile(r"(?:^|[_\s\[(])rad(?:_s|/s)?[\])]?$")
+
+
+def declared_axis(column_map: Mapping[str, str]) -> tuple[str, str]:
+    """Axis kind declared by the mapped motion columns' unit suffixes, and a note saying so.
+
+    ``--map position=x_m`` or ``--map velocity="speed [m/s]"`` declare a linear axis;
+    ``..._rad``, ``[rad/s]`` a rotary one; no unit word: rotary (the drive-log default).
+    """
+    kinds = {}
+    for name, column in column_map.items():
+        if name.split("_")[0] not in ("velocity", "position"):
+            continue
+        if _LINEAR_UNIT.search(column.strip()):
+            kinds[column] = "linear"
+        elif _ROTARY_UNIT.search(column.strip()):
+            kinds[column] = "rotary"
+    found = set(kinds.values())
+    if len(found) > 1:
+        raise ConfigError(
+            f"the mapped columns declare both kinds of axis ({kinds}); give --axis rotary or "
+            "--axis linear"
+        )
+    if found == {"linear"}:
+        columns = ", ".join(sorted(kinds))
+        return "linear", (
+            f"axis taken as linear from the unit in the column name ({columns}); --axis rotary "
+            "overrides"
+        )
+    return "rotary", ""
 
 
 def describe_fit(fit: FitResult) -> str:

@@ -191,3 +191,32 @@ def test_counts_log_is_fitted_on_position_to_truth() -> None:
     for channel, truth in REFERENCE_WHEELS.items():
         for name, value in truth.items():
             assert fit.parameters[channel][name].value == pytest.approx(value, rel=0.02)
+
+
+@pytest.mark.parametrize(
+    ("column_map", "axis"),
+    [
+        ({"position": "x_m"}, "linear"),
+        ({"velocity": "speed_m_s"}, "linear"),
+        ({"velocity": "v [m/s]", "voltage": "u"}, "linear"),
+        ({"position_left": "q (m)"}, "linear"),
+        ({"position": "qm"}, "rotary"),  # no unit word: 'qm' is a name, not metres
+        ({"velocity": "w_rad_s"}, "rotary"),
+        ({"voltage": "u_m"}, "rotary"),  # only motion columns declare the axis
+        ({}, "rotary"),
+    ],
+)
+def test_declared_axis_from_column_units(column_map, axis):
+    from mrba_tune.identification import declared_axis
+
+    found, note = declared_axis(column_map)
+    assert found == axis
+    assert ("axis taken as linear" in note) == (axis == "linear")
+
+
+def test_declared_axis_conflict_is_refused():
+    from mrba_tune.errors import ConfigError
+    from mrba_tune.identification import declared_axis
+
+    with pytest.raises(ConfigError, match="declare both kinds of axis"):
+        declared_axis({"position_left": "x_m", "position_right": "q_rad"})

@@ -42,9 +42,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--axis",
         choices=("rotary", "linear"),
-        default="rotary",
-        help="rotary wheels (rad, rad/s; kg m^2, N m/V, N m s/rad, N m, N m; the default) or a "
-        "linear axis (m, m/s; kg, N/V, N s/m, N, N); written into the model file",
+        default=None,
+        help="rotary wheels (rad, rad/s; kg m^2, N m/V, N m s/rad, N m, N m) or a linear axis "
+        "(m, m/s; kg, N/V, N s/m, N, N); written into the model file. Default: linear when a "
+        "--map motion column declares metres (x_m, speed_m_s, 'v [m/s]'), else rotary",
     )
     add_log_arguments(parser)
     add_bag_arguments(parser)
