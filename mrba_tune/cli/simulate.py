@@ -108,6 +108,9 @@ def run(args: argparse.Namespace) -> int:
         load_trajectory(path, sample_rate_hz=rate_hz, **options)  # type: ignore[arg-type]
         for path in args.trajectory
     ]
+    for path, trajectory in zip(args.trajectory, trajectories, strict=True):
+        for note in trajectory.notes:  # what the reader decided: unit, pelvis, trimming, ...
+            print(f"{path}: {note}", file=sys.stderr)
     with (
         tqdm(
             total=len(trajectories),
