@@ -53,6 +53,7 @@ class Rig:
     root_translates: bool = False  # ... that carries the translation (else the pelvis does)
     zero_offset_hip: bool = False  # CMU: LHipJoint at the pelvis, then the hip centre
     order: str = "ZXY"  # rotation channel order
+    root_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)  # rest OFFSET of the pelvis root [m]
 
 
 def _euler(matrices, order):
@@ -114,8 +115,11 @@ def write_bvh(path: Path, rig: Rig, duration_s: float = 4.0, leg_scale: float = 
         pelvis_values = np.column_stack([position * u, _euler(pelvis_rotation, rig.order)])
     else:
         root_head = ""
+        # The rest OFFSET does not move the pelvis: its position channels replace it.
+        rest = " ".join(str(v / rig.unit_m) for v in rig.root_offset)
         pelvis_head = (
-            f"ROOT {rig.pelvis}\n{{\nOFFSET 0 0 0\nCHANNELS 6 Xposition Yposition Zposition {rot}\n"
+            f"ROOT {rig.pelvis}\n{{\nOFFSET {rest}\n"
+            f"CHANNELS 6 Xposition Yposition Zposition {rot}\n"
         )
         root_values = np.zeros((time_s.size, 0))
         pelvis_values = np.column_stack(
@@ -148,6 +152,9 @@ RIGS = {
         "pelvis", "thigh_l", "thigh_r", Z_UP, 0.0254, 120.0, root="ground", order="YXZ"
     ),
     "lefthip-m-30hz": Rig("Hips", "LeftHip", "RightHip", Y_UP, 1.0, 30.0),
+    "rest-offset-root-cm-120hz": Rig(
+        "Hips", "LeftUpLeg", "RightUpLeg", Y_UP, 0.01, 120.0, root_offset=(0.12, 0.95, -0.07)
+    ),
 }
 
 
@@ -163,6 +170,7 @@ def test_bvh_rigs_give_the_pelvis_path_back(tmp_path, rig_name):
     np.testing.assert_allclose(loaded.heading_rad, heading, atol=2e-4)
     unit_note = next(note for note in loaded.notes if "BVH length unit" in note)
     assert f"({rig.unit_m} m)" in unit_note
+    assert not any("turned by pi" in note for note in loaded.notes)  # left and right read right
 
 
 def test_bvh_unit_override_and_pelvis_override(tmp_path):
