@@ -116,9 +116,9 @@ def write_bvh(path: Path, rig: Rig, duration_s: float = 4.0, leg_scale: float = 
     else:
         root_head = ""
         # The rest OFFSET does not move the pelvis: its position channels replace it.
-        rest = " ".join(str(v / rig.unit_m) for v in rig.root_offset)
+        rest_offset = " ".join(str(v / rig.unit_m) for v in rig.root_offset)
         pelvis_head = (
-            f"ROOT {rig.pelvis}\n{{\nOFFSET {rest}\n"
+            f"ROOT {rig.pelvis}\n{{\nOFFSET {rest_offset}\n"
             f"CHANNELS 6 Xposition Yposition Zposition {rot}\n"
         )
         root_values = np.zeros((time_s.size, 0))
