@@ -195,7 +195,7 @@ def test_linear_axis_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[st
     model = MotorModel("first-order", 1000.0, {"axis": ChannelModel(parameters)}, axis="linear")
     rng = np.random.default_rng(11)
     paths = []
-    for name, seconds in (("carriage_est.csv", 12.0), ("carriage_val.csv", 8.0)):
+    for name, seconds in (("carriage_est.csv", 6.0), ("carriage_val.csv", 4.0)):
         time_s = np.arange(int(seconds * 1000)) / 1000.0
         voltage = np.round(excitation(rng, time_s, "mixed", 10.0), 3)
         _, position = simulate_truth(time_s, voltage[:, None], model, substeps=4)
