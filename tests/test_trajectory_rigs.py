@@ -361,3 +361,17 @@ def test_study_walking_keys_become_flags(tmp_path):
     path.write_text(dump_yaml(study))
     with pytest.raises(ConfigError, match="walking.length_unit: length unit 'furlong'"):
         load_study(path)
+
+
+def test_tune_passes_the_reading_flags_to_the_loader(tmp_path, capsys):
+    """The flags reach the loader of tune's walks (refused at load, before any tuning)."""
+    from mrba_tune.cli import main
+
+    walk = write_bvh(tmp_path / "walk.bvh", RIGS["hips-root-y-up-cm-120hz"], duration_s=2.0)
+    argv = ["tune", "--model", str(_nominal_model(tmp_path)), "--trajectory", str(walk)]
+    argv += ["--out", str(tmp_path / "gains.yaml")]
+    assert main([*argv, "--pelvis-joint", "Hipz"]) == 3
+    assert "walk.bvh: pelvis joint 'Hipz' not in the file" in capsys.readouterr().err
+    assert main([*argv, "--length-unit", "m"]) == 3  # centimetres read as metres: 100x too fast
+    assert "walk.bvh: the pelvis moves" in capsys.readouterr().err
+    assert not (tmp_path / "gains.yaml").exists()
