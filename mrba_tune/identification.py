@@ -37,6 +37,7 @@ coloured residuals (the intervals are then optimistic).
 from __future__ import annotations
 
 import dataclasses
+import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -130,6 +131,7 @@ class FitResult:
     logs: tuple[dict[str, Any], ...]
     coupling_geometry: dict[str, float] = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
+    axis: str = "rotary"
 
     def value(self, owner: str, name: str) -> float:
         return self.parameters[owner][name].value
@@ -138,6 +140,7 @@ class FitResult:
         return {
             "schema": "mrba-tune/fit-result/1",
             "structure": self.structure,
+            "axis": self.axis,
             "sample_rate_hz": self.sample_rate_hz,
             "channel_names": list(self.channel_names),
             "parameters": {
@@ -194,6 +197,7 @@ class FitResult:
             logs=tuple(dict(x) for x in data["logs"]),
             coupling_geometry={k: float(v) for k, v in data.get("coupling_geometry", {}).items()},
             warnings=tuple(data.get("warnings", ())),
+            axis=str(data.get("axis", "rotary")),
         )
 
     def to_motor_model(self) -> MotorModel:
@@ -239,14 +243,16 @@ class FitResult:
                     "matrix": [list(r) for r in self.covariance],
                 },
             }
-        return MotorModel(self.structure, self.sample_rate_hz, channels, extra)
+        return MotorModel(self.structure, self.sample_rate_hz, channels, extra, self.axis)
 
 
 # ---------------------------------------------------------------------------------------------
 # Model structure as a parameterised discrete step
-def qualified_units(structure: str, channel_names: Sequence[str]) -> dict[str, str]:
+def qualified_units(
+    structure: str, channel_names: Sequence[str], axis: str = "rotary"
+) -> dict[str, str]:
     """``owner.parameter`` -> unit for every parameter of ``structure`` on these channels."""
-    units = channel_parameter_units(structure)
+    units = channel_parameter_units(structure, axis)
     out = {f"{c}.{p}": u for c in channel_names for p, u in units.items()}
     if structure == "coupled":
         out.update({f"coupling.{p}": u for p, u in COUPLING_PARAMETERS.items()})
@@ -465,7 +471,7 @@ def parse_fixes(
 
 
 def _scale_decision(
-    structure: str, channel_names: Sequence[str], fixed: dict[str, float]
+    structure: str, channel_names: Sequence[str], fixed: dict[str, float], axis: str = "rotary"
 ) -> dict[str, Any]:
     """Make the scale explicit: which fixed parameter sets the units (adds the default fix)."""
     if structure == "coupled":
@@ -487,6 +493,9 @@ def _scale_decision(
             "note": f"the fixed base mass and {', '.join(torque_scale)} set the scale; all "
             "parameters are in physical units",
         }
+    gain_unit, forces, length = (
+        ("N/V", "forces", "m") if axis == "linear" else ("N m/V", "torques", "rad")
+    )
     decisions: dict[str, str | None] = {}
     for channel in channel_names:
         setters = [
@@ -505,10 +514,11 @@ def _scale_decision(
             "fixed_parameter": DEFAULT_SCALE[0],
             "value": DEFAULT_SCALE[1],
             "default": True,
-            "note": "no scale-setting parameter was fixed, so input_gain = 1 N m/V was fixed by "
-            "default: a voltage-normalised model whose torques read as volt-equivalents and "
-            "inertia as V s^2/rad. Only ratios are identifiable from voltage and speed; give "
-            "--fix input_gain=VALUE (or another known parameter) for physical units",
+            "note": f"no scale-setting parameter was fixed, so input_gain = 1 {gain_unit} was "
+            f"fixed by default: a voltage-normalised model whose {forces} read as "
+            f"volt-equivalents and inertia as V s^2/{length}. Only ratios are identifiable from "
+            "voltage and speed; give --fix input_gain=VALUE (or another known parameter) for "
+            "physical units",
         }
     set_by = sorted({v for v in decisions.values() if v is not None})
     defaulted = [c for c, v in decisions.items() if v is None]
@@ -544,6 +554,7 @@ def identify(
     wheel_radius_m: float | None = None,
     track_width_m: float | None = None,
     progress: Callable[[str], None] | None = None,
+    axis: str = "rotary",
 ) -> FitResult:
     """Fit a model structure to one or more drive logs (one log = one experiment).
 
@@ -565,6 +576,10 @@ def identify(
         Seed of the random starts.
     wheel_radius_m, track_width_m : float, optional
         Geometry of the coupled structure (default :class:`mrba_tune.robot.RobotConfig`).
+    axis : {"rotary", "linear"}
+        What the logs measure: wheel angles [rad] and speeds [rad/s], or the position [m] and
+        speed [m/s] of a linear axis. The fit is the same; the parameter units are kg m^2, N m/V,
+        N m s/rad, N m, N m or kg, N/V, N s/m, N, N.
 
     Returns
     -------
@@ -588,7 +603,14 @@ def identify(
     if starts < 1:
         raise ConfigError(f"starts must be >= 1, got {starts}")
     channel_names = logs[0].channel_names
-    units = qualified_units(structure, channel_names)  # raises on unknown structure
+    units = qualified_units(structure, channel_names, axis)  # raises on unknown structure/axis
+    if axis == "linear":
+        counted = [log.path for log in logs if log.source_kind == "counts"]
+        if counted:
+            raise ConfigError(
+                f"{counted[0]}: encoder counts are converted with counts per revolution, which "
+                "a linear axis does not have; log the position in metres (position column)"
+            )
     if structure == "coupled" and set(channel_names) != {"left", "right"}:
         raise ConfigError(
             f"{logs[0].path}: the coupled structure needs left and right channels, "
@@ -601,7 +623,7 @@ def identify(
         )
     position = measured == {"position"}
     fixed = parse_fixes(fixes or {}, structure, channel_names)
-    scale = _scale_decision(structure, channel_names, fixed)
+    scale = _scale_decision(structure, channel_names, fixed, axis)
     config = RobotConfig()
     for label, value in (("wheel radius", wheel_radius_m), ("track width", track_width_m)):
         if value is not None and not (np.isfinite(value) and value > 0):
@@ -695,6 +717,7 @@ def identify(
         logs=tuple(log.summary() for log in logs),
         coupling_geometry=geometry if structure == "coupled" else {},
         warnings=tuple(dict.fromkeys(warnings)),
+        axis=axis,
     )
 
 
@@ -933,15 +956,21 @@ def identify_logs(
     column_map: Mapping[str, str] | None = None,
     counts_per_rev: int = 4096,
     battery_voltage_V: float = 24.0,
+    topics: Mapping[str, str] | None = None,
     **options: Any,
 ) -> tuple[FitResult, list[DriveLog]]:
     """Read drive logs and :func:`identify` them; errors name the first log file.
 
-    ``options`` are passed to :func:`identify` (jacobian, loss, starts, seed, geometry,
-    progress). Returns the fit and the logs it was made from.
+    A path may be a ROS 2 bag (:mod:`mrba_tune.ros_bag`); ``topics`` then names its voltage
+    and motion topics. ``options`` are passed to :func:`identify` (jacobian, loss, starts,
+    seed, geometry, progress, axis). Returns the fit and the logs it was made from.
     """
-    from mrba_tune.logs import read_drive_logs
     from mrba_tune.motor_model import STRUCTURES
+    from mrba_tune.ros_bag import read_drive_sources
+
+    note = ""
+    if options.get("axis") is None:
+        options["axis"], note = declared_axis(column_map or {})
 
     where = str(paths[0]) if paths else "identify"
     if structure not in STRUCTURES:
@@ -949,23 +978,66 @@ def identify_logs(
             f"{where}: unknown --model '{structure}'{closest_match(structure, STRUCTURES)}; "
             f"known structures are {list(STRUCTURES)}"
         )
-    logs = read_drive_logs(paths, column_map, counts_per_rev, battery_voltage_V)
+    logs = read_drive_sources(paths, column_map, counts_per_rev, battery_voltage_V, topics)
     try:
         parse_fixes(fixes or {}, structure, logs[0].channel_names)
     except ConfigError as error:
         raise ConfigError(f"{where}: {error}") from None
     try:
-        return identify(logs, structure, fixes, **options), logs
+        fit = identify(logs, structure, fixes, **options)
     except ConfigError as error:
         message = str(error)
         raise ConfigError(message if message.startswith(where) else f"{where}: {message}") from None
+    if note:
+        fit = dataclasses.replace(fit, warnings=(*fit.warnings, note))
+    return fit, logs
+
+
+#: Unit words at the end of a column name that declare the axis kind (``x_m``, ``v [m/s]``).
+_LINEAR_UNIT = re.compile(r"(?:^|[_\s\[(])m(?:_s|/s)?[\])]?$")
+_ROTARY_UNIT = re.compile(r"(?:^|[_\s\[(])rad(?:_s|/s)?[\])]?$")
+
+
+def declared_axis(column_map: Mapping[str, str]) -> tuple[str, str]:
+    """Axis kind declared by the mapped motion columns' unit suffixes, and a note saying so.
+
+    ``--map position=x_m`` or ``--map velocity="speed [m/s]"`` declare a linear axis;
+    ``..._rad``, ``[rad/s]`` a rotary one; no unit word: rotary (the drive-log default).
+    """
+    kinds = {}
+    for name, column in column_map.items():
+        if name.split("_")[0] not in ("velocity", "position"):
+            continue
+        if _LINEAR_UNIT.search(column.strip()):
+            kinds[column] = "linear"
+        elif _ROTARY_UNIT.search(column.strip()):
+            kinds[column] = "rotary"
+    found = set(kinds.values())
+    if len(found) > 1:
+        raise ConfigError(
+            f"the mapped columns declare both kinds of axis ({kinds}); give --axis rotary or "
+            "--axis linear"
+        )
+    if found == {"linear"}:
+        columns = ", ".join(sorted(kinds))
+        return "linear", (
+            f"axis taken as linear from the unit in the column name ({columns}); --axis rotary "
+            "overrides"
+        )
+    return "rotary", ""
 
 
 def describe_fit(fit: FitResult) -> str:
     """A short text summary: parameters with 95% intervals, fit %, scale note and warnings."""
+    from mrba_tune.motor_model import SIGNAL_UNITS
+
+    signals = SIGNAL_UNITS.get(fit.axis, SIGNAL_UNITS["rotary"])
+    output_unit = signals["position" if fit.measured == "position" else "speed"]
     lines = [
-        f"structure {fit.structure}, {len(fit.logs)} log(s), {fit.samples} residuals, "
-        f"output error on {fit.measured}, residual sigma {fit.residual_sigma:.4g}",
+        f"structure {fit.structure}, {fit.axis} axis ({signals['position_name']} in "
+        f"{signals['position']}, speed in {signals['speed']}), {len(fit.logs)} log(s), "
+        f"{fit.samples} residuals, output error on {fit.measured}, residual sigma "
+        f"{fit.residual_sigma:.4g} {output_unit}",
         f"scale: {fit.scale.get('note', '')}",
     ]
     for owner, params in fit.parameters.items():

@@ -7,6 +7,8 @@ fix the first-order structures fix input_gain = 1 N m/V (a voltage-normalised mo
 the coupled structure needs --fix base_mass=KG and one torque scale (e.g. --fix input_gain=...).
 
 Structures (--model): first-order (default), first-order-dead-zone, coupled.
+--axis linear reads the logs as a linear axis: position [m], velocity [m/s]; the parameters are
+then in kg, N/V, N s/m, N, N (the same equation with force for torque and mass for inertia).
 --fix NAME=VALUE fixes a parameter on every channel, --fix left.NAME=VALUE on one channel.
 Without --out the model file is printed on stdout.
 """
@@ -16,7 +18,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from mrba_tune.cli._arguments import add_log_arguments, name_number, positive_int
+from mrba_tune.cli._arguments import add_bag_arguments, add_log_arguments, name_number, positive_int
 
 HELP = "identify a wheel-motor model from drive logs"
 
@@ -37,7 +39,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="NAME=VALUE",
         help="fix a parameter (SI units); NAME or CHANNEL.NAME; repeatable",
     )
+    parser.add_argument(
+        "--axis",
+        choices=("rotary", "linear"),
+        default=None,
+        help="rotary wheels (rad, rad/s; kg m^2, N m/V, N m s/rad, N m, N m) or a linear axis "
+        "(m, m/s; kg, N/V, N s/m, N, N); written into the model file. Default: linear when a "
+        "--map motion column declares metres (x_m, speed_m_s, 'v [m/s]'), else rotary",
+    )
     add_log_arguments(parser)
+    add_bag_arguments(parser)
     parser.add_argument("--out", metavar="MODEL.yaml", help="model file to write")
     parser.add_argument("--report", metavar="DIR", help="write identification.html/.pdf here")
     parser.add_argument(
@@ -86,12 +97,14 @@ def run(args: argparse.Namespace) -> int:
             fixes=dict(args.fix),
             column_map=dict(args.map),
             counts_per_rev=args.counts_per_rev,
+            topics=_topics(args.topic),
             battery_voltage_V=args.battery_voltage,
             loss=args.loss,
             starts=args.starts,
             seed=args.seed,
             wheel_radius_m=args.wheel_radius,
             track_width_m=args.track_width,
+            axis=args.axis,
             progress=lambda message: (bar.set_postfix_str(message), bar.update(1)),
         )
     model = fit.to_motor_model()
@@ -111,3 +124,10 @@ def run(args: argparse.Namespace) -> int:
         html, pdf = report.write(args.report, "identification")
         print(f"report written to {html} and {pdf}", file=sys.stderr)
     return 0
+
+
+def _topics(pairs: list[tuple[str, str]]) -> dict[str, str] | None:
+    """The checked ``--topic`` roles, or None without any."""
+    from mrba_tune.ros_bag import parse_topics
+
+    return parse_topics(pairs) if pairs else None

@@ -18,7 +18,12 @@ import dataclasses
 import json
 import sys
 
-from mrba_tune.cli._arguments import non_negative_int, positive_int
+from mrba_tune.cli._arguments import (
+    add_trajectory_arguments,
+    non_negative_int,
+    positive_int,
+    trajectory_options,
+)
 
 HELP = "simulate the closed loop on human trajectories; write metrics and Table 1"
 
@@ -32,6 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="TRAJ",
         help="human trajectories (CSV, C3D, BVH, TRC)",
     )
+    add_trajectory_arguments(parser)
     parser.add_argument("--gains", metavar="GAINS.yaml", help="gain file (default: paper gains)")
     parser.add_argument(
         "--controller",
@@ -114,7 +120,14 @@ def run(args: argparse.Namespace) -> int:
     start = args.start or settings.simulation.start or "rest"
     observer_input = args.observer_input or settings.simulation.observer_input
     rate_hz = gains.sample_rate_hz if gains is not None else robot.controller_rate_hz
-    trajectories = [load_trajectory(path, sample_rate_hz=rate_hz) for path in args.trajectory]
+    options = trajectory_options(args)
+    trajectories = [
+        load_trajectory(path, sample_rate_hz=rate_hz, **options)  # type: ignore[arg-type]
+        for path in args.trajectory
+    ]
+    for path, trajectory in zip(args.trajectory, trajectories, strict=True):
+        for note in trajectory.notes:  # what the reader decided: unit, pelvis, trimming, ...
+            print(f"{path}: {note}", file=sys.stderr)
     with (
         tqdm(
             total=len(trajectories),
