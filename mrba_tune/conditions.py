@@ -19,7 +19,8 @@ from typing import Any
 from mrba_tune.arm import ArmGeometry
 from mrba_tune.closed_loop import TrajectoryLike, simulate_batch
 from mrba_tune.drive import DRIVE_PRESETS
-from mrba_tune.gains import paper_gains
+from mrba_tune.errors import BadInputError, ConfigError
+from mrba_tune.gains import GainSet, paper_gains
 from mrba_tune.metrics import summarise
 from mrba_tune.motor_model import MotorModel
 from mrba_tune.robot import RobotConfig
@@ -112,51 +113,68 @@ def condition_table(
     model: MotorModel,
     stepping_walks: Sequence[TrajectoryLike],
     mid_stride_walks: Sequence[TrajectoryLike],
-    pid_training: Sequence[TrajectoryLike],
+    pid_training: Sequence[TrajectoryLike] = (),
     robot: RobotConfig | None = None,
     arm: ArmGeometry | None = None,
     conditions: Sequence[Condition] = CONDITIONS,
     progress: Callable[[str], None] | None = None,
+    pid: GainSet | None = None,
 ) -> list[ConditionRow]:
-    """Simulate the paper's gains and the PID baseline under each condition (module docstring).
+    """Simulate the paper's gains and a PID under each condition (module docstring).
 
-    The PID baseline is tuned per condition (its drive, delay and start) on ``pid_training``,
-    walks that are not evaluated, so its numbers are not in-sample.
+    ``pid``: one PID gain set used in every row (e.g. the study's tuned PID: tuned once, like
+    the paper's gains, which are fixed too). Without it the PID baseline procedure is run per
+    distinct (drive, delay, start) on ``pid_training``, walks that are not evaluated, so its
+    numbers are not in-sample. Rows that share a robot, start and walk set are simulated in one
+    batch (the paper's gains with each row's observer input, plus the PID).
     """
     from mrba_tune.baseline import tune_pid_baseline
 
+    if pid is None and not pid_training:
+        raise BadInputError("conditions: give a PID gain set or walks to tune the baseline on")
+    if pid is not None and pid.controller != "pid":
+        raise ConfigError(f"conditions: the PID gain set is for controller {pid.controller!r}")
     base = robot if robot is not None else RobotConfig()
-    rows = []
+    groups: dict[tuple[Any, ...], list[Condition]] = {}
     for condition in conditions:
+        if stepping_walks if condition.walks == "stepping" else mid_stride_walks:
+            key = (condition.robot(base), condition.start, condition.walks)
+            groups.setdefault(key, []).append(condition)
+    baselines: dict[tuple[RobotConfig, str], GainSet] = {}
+    outcome: dict[str, ConditionRow] = {}
+    for (row_robot, start, walk_set), members in groups.items():
         if progress is not None:
-            progress(condition.name)
-        walks = stepping_walks if condition.walks == "stepping" else mid_stride_walks
-        if not walks:
-            continue
-        row_robot = condition.robot(base)
-        baseline = tune_pid_baseline(pid_training, model, row_robot, arm, start=condition.start)
-        gains = paper_gains(observer_input=condition.observer_input)
+            progress(", ".join(c.name for c in members))
+        walks = stepping_walks if walk_set == "stepping" else mid_stride_walks
+        pid_gains = pid
+        if pid_gains is None:
+            tuned = (row_robot, start)
+            if tuned not in baselines:
+                baselines[tuned] = tune_pid_baseline(
+                    pid_training, model, row_robot, arm, start=start
+                ).gains
+            pid_gains = baselines[tuned]
+        gain_sets = [paper_gains(observer_input=c.observer_input) for c in members]
         runs = simulate_batch(
-            walks, model, [gains, baseline.gains], row_robot, arm, start=condition.start
+            walks, model, [*gain_sets, pid_gains], row_robot, arm, start=start
         ).runs
-        stops = {
-            label: [
-                (r.trajectory, float(r.time_s[-1]) if r.samples else 0.0, r.stop_reason)
-                for r in results
-                if not r.stable
-            ]
-            for label, results in (("paper", runs[0]), ("pid", runs[1]))
-        }
-        rows.append(
-            ConditionRow(
+        for i, condition in enumerate(members):
+            stops = {
+                label: [
+                    (r.trajectory, float(r.time_s[-1]) if r.samples else 0.0, r.stop_reason)
+                    for r in results
+                    if not r.stable
+                ]
+                for label, results in (("paper", runs[i]), ("pid", runs[-1]))
+            }
+            outcome[condition.name] = ConditionRow(
                 condition,
-                summarise(runs[0])["proposed"],
-                summarise(runs[1])["pid"],
-                baseline.gains.pid.to_dict() if baseline.gains.pid is not None else {},
+                summarise(runs[i])["proposed"],
+                summarise(runs[-1])["pid"],
+                pid_gains.pid.to_dict() if pid_gains.pid is not None else {},
                 stops,
             )
-        )
-    return rows
+    return [outcome[c.name] for c in conditions if c.name in outcome]
 
 
 def condition_markdown(rows: Sequence[ConditionRow]) -> str:

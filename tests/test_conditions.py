@@ -61,3 +61,24 @@ def test_condition_rows_are_the_simulations_they_name() -> None:
         assert row.pid_gains["kp"][0] > 0
     table = condition_markdown(rows)
     assert table.count("\n") == 2 + 2 * len(rows) - 1 and "| paper gains |" in table
+
+
+def test_a_given_pid_is_used_in_every_row_and_rows_are_batched() -> None:
+    from mrba_tune.gains import GainSet, PidGains
+
+    pid = GainSet(controller="pid", pid=PidGains((6.0, 6.0), (3.0, 3.0), (0.02, 0.02), 20.0))
+    model = nominal_motor_model()
+    walks = [walk("a", 1.2, 0.5)]
+    seen: list[str] = []
+    rows = condition_table(
+        model,
+        walks,
+        walks,
+        conditions=CONDITIONS[:1] + CONDITIONS[6:8],
+        pid=pid,
+        progress=seen.append,
+    )
+    # the three rows share the robot, start and walks: one batch
+    assert seen == ["paper conditions, observer: applied, observer: measured"]
+    assert all(row.pid_gains["kp"] == [6.0, 6.0] for row in rows)
+    assert rows[0].pid == rows[1].pid == rows[2].pid

@@ -1,11 +1,13 @@
 """Reproduce the paper's conditions, then change one assumption at a time (README table).
 
-Runs the paper's gains and the PID baseline (tuned per row, on --pid-training walks that are not
-evaluated) under the paper's conditions (drive 'paper', LESO fed the computed v, no delay, robot
-at rest behind a person stepping in place) and under each change alone: 24 V saturation, the
-default and the slow drive, 1 and 2 samples of delay, the applied and measured observer inputs,
-and walks that begin mid-stride (robot following, or at rest). Prints a Markdown table; --json
-writes the rows. Several minutes: every row tunes its PID baseline.
+Runs the paper's gains and a PID (--pid: one gain file for every row, e.g. a tuned PID; or
+--pid-training: the baseline procedure, tuned per row on walks that are not evaluated) under
+the paper's conditions (drive 'paper', LESO fed the computed v, no delay, robot at rest behind a
+person stepping in place) and under each change alone: 24 V saturation, the default and the
+slow drive, 1 and 2 samples of delay, the applied and measured observer inputs, and walks that
+begin mid-stride (robot following, or at rest); then two rows with two changes. Prints a
+Markdown table; --json writes the rows. Minutes: every distinct drive/delay/start tunes its PID
+baseline unless --pid is given.
 """
 
 from __future__ import annotations
@@ -29,12 +31,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--mid-stride", nargs="*", default=[], metavar="TRAJ", help="walks that begin mid-stride"
     )
-    parser.add_argument(
+    pid = parser.add_mutually_exclusive_group(required=True)
+    pid.add_argument(
         "--pid-training",
         nargs="+",
-        required=True,
         metavar="TRAJ",
-        help="walks the PID baseline is tuned on (not evaluated)",
+        help="walks the PID baseline procedure is tuned on, per row (not evaluated)",
+    )
+    pid.add_argument(
+        "--pid", metavar="GAINS.yaml", help="a PID gain file used in every row (e.g. a tuned one)"
     )
     parser.add_argument("--settings", metavar="FILE", help="robot and arm settings (YAML)")
     parser.add_argument("--json", metavar="OUT.json", help="write the rows as JSON")
@@ -43,6 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from mrba_tune.conditions import condition_markdown, condition_table
     from mrba_tune.fileio import write_json_atomic
+    from mrba_tune.gains import load_gains
     from mrba_tune.motor_model import MotorModel
     from mrba_tune.settings import load_settings_file
     from mrba_tune.trajectories import load_trajectory
@@ -58,9 +64,10 @@ def run(args: argparse.Namespace) -> int:
         model,
         load(args.stepping),
         load(args.mid_stride),
-        load(args.pid_training),
+        load(args.pid_training or []),
         settings.robot,
         settings.arm,
+        pid=load_gains(args.pid) if args.pid else None,
         progress=lambda name: print(f"conditions: {name}", file=sys.stderr, flush=True),
     )
     print(condition_markdown(rows))
