@@ -5,14 +5,20 @@ matplotlib figures) in reading order. Stage modules build reports from result ob
 raw computation); this module only lays them out, and :mod:`mrba_tune.provenance` adds the
 provenance section every report carries.
 
-HTML: figures inline as SVG (text as paths, so no font is fetched), styles inline, nothing loaded
-from the network; a contents list of the level-2 and level-3 headings; wide tables scroll inside
-their own box so the page stays readable on a laptop screen.
+HTML: rendered from the jinja2 templates shipped in ``mrba_tune/templates/`` (``report.html.j2``,
+``blocks.html.j2``, ``report.css``; found with :mod:`importlib.resources`, so an installed
+package, a wheel or a zip import all find them). Figures inline as SVG (text as paths, so no
+font is fetched), styles inline, nothing loaded from the network; a contents list of the level-2
+and level-3 headings; wide tables scroll inside their own box so the page stays readable on a
+laptop screen. A table cell may carry a tooltip (:class:`Cell`): a shortened SHA-256 shows its
+first characters and holds the full hash in its ``title``.
 
 PDF: A4 pages typeset with matplotlib; a contents list with page numbers on the first page,
 numbered pages with the report title in the footer, tables that wrap their cells instead of
-running off the page (the header repeats after a page break), and each figure on a page of its
-own as vectors with its caption and page number on that page.
+running off the page (the header repeats after a page break), and each figure on an A4 page of
+its own (595 x 842 pt, like every other page) as vectors, with the headings that lead to it
+above, its caption below and the page number in the footer. A figure wider than the text block
+is scaled down to it (its layout is redone at the new size).
 
 Determinism: the same report gives byte-identical HTML and PDF. SVG ids come from a fixed hash
 salt and are prefixed per figure (unique ids in the page); the SVG metadata block (date,
@@ -38,29 +44,6 @@ SVG_HASH_SALT = "mrba-tune"
 #: provenance section instead, so upgrading matplotlib alone does not change the metadata).
 PDF_PRODUCER = "mrba-tune report (matplotlib PDF backend)"
 
-_CSS = """
-:root{color-scheme:light}
-body{font-family:system-ui,-apple-system,'Segoe UI',Roboto,'DejaVu Sans',sans-serif;
-max-width:64rem;margin:1.5rem auto;padding:0 1.2rem;color:#1b1b1b;line-height:1.45;font-size:16px}
-h1{border-bottom:2px solid #444;padding-bottom:.3rem;font-size:1.7rem}
-h2{margin-top:2.2rem;border-bottom:1px solid #bbb;font-size:1.35rem}
-h3{margin-top:1.6rem;font-size:1.12rem}h4{font-size:1rem}
-.table-box{overflow-x:auto;margin:.8rem 0}
-table{border-collapse:collapse;font-size:.9rem}
-th,td{border:1px solid #bbb;padding:.25rem .6rem;text-align:left;vertical-align:top}
-td.num{text-align:right;font-variant-numeric:tabular-nums;white-space:nowrap}
-td.hash{font-family:ui-monospace,Menlo,Consolas,monospace;font-size:.8rem;word-break:break-all}
-th{background:#f0f0f0}
-caption{font-size:.9rem;color:#333;text-align:left;padding:.3rem 0;caption-side:top}
-figure{margin:1.2rem 0}figure svg{max-width:100%;height:auto;display:block}
-figcaption{font-size:.9rem;color:#333;padding:.3rem 0}
-nav{background:#f7f7f7;border:1px solid #ddd;padding:.5rem 1.2rem;margin:1rem 0}
-nav ol{margin:.3rem 0;padding-left:1.4rem}
-.warn{color:#8a4b00}.fail{color:#a00000;font-weight:600}.pass{color:#006400;font-weight:600}
-code,pre{font-family:ui-monospace,Menlo,Consolas,monospace;font-size:.85rem}
-pre{background:#f7f7f7;padding:.6rem;overflow-x:auto}
-@media print{nav{display:none}figure,table{break-inside:avoid}}
-"""
 
 _NUMBER = re.compile(r"^[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?( ?%)?$")
 _HASH = re.compile(r"^(sha256:)?[0-9a-f]{64}$")
@@ -104,13 +87,35 @@ class BulletList:
 
 
 @dataclass(frozen=True)
+class Cell:
+    """A table cell whose shown text differs from what a reader may need in full.
+
+    ``text`` is shown (HTML and PDF); ``title`` is the HTML tooltip (e.g. a full SHA-256 behind
+    its first 12 characters); ``css_class`` overrides the automatic one ("num", "hash").
+    """
+
+    text: str
+    title: str = ""
+    css_class: str = ""
+
+    def __str__(self) -> str:
+        return self.text
+
+
+@dataclass(frozen=True)
 class Table:
-    """A table of already formatted cells; ``table_id`` names it for tests and links."""
+    """A table of already formatted cells; ``table_id`` names it for tests and links.
+
+    ``titles`` and ``classes`` (same shape as ``rows``, or empty) hold the tooltip and CSS class
+    of each cell given as a :class:`Cell`; "" for a plain cell.
+    """
 
     header: tuple[str, ...]
     rows: tuple[tuple[str, ...], ...]
     caption: str = ""
     table_id: str = ""
+    titles: tuple[tuple[str, ...], ...] = ()
+    classes: tuple[tuple[str, ...], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -182,16 +187,26 @@ class Report:
         caption: str = "",
         table_id: str = "",
     ) -> None:
-        """Add a table; cells are formatted with ``str`` (format numbers before passing them)."""
+        """Add a table; cells are formatted with ``str`` (format numbers before passing them).
+
+        A :class:`Cell` adds a tooltip or a CSS class to its cell.
+        """
         header_cells = tuple(str(h) for h in header)
         body = tuple(tuple(str(c) for c in row) for row in rows)
+        titles = tuple(tuple(c.title if isinstance(c, Cell) else "" for c in row) for row in rows)
+        classes = tuple(
+            tuple(c.css_class if isinstance(c, Cell) else "" for c in row) for row in rows
+        )
+        rich = any(isinstance(c, Cell) for row in rows for c in row)
         for k, row in enumerate(body):
             if len(row) != len(header_cells):
                 raise ValueError(
                     f"table {table_id or caption!r}: row {k} has {len(row)} cells, "
                     f"header has {len(header_cells)}"
                 )
-        self.blocks.append(Table(header_cells, body, caption, table_id))
+        if not rich:
+            titles, classes = (), ()
+        self.blocks.append(Table(header_cells, body, caption, table_id, titles, classes))
 
     def figure(self, fig: Any, caption: str = "", figure_id: str = "") -> None:
         """Add a matplotlib figure (kept as a vector for both outputs)."""
@@ -260,52 +275,47 @@ class Report:
         return out
 
     def to_html(self) -> str:
-        """One self-contained HTML page with a contents list."""
-        esc = html.escape
+        """One self-contained HTML page with a contents list (from the shipped templates)."""
         ids = self._element_ids()
-        headings = [
-            (block, ids[index])
-            for index, block in enumerate(self.blocks)
-            if isinstance(block, Heading)
-        ]
-        parts = [
-            "<!DOCTYPE html>",
-            '<html lang="en"><head><meta charset="utf-8">',
-            '<meta name="viewport" content="width=device-width, initial-scale=1">',
-            '<meta name="generator" content="mrba-tune">',
-            f"<title>{esc(self.title)}</title><style>{_CSS}</style></head><body>",
-            f"<h1>{esc(self.title)}</h1>",
-        ]
-        parts += _html_contents(headings)
+        contents: list[dict[str, Any]] = []
+        body: list[dict[str, Any]] = []
         figure_number = 0
         for index, block in enumerate(self.blocks):
             element_id = ids.get(index, "")
             if isinstance(block, Heading):
-                level = block.level
-                parts.append(f'<h{level} id="{esc(element_id)}">{esc(block.text)}</h{level}>')
+                body.append(
+                    {"kind": "heading", "level": block.level, "text": block.text, "id": element_id}
+                )
+                entry = {"text": block.text, "anchor": element_id, "children": []}
+                if block.level == 2:
+                    contents.append(entry)
+                elif block.level == 3:
+                    if not contents:  # a subsection before any section
+                        contents.append({"text": "", "anchor": "", "children": []})
+                    contents[-1]["children"].append(entry)
             elif isinstance(block, Paragraph):
-                cls = f' class="{esc(block.css_class)}"' if block.css_class else ""
-                parts.append(f"<p{cls}>{esc(block.text)}</p>")
+                body.append({"kind": "paragraph", "text": block.text, "css": block.css_class})
             elif isinstance(block, Preformatted):
-                parts.append(f"<pre>{esc(block.text)}</pre>")
+                body.append({"kind": "preformatted", "text": block.text})
             elif isinstance(block, BulletList):
-                cls = f' class="{esc(block.css_class)}"' if block.css_class else ""
-                items = "".join(f"<li>{esc(item)}</li>" for item in block.items)
-                parts.append(f"<ul{cls}>{items}</ul>")
+                body.append({"kind": "bullets", "items": block.items, "css": block.css_class})
             elif isinstance(block, Table):
-                parts += _html_table(block, element_id)
+                body.append(_table_view(block, element_id))
             elif isinstance(block, Figure):
                 figure_number += 1
-                fid = f' id="{esc(element_id)}"' if element_id else ""
-                label = f' aria-label="{esc(block.caption)}"' if block.caption else ""
                 svg = _prefix_svg_ids(block.svg, f"svg{figure_number}-")
+                label = f' aria-label="{html.escape(block.caption)}"' if block.caption else ""
                 svg = svg.replace("<svg ", f'<svg role="img"{label} ', 1)
-                parts.append(f"<figure{fid}>{svg}")
-                if block.caption:
-                    parts.append(f"<figcaption>{esc(block.caption)}</figcaption>")
-                parts.append("</figure>")
-        parts.append("</body></html>")
-        return "\n".join(parts) + "\n"
+                body.append(
+                    {
+                        "kind": "figure",
+                        "id": element_id,
+                        "svg": _markup(svg),
+                        "caption": block.caption,
+                    }
+                )
+        page = _template("report.html.j2").render(title=self.title, contents=contents, body=body)
+        return page.rstrip("\n") + "\n"
 
     # -- PDF -------------------------------------------------------------------------------------
     def to_pdf(self) -> bytes:
@@ -340,59 +350,65 @@ class Report:
         return html_path, pdf_path
 
 
-def _html_contents(headings: list[tuple[Heading, str]]) -> list[str]:
-    """A nested contents list of the level-2 headings and their level-3 subsections."""
-    esc = html.escape
-    shown = [(h, a) for h, a in headings if h.level in (2, 3)]
-    if not shown:
-        return []
-    parts = ["<nav><strong>Contents</strong><ol>"]
-    open_sub = False
-    open_item = False
-    for heading, anchor in shown:
-        link = f'<a href="#{anchor}">{esc(heading.text)}</a>'
-        if heading.level == 2:
-            if open_sub:
-                parts.append("</ol>")
-                open_sub = False
-            if open_item:
-                parts.append("</li>")
-            parts.append(f"<li>{link}")
-            open_item = True
-        else:
-            if not open_item:  # a subsection before any section
-                parts.append("<li>")
-                open_item = True
-            if not open_sub:
-                parts.append("<ol>")
-                open_sub = True
-            parts.append(f"<li>{link}</li>")
-    if open_sub:
-        parts.append("</ol>")
-    if open_item:
-        parts.append("</li>")
-    parts.append("</ol></nav>")
-    return ["".join(parts)]
+#: Folder of the HTML templates inside the package (``mrba_tune/templates``).
+TEMPLATE_PACKAGE = "mrba_tune"
+TEMPLATE_FOLDER = "templates"
 
 
-def _html_table(table: Table, element_id: str) -> list[str]:
-    esc = html.escape
-    tid = f' id="{esc(element_id)}"' if element_id else ""
-    parts = [f'<div class="table-box"><table{tid}>']
-    if table.caption:
-        parts.append(f"<caption>{esc(table.caption)}</caption>")
-    parts.append(
-        "<thead><tr>" + "".join(f"<th>{esc(h)}</th>" for h in table.header) + "</tr></thead>"
+def template_text(name: str) -> str:
+    """The text of one shipped template, read with :mod:`importlib.resources`.
+
+    Raises
+    ------
+    FileNotFoundError
+        The template is not in the installed package (a broken installation).
+    """
+    from importlib.resources import files
+
+    resource = files(TEMPLATE_PACKAGE).joinpath(TEMPLATE_FOLDER, name)
+    if not resource.is_file():
+        raise FileNotFoundError(
+            f"report template {TEMPLATE_FOLDER}/{name} is missing from the installed "
+            f"{TEMPLATE_PACKAGE} package; reinstall mrba-tune"
+        )
+    return resource.read_text(encoding="utf-8")
+
+
+def _template(name: str) -> Any:
+    import jinja2
+
+    environment = jinja2.Environment(
+        loader=jinja2.FunctionLoader(lambda n: (template_text(n), None, lambda: True)),
+        autoescape=True,
+        keep_trailing_newline=True,
+        undefined=jinja2.StrictUndefined,
     )
-    parts.append("<tbody>")
-    for row in table.rows:
+    return environment.get_template(name)
+
+
+def _markup(text: str) -> Any:
+    """Mark text made by this module (an SVG) as safe HTML for the template."""
+    from markupsafe import Markup
+
+    return Markup(text)
+
+
+def _table_view(table: Table, element_id: str) -> dict[str, Any]:
+    rows = []
+    for r, row in enumerate(table.rows):
         cells = []
-        for cell in row:
-            cls = _cell_class(cell)
-            cells.append(f'<td class="{cls}">{esc(cell)}</td>' if cls else f"<td>{esc(cell)}</td>")
-        parts.append("<tr>" + "".join(cells) + "</tr>")
-    parts.append("</tbody></table></div>")
-    return parts
+        for c, text in enumerate(row):
+            title = table.titles[r][c] if table.titles else ""
+            css = (table.classes[r][c] if table.classes else "") or _cell_class(text)
+            cells.append({"text": text, "title": title, "css": css})
+        rows.append(cells)
+    return {
+        "kind": "table",
+        "id": element_id,
+        "caption": table.caption,
+        "header": table.header,
+        "rows": rows,
+    }
 
 
 # ------------------------------------------------------------------------------------------------
@@ -401,7 +417,7 @@ def _html_table(table: Table, element_id: str) -> list[str]:
 # ------------------------------------------------------------------------------------------------
 
 _PT_PER_IN = 72.0
-_A4_IN = (8.27, 11.69)
+_A4_IN = (210.0 / 25.4, 297.0 / 25.4)  # exactly A4: 595.28 x 841.89 pt
 _MARGIN_PT = 50.0
 _FOOTER_PT = 24.0
 #: Advance widths as a fraction of the font size (DejaVu; sans is an upper bound for prose).
@@ -516,49 +532,80 @@ class _FigurePage:
     headings: list[Heading] = field(default_factory=list)  # shown above the figure
 
     def render(self, pdf: Any, number: int, total: int, title: str) -> None:
-        """The figure at its own size, with its caption and the footer added below it.
+        """An A4 page: headings, the figure (scaled down to fit if needed), caption, footer.
 
-        The added texts are removed again, so the figure (also used for the HTML) is unchanged.
+        The page is cut from the figure's own coordinates with an explicit ``bbox_inches`` of
+        A4 size, so the figure stays vector and its layout is matplotlib's. The added texts
+        are removed and the size restored afterwards, so the figure is unchanged.
         """
+        from matplotlib.transforms import Bbox
+
         fig = self.figure.pdf_figure
-        width_in, height_in = fig.get_size_inches()
+        original_size = tuple(float(v) for v in fig.get_size_inches())
+        page_w, page_h = _A4_IN
+        margin = _MARGIN_PT / _PT_PER_IN
+        usable_w = page_w - 2 * margin
         caption_size = 9.0
         caption = self.figure.caption
-        lines = _wrap_measured(caption, caption_size, "normal", width_in * _PT_PER_IN)
+        lines = _wrap_measured(caption, caption_size, "normal", usable_w * _PT_PER_IN)
         lines = lines if caption else []
-        line_fraction = caption_size * 1.35 / (height_in * _PT_PER_IN)
+        line_in = caption_size * 1.35 / _PT_PER_IN
+        sizes = [{2: 13.0, 3: 11.0, 4: 10.0}[h.level] for h in self.headings]
+        headings_in = sum(size * 1.6 / _PT_PER_IN for size in sizes)
+        gap = 0.12
+        caption_in = (gap + line_in * len(lines)) if lines else 0.0
+        footer_in = _FOOTER_PT / _PT_PER_IN
+        room_h = page_h - 2 * margin - footer_in - headings_in - caption_in - gap
+        width, height = original_size
+        scale = min(1.0, usable_w / width, room_h / height)
+        if scale < 1.0:
+            fig.set_size_inches(width * scale, height * scale)
+        fig_w, fig_h = (float(v) for v in fig.get_size_inches())
         added = []
-        top = 1.02
-        for heading in reversed(self.headings):
-            size = {2: 13.0, 3: 11.0, 4: 10.0}[heading.level]
-            added.append(
-                fig.text(
-                    0.0, top, heading.text, fontsize=size, weight="bold", va="bottom", ha="left"
-                )
-            )
-            top += size * 1.6 / (height_in * _PT_PER_IN)
-        y = -0.03
-        if lines:
-            added.append(
-                fig.text(
-                    0.0,
-                    y,
-                    "\n".join(lines),
-                    fontsize=caption_size,
-                    va="top",
-                    ha="left",
-                    linespacing=1.35,
-                )
-            )
-            y -= line_fraction * len(lines) + 0.03
-        style = {"fontsize": 8, "color": "#555", "va": "top"}
-        added.append(fig.text(0.0, y, title, ha="left", **style))
-        added.append(fig.text(1.0, y, f"Page {number} of {total}", ha="right", **style))
         try:
-            pdf.savefig(fig, bbox_inches="tight", pad_inches=0.4)
+            top_in = fig_h + gap
+            for heading, size in zip(reversed(self.headings), reversed(sizes), strict=True):
+                added.append(
+                    fig.text(
+                        0.0,
+                        top_in / fig_h,
+                        heading.text,
+                        fontsize=size,
+                        weight="bold",
+                        va="bottom",
+                        ha="left",
+                    )
+                )
+                top_in += size * 1.6 / _PT_PER_IN
+            if lines:
+                added.append(
+                    fig.text(
+                        0.0,
+                        -gap / fig_h,
+                        "\n".join(lines),
+                        fontsize=caption_size,
+                        va="top",
+                        ha="left",
+                        linespacing=1.35,
+                    )
+                )
+            # The page: left margin at the figure's left edge, top margin above the headings.
+            page_top = top_in + margin - gap
+            page_bottom = page_top - page_h
+            footer_y = (page_bottom + 0.5 * margin) / fig_h
+            style = {"fontsize": 8, "color": "#555", "va": "bottom"}
+            added.append(fig.text(0.0, footer_y, title, ha="left", **style))
+            added.append(
+                fig.text(
+                    usable_w / fig_w, footer_y, f"Page {number} of {total}", ha="right", **style
+                )
+            )
+            page = Bbox.from_extents(-margin, page_bottom, page_w - margin, page_top)
+            pdf.savefig(fig, bbox_inches=page)
         finally:
             for artist in added:
                 artist.remove()
+            fig.set_size_inches(*original_size)
 
 
 class _PdfLayout:
