@@ -12,7 +12,13 @@ file's ``provenance.created_utc``).
 Stage report builders and CLIs call :func:`add_provenance`::
 
     add_provenance(report, command=command_line(), inputs={"motor model": "model.yaml",
-                                                           "validation log": ["a.csv", "b.csv"]})
+                                                           "validation log": ["a.csv", "b.csv"]},
+                   base="reports/paper")
+
+Paths are shown relative to ``base`` (the report's folder), never as absolute paths: the table
+shows the first :data:`SHORT_HASH_CHARS` characters of each SHA-256 (the full hash in the cell's
+tooltip), and a block in ``sha256sum`` format under it lists the full hashes, so
+``sha256sum -c`` run in the report's folder checks every input.
 """
 
 from __future__ import annotations
@@ -49,6 +55,41 @@ DEPENDENCIES = (
 _RECORDED_KEYS = ("schema", "structure", "controller", "checksum")
 _RECORDED_PROVENANCE_KEYS = ("created_utc", "model_sha256", "gains_sha256", "gains_checksum")
 _YAML_SUFFIXES = (".yaml", ".yml")
+#: Characters of a SHA-256 shown in a table (the full hash is in the tooltip and the check block).
+SHORT_HASH_CHARS = 12
+
+
+def display_path(path: PathLike, base: PathLike | None = None) -> str:
+    """``path`` as a report shows it: relative to ``base`` (default: the working folder).
+
+    POSIX separators; a path on another drive (no relative form) is shown by its name.
+    """
+    import posixpath
+
+    target = Path(path)
+    if not target.is_absolute() and base is None:
+        return target.as_posix()
+    try:
+        relative = os.path.relpath(target.resolve(), Path(base or ".").resolve())
+    except ValueError:
+        return target.name
+    return posixpath.join(*Path(relative).parts) if relative != "." else "."
+
+
+def display_name(path: PathLike, base: PathLike | None = None) -> str:
+    """A short name for a heading or caption: :func:`display_path` inside ``base``, else the
+    file name (the provenance table gives the full relative path)."""
+    shown = display_path(path, base)
+    return Path(path).name if shown.startswith("..") else shown
+
+
+def short_hash(digest: str) -> str:
+    """The first :data:`SHORT_HASH_CHARS` hex digits of a SHA-256 (``sha256:`` kept) and "…"."""
+    prefix = "sha256:" if digest.startswith("sha256:") else ""
+    bare = digest.removeprefix("sha256:")
+    if len(bare) <= SHORT_HASH_CHARS:
+        return digest
+    return f"{prefix}{bare[:SHORT_HASH_CHARS]}\u2026"
 
 
 @dataclass(frozen=True)
@@ -256,6 +297,18 @@ def collect_provenance(
     )
 
 
+def _recorded_text(recorded: tuple[tuple[str, str], ...]) -> tuple[str, str]:
+    """(shown, tooltip) of a file's self-recorded facts; hashes shortened in the shown text."""
+    import re
+
+    def shorten(value: str) -> str:
+        return short_hash(value) if re.fullmatch(r"(sha256:)?[0-9a-f]{64}", value) else value
+
+    shown = "; ".join(f"{k}: {shorten(v)}" for k, v in recorded)
+    full = "; ".join(f"{k}: {v}" for k, v in recorded)
+    return shown, (full if full != shown else "")
+
+
 def add_provenance(
     report: Report,
     command: str | Sequence[str] | None = None,
@@ -263,39 +316,58 @@ def add_provenance(
     study: PathLike | None = None,
     notes: Sequence[str] = (),
     provenance: Provenance | None = None,
+    base: PathLike | None = None,
 ) -> Provenance:
     """Append the provenance section to ``report`` and return what it shows.
 
     Give either the arguments of :func:`collect_provenance` or a ready ``provenance``.
     The section is a level-2 heading "Provenance", a paragraph with the command, a table of the
-    inputs (role, path, bytes, SHA-256, self-recorded facts; ``table_id="provenance-inputs"``)
-    and a table of versions (``table_id="provenance-versions"``).
+    inputs (role, path relative to ``base``, bytes, SHA-256 shortened to
+    :data:`SHORT_HASH_CHARS` characters with the full hash as the cell's tooltip, self-recorded
+    facts; ``table_id="provenance-inputs"``), the full hashes in ``sha256sum`` format, and a
+    table of versions (``table_id="provenance-versions"``).
     """
+    from mrba_tune.report import Cell
+
     if provenance is None:
         provenance = collect_provenance(command, inputs, study, notes)
     report.heading("Provenance")
     report.paragraph(f"Command: {provenance.command}")
     if provenance.study is not None:
-        report.paragraph(f"Study file: {provenance.study}")
+        report.paragraph(f"Study file: {display_path(provenance.study, base)}")
     for note in provenance.notes:
         report.paragraph(note, "warn")
-    rows = [
-        [
-            record.role,
-            record.path,
-            str(record.size_bytes),
-            record.sha256,
-            "; ".join(f"{k}: {v}" for k, v in record.recorded),
-        ]
-        for record in provenance.inputs
-    ]
+    rows: list[list[Any]] = []
+    for record in provenance.inputs:
+        shown, full = _recorded_text(record.recorded)
+        rows.append(
+            [
+                record.role,
+                display_path(record.path, base),
+                str(record.size_bytes),
+                Cell(short_hash(record.sha256), title=record.sha256, css_class="hash"),
+                Cell(shown, title=full),
+            ]
+        )
+    where = "the report's folder" if base is not None else "the folder the report was made in"
     report.table(
         ["role", "path", "bytes", "SHA-256", "recorded in the file"],
         rows or [["(none)", "", "", "", ""]],
-        caption="Input files: SHA-256 of the bytes read; compare with sha256sum before trusting "
-        "that this report describes a file you hold.",
+        caption=f"Input files (paths relative to {where}): SHA-256 of the bytes read, its first "
+        f"{SHORT_HASH_CHARS} characters here (hover for the full hash); the full hashes follow.",
         table_id="provenance-inputs",
     )
+    if provenance.inputs:
+        report.paragraph(
+            f"Full SHA-256 of every input, in sha256sum format: run 'sha256sum -c' on these "
+            f"lines in {where} to check that this report describes the files you hold."
+        )
+        report.preformatted(
+            "\n".join(
+                f"{record.sha256}  {display_path(record.path, base)}"
+                for record in provenance.inputs
+            )
+        )
     versions = [
         ["mrba-tune", provenance.toolkit_version],
         ["Python", provenance.python_version],

@@ -106,6 +106,48 @@ def test_section_has_its_tables_and_notes(tmp_path: Path) -> None:
     add_provenance(report, inputs={"drive log": path}, notes=["could not check X"])
     assert report.table_ids() == ["provenance-inputs", "provenance-versions"]
     inputs = report.find_table("provenance-inputs")
-    assert inputs.rows[0][3] == ABC_SHA256
+    assert inputs.rows[0][3] == ABC_SHA256[:12] + "\u2026"
+    assert inputs.titles[0][3] == ABC_SHA256  # the full hash is the cell's tooltip
     text = report.to_html()
     assert '<p class="warn">could not check X</p>' in text
+    assert f'<td class="hash" title="{ABC_SHA256}">{ABC_SHA256[:12]}\u2026</td>' in text
+
+
+def test_paths_are_relative_to_the_report_folder_and_sha256sum_checks_them(
+    tmp_path: Path,
+) -> None:
+    """The listed lines are what ``sha256sum -c`` reads, run in the report's folder."""
+    import shutil
+    import subprocess
+
+    from mrba_tune.provenance import display_name, display_path
+    from mrba_tune.report import Preformatted
+
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / "log.csv").write_bytes(b"abc")
+    out = tmp_path / "reports" / "paper"
+    out.mkdir(parents=True)
+    (out / "model.yaml").write_text("schema: x\n", encoding="utf-8")
+    report = Report("R")
+    add_provenance(
+        report,
+        inputs={"drive log": data / "log.csv", "motor model": out / "model.yaml"},
+        base=out,
+    )
+    paths = [row[1] for row in report.find_table("provenance-inputs").rows]
+    assert paths == ["../../data/log.csv", "model.yaml"]
+    assert str(tmp_path) not in report.to_html()  # no absolute path anywhere
+    assert display_name(data / "log.csv", out) == "log.csv"
+    assert display_path(data / "log.csv", out) == "../../data/log.csv"
+    block = [b for b in report.blocks if isinstance(b, Preformatted)][-1].text
+    assert block.splitlines()[0] == f"{ABC_SHA256}  ../../data/log.csv"
+    if shutil.which("sha256sum") is None:
+        return
+    check = tmp_path / "check.sha256"
+    check.write_text(block + "\n", encoding="utf-8")
+    ok = subprocess.run(["sha256sum", "-c", str(check)], cwd=out, capture_output=True)
+    assert ok.returncode == 0, ok.stdout
+    (data / "log.csv").write_bytes(b"abd")
+    changed = subprocess.run(["sha256sum", "-c", str(check)], cwd=out, capture_output=True)
+    assert changed.returncode != 0
