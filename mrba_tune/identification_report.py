@@ -27,50 +27,20 @@ def _stride(n: int) -> int:
 
 
 def speed_voltage_figure(trace: ValidationTrace, title: str) -> Any:
-    """Fig. 4 of the paper: measured vs estimated wheel speed (top), input voltage (bottom)."""
-    from matplotlib.figure import Figure
+    """Fig. 4 of the paper: measured vs estimated wheel speed (top), their difference (middle,
+    at its own scale), input voltage (bottom); see :func:`mrba_tune.figures.fig4_figure`."""
+    from mrba_tune.figures import fig4_figure
 
-    step = _stride(trace.time_s.size)
-    t = trace.time_s[::step]
-    fig = Figure(figsize=(9.0, 5.5))
-    top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=(2, 1))
-    colours = ("tab:blue", "tab:red")
-    for k, name in enumerate(trace.channel_names):
-        c = colours[k % 2]
-        top.plot(
-            t,
-            trace.measured_speed_rad_s[::step, k],
-            color=c,
-            lw=0.8,
-            alpha=0.55,
-            label=f"{name} measured",
-        )
-        top.plot(
-            t,
-            trace.simulated_speed_rad_s[::step, k],
-            color=c,
-            lw=1.2,
-            ls="--",
-            label=f"{name} estimated (free run)",
-        )
-        bottom.plot(t, trace.voltage_V[::step, k], color=c, lw=0.9, label=name)
-    top.set_ylabel("Wheel speed [rad/s]")
-    top.set_title(title, fontsize=10)
-    top.legend(fontsize=8, ncol=2, loc="upper right")
-    top.grid(alpha=0.3)
-    bottom.set_ylabel("Voltage [V]")
-    bottom.set_xlabel("Time [s]")
-    bottom.grid(alpha=0.3)
-    bottom.legend(fontsize=8, loc="upper right")
-    fig.tight_layout()
-    return fig
+    return fig4_figure(trace, title)
 
 
 def correlation_figure(channel: ChannelValidation) -> Any:
     """Residual autocorrelation and residual-voltage cross-correlation with their 99% bands."""
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(9.0, 3.2))
+    from mrba_tune.figures import FIGURE_WIDTH_IN
+
+    fig = Figure(figsize=(FIGURE_WIDTH_IN, 3.0), layout="constrained")
     axes = fig.subplots(1, 2)
     for ax, test in zip(axes, (channel.whiteness, channel.cross_correlation), strict=False):
         lags = np.array(test.lags)
@@ -87,7 +57,6 @@ def correlation_figure(channel: ChannelValidation) -> Any:
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("Correlation [-]")
     axes[0].legend(fontsize=8)
-    fig.tight_layout()
     return fig
 
 
@@ -111,7 +80,7 @@ def _parameter_rows(fit: FitResult) -> list[list[str]]:
     return rows
 
 
-def _validation_rows(result: ValidationResult) -> list[list[str]]:
+def validation_rows(result: ValidationResult) -> list[list[str]]:
     rows = []
     for c in result.channels:
         rows.append(
@@ -139,13 +108,35 @@ _VALIDATION_HEADER = (
 )
 
 
+def _fit_text(result: ValidationResult, log: str) -> str:
+    return "; ".join(
+        f"{c.channel} {c.fit_percent_free_run:.2f} % free run, {c.fit_percent_k_step:.2f} % "
+        f"{c.horizon_samples}-step ahead"
+        for c in result.channels
+        if c.log == log
+    )
+
+
 def _figures(report: Report, result: ValidationResult, what: str) -> None:
+    from pathlib import Path
+
+    from mrba_tune.figures import residual_figure
+
     for trace in result.traces:
+        name = Path(trace.log).name
         report.figure(
-            speed_voltage_figure(trace, f"{trace.log} ({what})"),
-            caption=f"{trace.log}: measured and estimated wheel speed (free-run simulation, "
-            "initial state estimated) above, input voltage below (as the paper's Fig. 4).",
+            speed_voltage_figure(trace, f"{name} ({what})"),
+            caption=f"Fig. 4: {name}: measured and estimated wheel speed (free-run simulation, "
+            "initial state estimated) above, estimated - measured speed in the middle, input "
+            f"voltage below. Fit: {_fit_text(result, trace.log)}.",
         )
+        if trace.residual is not None:
+            unit = trace.residual_output.split("[")[-1].rstrip("]") or "-"
+            report.figure(
+                residual_figure(trace.time_s, trace.residual, trace.channel_names, unit),
+                caption=f"{name}: the residual the tests ran on ({trace.residual_output}) over "
+                "time and its histogram against the normal density of the same sigma.",
+            )
     report.heading("Residual tests", 3)
     for channel in result.channels:
         report.figure(
@@ -199,7 +190,7 @@ def identification_report(fit: FitResult, check: ValidationResult | None = None)
     if check is not None:
         report.table(
             list(_VALIDATION_HEADER),
-            _validation_rows(check),
+            validation_rows(check),
             caption="The model on its own estimation logs (not a validation).",
         )
         _figures(report, check, "estimation log")
@@ -221,7 +212,7 @@ def validation_report(
         report.paragraph(note)
     report.table(
         list(_VALIDATION_HEADER),
-        _validation_rows(result),
+        validation_rows(result),
         caption="Fit % = 100 (1 - ||y - y_hat|| / ||y - mean(y)||) of the wheel speed.",
     )
     report.heading("Model parameters")

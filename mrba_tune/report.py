@@ -298,7 +298,7 @@ class Report:
             elif isinstance(block, Preformatted):
                 body.append({"kind": "preformatted", "text": block.text})
             elif isinstance(block, BulletList):
-                body.append({"kind": "bullets", "items": block.items, "css": block.css_class})
+                body.append({"kind": "bullets", "entries": block.items, "css": block.css_class})
             elif isinstance(block, Table):
                 body.append(_table_view(block, element_id))
             elif isinstance(block, Figure):

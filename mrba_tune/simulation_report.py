@@ -5,15 +5,14 @@ Reads a :class:`mrba_tune.closed_loop.SimulationStudy` (never simulates) and lay
 - Table 1: mean and max |e_x|, |e_y| after the walking onset [cm] for the PID baseline and the
   proposed controller, with percentage reductions, next to the paper's own numbers;
 - a table of every run (RMS, 95th percentile, saturation, travel-limit events, stability);
-- per trajectory (the longest few): Fig. 5 (human and robot in the world frame, with a zoom
-  on the first seconds, when the user steps in place), Fig. 6 (errors over time, PID against
+- for every trajectory: Fig. 5 (human and robot in the world frame, with zooms at equal scale
+  around the walking onset and the largest error), Fig. 6 (errors over time, PID against
   proposed), the observer's estimate against the true human velocity, and the wheel voltages
-  with the saturation limits.
+  with the saturation limits (:mod:`mrba_tune.figures`).
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -37,7 +36,6 @@ PAPER_TABLE_1 = {  # Wang, Yuan et al., Table 1 [cm]
         "max_abs_ey_cm": 1.73,
     },
 }
-MAX_FIGURE_TRAJECTORIES = 3
 
 
 def _cm(value: float | None) -> str:
@@ -207,22 +205,27 @@ def simulation_report(
         table_id=RUNS_TABLE_ID,
     )
 
-    order = sorted(range(len(study.results)), key=lambda i: -study.results[i].samples)
-    for index in order[:MAX_FIGURE_TRAJECTORIES]:
-        chosen = study.results[index]
+    from mrba_tune.figures import RunTrace, fig5_figure, fig6_figure
+
+    for index, chosen in enumerate(study.results):
         other = study.comparison[index] if study.comparison else None
         pair = {r.controller: r for r in (chosen, other) if r is not None}
         report.heading(f"Trajectory {chosen.trajectory}")
+        if chosen.human_pose_world.shape[0] == 0:
+            report.paragraph("The time series of this run were not recorded.", "warn")
+            continue
+        traces = [RunTrace.from_result(name, result) for name, result in pair.items()]
         report.figure(
-            _world_figure(pair),
-            caption="Fig. 5: human (pelvis) and robot in the world frame (upper); zoom on the "
-            "first seconds, when the user steps in place before the walking onset (lower).",
+            fig5_figure(traces),
+            caption=f"Fig. 5: {chosen.trajectory}: human (pelvis) and robot in the world frame "
+            "(upper, equal scale); zooms at equal scale around the walking onset and the "
+            "largest error (lower).",
             figure_id=f"fig5-{chosen.trajectory}",
         )
         report.figure(
-            _error_figure(pair),
-            caption="Fig. 6: tracking errors in X^R (upper) and Y^R (lower); the dashed line "
-            "is the walking onset.",
+            fig6_figure(traces),
+            caption=f"Fig. 6: {chosen.trajectory}: tracking errors e_x (upper) and e_y (lower); "
+            "the dashed line is the walking onset.",
             figure_id=f"fig6-{chosen.trajectory}",
         )
         proposed = pair.get("proposed")
@@ -269,65 +272,11 @@ def _new_figure(rows: int, height_in: float = 5.0) -> tuple[Any, Any]:
     matplotlib.use("Agg")
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(7.5, height_in))
+    from mrba_tune.figures import FIGURE_WIDTH_IN
+
+    fig = Figure(figsize=(FIGURE_WIDTH_IN, height_in), layout="constrained")
     axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
     return fig, axes
-
-
-def _world_figure(pair: Mapping[str, SimulationResult]) -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(7.5, 8.0))
-    ax, zoom = fig.subplots(2, 1, gridspec_kw={"height_ratios": (3, 2)})
-    first = next(iter(pair.values()))
-    if first.human_pose_world.shape[0] == 0:
-        ax.text(0.5, 0.5, "world poses were not recorded", ha="center", transform=ax.transAxes)
-        return fig
-    longest = max(pair.values(), key=lambda r: r.samples)
-    # The zoom covers the stepping in place before the onset (at least the first two seconds).
-    zoom_s = max(2.0, longest.walking_onset_s)
-    for axes, limit in ((ax, math.inf), (zoom, zoom_s)):
-        window = longest.time_s <= limit
-        human = longest.human_pose_world[window]
-        axes.plot(human[:, 0], human[:, 1], color="black", lw=1.2, label="human (pelvis)")
-        for name, result in pair.items():
-            robot = result.robot_pose_world[result.time_s <= limit]
-            axes.plot(
-                robot[:, 0], robot[:, 1], color=_COLOURS.get(name), lw=1.0, label=f"robot ({name})"
-            )
-        axes.set_xlabel("X^W [m]")
-        axes.set_ylabel("Y^W [m]")
-        axes.set_aspect("equal", adjustable="datalim")
-        axes.grid(True, lw=0.3)
-    ax.legend(loc="best", fontsize=8)
-    ax.set_title("whole trajectory", fontsize=9)
-    zoom.set_title(f"zoom: first {zoom_s:.1f} s", fontsize=9)
-    fig.tight_layout()
-    return fig
-
-
-def _error_figure(pair: Mapping[str, SimulationResult]) -> Any:
-    fig, axes = _new_figure(2)
-    for name, result in pair.items():
-        for axis, label in enumerate(("e_x", "e_y")):
-            axes[axis].plot(
-                result.time_s,
-                100 * result.error_m[:, axis],
-                color=_COLOURS.get(name),
-                lw=0.8,
-                label=name,
-            )
-            axes[axis].set_ylabel(f"{label} [cm]")
-    onset = next(iter(pair.values())).walking_onset_s
-    for ax in axes:
-        ax.axvline(onset, color="grey", ls="--", lw=0.8)
-        ax.grid(True, lw=0.3)
-    axes[0].legend(loc="best", fontsize=8)
-    axes[-1].set_xlabel("Time [s]")
-    return fig
 
 
 def _observer_figure(result: SimulationResult) -> Any:

@@ -127,6 +127,17 @@ class LoadedResults:
     logs: tuple[Any, ...] = ()  # DriveLog, one per file
     simulations: tuple[Any, ...] = ()  # SimulationStudy, one per series file
     notes: tuple[str, ...] = field(default_factory=tuple)
+    #: Folder the report is written to: names in headings and tables are relative to it.
+    base: str | None = None
+    #: Raw content of the tuning JSON (keys the TuningResult does not carry, e.g.
+    #: ``robustness_map``).
+    tuning_extra: dict[str, Any] = field(default_factory=dict)
+
+    def name(self, path: PathLike) -> str:
+        """A short, relative name of ``path`` for headings and captions."""
+        from mrba_tune.provenance import display_name
+
+        return display_name(path, self.base)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -247,11 +258,15 @@ def load_results(
         except (KeyError, TypeError, ValueError) as error:
             raise ConfigError(f"{path}: malformed metrics file ({error})") from None
     tuning = None
+    tuning_extra: dict[str, Any] = {}
     if files.tuning:
+        content = read_json(files.tuning)
         try:
-            tuning = TuningResult.from_dict(read_json(files.tuning))
+            tuning = TuningResult.from_dict(content)
         except ConfigError as error:
             raise ConfigError(f"{files.tuning}: {error}") from None
+        known = {f for f in TuningResult.__dataclass_fields__} | {"schema"}
+        tuning_extra = {k: v for k, v in content.items() if k not in known}
     gains = []
     for path in files.gains:
         # The gain file's own checks (checksum, safety record) run when a robot would load it;
@@ -275,6 +290,7 @@ def load_results(
         tuning=tuning,
         gains=tuple(gains),
         gain_checksums=tuple(gains_checksum(g) for g in gains),
+        tuning_extra=tuning_extra,
     )
     notes = check_consistency(
         loaded,
@@ -430,12 +446,15 @@ def _check_series(
     if not files.metrics:
         return
     runs = (*series.results, *series.comparison)
+    figures_only = is_figure_series(path)
     for metrics_path, metrics in zip(files.metrics, loaded.metrics, strict=True):
         recorded_runs = {
             (r.trajectory, r.controller): r for r in (*metrics.runs, *metrics.comparison_runs)
         }
         if set(recorded_runs) != {(r.trajectory, r.controller) for r in runs}:
             continue  # metrics of other runs: described separately
+        if figures_only:
+            continue  # decimated: the same runs, the numbers are the metrics file's
         for run in runs:
             mine, theirs = run_metrics(run), recorded_runs[(run.trajectory, run.controller)]
             for key in _COMPARED_METRICS:
@@ -615,7 +634,10 @@ def gains_section(
     report: Report, paths: Sequence[str], gains: Sequence[Any], checksums: Sequence[str]
 ) -> None:
     """One table of every gain file: controller, gains, observer, limits, safety, checksum."""
-    rows = []
+    from mrba_tune.provenance import short_hash
+    from mrba_tune.report import Cell
+
+    rows: list[list[Any]] = []
     for path, gain_set, checksum in zip(paths, gains, checksums, strict=True):
         pid = gain_set.pid
         values = (
@@ -634,7 +656,7 @@ def gains_section(
                 values,
                 f"{gain_set.observer_form} {[round(b, 6) for b in gain_set.beta]}",
                 verdict,
-                checksum,
+                Cell(short_hash(checksum), title=checksum, css_class="hash"),
             ]
         )
     report.table(
@@ -665,11 +687,12 @@ def _validation_part(loaded: LoadedResults) -> Report:
     part = Report("Validation")
     for path, result in zip(loaded.files.validation, loaded.validation, strict=True):
         stage = validation_report(result, loaded.model, loaded.files.model)
-        part.heading(f"Validation: {path}")
+        part.heading(f"Validation: {loaded.name(path)}")
         if not result.traces:
             part.paragraph(
-                f"{path} holds no time series, so the measured-vs-estimated figures (Fig. 4) "
-                "are not drawn; write the validation JSON with its traces to include them.",
+                f"{loaded.name(path)} holds no time series, so the measured-vs-estimated "
+                "figures (Fig. 4) are not drawn; write it with 'mrba-tune validate --traces' to "
+                "include them.",
                 "warn",
             )
         # The model's parameters have their own section in the composed report.
@@ -683,7 +706,7 @@ def _model_part(loaded: LoadedResults) -> Report:
     model = loaded.model
     part.heading("Motor model")
     part.paragraph(
-        f"{loaded.files.model}: structure {model.structure}, sample rate "
+        f"{loaded.name(loaded.files.model or '')}: structure {model.structure}, sample rate "
         f"{model.sample_rate_hz:g} Hz, channels {', '.join(model.channel_names)}."
     )
     rows = []
@@ -770,7 +793,7 @@ def _logs_part(loaded: LoadedResults) -> Report:
         speed = log.speed_rad_s()
         rows.append(
             [
-                path,
+                loaded.name(path),
                 ", ".join(log.channel_names),
                 str(log.samples),
                 f"{log.sample_rate_hz:.4g}",
@@ -797,10 +820,11 @@ def _logs_part(loaded: LoadedResults) -> Report:
     )
     for k, (path, log) in enumerate(zip(loaded.files.logs, loaded.logs, strict=True)):
         for warning in log.warnings:
-            part.paragraph(f"{path}: {warning}", "warn")
+            part.paragraph(f"{loaded.name(path)}: {warning}", "warn")
         part.figure(
             _log_figure(log),
-            caption=f"{path}: measured wheel speed (above) and applied voltage (below).",
+            caption=f"{loaded.name(path)}: measured wheel speed (above) and applied voltage "
+            "(below).",
             figure_id=f"drive-log-{k + 1}",
         )
     return part
@@ -816,7 +840,9 @@ def _log_figure(log: Any) -> Any:
     time_s = log.time_s[::step]
     speed = log.speed_rad_s()[::step]
     voltage = log.voltage_V[::step]
-    fig = Figure(figsize=(9.0, 4.6))
+    from mrba_tune.figures import FIGURE_WIDTH_IN
+
+    fig = Figure(figsize=(FIGURE_WIDTH_IN, 4.2), layout="constrained")
     top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=(2, 1))
     for index, name in enumerate(log.channel_names):
         top.plot(time_s, speed[:, index], lw=0.8, label=name)
@@ -827,7 +853,6 @@ def _log_figure(log: Any) -> Any:
     for axis in (top, bottom):
         axis.grid(alpha=0.3)
         axis.legend(fontsize=8, loc="upper right")
-    fig.tight_layout()
     return fig
 
 
@@ -839,7 +864,7 @@ def _simulation_part(loaded: LoadedResults) -> Report:
     part = Report("Closed-loop simulation")
     covered: set[tuple[tuple[str, str], ...]] = set()
     for path, series in zip(loaded.files.simulations, loaded.simulations, strict=True):
-        part.heading(f"Closed-loop simulation: {path}")
+        part.heading(f"Closed-loop simulation: {loaded.name(path)}")
         part.extend(simulation_report(series), demote=1, skip_sections=("Provenance",))
         covered.add(
             tuple(
@@ -852,8 +877,8 @@ def _simulation_part(loaded: LoadedResults) -> Report:
         )
         if runs in covered:
             continue  # checked equal to a series file above: its tables are already shown
-        part.heading(f"Closed-loop metrics: {path}")
-        metrics_section(part, metrics, path)
+        part.heading(f"Closed-loop metrics: {loaded.name(path)}")
+        metrics_section(part, metrics, loaded.name(path))
     return part
 
 
@@ -863,15 +888,56 @@ def _simulation_part(loaded: LoadedResults) -> Report:
 # ------------------------------------------------------------------------------------------------
 
 
+#: The series a figure-only series file keeps (the others are written empty).
+FIGURE_SERIES = (
+    "time_s",
+    "human_pose_world",
+    "robot_pose_world",
+    "error_m",
+    "voltage_V",
+    "voltage_saturated",
+    "d_hat_m_s",
+    "disturbance_m_s",
+)
+#: Samples a run keeps at most in a figure-only series file.
+FIGURE_SERIES_MAX_SAMPLES = 4000
+#: Significant digits of the numbers of a figure-only series file.
+FIGURE_SERIES_DIGITS = 7
+
+
+def _figure_run(run: dict[str, Any], step: int) -> dict[str, Any]:
+    """One run's dict with the figure series decimated and rounded, the others empty."""
+    from mrba_tune.closed_loop import SERIES
+
+    def rounded(value: Any) -> Any:
+        if isinstance(value, list):
+            return [rounded(v) for v in value]
+        if isinstance(value, float):
+            return float(f"{value:.{FIGURE_SERIES_DIGITS}g}")
+        return value
+
+    out = dict(run)
+    for name in SERIES:
+        out[name] = rounded(run[name][::step]) if name in FIGURE_SERIES else []
+    return out
+
+
 def write_simulation_series(
-    path: PathLike, study: Any, provenance: Mapping[str, Any] | None = None
+    path: PathLike,
+    study: Any,
+    provenance: Mapping[str, Any] | None = None,
+    figures_only: bool = False,
 ) -> None:
     """Write a :class:`~mrba_tune.closed_loop.SimulationStudy` as a series file (JSON).
 
     Schema :data:`SIMULATION_SCHEMA`; full gain sets (not a summary), every time series of
-    every run at full precision. A name ending in ``.json.gz`` is gzip-compressed (with a zero
-    timestamp, so the bytes are reproducible). ``provenance`` should hold ``model_sha256`` and
-    ``gains_sha256`` as the metrics file's does, so the report can check them.
+    every run at full precision. With ``figures_only`` only :data:`FIGURE_SERIES` are kept,
+    every run decimated to at most :data:`FIGURE_SERIES_MAX_SAMPLES` samples and rounded to
+    :data:`FIGURE_SERIES_DIGITS` digits (a file of a few MB for a whole study; the report then
+    takes the metrics from the metrics file and checks only that it names the same runs). A
+    name ending in ``.json.gz`` is gzip-compressed (with a zero timestamp, so the bytes are
+    reproducible). ``provenance`` should hold ``model_sha256`` and ``gains_sha256`` as the
+    metrics file's does, so the report can check them.
     """
     import gzip
     import json
@@ -879,30 +945,45 @@ def write_simulation_series(
     from mrba_tune.fileio import write_bytes_atomic
 
     baseline = study.baseline
+    runs = [r.to_dict() for r in (*study.results, *study.comparison)]
+    strides = [1] * len(runs)
+    if figures_only:
+        strides = [max(1, -(-len(r["time_s"]) // FIGURE_SERIES_MAX_SAMPLES)) for r in runs]
+        runs = [_figure_run(r, step) for r, step in zip(runs, strides, strict=True)]
+    chosen = len(study.results)
     payload = {
         "schema": SIMULATION_SCHEMA,
         "controller": study.controller,
         "gains": study.gains.to_dict(),
         "gains_source": study.gains_source,
-        "results": [r.to_dict() for r in study.results],
+        "results": runs[:chosen],
         "comparison_gains": None
         if study.comparison_gains is None
         else study.comparison_gains.to_dict(),
         "comparison_source": study.comparison_source,
-        "comparison": [r.to_dict() for r in study.comparison],
+        "comparison": runs[chosen:],
         "baseline": None
         if baseline is None
         else {k: v for k, v in baseline.items() if k != "candidates"},
         "delay_samples": study.delay_samples,
         "ideal_sensors": study.ideal_sensors,
         "battery_voltage_V": study.battery_voltage_V,
+        "start": study.start,
+        "observer_input": study.observer_input,
         "provenance": dict(provenance or {}),
     }
+    if figures_only:
+        payload["figure_series"] = {"series": list(FIGURE_SERIES), "strides": strides}
     text = json.dumps(payload, sort_keys=True, allow_nan=False, separators=(",", ":")) + "\n"
     data = text.encode("utf-8")
     if str(path).endswith(".gz"):
         data = gzip.compress(data, mtime=0)
     write_bytes_atomic(path, data)
+
+
+def is_figure_series(path: PathLike) -> bool:
+    """True for a figure-only series file (decimated; its metrics are not recomputable)."""
+    return "figure_series" in _read_series_json(Path(path))
 
 
 def _read_series_json(path: Path) -> dict[str, Any]:
@@ -946,6 +1027,8 @@ def read_simulation_series(path: PathLike) -> Any:
             delay_samples=int(data["delay_samples"]),
             ideal_sensors=bool(data["ideal_sensors"]),
             battery_voltage_V=float(data["battery_voltage_V"]),
+            start=str(data.get("start", "rest")),
+            observer_input=str(data.get("observer_input", "command")),
         )
     except ConfigError as error:
         raise ConfigError(f"{where}: {error}") from None
@@ -957,15 +1040,18 @@ def _tuning_part(loaded: LoadedResults) -> Report:
     from mrba_tune.tuning_report import tuning_report
 
     part = Report("Tuning")
-    part.heading(f"Tuning: {loaded.files.tuning}")
-    part.extend(tuning_report(loaded.tuning), demote=1, skip_sections=("Provenance",))
+    part.heading(f"Tuning: {loaded.name(loaded.files.tuning or '')}")
+    part.extend(
+        tuning_report(loaded.tuning, loaded.tuning_extra), demote=1, skip_sections=("Provenance",)
+    )
     return part
 
 
 def _gains_part(loaded: LoadedResults) -> Report:
     part = Report("Gain files")
     part.heading("Gain files")
-    gains_section(part, loaded.files.gains, loaded.gains, loaded.gain_checksums)
+    names = [loaded.name(p) for p in loaded.files.gains]
+    gains_section(part, names, loaded.gains, loaded.gain_checksums)
     return part
 
 
@@ -1002,14 +1088,19 @@ def compose_report(
     kind: str = "auto",
     command: str | Sequence[str] | None = None,
     title: str | None = None,
+    base: PathLike | None = None,
 ) -> Report:
     """The report of ``kind`` from loaded, checked results (see :data:`KINDS`).
 
     ``auto`` gives the one stage report the files make, or the study report when they span
-    several stages.
+    several stages. Paths are shown relative to ``base`` (the folder the report goes to).
     """
+    import dataclasses
+
     from mrba_tune.provenance import add_provenance
 
+    if base is not None:
+        loaded = dataclasses.replace(loaded, base=str(base))
     files = loaded.files
     kind = resolve_kind(files, kind)
     needs = {
@@ -1032,6 +1123,8 @@ def compose_report(
         "gains": "Gain files",
         "study": "MRBA study report",
     }
+    if kind == "study":
+        return study_report(loaded, command, title or titles[kind])
     report = Report(title or titles[kind])
     parts: list[Report] = []
     if kind in ("study", "identification", "validation") and loaded.model is not None:
@@ -1056,7 +1149,12 @@ def compose_report(
     for part in parts:
         report.extend(part)
     add_provenance(
-        report, command=command, inputs=files.roles(), study=files.study, notes=loaded.notes
+        report,
+        command=command,
+        inputs=files.roles(),
+        study=files.study,
+        notes=loaded.notes,
+        base=loaded.base,
     )
     return report
 
@@ -1067,20 +1165,23 @@ def _study_summary(loaded: LoadedResults) -> list[tuple[str, str]]:
     if loaded.model is not None:
         lines.append(
             (
-                f"Motor model {loaded.files.model}: {loaded.model.structure}, channels "
+                f"Motor model {loaded.name(loaded.files.model or '')}: "
+                f"{loaded.model.structure}, channels "
                 f"{', '.join(loaded.model.channel_names)}.",
                 "",
             )
         )
     for path, result in zip(loaded.files.validation, loaded.validation, strict=True):
         verdict = "all residual tests pass" if result.passed else "some residual tests FAIL"
-        lines.append((f"Validation {path}: {verdict}.", "" if result.passed else "fail"))
+        lines.append(
+            (f"Validation {loaded.name(path)}: {verdict}.", "" if result.passed else "fail")
+        )
     for path, metrics in zip(loaded.files.metrics, loaded.metrics, strict=True):
         for controller, summary in sorted(metrics.summary.items()):
             stable = bool(summary.get("all_stable"))
             lines.append(
                 (
-                    f"Closed loop {path}, {controller}: {summary.get('runs')} run(s), "
+                    f"Closed loop {loaded.name(path)}, {controller}: {summary.get('runs')} run(s), "
                     f"{'all stable' if stable else 'NOT all stable'}, mean |e_x| "
                     f"{_cm(summary.get('mean_abs_ex_cm'))} cm, mean |e_y| "
                     f"{_cm(summary.get('mean_abs_ey_cm'))} cm.",
@@ -1088,7 +1189,9 @@ def _study_summary(loaded: LoadedResults) -> list[tuple[str, str]]:
                 )
             )
     if loaded.tuning is not None:
-        lines.append((f"Tuning {loaded.files.tuning}: {loaded.tuning.status}.", ""))
+        lines.append(
+            (f"Tuning {loaded.name(loaded.files.tuning or '')}: {loaded.tuning.status}.", "")
+        )
     for path, gains in zip(loaded.files.gains, loaded.gains, strict=True):
         if gains.safety.forced:
             verdict, css = "FORCED past a failed safety check", "fail"
@@ -1096,7 +1199,7 @@ def _study_summary(loaded: LoadedResults) -> list[tuple[str, str]]:
             verdict, css = "safety check passed", ""
         else:
             verdict, css = "safety check failed", "fail"
-        lines.append((f"Gain file {path} ({gains.controller}): {verdict}.", css))
+        lines.append((f"Gain file {loaded.name(path)} ({gains.controller}): {verdict}.", css))
     return lines
 
 
@@ -1113,6 +1216,7 @@ def build_study_report(
     study: PathLike | None = None,
     command: str | Sequence[str] | None = None,
     title: str | None = None,
+    base: PathLike | None = None,
 ) -> Report:
     """The whole-study report from the files each stage wrote (nothing is recomputed).
 
@@ -1138,9 +1242,13 @@ def build_study_report(
     study : path, optional
         The study file (hashed into the provenance).
     command : str or sequence, optional
-        The command line; ``None`` records "(library call)".
+        The command line; ``None`` records "(library call)". A study passes its own
+        ``mrba-tune study ...`` line.
     title : str, optional
         Defaults to "MRBA study report".
+    base : path, optional
+        The folder the report is written to; every path is shown relative to it
+        (:func:`write_study_report` passes its folder).
 
     Raises
     ------
@@ -1171,11 +1279,15 @@ def build_study_report(
     ):
         if path is not None and not Path(path).is_file():
             raise ConfigError(f"{path}: result file not found; run the stage that writes it")
-    return compose_report(load_results(files), "study", command, title)
+    return compose_report(load_results(files), "study", command, title, base)
 
 
 def write_study_report(directory: PathLike, stem: str = "study", **files: Any) -> tuple[Path, Path]:
-    """:func:`build_study_report` with ``files``, written to ``DIR/STEM.html`` and ``.pdf``."""
+    """:func:`build_study_report` with ``files``, written to ``DIR/STEM.html`` and ``.pdf``.
+
+    Paths in the report are relative to ``directory``.
+    """
+    files.setdefault("base", directory)
     return build_study_report(**files).write(directory, stem)
 
 
@@ -1197,5 +1309,379 @@ def rebuild_report(
     files = classify_result_files(paths, study)
     loaded = load_results(files, column_map=column_map, counts_per_rev=counts_per_rev)
     resolved = resolve_kind(files, kind)
-    report = compose_report(loaded, resolved, command)
+    report = compose_report(loaded, resolved, command, base=directory)
     return report.write(directory, stem or resolved)
+
+
+# ------------------------------------------------------------------------------------------------
+# The whole-study report: the paper's figures for every log and every walk
+# ------------------------------------------------------------------------------------------------
+
+
+def study_report(loaded: LoadedResults, command: str | Sequence[str] | None, title: str) -> Report:
+    """The report an engineer hands to a colleague (see :func:`build_study_report`).
+
+    Sections: summary; Table 1; the motor model with its Bode plot and step response;
+    the drive logs; the validation with Fig. 4, residual plots and residual tests for every
+    log; Fig. 5 and Fig. 6 for every walk (every controller the series files hold for it:
+    paper gains, PID baseline, tuned gains); the tuning (sweeps, Pareto front, robustness
+    map); the closed-loop pole map of the study's gains; the gain files; provenance.
+    """
+    from mrba_tune.provenance import add_provenance
+
+    report = Report(title)
+    report.heading("Summary")
+    findings = _study_summary(loaded)
+    report.bullets([text for text, css in findings if not css])
+    failures = [text for text, css in findings if css]
+    if failures:
+        report.bullets(failures, "fail")
+    report.bullets(_coverage(loaded))
+    if loaded.metrics:
+        report.heading("Table 1: tracking errors after the walking onset")
+        for path, metrics in zip(loaded.files.metrics, loaded.metrics, strict=True):
+            report.heading(f"Closed-loop metrics: {loaded.name(path)}", 3)
+            metrics_section(report, metrics, loaded.name(path))
+    if loaded.model is not None:
+        report.extend(_model_part(loaded))
+        _model_response_section(report, loaded)
+    if loaded.files.logs:
+        report.extend(_logs_part(loaded))
+    if loaded.validation:
+        _study_validation(report, loaded)
+    _study_walks(report, loaded)
+    if loaded.tuning is not None:
+        _study_tuning(report, loaded)
+    _pole_map_section(report, loaded)
+    if loaded.files.gains:
+        report.extend(_gains_part(loaded))
+    add_provenance(
+        report,
+        command=command,
+        inputs=loaded.files.roles(),
+        study=loaded.files.study,
+        notes=loaded.notes,
+        base=loaded.base,
+    )
+    return report
+
+
+def _coverage(loaded: LoadedResults) -> list[str]:
+    """What the figures cover, and what they leave out (said, not hidden)."""
+    lines = []
+    traces = sum(len(v.traces) for v in loaded.validation)
+    logs = len({c.log for v in loaded.validation for c in v.channels})
+    if loaded.validation:
+        if traces >= logs:
+            lines.append(f"Fig. 4 is drawn for every validation log ({logs}).")
+        else:
+            lines.append(
+                f"Fig. 4 is drawn for {traces} of {logs} validation logs: the validation JSON "
+                "holds no time series for the others (write it with 'mrba-tune validate "
+                "--traces')."
+            )
+    walks = _walk_names(loaded)
+    with_series = [w for w in walks if _runs_of_walk(loaded, w)]
+    if walks:
+        if len(with_series) == len(walks):
+            lines.append(f"Fig. 5 and Fig. 6 are drawn for every walk ({len(walks)}).")
+        else:
+            missing = [w for w in walks if w not in with_series]
+            lines.append(
+                f"Fig. 5 and Fig. 6 are drawn for {len(with_series)} of {len(walks)} walks; "
+                f"no time series were given for {', '.join(missing)} (write them with "
+                "'mrba-tune simulate --series FILE.json.gz' and pass the file to the report)."
+            )
+    return lines
+
+
+def _model_response_section(report: Report, loaded: LoadedResults) -> None:
+    from mrba_tune.figures import bode_step_figure, linear_wheels
+
+    try:
+        wheels = linear_wheels(loaded.model)
+    except ValueError as error:
+        report.paragraph(f"No Bode plot or step response: {error}.", "warn")
+        return
+    report.heading("Frequency and step response of the identified wheels", 3)
+    rows = [
+        [
+            w.channel,
+            f"{w.dc_gain:.5g}",
+            f"{w.time_constant_s:.5g}",
+            f"{1.0 / w.time_constant_s:.5g}",
+        ]
+        for w in wheels
+    ]
+    unit = wheels[0].speed_unit
+    report.table(
+        [
+            "channel",
+            f"steady-state gain k_u / b [{unit} per V]",
+            "time constant J / b [s]",
+            "corner frequency b / J [rad/s]",
+        ],
+        rows,
+        caption="The linearised wheel speed / voltage = k_u / (J s + b) of each channel.",
+        table_id="model-linear",
+    )
+    report.figure(
+        bode_step_figure(wheels),
+        caption="Bode plot (magnitude, phase) and 1 V step response of the linearised wheel "
+        "k_u / (J s + b), computed with python-control from the identified parameters. "
+        "Coulomb friction and the torque offset are constant away from zero speed and drop out "
+        "of the linearisation (near zero speed the real wheel is slower to start). Bands: "
+        "2.5-97.5 % over parameter draws from the identification covariance.",
+        figure_id="model-bode-step",
+    )
+
+
+def _fit_caption(result: Any, log: str) -> str:
+    parts = []
+    for c in result.channels:
+        if c.log != log:
+            continue
+        parts.append(
+            f"{c.channel} {c.fit_percent_free_run:.2f} % free run, "
+            f"{c.fit_percent_k_step:.2f} % {c.horizon_samples}-step ahead"
+        )
+    return "; ".join(parts)
+
+
+def _study_validation(report: Report, loaded: LoadedResults) -> None:
+    from mrba_tune.figures import fig4_figure, residual_figure
+    from mrba_tune.identification_report import correlation_figure, validation_rows
+
+    report.heading("Validation on held-out logs (Fig. 4)")
+    figure = 0
+    for path, result in zip(loaded.files.validation, loaded.validation, strict=True):
+        verdict = "all residual tests pass" if result.passed else "some residual tests FAIL"
+        report.paragraph(
+            f"{loaded.name(path)}: {result.structure} model, {verdict}.",
+            "pass" if result.passed else "fail",
+        )
+        for note in result.notes:
+            report.paragraph(_relative_note(note, loaded))
+        report.table(
+            [
+                "log",
+                "channel",
+                "fit % free run",
+                "fit % k-step",
+                "RMSE free run [rad/s]",
+                "whiteness",
+                "cross-correlation",
+            ],
+            [[loaded.name(row[0]), *row[1:]] for row in validation_rows(result)],
+            caption="Fit % = 100 (1 - ||y - y_hat|| / ||y - mean(y)||) of the wheel speed "
+            "(free run: initial state estimated, parameters fixed; k-step: restarted from the "
+            "measured speed k samples earlier).",
+            table_id="validation-fit",
+        )
+        if not result.traces:
+            report.paragraph(
+                f"{loaded.name(path)} holds no time series, so Fig. 4 and the residual plots "
+                "are not drawn; write it with 'mrba-tune validate --traces'.",
+                "warn",
+            )
+        for trace in result.traces:
+            figure += 1
+            name = loaded.name(trace.log)
+            report.heading(f"Log {name}", 3)
+            report.figure(
+                fig4_figure(trace, name),
+                caption=f"Fig. 4: {name}: measured and estimated wheel speed (free-run "
+                "simulation on the measured voltage, initial state estimated) above, estimated "
+                "- measured speed in the middle (its own scale), input voltage below. Fit: "
+                f"{_fit_caption(result, trace.log)}.",
+                figure_id=f"fig4-{figure}",
+            )
+            if trace.residual is not None:
+                unit = trace.residual_output or "model output"
+                residual, label = trace.residual, f"the {unit} residual the tests ran on"
+            else:
+                unit = "speed [rad/s]"
+                residual = trace.simulated_speed_rad_s - trace.measured_speed_rad_s
+                label = "estimated - measured speed (the JSON does not record the tested residual)"
+            bare_unit = unit.split("[")[-1].rstrip("]") if "[" in unit else unit
+            report.figure(
+                residual_figure(trace.time_s, residual, trace.channel_names, bare_unit),
+                caption=f"{name}: residual over time (left) and its histogram against the normal "
+                f"density of the same mean and standard deviation (right); {label}.",
+                figure_id=f"residual-{figure}",
+            )
+        for channel in result.channels:
+            report.figure(
+                correlation_figure(channel),
+                caption=f"{loaded.name(channel.log)}, {channel.channel}: residual autocorrelation "
+                "and residual-voltage cross-correlation against their 99 % bands (+/- "
+                f"{channel.whiteness.band:.3g}); residual of the {channel.residual_output}.",
+            )
+
+
+def _relative_note(note: str, loaded: LoadedResults) -> str:
+    """A note with every absolute path of the validated logs made relative."""
+    for path in {c.log for v in loaded.validation for c in v.channels}:
+        if os.path.isabs(path):
+            note = note.replace(path, loaded.name(path))
+    return note
+
+
+def _series_label(series: Any, gains: Any, source: str, loaded: LoadedResults) -> str:
+    """A short label for the controller of a run: paper gains, PID baseline, tuned gains."""
+    from mrba_tune.gains import paper_gains
+
+    values = _gain_values(gains)
+    if gains.controller == "pid":
+        if "baseline" in source.lower():
+            return "PID baseline"
+        if any(_same_values(values, _gain_values(g)) for g in loaded.gains):
+            return "tuned PID"
+        return "PID"
+    if _same_values(values, _gain_values(paper_gains())):
+        return "paper gains"
+    if any(_same_values(values, _gain_values(g)) for g in loaded.gains):
+        return "tuned gains"
+    return "proposed"
+
+
+def _same_values(a: Mapping[str, float], b: Mapping[str, float]) -> bool:
+    keys = set(a) & set(b)
+    return bool(keys) and all(math.isclose(a[k], b[k], rel_tol=1e-9) for k in keys)
+
+
+def _labelled_runs(loaded: LoadedResults) -> list[tuple[str, Any]]:
+    """(label, SimulationResult) of every run of every series file, labels unique per walk."""
+    out = []
+    for series in loaded.simulations:
+        chosen = _series_label(series, series.gains, series.gains_source, loaded)
+        out += [(chosen, r) for r in series.results]
+        if series.comparison and series.comparison_gains is not None:
+            other = _series_label(series, series.comparison_gains, series.comparison_source, loaded)
+            out += [(other, r) for r in series.comparison]
+    return out
+
+
+def _walk_names(loaded: LoadedResults) -> list[str]:
+    names: list[str] = []
+    for metrics in loaded.metrics:
+        for run in (*metrics.runs, *metrics.comparison_runs):
+            if run.trajectory not in names:
+                names.append(run.trajectory)
+    for _, run in _labelled_runs(loaded):
+        if run.trajectory not in names:
+            names.append(run.trajectory)
+    return names
+
+
+_LABEL_ORDER = ("paper gains", "PID baseline", "tuned gains", "tuned PID", "proposed", "PID")
+
+
+def _runs_of_walk(loaded: LoadedResults, walk: str) -> list[tuple[str, Any]]:
+    runs: dict[str, Any] = {}
+    for label, run in _labelled_runs(loaded):
+        if run.trajectory == walk and run.time_s.size and label not in runs:
+            runs[label] = run
+    order = {label: k for k, label in enumerate(_LABEL_ORDER)}
+    return sorted(runs.items(), key=lambda item: order.get(item[0], len(order)))
+
+
+def _study_walks(report: Report, loaded: LoadedResults) -> None:
+    from mrba_tune.figures import RunTrace, fig5_figure, fig6_figure
+
+    walks = _walk_names(loaded)
+    if not walks:
+        return
+    report.heading("Closed loop on every walk (Fig. 5, Fig. 6)")
+    report.paragraph(
+        "For each walk: Fig. 5, the human's pelvis and the robot in the world frame, and "
+        "Fig. 6, the tracking errors e_x and e_y over time, for every controller simulated on "
+        "that walk (paper gains and the PID baseline on every walk; the tuned gains on the "
+        "held-out walks). Errors are the true relative pose minus the set-point."
+    )
+    missing = []
+    for index, walk in enumerate(walks, start=1):
+        runs = _runs_of_walk(loaded, walk)
+        if not runs:
+            missing.append(walk)
+            continue
+        traces = [RunTrace.from_result(label, run) for label, run in runs]
+        report.heading(f"Walk {index}: {walk}", 3)
+        stats = "; ".join(
+            f"{label}: max |e_x| {100 * float(abs(run.error_m[:, 0]).max()):.1f} cm, "
+            f"max |e_y| {100 * float(abs(run.error_m[:, 1]).max()):.1f} cm"
+            + ("" if run.stable else f", UNSTABLE ({run.stop_reason})")
+            for label, run in runs
+        )
+        report.figure(
+            fig5_figure(traces),
+            caption=f"Fig. 5: walk {walk}: the human (pelvis) and the robot of each controller "
+            "in the world frame (upper: the whole walk at equal scale; lower: zooms at equal "
+            f"scale around the walking onset and around the largest error of the {runs[0][0]}, "
+            "grey lines join the human and that robot every 0.25 s).",
+            figure_id=f"fig5-{walk}",
+        )
+        report.figure(
+            fig6_figure(traces),
+            caption=f"Fig. 6: walk {walk}: tracking errors e_x (upper) and e_y (lower); the "
+            f"dashed line is the walking onset. Whole run, onset included ({stats}); Table 1 "
+            "counts only the samples after the onset.",
+            figure_id=f"fig6-{walk}",
+        )
+    if missing:
+        report.paragraph(
+            f"Fig. 5 and Fig. 6 are not drawn for {len(missing)} walk(s) without time series: "
+            f"{', '.join(missing)}; write the series with 'mrba-tune simulate --series'.",
+            "warn",
+        )
+
+
+def _study_tuning(report: Report, loaded: LoadedResults) -> None:
+    from mrba_tune.tuning_report import tuning_report
+
+    report.heading(f"Tuning: {loaded.name(loaded.files.tuning or '')}")
+    report.extend(
+        tuning_report(loaded.tuning, loaded.tuning_extra), demote=1, skip_sections=("Provenance",)
+    )
+
+
+def _pole_map_section(report: Report, loaded: LoadedResults) -> None:
+    from mrba_tune.figures import pole_map_figure
+    from mrba_tune.stability import closed_loop_poles
+
+    entries: list[tuple[str, Any]] = []
+    seen: list[dict[str, float]] = []
+    sets = [
+        (_series_label(s, s.gains, s.gains_source, loaded), s.gains) for s in loaded.simulations
+    ]
+    sets += [("tuned PID" if g.controller == "pid" else "tuned gains", g) for g in loaded.gains]
+    rows = []
+    for label, gains in sets:
+        values = _gain_values(gains)
+        if any(_same_values(values, other) for other in seen):
+            continue
+        seen.append(values)
+        delay = int(gains.safety.delay_samples) if gains.safety is not None else 0
+        poles = closed_loop_poles(gains, delay)
+        entries.append((label, poles))
+        radius = float(max(abs(poles)))
+        rows.append(
+            [label, gains.controller, str(delay), f"{radius:.5f}", "yes" if radius < 1.0 else "NO"]
+        )
+    if not entries:
+        return
+    report.heading("Closed-loop poles")
+    report.table(
+        ["gains", "controller", "delay [samples]", "spectral radius", "stable"],
+        rows,
+        caption="Linearised closed loop of each gain set (mrba_tune.stability, ideal actuator, "
+        "the delay of the gain file's safety check), both axes.",
+        table_id="pole-radii",
+    )
+    report.figure(
+        pole_map_figure(entries),
+        caption="Closed-loop z-plane poles of the study's gain sets (ideal actuator, the delay "
+        "of each gain file's safety check): the loop is stable when every pole lies inside the "
+        "unit circle. Right: zoom near z = 1, where the slow modes are.",
+        figure_id="pole-map",
+    )

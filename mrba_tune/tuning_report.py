@@ -1,13 +1,23 @@
 """The tuning report page, built only from a :class:`mrba_tune.tuning.TuningResult`.
 
 Sections: summary (paper vs tuned vs tuned PID on training and held-out walks), gains and
-stability, sweep maps (cost coloured, unstable points marked, optimum starred), optimiser
-history, per-trajectory comparison, cross-validation, robustness, sensitivity.
+stability, sweep maps (cost coloured, unstable points marked, optimum starred), the Pareto front
+of tracking error against voltage effort, optimiser history, per-trajectory comparison,
+cross-validation, robustness (with the robustness map when the result carries one),
+sensitivity.
+
+The Pareto front needs the objective's terms per sweep point: the sweep tables' keys
+``tracking_cm2`` and ``effort`` (:data:`mrba_tune.figures.PARETO_SWEEP_KEYS`, one value per point,
+aggregated over the walks like ``objective``). Without them the figure shows the paper, tuned
+and tuned PID gains per walk from ``per_trajectory`` and says which keys are missing.
+The robustness map is drawn from a ``robustness_map`` list (entries as
+:func:`mrba_tune.figures.robustness_map_figure` takes) in the result or its JSON.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any
 
 from mrba_tune.report import Report
@@ -139,8 +149,73 @@ def _trajectory_figure(rows: list[dict[str, Any]]) -> Any:
     return fig
 
 
-def tuning_report(result: TuningResult) -> Report:
-    """The report document of a tuning run (write it with ``Report.write(dir, stem)``)."""
+def robustness_maps(
+    result: TuningResult, extra: Mapping[str, Any] | None = None
+) -> dict[str, list[dict[str, Any]]]:
+    """The robustness map(s) a tuning result carries: label -> entries ({} when none).
+
+    ``robustness_map`` may be one list (label "") or a mapping of gain-set label to a list,
+    as an attribute of the result or a key of its JSON (``extra``).
+    """
+    found = getattr(result, "robustness_map", None)
+    if found is None and extra:
+        found = extra.get("robustness_map")
+    if not found:
+        return {}
+    if isinstance(found, Mapping):
+        return {str(k): list(v) for k, v in found.items() if v}
+    return {"": list(found)}
+
+
+def _pareto_section(report: Report, result: TuningResult) -> None:
+    from mrba_tune.figures import PARETO_SWEEP_KEYS, pareto_figure
+
+    complete = {
+        controller: sweep
+        for controller, sweep in result.sweep.items()
+        if sweep and all(k in sweep for k in PARETO_SWEEP_KEYS)
+    }
+    chosen = []
+    training = [r for r in result.per_trajectory if r.get("set") == "training"]
+    for label in ("paper", "tuned", "tuned_pid"):
+        rows = [r for r in training if r.get("controller") == label and r.get("stable", True)]
+        rows = [r for r in rows if "tracking_cm2" in r and "effort" in r]
+        if rows:
+            chosen.append(
+                {
+                    "label": _LABELS.get(label, label),
+                    "tracking_cm2": sum(r["tracking_cm2"] for r in rows) / len(rows),
+                    "effort": sum(r["effort"] for r in rows) / len(rows),
+                }
+            )
+    if not complete and not chosen:
+        report.paragraph(
+            "No Pareto front: the tuning result records neither the sweep's per-point terms "
+            f"({', '.join(PARETO_SWEEP_KEYS)}) nor per-walk terms.",
+            "warn",
+        )
+        return
+    caption = (
+        "Tracking error against voltage effort (the objective's first two terms, mean over the "
+        "training walks): stars are the paper, tuned and tuned PID gains."
+    )
+    if complete:
+        caption += " Dots are the stable sweep points, the line their Pareto front."
+    else:
+        missing = ", ".join(f"sweep.<controller>.{k}" for k in PARETO_SWEEP_KEYS)
+        report.paragraph(
+            f"The sweep tables do not record the objective's terms per point ({missing}), so "
+            "only the three gain sets are shown, not the sweep's front.",
+            "warn",
+        )
+    report.figure(pareto_figure(complete, chosen), caption=caption, figure_id="pareto-front")
+
+
+def tuning_report(result: TuningResult, extra: Mapping[str, Any] | None = None) -> Report:
+    """The report document of a tuning run (write it with ``Report.write(dir, stem)``).
+
+    ``extra`` is the rest of the tuning JSON (keys the result object does not carry).
+    """
     report = Report("MRBA gain tuning")
     css = "pass" if result.status == "converged" else "fail"
     report.paragraph(f"Status: {result.status}. {result.message}", css)
@@ -212,6 +287,8 @@ def tuning_report(result: TuningResult) -> Report:
                 caption=f"{controller}: sweep points coloured by the exact objective; red x: "
                 "unstable or failing the gain-file safety check (outside the stable region).",
             )
+    report.heading("Pareto front: tracking error against effort")
+    _pareto_section(report, result)
     report.heading("Optimiser history")
     report.figure(_history_figure(result.history), caption="IPOPT objective per iteration.")
     report.heading("Per-trajectory comparison")
@@ -280,6 +357,19 @@ def tuning_report(result: TuningResult) -> Report:
         caption="Training objective under computation delay and motor parameters drawn from "
         "the identification covariance.",
     )
+    for label, entries in robustness_maps(result, extra).items():
+        from mrba_tune.figures import robustness_map_figure
+
+        name = _LABELS.get(label, label)
+        report.figure(
+            robustness_map_figure(entries),
+            caption="Robustness map"
+            + (f" of the {name} gains" if name else "")
+            + ": spectral radius of the linearised loop over the drive's speed-loop bandwidth "
+            "(rows; 'ideal' = ideal actuator) and the computation delay (columns), one panel per "
+            "observer input; hatched cells marked x are unstable.",
+            figure_id=f"robustness-map-{label}" if label else "robustness-map",
+        )
     report.heading("Sensitivity")
     report.table(
         ["controller", "gain", "value", "objective change at -step", "at +step"],

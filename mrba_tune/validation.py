@@ -125,7 +125,11 @@ class ChannelValidation:
 
 @dataclass(frozen=True)
 class ValidationTrace:
-    """Time series for the Fig. 4-like plot of one log; arrays of shape (N,) or (N, C)."""
+    """Time series for the Fig. 4-like plot of one log; arrays of shape (N,) or (N, C).
+
+    ``residual`` (optional, (N, C)) is the residual the residual tests ran on, in the unit
+    ``residual_output`` names (for the residual plots); ``None`` when not recorded.
+    """
 
     log: str
     channel_names: tuple[str, ...]
@@ -134,12 +138,14 @@ class ValidationTrace:
     measured_speed_rad_s: NDArray[np.float64]
     simulated_speed_rad_s: NDArray[np.float64]
     predicted_speed_rad_s: NDArray[np.float64]  # k-step; NaN for the first k samples
+    residual: NDArray[np.float64] | None = None
+    residual_output: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         def listed(a: NDArray[np.float64]) -> Any:
             return [[None if not np.isfinite(x) else float(x) for x in row] for row in a]
 
-        return {
+        out: dict[str, Any] = {
             "log": self.log,
             "channel_names": list(self.channel_names),
             "time_s": [float(x) for x in self.time_s],
@@ -148,6 +154,10 @@ class ValidationTrace:
             "simulated_speed_rad_s": listed(self.simulated_speed_rad_s),
             "predicted_speed_rad_s": listed(self.predicted_speed_rad_s),
         }
+        if self.residual is not None:
+            out["residual"] = listed(self.residual)
+            out["residual_output"] = self.residual_output
+        return out
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> ValidationTrace:
@@ -164,6 +174,8 @@ class ValidationTrace:
             array("measured_speed_rad_s"),
             array("simulated_speed_rad_s"),
             array("predicted_speed_rad_s"),
+            array("residual") if "residual" in data else None,
+            str(data.get("residual_output", "")),
         )
 
 
@@ -324,6 +336,7 @@ def validate(
         measured_speed = log.speed_rad_s()
         simulated = np.zeros_like(measured_speed)
         predicted = np.full_like(measured_speed, np.nan)
+        tested = np.full_like(measured_speed, np.nan)  # the residual the tests run on
         position = log.measured == "position"
         for group in _groups(model.structure, model_names):
             cols = [model_names.index(c) for c in group]
@@ -353,6 +366,7 @@ def validate(
                 speed_rollout, view, p, measured_speed[:, cols], horizon_samples
             )
             output_residual = (states[:, nc:] if position else states[:, :nc]) - meas
+            tested[:, cols] = output_residual
             for k, _channel in enumerate(group):
                 column = cols[k]
                 e = output_residual[:, k]
@@ -396,6 +410,8 @@ def validate(
                 measured_speed,
                 simulated,
                 predicted,
+                tested,
+                "angle [rad]" if position else "speed [rad/s]",
             )
         )
         notes += list(log.warnings)

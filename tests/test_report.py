@@ -218,3 +218,118 @@ def test_write_makes_both_files(tmp_path: object) -> None:
     assert html_path.read_text(encoding="utf-8").startswith("<!DOCTYPE html>")
     assert pdf_path.read_bytes().startswith(b"%PDF")
     assert sorted(p.name for p in html_path.parent.iterdir()) == ["sample.html", "sample.pdf"]
+
+
+# -- A4 pages, templates, tooltips ----------------------------------------------------------------
+
+A4_PT = (595.2756, 841.8898)  # 210 x 297 mm
+
+
+def _page_sizes(pdf: bytes) -> list[tuple[float, float]]:
+    """(width, height) [pt] of every page, from the MediaBox of each page object."""
+    boxes = re.findall(rb"/MediaBox \[ ?([-\d.]+) ([-\d.]+) ([-\d.]+) ([-\d.]+) ?\]", pdf)
+    return [(float(x1) - float(x0), float(y1) - float(y0)) for x0, y0, x1, y1 in boxes]
+
+
+def test_every_pdf_page_is_a4_figure_pages_included() -> None:
+    report = _sample_report()
+    wide = MplFigure(figsize=(11.0, 4.0))  # wider than the text block: scaled down
+    wide.subplots().plot([0, 1], [1, 0])
+    tall = MplFigure(figsize=(6.0, 14.0))  # taller than the page: scaled down
+    tall.subplots().plot([0, 1], [0, 1])
+    report.figure(wide, caption="wide " * 60, figure_id="wide")
+    report.heading("Tall")
+    report.figure(tall, caption="tall", figure_id="tall")
+    pdf = report.to_pdf()
+    sizes = _page_sizes(pdf)
+    assert len(sizes) == len(re.findall(rb"/Type /Page\b", pdf)) == 6
+    for width, height in sizes:
+        assert width == pytest.approx(A4_PT[0], abs=0.01)
+        assert height == pytest.approx(A4_PT[1], abs=0.01)
+    # rendering leaves the figures as they were (the HTML's SVG was made from them)
+    assert tuple(wide.get_size_inches()) == (11.0, 4.0)
+    assert tuple(tall.get_size_inches()) == (6.0, 14.0)
+
+
+def test_the_page_check_sees_a_page_that_is_not_a4() -> None:
+    """The MediaBox reader is not vacuous: a figure saved at its own size is caught."""
+    import io
+
+    buffer = io.BytesIO()
+    _figure(1.0).savefig(buffer, format="pdf")
+    (width, height), *_ = _page_sizes(buffer.getvalue())
+    assert (width, height) == pytest.approx((432.0, 216.0))
+
+
+def test_html_comes_from_the_shipped_templates() -> None:
+    from importlib.resources import files
+
+    from mrba_tune.report import template_text
+
+    folder = files("mrba_tune").joinpath("templates")
+    names = sorted(p.name for p in folder.iterdir())
+    assert {"report.html.j2", "blocks.html.j2", "report.css"} <= set(names)
+    text = _sample_report().to_html()
+    css = template_text("report.css")
+    assert css.strip() in text  # the stylesheet is inlined from the package data
+    assert "{{" not in text and "{%" not in text
+
+
+def test_missing_template_is_a_clear_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    import mrba_tune.report as report_module
+
+    monkeypatch.setattr(report_module, "TEMPLATE_FOLDER", "no-such-folder")
+    with pytest.raises(FileNotFoundError, match="no-such-folder/report.html.j2 is missing"):
+        _sample_report().to_html()
+
+
+def test_an_installed_package_finds_its_templates(tmp_path: object) -> None:
+    """Install the package as setuptools would (modules + the declared package data) into a
+    zip, import it from there in a fresh interpreter and render a report."""
+    import fnmatch
+    import os
+    import subprocess
+    import sys
+    import tomllib
+    import zipfile
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    config = tomllib.loads((root / "pyproject.toml").read_text(encoding="utf-8"))
+    patterns = config["tool"]["setuptools"]["package-data"]["mrba_tune"]
+    archive = Path(str(tmp_path)) / "site.zip"
+    package = root / "mrba_tune"
+    with zipfile.ZipFile(archive, "w") as bundle:
+        for path in sorted(package.rglob("*")):
+            relative = path.relative_to(package).as_posix()
+            declared = any(fnmatch.fnmatch(relative, p) for p in patterns)
+            if path.is_file() and (path.suffix == ".py" or declared):
+                bundle.write(path, f"mrba_tune/{relative}")
+    script = (
+        "import mrba_tune, sys; from mrba_tune.report import Report; r = Report('Zipped'); "
+        "r.heading('A'); r.paragraph('b'); sys.stdout.write(mrba_tune.__file__ + '\\n' + "
+        "r.to_html())"
+    )
+    env = {**os.environ, "PYTHONPATH": str(archive)}
+    done = subprocess.run(
+        [sys.executable, "-c", script],
+        cwd=str(tmp_path),
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    location, page = done.stdout.split("\n", 1)
+    assert location.startswith(str(archive))  # imported from the zip, not the source tree
+    assert "<h1>Zipped</h1>" in page and "td.hash" in page
+
+
+def test_cell_tooltip_and_class_reach_the_html() -> None:
+    from mrba_tune.report import Cell
+
+    report = Report("Cells")
+    report.table(["name", "hash"], [["a", Cell("0123\u2026", title="0123456789", css_class="hash")]])
+    text = report.to_html()
+    assert '<td class="hash" title="0123456789">0123\u2026</td>' in text
+    table = report.blocks[-1]
+    assert getattr(table, "rows")[0] == ("a", "0123\u2026")

@@ -45,6 +45,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--report", metavar="DIR", help="write simulation.html/.pdf here")
     parser.add_argument(
+        "--series",
+        metavar="FILE.json.gz",
+        help="also write the time series behind Fig. 5 and Fig. 6 (paths, errors, voltages, "
+        "observer; at most 4000 samples a run) for 'mrba-tune report' and the study report",
+    )
+    parser.add_argument(
         "--delay-samples",
         type=non_negative_int,
         default=None,
@@ -169,6 +175,14 @@ def run(args: argparse.Namespace) -> int:
         print(f"metrics written to {args.out}", file=sys.stderr)
     else:
         sys.stdout.write(json.dumps(payload, indent=2, allow_nan=False) + "\n")
+    if args.series:
+        from mrba_tune.study_report import write_simulation_series
+
+        references: dict[str, object] = {
+            k: provenance[k] for k in ("model_sha256", "gains_sha256") if k in provenance
+        }
+        write_simulation_series(args.series, study, references, figures_only=True)
+        print(f"time series written to {args.series}", file=sys.stderr)
     if report is not None:
         html, pdf = report.write(args.report, "simulation")
         print(f"report written to {html} and {pdf}", file=sys.stderr)

@@ -32,6 +32,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", metavar="VALIDATION.json", help="validation file to write")
     parser.add_argument("--report", metavar="DIR", help="write validation.html/.pdf here")
     parser.add_argument(
+        "--traces",
+        action="store_true",
+        help="keep the time series (voltage, measured and estimated speed, residual) in the "
+        "JSON, so 'mrba-tune report' and the study report can draw Fig. 4 and the residuals",
+    )
+    parser.add_argument(
         "--battery-voltage",
         type=float,
         default=24.0,
@@ -58,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
 
         report = validation_report(result, model, args.model)
     print(describe_validation(result), file=sys.stderr)
-    payload = result.to_dict()
+    payload = result.to_dict(include_traces=args.traces)
     if args.out:
         write_json_atomic(args.out, payload)
         print(f"validation written to {args.out}", file=sys.stderr)
