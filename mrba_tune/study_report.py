@@ -1153,7 +1153,7 @@ def compose_report(
         command=command,
         inputs=files.roles(),
         study=files.study,
-        notes=loaded.notes,
+        notes=[_relative_note(n, loaded) for n in loaded.notes],
         base=loaded.base,
     )
     return report
@@ -1360,7 +1360,7 @@ def study_report(loaded: LoadedResults, command: str | Sequence[str] | None, tit
         command=command,
         inputs=loaded.files.roles(),
         study=loaded.files.study,
-        notes=loaded.notes,
+        notes=[_relative_note(n, loaded) for n in loaded.notes],
         base=loaded.base,
     )
     return report
@@ -1520,10 +1520,14 @@ def _study_validation(report: Report, loaded: LoadedResults) -> None:
 
 
 def _relative_note(note: str, loaded: LoadedResults) -> str:
-    """A note with every absolute path of the validated logs made relative."""
-    for path in {c.log for v in loaded.validation for c in v.channels}:
+    """A note with every absolute path of the result files and logs made relative."""
+    from mrba_tune.provenance import display_path
+
+    paths = {c.log for v in loaded.validation for c in v.channels}
+    paths |= {p for ps in loaded.files.roles().values() for p in ps}
+    for path in sorted(paths, key=len, reverse=True):  # longest first: no partial replacement
         if os.path.isabs(path):
-            note = note.replace(path, loaded.name(path))
+            note = note.replace(path, display_path(path, loaded.base))
     return note
 
 

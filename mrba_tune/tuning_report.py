@@ -116,7 +116,8 @@ def _history_figure(history: dict[str, list[dict[str, Any]]]) -> Any:
         axis.set_ylabel("smooth objective (ideal sensors)")
         axis.set_yscale("log")
         axis.set_title(controller)
-        axis.legend(fontsize=7)
+        if axis.lines:
+            axis.legend(fontsize=7)
     return fig
 
 

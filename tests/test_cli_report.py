@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import shutil
 from html.parser import HTMLParser
 from pathlib import Path
@@ -180,11 +181,19 @@ def test_study_report_has_every_expected_figure_and_table(
     }
     assert expected <= set(page.tables)
     validation = read_json(results["validation"])
-    # the drive log, Fig. 4 for every validation log, a residual-test figure for every channel
-    assert page.svg_count == 1 + len(validation["traces"]) + len(validation["channels"])
-    assert "drive-log-1" in page.figures
+    traces, channels = len(validation["traces"]), len(validation["channels"])
+    # the drive log, the Bode/step figure, Fig. 4 and the residual plots of every validation
+    # log, a residual-test figure for every channel, the pole map of the gain file
+    assert page.svg_count == 1 + 1 + 2 * traces + channels + 1
+    assert {"drive-log-1", "model-bode-step", "fig4-1", "residual-1", "pole-map"} <= set(
+        page.figures
+    )
+    text = (study_output / "study.html").read_text(encoding="utf-8")
+    # no series file given: the report says that Fig. 5 and Fig. 6 are left out, and why
+    assert "Fig. 5 and Fig. 6 are drawn for 0 of 1 walks" in text
+    assert "mrba-tune simulate --series" in text
     hashes = {row[3] for row in page.tables["provenance-inputs"][1:]}
-    assert {sha256_file(p) for p in _study_files(results)} <= hashes
+    assert {sha256_file(p)[:12] + "\u2026" for p in _study_files(results)} <= hashes
     assert (study_output / "study.pdf").read_bytes().startswith(b"%PDF")
 
 
@@ -515,3 +524,180 @@ def test_metrics_that_are_not_from_the_series_runs_are_refused(
     error = _refused(capsys, tmp_path / "out", results["model"], results["series"], other)
     assert "metrics_edited.json: proposed on 'straight walk' has max_abs_ex_cm" in error
     assert "the metrics are not from these runs" in error
+
+
+# -- the paper's figures in the study report ------------------------------------------------------
+
+
+def _turning_walk(duration_s: float) -> Any:
+    from mrba_tune.trajectories import HumanTrajectory
+
+    t = np.arange(0.0, duration_s, 1.0 / RATE_HZ)
+    ramp = np.clip((t - 0.4) / 0.8, 0.0, 1.0)
+    heading = 0.4 * ramp * t
+    speed = 0.7 * ramp
+    x = np.cumsum(speed * np.cos(heading)) / RATE_HZ
+    y = np.cumsum(speed * np.sin(heading)) / RATE_HZ
+    return HumanTrajectory("turning walk", t, x, y, heading, RATE_HZ, 0.4)
+
+
+@pytest.fixture(scope="module")
+def cli_results(results: dict[str, Any]) -> dict[str, Any]:
+    """Result files written by the CLI with the flags the study report needs."""
+    folder = results["folder"] / "cli"
+    folder.mkdir()
+    walks = []
+    for walk in (_walk(1.6), _turning_walk(1.8)):
+        path = folder / f"{walk.name.replace(' ', '_')}.csv"
+        walk.to_csv(path)
+        walks.append(path)
+    validation = folder / "validation.json"
+    assert (
+        main(
+            ["validate", str(results["model"]), str(results["log"]), "--traces"]
+            + ["--out", str(validation)]
+        )
+        == 0
+    )
+    series, metrics = folder / "simulation.json.gz", folder / "metrics.json"
+    arguments = ["simulate", "--model", str(results["model"]), "--trajectory", *map(str, walks)]
+    arguments += ["--out", str(metrics), "--series", str(series)]
+    assert main(arguments) == 0
+    return {
+        "validation": validation,
+        "series": series,
+        "metrics": metrics,
+        "walks": walks,
+        "folder": folder,
+    }
+
+
+def test_validate_traces_keep_the_tested_residual(
+    results: dict[str, Any], cli_results: dict[str, Any]
+) -> None:
+    """For a velocity log the tested residual is the free-run estimate minus the measurement."""
+    content = read_json(cli_results["validation"])
+    (trace,) = content["traces"]
+    assert trace["residual_output"] == "speed [rad/s]"
+    simulated = np.array(trace["simulated_speed_rad_s"])
+    measured = np.array(trace["measured_speed_rad_s"])
+    np.testing.assert_allclose(np.array(trace["residual"]), simulated - measured, atol=1e-12)
+    assert len(trace["time_s"]) == LOG_SAMPLES
+
+
+def test_validate_without_traces_writes_none(results: dict[str, Any], tmp_path: Path) -> None:
+    out = tmp_path / "v.json"
+    assert main(["validate", str(results["model"]), str(results["log"]), "--out", str(out)]) == 0
+    assert "traces" not in read_json(out)
+
+
+def test_simulate_series_is_a_figure_series_of_the_same_runs(cli_results: dict[str, Any]) -> None:
+    import gzip
+
+    from mrba_tune.closed_loop import SERIES
+    from mrba_tune.study_report import FIGURE_SERIES, is_figure_series, read_simulation_series
+
+    raw = cli_results["series"].read_bytes()
+    assert raw[:2] == b"\x1f\x8b" and is_figure_series(cli_results["series"])
+    content = json.loads(gzip.decompress(raw))
+    assert content["figure_series"]["strides"] == [1, 1, 1, 1]  # short walks: every sample
+    for run in content["results"] + content["comparison"]:
+        for name in SERIES:
+            assert (len(run[name]) > 0) == (name in FIGURE_SERIES), name
+    study = read_simulation_series(cli_results["series"])
+    metrics = read_json(cli_results["metrics"])
+    runs = {
+        (r["trajectory"], r["controller"]) for r in metrics["runs"] + metrics["comparison_runs"]
+    }
+    assert {(r.trajectory, r.controller) for r in (*study.results, *study.comparison)} == runs
+    # the rounded error reproduces the metrics file's maximum to 7 digits
+    first = metrics["runs"][0]
+    chosen = next(r for r in study.results if r.trajectory == first["trajectory"])
+    onset = chosen.time_s >= chosen.walking_onset_s - 1e-12
+    peak = 100 * float(np.max(np.abs(chosen.error_m[onset, 0])))
+    assert peak == pytest.approx(first["max_abs_ex_cm"], rel=1e-6)
+
+
+def _study_page(results: dict[str, Any], cli_results: dict[str, Any], out: Path) -> Path:
+    from mrba_tune.study_report import write_study_report
+
+    html, _ = write_study_report(
+        out,
+        model=results["model"],
+        validation=[cli_results["validation"]],
+        metrics=[cli_results["metrics"]],
+        simulations=[cli_results["series"]],
+        gains=[results["gains"]],
+        logs=[results["log"]],
+        trajectories=cli_results["walks"],
+        command="mrba-tune study studies/small.yaml",
+    )
+    return html
+
+
+@pytest.fixture(scope="module")
+def series_study(results: dict[str, Any], cli_results: dict[str, Any]) -> Path:
+    """The study report with Fig. 4 traces and the series of every walk (its HTML path)."""
+    return _study_page(results, cli_results, results["folder"] / "reports" / "small")
+
+
+def test_study_report_has_fig_4_5_6_for_every_log_and_walk(
+    results: dict[str, Any], series_study: Path
+) -> None:
+    html = series_study
+    page = _parse(html)
+    text = html.read_text(encoding="utf-8")
+    walks = ("straight_walk", "turning_walk")  # named by their files
+    for walk in walks:
+        assert f"fig5-{walk}" in page.figures and f"fig6-{walk}" in page.figures
+        assert f"<figcaption>Fig. 5: walk {walk}:" in text
+        assert f"<figcaption>Fig. 6: walk {walk}:" in text
+    assert "<figcaption>Fig. 4: validation_log.csv:" in text
+    assert "98." in text.split("<figcaption>Fig. 4:")[1].split("</figcaption>")[0]  # fit %
+    assert "Fig. 5 and Fig. 6 are drawn for every walk (2)." in text
+    # both controllers of the simulate command on each walk, in Fig. 6's caption
+    fig6 = text.split("<figcaption>Fig. 6: walk turning_walk:")[1].split("</figcaption>")[0]
+    assert "paper gains: max |e_x|" in fig6 and "PID baseline: max |e_x|" in fig6
+    assert "Command: mrba-tune study studies/small.yaml" in text
+    # names relative to the report folder: no absolute path anywhere in the page
+    assert str(results["folder"]) not in text
+    assert '<h3 id="log-validation-log-csv">Log validation_log.csv</h3>' in text
+    inputs = page.tables["provenance-inputs"]
+    assert all(not row[1].startswith("/") for row in inputs[1:])
+    pdf = html.with_suffix(".pdf").read_bytes()
+    boxes = re.findall(rb"/MediaBox \[ ?0 0 ([\d.]+) ([\d.]+) ?\]", pdf)
+    assert len(boxes) == len(re.findall(rb"/Type /Page\b", pdf)) > 10
+    assert {(round(float(w), 2), round(float(h), 2)) for w, h in boxes} == {(595.28, 841.89)}
+
+
+def test_study_report_bytes_are_reproducible(
+    results: dict[str, Any], cli_results: dict[str, Any], series_study: Path
+) -> None:
+    """The same files, in a folder at the same place relative to them, give the same bytes."""
+    second = _study_page(results, cli_results, results["folder"] / "reports" / "again")
+    first = series_study
+    assert first.read_bytes() == second.read_bytes()
+    assert first.with_suffix(".pdf").read_bytes() == second.with_suffix(".pdf").read_bytes()
+
+
+def test_tuning_report_draws_the_robustness_map_and_names_missing_pareto_keys() -> None:
+    from mrba_tune.tuning_report import robustness_maps, tuning_report
+
+    entries = [
+        {
+            "drive_bandwidth_rad_s": bandwidth,
+            "delay_samples": delay,
+            "observer_input": "measured",
+            "spectral_radius": 0.9 + 0.05 * delay,
+            "stable": 0.9 + 0.05 * delay < 1.0,
+        }
+        for bandwidth in (None, 30.0)
+        for delay in (0, 1, 2, 3)
+    ]
+    result = _tuning_result({"k_x": 10.0})
+    report = tuning_report(result, {"robustness_map": entries})
+    assert "robustness-map" in report.figure_ids()
+    assert robustness_maps(result, {"robustness_map": {"tuned": entries}}) == {"tuned": entries}
+    assert "robustness-map" not in tuning_report(result, {}).figure_ids()
+    text = report.to_html()
+    assert "sweep.&lt;controller&gt;.tracking_cm2" in text or "per-walk terms" in text
