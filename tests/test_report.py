@@ -12,6 +12,7 @@ from mrba_tune.report import (
     _MARGIN_PT,
     _MONO_EM,
     Report,
+    Table,
     _PdfLayout,
     _Text,
     _TextPage,
@@ -290,13 +291,16 @@ def test_an_installed_package_finds_its_templates(tmp_path: object) -> None:
     import os
     import subprocess
     import sys
-    import tomllib
     import zipfile
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
-    config = tomllib.loads((root / "pyproject.toml").read_text(encoding="utf-8"))
-    patterns = config["tool"]["setuptools"]["package-data"]["mrba_tune"]
+    pyproject = (root / "pyproject.toml").read_text(encoding="utf-8")
+    section = pyproject.split("[tool.setuptools.package-data]", 1)[1]
+    declared_line = re.search(r"^mrba_tune = \[(.*)\]$", section, re.MULTILINE)
+    assert declared_line is not None
+    patterns = re.findall(r'"([^"]+)"', declared_line.group(1))
+    assert "templates/*" in patterns
     archive = Path(str(tmp_path)) / "site.zip"
     package = root / "mrba_tune"
     with zipfile.ZipFile(archive, "w") as bundle:
@@ -328,8 +332,9 @@ def test_cell_tooltip_and_class_reach_the_html() -> None:
     from mrba_tune.report import Cell
 
     report = Report("Cells")
-    report.table(["name", "hash"], [["a", Cell("0123\u2026", title="0123456789", css_class="hash")]])
+    cell = Cell("0123\u2026", title="0123456789", css_class="hash")
+    report.table(["name", "hash"], [["a", cell]])
     text = report.to_html()
     assert '<td class="hash" title="0123456789">0123\u2026</td>' in text
     table = report.blocks[-1]
-    assert getattr(table, "rows")[0] == ("a", "0123\u2026")
+    assert isinstance(table, Table) and table.rows[0] == ("a", "0123\u2026")
