@@ -9,14 +9,13 @@ residual autocorrelation and residual-voltage cross-correlation with their 99% b
 
 from __future__ import annotations
 
-import os
 from typing import Any
 
 import numpy as np
 
 from mrba_tune.identification import FitResult
 from mrba_tune.motor_model import MotorModel
-from mrba_tune.report import Report, provenance_rows, versions_text
+from mrba_tune.report import Report
 from mrba_tune.validation import ChannelValidation, ValidationResult, ValidationTrace
 
 MAX_PLOT_POINTS = 4000
@@ -233,11 +232,11 @@ def validation_report(
 
 
 def _provenance(report: Report, paths: list[str]) -> None:
+    """The provenance section (:func:`mrba_tune.provenance.add_provenance`) of the files that
+    still exist where the result recorded them."""
     from pathlib import Path
 
-    report.heading("Provenance")
-    existing: dict[str, str | os.PathLike[str]] = {
-        f"input {k + 1}": p for k, p in enumerate(paths) if Path(p).exists()
-    }
-    report.table(["role", "path", "SHA-256"], provenance_rows(existing))
-    report.preformatted(versions_text())
+    from mrba_tune.provenance import add_provenance
+
+    existing = [p for p in paths if Path(p).exists()]
+    add_provenance(report, inputs={"input": existing} if existing else {})

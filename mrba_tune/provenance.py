@@ -354,7 +354,8 @@ def add_provenance(
         ["role", "path", "bytes", "SHA-256", "recorded in the file"],
         rows or [["(none)", "", "", "", ""]],
         caption=f"Input files (paths relative to {where}): SHA-256 of the bytes read, its first "
-        f"{SHORT_HASH_CHARS} characters here (hover for the full hash); the full hashes follow.",
+        f"{SHORT_HASH_CHARS} characters here (the HTML page shows the full hash on hover); the "
+        "full hashes follow.",
         table_id="provenance-inputs",
     )
     if provenance.inputs:

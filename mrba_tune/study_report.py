@@ -640,11 +640,14 @@ def gains_section(
     rows: list[list[Any]] = []
     for path, gain_set, checksum in zip(paths, gains, checksums, strict=True):
         pid = gain_set.pid
+
+        def listed(values: Sequence[float]) -> str:
+            return "[" + ", ".join(f"{v:.6g}" for v in values) + "]"
+
         values = (
-            f"kp {list(pid.kp)}, ki {list(pid.ki)}, kd {list(pid.kd)}"
+            f"kp {listed(pid.kp)}, ki {listed(pid.ki)}, kd {listed(pid.kd)}"
             if gain_set.controller == "pid" and pid is not None
-            else f"K {[round(k, 6) for k in gain_set.k]}, Q {list(gain_set.q)}, "
-            f"R {list(gain_set.r)}"
+            else f"K {listed(gain_set.k)}, Q {listed(gain_set.q)}, R {listed(gain_set.r)}"
         )
         safety = gain_set.safety
         verdict = "FORCED" if safety.forced else ("passed" if safety.passed else "failed")
@@ -654,7 +657,7 @@ def gains_section(
                 gain_set.controller,
                 f"{gain_set.sample_rate_hz:g}",
                 values,
-                f"{gain_set.observer_form} {[round(b, 6) for b in gain_set.beta]}",
+                f"{gain_set.observer_form} {listed(gain_set.beta)}",
                 verdict,
                 Cell(short_hash(checksum), title=checksum, css_class="hash"),
             ]
