@@ -35,7 +35,7 @@ from numpy.typing import NDArray
 #: Width of every figure [in]: the text width of an A4 page with 50 pt margins.
 FIGURE_WIDTH_IN = 6.8
 #: Points a line is drawn with at most (longer series are decimated for the page).
-MAX_PLOT_POINTS = 3000
+MAX_PLOT_POINTS = 1500
 #: Colours of the controllers, the same in every figure.
 CONTROLLER_COLOURS = {
     "paper": "tab:red",
@@ -101,14 +101,20 @@ def envelope(
 
 
 def _plot_envelope(axis: Any, time_s: Any, values: Any, **style: Any) -> None:
-    t, low, high = envelope(np.asarray(time_s, float), np.asarray(values, float))
+    """A line through each bucket's minimum, then its maximum: every peak survives the
+    decimation and, at page resolution, the line looks like the full series."""
+    t = np.asarray(time_s, float)
+    y = np.asarray(values, float)
+    times, low, high = envelope(t, y, max(2, MAX_PLOT_POINTS // 2))
     if low is high:
-        axis.plot(t, low, **style)
+        axis.plot(times, low, **style)
         return
-    line_style = {k: v for k, v in style.items() if k != "label"}
-    axis.fill_between(t, low, high, color=style.get("color"), alpha=0.35, lw=0, step="post")
-    axis.plot(t, 0.5 * (low + high), lw=0.4, **{k: v for k, v in line_style.items() if k != "lw"})
-    axis.plot([], [], color=style.get("color"), label=style.get("label"))
+    step = np.diff(times, append=times[-1] + (times[-1] - times[-2] if times.size > 1 else 1.0))
+    axis.plot(
+        np.column_stack([times, times + 0.5 * step]).ravel(),
+        np.column_stack([low, high]).ravel(),
+        **style,
+    )
 
 
 # ------------------------------------------------------------------------------------------------
