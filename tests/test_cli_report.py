@@ -673,11 +673,22 @@ def test_study_report_has_fig_4_5_6_for_every_log_and_walk(
 def test_study_report_bytes_are_reproducible(
     results: dict[str, Any], cli_results: dict[str, Any], series_study: Path
 ) -> None:
-    """The same files, in a folder at the same place relative to them, give the same bytes."""
-    second = _study_page(results, cli_results, results["folder"] / "reports" / "again")
-    first = series_study
-    assert first.read_bytes() == second.read_bytes()
-    assert first.with_suffix(".pdf").read_bytes() == second.with_suffix(".pdf").read_bytes()
+    """The same files give the same page (the PDF's determinism is tested in test_report and
+    by test_same_files_give_byte_identical_reports)."""
+    from mrba_tune.study_report import build_study_report
+
+    again = build_study_report(
+        model=results["model"],
+        validation=[cli_results["validation"]],
+        metrics=[cli_results["metrics"]],
+        simulations=[cli_results["series"]],
+        gains=[results["gains"]],
+        logs=[results["log"]],
+        trajectories=cli_results["walks"],
+        command="mrba-tune study studies/small.yaml",
+        base=series_study.parent,
+    )
+    assert again.to_html() == series_study.read_text(encoding="utf-8")
 
 
 def test_tuning_report_draws_the_robustness_map_and_names_missing_pareto_keys() -> None:
