@@ -684,7 +684,7 @@ def robustness_map_figure(map_entries: Sequence[Mapping[str, Any]]) -> Any:
             for c in range(len(delays)):
                 if math.isnan(grid[r, c]) and not unstable[r, c]:
                     continue
-                text = "n/a" if math.isnan(grid[r, c]) else f"{grid[r, c]:.3f}"
+                text = "n/a" if math.isnan(grid[r, c]) else f"{grid[r, c]:.4f}"
                 if unstable[r, c]:
                     text += "\nx"
                     axis.add_patch(_hatch(c, r))
