@@ -211,3 +211,21 @@ def test_pole_map_draws_every_pole_and_its_radius() -> None:
     np.testing.assert_allclose(offsets[:, 0] + 1j * offsets[:, 1], poles)
     radius = float(np.max(np.abs(poles)))
     assert whole.collections[0].get_label() == f"paper gains (max |z| {radius:.4f})"
+
+
+def test_pareto_figure_draws_the_front_of_the_stable_sweep_points() -> None:
+    from mrba_tune.figures import pareto_figure
+
+    sweep = {
+        "tracking_cm2": [5.0, 3.0, 4.0, 1.0, 0.5, None],
+        "effort": [1.0, 2.0, 3.0, 4.0, 0.2, 0.1],
+        "stable": [True, True, True, True, False, True],  # the best point is unstable
+    }
+    chosen = [{"label": "tuned", "tracking_cm2": 2.0, "effort": 2.5}]
+    fig = pareto_figure({"proposed": sweep}, chosen)
+    axis = fig.axes[0]
+    (front,) = [line for line in axis.lines if line.get_label() == "proposed front"]
+    x, y = front.get_data()
+    assert list(x) == [1.0, 2.0, 4.0] and list(y) == [5.0, 3.0, 1.0]
+    labels = [t.get_text() for t in axis.get_legend().get_texts()]
+    assert labels == ["proposed sweep", "proposed front", "tuned"]
