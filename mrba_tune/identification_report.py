@@ -9,14 +9,13 @@ residual autocorrelation and residual-voltage cross-correlation with their 99% b
 
 from __future__ import annotations
 
-import os
 from typing import Any
 
 import numpy as np
 
 from mrba_tune.identification import FitResult
 from mrba_tune.motor_model import MotorModel
-from mrba_tune.report import Report, provenance_rows, versions_text
+from mrba_tune.report import Report
 from mrba_tune.validation import ChannelValidation, ValidationResult, ValidationTrace
 
 MAX_PLOT_POINTS = 4000
@@ -27,50 +26,20 @@ def _stride(n: int) -> int:
 
 
 def speed_voltage_figure(trace: ValidationTrace, title: str) -> Any:
-    """Fig. 4 of the paper: measured vs estimated wheel speed (top), input voltage (bottom)."""
-    from matplotlib.figure import Figure
+    """Fig. 4 of the paper: measured vs estimated wheel speed (top), their difference (middle,
+    at its own scale), input voltage (bottom); see :func:`mrba_tune.figures.fig4_figure`."""
+    from mrba_tune.figures import fig4_figure
 
-    step = _stride(trace.time_s.size)
-    t = trace.time_s[::step]
-    fig = Figure(figsize=(9.0, 5.5))
-    top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=(2, 1))
-    colours = ("tab:blue", "tab:red")
-    for k, name in enumerate(trace.channel_names):
-        c = colours[k % 2]
-        top.plot(
-            t,
-            trace.measured_speed_rad_s[::step, k],
-            color=c,
-            lw=0.8,
-            alpha=0.55,
-            label=f"{name} measured",
-        )
-        top.plot(
-            t,
-            trace.simulated_speed_rad_s[::step, k],
-            color=c,
-            lw=1.2,
-            ls="--",
-            label=f"{name} estimated (free run)",
-        )
-        bottom.plot(t, trace.voltage_V[::step, k], color=c, lw=0.9, label=name)
-    top.set_ylabel("Wheel speed [rad/s]")
-    top.set_title(title, fontsize=10)
-    top.legend(fontsize=8, ncol=2, loc="upper right")
-    top.grid(alpha=0.3)
-    bottom.set_ylabel("Voltage [V]")
-    bottom.set_xlabel("Time [s]")
-    bottom.grid(alpha=0.3)
-    bottom.legend(fontsize=8, loc="upper right")
-    fig.tight_layout()
-    return fig
+    return fig4_figure(trace, title)
 
 
 def correlation_figure(channel: ChannelValidation) -> Any:
     """Residual autocorrelation and residual-voltage cross-correlation with their 99% bands."""
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(9.0, 3.2))
+    from mrba_tune.figures import FIGURE_WIDTH_IN
+
+    fig = Figure(figsize=(FIGURE_WIDTH_IN, 3.0), layout="constrained")
     axes = fig.subplots(1, 2)
     for ax, test in zip(axes, (channel.whiteness, channel.cross_correlation), strict=False):
         lags = np.array(test.lags)
@@ -87,7 +56,6 @@ def correlation_figure(channel: ChannelValidation) -> Any:
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("Correlation [-]")
     axes[0].legend(fontsize=8)
-    fig.tight_layout()
     return fig
 
 
@@ -111,7 +79,7 @@ def _parameter_rows(fit: FitResult) -> list[list[str]]:
     return rows
 
 
-def _validation_rows(result: ValidationResult) -> list[list[str]]:
+def validation_rows(result: ValidationResult) -> list[list[str]]:
     rows = []
     for c in result.channels:
         rows.append(
@@ -139,13 +107,35 @@ _VALIDATION_HEADER = (
 )
 
 
+def _fit_text(result: ValidationResult, log: str) -> str:
+    return "; ".join(
+        f"{c.channel} {c.fit_percent_free_run:.2f} % free run, {c.fit_percent_k_step:.2f} % "
+        f"{c.horizon_samples}-step ahead"
+        for c in result.channels
+        if c.log == log
+    )
+
+
 def _figures(report: Report, result: ValidationResult, what: str) -> None:
+    from pathlib import Path
+
+    from mrba_tune.figures import residual_figure
+
     for trace in result.traces:
+        name = Path(trace.log).name
         report.figure(
-            speed_voltage_figure(trace, f"{trace.log} ({what})"),
-            caption=f"{trace.log}: measured and estimated wheel speed (free-run simulation, "
-            "initial state estimated) above, input voltage below (as the paper's Fig. 4).",
+            speed_voltage_figure(trace, f"{name} ({what})"),
+            caption=f"Fig. 4: {name}: measured and estimated wheel speed (free-run simulation, "
+            "initial state estimated) above, estimated - measured speed in the middle, input "
+            f"voltage below. Fit: {_fit_text(result, trace.log)}.",
         )
+        if trace.residual is not None:
+            unit = trace.residual_output.split("[")[-1].rstrip("]") or "-"
+            report.figure(
+                residual_figure(trace.time_s, trace.residual, trace.channel_names, unit),
+                caption=f"{name}: the residual the tests ran on ({trace.residual_output}) over "
+                "time and its histogram against the normal density of the same sigma.",
+            )
     report.heading("Residual tests", 3)
     for channel in result.channels:
         report.figure(
@@ -199,7 +189,7 @@ def identification_report(fit: FitResult, check: ValidationResult | None = None)
     if check is not None:
         report.table(
             list(_VALIDATION_HEADER),
-            _validation_rows(check),
+            validation_rows(check),
             caption="The model on its own estimation logs (not a validation).",
         )
         _figures(report, check, "estimation log")
@@ -221,7 +211,7 @@ def validation_report(
         report.paragraph(note)
     report.table(
         list(_VALIDATION_HEADER),
-        _validation_rows(result),
+        validation_rows(result),
         caption="Fit % = 100 (1 - ||y - y_hat|| / ||y - mean(y)||) of the wheel speed.",
     )
     report.heading("Model parameters")
@@ -242,11 +232,11 @@ def validation_report(
 
 
 def _provenance(report: Report, paths: list[str]) -> None:
+    """The provenance section (:func:`mrba_tune.provenance.add_provenance`) of the files that
+    still exist where the result recorded them."""
     from pathlib import Path
 
-    report.heading("Provenance")
-    existing: dict[str, str | os.PathLike[str]] = {
-        f"input {k + 1}": p for k, p in enumerate(paths) if Path(p).exists()
-    }
-    report.table(["role", "path", "SHA-256"], provenance_rows(existing))
-    report.preformatted(versions_text())
+    from mrba_tune.provenance import add_provenance
+
+    existing = [p for p in paths if Path(p).exists()]
+    add_provenance(report, inputs={"input": existing} if existing else {})

@@ -131,7 +131,11 @@ class ChannelValidation:
 
 @dataclass(frozen=True)
 class ValidationTrace:
-    """Time series for the Fig. 4-like plot of one log; arrays of shape (N,) or (N, C)."""
+    """Time series for the Fig. 4-like plot of one log; arrays of shape (N,) or (N, C).
+
+    ``residual`` (optional, (N, C)) is the residual the residual tests ran on, in the unit
+    ``residual_output`` names (for the residual plots); ``None`` when not recorded.
+    """
 
     log: str
     channel_names: tuple[str, ...]
@@ -140,12 +144,14 @@ class ValidationTrace:
     measured_speed_rad_s: NDArray[np.float64]
     simulated_speed_rad_s: NDArray[np.float64]
     predicted_speed_rad_s: NDArray[np.float64]  # k-step; NaN for the first k samples
+    residual: NDArray[np.float64] | None = None
+    residual_output: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         def listed(a: NDArray[np.float64]) -> Any:
             return [[None if not np.isfinite(x) else float(x) for x in row] for row in a]
 
-        return {
+        out: dict[str, Any] = {
             "log": self.log,
             "channel_names": list(self.channel_names),
             "time_s": [float(x) for x in self.time_s],
@@ -154,6 +160,10 @@ class ValidationTrace:
             "simulated_speed_rad_s": listed(self.simulated_speed_rad_s),
             "predicted_speed_rad_s": listed(self.predicted_speed_rad_s),
         }
+        if self.residual is not None:
+            out["residual"] = listed(self.residual)
+            out["residual_output"] = self.residual_output
+        return out
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> ValidationTrace:
@@ -170,6 +180,8 @@ class ValidationTrace:
             array("measured_speed_rad_s"),
             array("simulated_speed_rad_s"),
             array("predicted_speed_rad_s"),
+            array("residual") if "residual" in data else None,
+            str(data.get("residual_output", "")),
         )
 
 
@@ -336,6 +348,7 @@ def validate(
         measured_speed = log.speed_rad_s()
         simulated = np.zeros_like(measured_speed)
         predicted = np.full_like(measured_speed, np.nan)
+        tested = np.full_like(measured_speed, np.nan)  # the residual the tests run on
         position = log.measured == "position"
         for group in _groups(model.structure, model_names):
             cols = [model_names.index(c) for c in group]
@@ -368,9 +381,11 @@ def validate(
                 residual, test_voltage = _position_residual(log, states[:, nc:] - meas)
                 residual_voltage = test_voltage[:, cols]
                 first_lag = 2
+                tested[1:, cols] = residual  # sample 0 has no one-step-ahead prediction
             else:
                 residual, residual_voltage = states[:, :nc] - meas, log.voltage_V[:, cols]
                 first_lag = 1
+                tested[:, cols] = residual
             for k, _channel in enumerate(group):
                 column = cols[k]
                 e = residual[:, k]
@@ -419,6 +434,13 @@ def validate(
                 measured_speed,
                 simulated,
                 predicted,
+                tested,
+                (
+                    f"one-step-ahead {units['position_name']} prediction error / h "
+                    f"[{units['speed']}]"
+                    if position
+                    else f"{units['speed_name']} [{units['speed']}]"
+                ),
             )
         )
         notes += list(log.warnings)
