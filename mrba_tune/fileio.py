@@ -3,41 +3,187 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import hashlib
 import json
 import os
-import tempfile
+import re
+import secrets
+import stat
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
-from mrba_tune.errors import ConfigError
+from mrba_tune.errors import ConfigError, MrbaTuneError
+
+# Size caps applied before parsing, so a huge file is refused at once instead of after minutes
+# and gigabytes: configuration, study, model and gain files are a few kilobytes.
+MAX_YAML_BYTES = 1 << 20
+MAX_JSON_BYTES = 64 << 20
+
+# Temporary files of atomic writes: ``.<name>.<random>.tmp`` next to the target. A run killed
+# while writing leaves one behind; :func:`remove_stale_temporaries` clears them.
+TEMPORARY_SUFFIX = ".tmp"
+# This version's names, and those of the mkstemp-based writer before it.
+_TEMPORARY_NAME = re.compile(r"^\..+\.([0-9a-f]{12}|[a-z0-9_]{8})\.tmp$")
+
+
+def _create_temporary(target: Path) -> tuple[int, str]:
+    """Create ``.<name>.<random>.tmp`` next to ``target`` with the mode a plain open() gives.
+
+    The file is created with ``os.open(..., 0o666)`` so the kernel applies the process umask
+    (and any default ACL) itself, exactly as for ``open(path, "w")``: the umask is never read,
+    so there is no ``os.umask`` set-and-restore race between threads, and no dependence on
+    ``/proc``. ``tempfile.mkstemp`` would force 0600 and need the umask to undo it.
+    """
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0)
+    flags |= getattr(os, "O_BINARY", 0)
+    for _ in range(100):
+        name = target.parent / f".{target.name}.{secrets.token_hex(6)}{TEMPORARY_SUFFIX}"
+        try:
+            return os.open(name, flags, 0o666), str(name)
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"{target}: could not create a temporary file next to it")
+
+
+def _fsync_directory(directory: Path) -> None:
+    """Make a rename in ``directory`` durable (a no-op where directories cannot be opened)."""
+    try:
+        fd = os.open(directory, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:  # e.g. Windows, where a directory cannot be opened for fsync
+        return
+    try:
+        os.fsync(fd)
+    except OSError as error:
+        # Some file systems do not support fsync on a directory; the rename itself is done.
+        if error.errno not in (errno.EINVAL, errno.ENOTSUP, errno.EBADF):
+            raise
+    finally:
+        os.close(fd)
+
+
+_STORAGE_ERRORS = tuple(
+    getattr(errno, name) for name in ("ENOSPC", "EDQUOT", "EIO", "EFBIG") if hasattr(errno, name)
+)
+
+
+def _write_error(target: Path, error: OSError) -> MrbaTuneError:
+    """A one-line error for a failed write: a path problem is bad input (3), the rest exit 1."""
+    reason = error.strerror or type(error).__name__
+    if isinstance(error, (NotADirectoryError, IsADirectoryError, PermissionError)) or (
+        error.errno in (errno.EROFS, errno.ENOENT, errno.ENAMETOOLONG, errno.EEXIST)
+    ):
+        return ConfigError(f"{target}: cannot write here ({reason}); choose a writable file path")
+    return MrbaTuneError(f"{target}: writing failed ({reason}); nothing was replaced")
 
 
 @contextlib.contextmanager
 def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO[Any]]:
     """Open a temporary file next to ``path`` and rename it onto ``path`` only on success.
 
-    An interrupted or failing writer never leaves a half-written ``path`` behind.
+    An interrupted or failing writer never leaves a half-written ``path`` behind. The data is
+    fsync'ed before the rename and the directory after it, so a power cut leaves either the old
+    or the new file. A new file gets the permissions ``open(path, "w")`` would give it (0666
+    less the umask); a replaced file keeps its permission bits.
     """
     target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp_name = _create_temporary(target)
+    except OSError as error:
+        raise _write_error(target, error) from None
     encoding = None if "b" in mode else "utf-8"
     try:
+        with contextlib.suppress(FileNotFoundError):
+            os.chmod(fd, stat.S_IMODE(os.stat(target).st_mode))
         with open(fd, mode, encoding=encoding) as handle:
-            yield handle
-            handle.flush()
-            os.fsync(handle.fileno())
-        # mkstemp creates 0600; give the file the permissions a plain open() would.
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp_name, 0o666 & ~umask)
-        os.replace(tmp_name, target)
+            try:
+                yield handle
+            except OSError as error:
+                # A full disk shows up in the writer's own write() calls.
+                if error.errno in _STORAGE_ERRORS:
+                    raise _write_error(target, error) from None
+                raise
+            try:
+                handle.flush()
+                os.fsync(handle.fileno())
+            except OSError as error:
+                raise _write_error(target, error) from None
+        try:
+            os.replace(tmp_name, target)
+            _fsync_directory(target.parent)
+        except OSError as error:
+            raise _write_error(target, error) from None
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp_name)
         raise
+
+
+def remove_stale_temporaries(folder: str | os.PathLike[str]) -> list[Path]:
+    """Delete the temporary files of atomic writes that a killed run left in ``folder``.
+
+    Only call this while holding the folder's lock: a live writer's temporary file looks the
+    same. Returns the files removed.
+    """
+    removed = []
+    for candidate in sorted(Path(folder).glob(f".*{TEMPORARY_SUFFIX}")):
+        if _TEMPORARY_NAME.match(candidate.name) and candidate.is_file():
+            with contextlib.suppress(FileNotFoundError):
+                candidate.unlink()
+                removed.append(candidate)
+    return removed
+
+
+def check_output_path(path: str | os.PathLike[str], kind: str = "file", flag: str = "") -> Path:
+    """Check, before any work, that ``path`` can be written as a ``kind`` (``file``/``folder``).
+
+    Refused (:class:`ConfigError`, exit code 3, one line naming the path): a file path that is a
+    folder or a device, a folder path that is a file, a path below a file, and a location where
+    no file can be created. The last is probed by creating and removing a temporary file in the
+    nearest existing folder: permission bits alone do not tell (root ignores them, and
+    read-only or virtual file systems refuse anyway). Nothing else is created.
+    """
+    target = Path(path)
+    label = f"{flag} " if flag else ""
+    if kind not in ("file", "folder"):
+        raise ValueError(f"kind must be 'file' or 'folder', not {kind!r}")
+    if kind == "file" and target.is_dir():
+        raise ConfigError(
+            f"{target}: {label}is a folder, but a file is expected here; give a file path "
+            "(a file inside that folder, for example)"
+        )
+    if kind == "file" and target.exists() and not target.is_file():
+        raise ConfigError(
+            f"{target}: {label}exists and is not a regular file (a device or pipe); "
+            "mrba-tune writes files atomically and would replace it: give a file path"
+        )
+    if kind == "folder" and target.exists() and not target.is_dir():
+        raise ConfigError(
+            f"{target}: {label}is a file, but a folder is expected here; give a folder path"
+        )
+    ancestor = target if kind == "folder" else target.parent
+    while not ancestor.exists():
+        if ancestor.parent == ancestor:
+            break
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise ConfigError(
+            f"{target}: {label}cannot be created: {ancestor} is a file, not a folder; "
+            "choose another path"
+        )
+    try:
+        fd, probe = _create_temporary(ancestor / ".mrba-tune-write-check")
+    except OSError as error:
+        raise ConfigError(
+            f"{target}: {label}is not writable ({ancestor}: {error.strerror or error}); "
+            "choose a folder you can write to"
+        ) from None
+    os.close(fd)
+    with contextlib.suppress(FileNotFoundError):
+        os.unlink(probe)
+    return target
 
 
 def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
@@ -71,44 +217,121 @@ def sha256_text(text: str) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
-def read_yaml(path: str | os.PathLike[str]) -> Any:
-    """Read a YAML file with ``yaml.safe_load``; any problem is a one-line :class:`ConfigError`.
+def _read_capped(target: Path, limit: int, what: str) -> bytes:
+    """The bytes of ``target``, refused before reading when larger than ``limit``."""
+    try:
+        with open(target, "rb") as handle:
+            data = handle.read(limit + 1)
+            size = max(os.fstat(handle.fileno()).st_size, len(data))
+    except FileNotFoundError:
+        raise ConfigError(f"{target}: file not found") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{target}: is a directory, expected a {what} file") from None
+    except OSError as error:
+        raise ConfigError(f"{target}: cannot read ({error.strerror or error})") from None
+    if len(data) > limit:
+        raise ConfigError(
+            f"{target}: {size / (1 << 20):.3g} MB, over the {limit / (1 << 20):g} MB limit for "
+            f"{what} files (refused before parsing); check the path, this is not such a file"
+        )
+    return data
 
-    Tags that would construct Python objects are refused by ``safe_load``; aliases (anchors) are
-    refused too, because a configuration or gain file has no use for them.
+
+def _yaml_loader(text: str) -> Any:
+    import yaml
+
+    loader_class = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+    return loader_class(text)
+
+
+def _check_nodes(loader: Any, root: Any, target: Path) -> None:
+    """Refuse aliases and duplicated mapping keys anywhere in a composed YAML document.
+
+    PyYAML keeps the last of duplicated keys without a word, so ``K:`` written twice in a gain
+    file would silently pick one. The walk is iterative: nesting depth cannot overflow it.
+    """
+    import yaml
+
+    seen: set[int] = set()
+    stack: list[tuple[Any, str]] = [(root, "")]
+    while stack:
+        node, where = stack.pop()
+        if id(node) in seen:  # a composed node reached twice is an alias
+            line = node.start_mark.line + 1
+            raise ConfigError(
+                f"{target}: YAML aliases/anchors are not allowed (line {line}); write values out"
+            )
+        seen.add(id(node))
+        if isinstance(node, yaml.SequenceNode):
+            stack.extend((item, f"{where}[{i}]") for i, item in enumerate(node.value))
+        elif isinstance(node, yaml.MappingNode):
+            first: dict[Any, int] = {}
+            for key_node, value_node in node.value:
+                name = key_node.value if isinstance(key_node, yaml.ScalarNode) else None
+                path = f"{where}.{name}" if where else str(name)
+                if name is not None:
+                    # Compare keys as the loaded dict would: 1, 01 and true are one key.
+                    key = loader.construct_object(key_node)
+                    try:
+                        hash(key)
+                    except TypeError:
+                        continue
+                    line = key_node.start_mark.line + 1
+                    if key in first:
+                        raise ConfigError(
+                            f"{target}: duplicated key '{path}' at line {line} (first at line "
+                            f"{first[key]}); a key may appear once, remove one of them"
+                        )
+                    first[key] = line
+                stack.append((key_node, path))
+                stack.append((value_node, path))
+
+
+def read_yaml(path: str | os.PathLike[str], max_bytes: int = MAX_YAML_BYTES) -> Any:
+    """Read a YAML file strictly; any problem is a one-line :class:`ConfigError`.
+
+    Refused: files over ``max_bytes`` (before parsing), tags that would construct Python objects,
+    aliases (anchors: a configuration or gain file has no use for them), duplicated mapping keys
+    at any depth (named with their line), and text that is not UTF-8.
     """
     import yaml
 
     target = Path(path)
+    data = _read_capped(target, max_bytes, "YAML")
     try:
-        text = target.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"{target}: file not found") from None
-    except (OSError, UnicodeDecodeError) as error:
-        raise ConfigError(f"{target}: cannot read ({error})") from None
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as error:
+        raise ConfigError(
+            f"{target}: not UTF-8 text (byte {error.start}); save it as UTF-8"
+        ) from None
+    loader = _yaml_loader(text)
     try:
-        for event in yaml.parse(text, Loader=yaml.SafeLoader):
-            if isinstance(event, yaml.AliasEvent):
-                raise ConfigError(
-                    f"{target}: YAML aliases/anchors are not allowed; write values out"
-                )
-        return yaml.safe_load(text)
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        _check_nodes(loader, node, target)
+        return loader.construct_document(node)
     except yaml.YAMLError as error:
         mark = getattr(error, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""
         problem = getattr(error, "problem", None) or str(error).splitlines()[0]
         raise ConfigError(f"{target}: invalid YAML{where}: {problem}") from None
+    except RecursionError:
+        raise ConfigError(f"{target}: invalid YAML: nested too deeply") from None
+    finally:
+        loader.dispose()
 
 
 def read_json(path: str | os.PathLike[str]) -> Any:
     """Read a JSON file; any problem is a one-line :class:`ConfigError`."""
     target = Path(path)
+    data = _read_capped(target, MAX_JSON_BYTES, "JSON")
     try:
-        return json.loads(target.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"{target}: file not found") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        return json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as error:
         raise ConfigError(f"{target}: cannot read JSON ({error})") from None
+    except RecursionError:
+        raise ConfigError(f"{target}: cannot read JSON (nested too deeply)") from None
 
 
 def dump_yaml(payload: Any) -> str:

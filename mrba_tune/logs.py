@@ -23,10 +23,15 @@ difference followed by a zero-phase (forward-backward) Butterworth low-pass, whi
 the signal in time (:func:`zero_phase_derivative`).
 
 Checks on load (each failure is a one-line :class:`~mrba_tune.errors.LogFormatError` naming the
-file, the problem and the fix): readable non-empty file, required columns present, numeric
-values, no NaN/inf, at least :data:`MIN_SAMPLES` rows, strictly increasing time, no gross gap
-(a step longer than :data:`MAX_GAP_RATIO` times the median). Sample-time jitter is reported;
-voltages beyond the battery limit are flagged as warnings, not errors.
+file, the problem and the fix): readable non-empty file no larger than :data:`MAX_LOG_BYTES`
+(checked before parsing), no column named twice in the raw header (pandas would silently rename
+the copy), rows no longer than the header, required columns present, numeric column types (a
+boolean, text-typed Parquet or date column is refused, not coerced), no NaN/inf, magnitudes
+within :data:`MAX_ABS_VALUE` (SI units), at least :data:`MIN_SAMPLES` rows, strictly
+increasing time, a sample rate between :data:`MIN_RATE_HZ` and :data:`MAX_RATE_HZ` (else the
+time column is in another unit: the message names the ``time_unit`` / ``--time-unit`` that
+fits), no gross gap (a step longer than :data:`MAX_GAP_RATIO` times the median). Sample-time
+jitter is reported; voltages beyond the battery limit are flagged as warnings, not errors.
 """
 
 from __future__ import annotations
@@ -52,6 +57,18 @@ def _misspelt(wanted: str, columns: Sequence[str]) -> str:
 
 
 MIN_SAMPLES = 50
+# A drive log larger than this is refused before parsing (split it into experiments).
+MAX_LOG_BYTES = 1 << 30
+# Sample rates a wheel-drive log can have; outside, the time column is in another unit.
+MIN_RATE_HZ = 5.0
+MAX_RATE_HZ = 100e3
+# Time column units and their factor to seconds (``--time-unit``).
+TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
+_UNIT_WORDS = {"s": "seconds", "ms": "milliseconds", "us": "microseconds", "ns": "nanoseconds"}
+# No wheel drive reaches these magnitudes (SI units: V, rad/s, rad); beyond them a value is a
+# unit or logging error, and near the float limit it would overflow later computations.
+MAX_ABS_VALUE = 1e6
+MAX_ABS_TIME_S = 1e12
 MAX_GAP_RATIO = 2.5
 JITTER_WARNING = 0.01
 DEFAULT_COUNTS_PER_REV = 4096
@@ -93,6 +110,10 @@ class DriveLog:
     source_kind: str = "velocity"
     counts_per_rev: int = DEFAULT_COUNTS_PER_REV
     warnings: tuple[str, ...] = field(default=())
+
+    def __str__(self) -> str:
+        # Messages that name "the log" name its file, whether given as a path or as a DriveLog.
+        return self.path
 
     @property
     def samples(self) -> int:
@@ -168,29 +189,90 @@ def zero_phase_derivative(
     return np.asarray(filtfilt(b, a, derivative, axis=0, padtype="odd"), dtype=float)
 
 
+def _duplicated_columns(path: Path, names: Sequence[str]) -> None:
+    """Refuse a header that names a column twice (also after trimming spaces, or by case).
+
+    pandas renames a second ``voltage_left`` to ``voltage_left.1`` and reads the first without a
+    word, so the check runs on the raw header.
+    """
+    seen: dict[str, int] = {}
+    for index, raw in enumerate(names):
+        name = str(raw).strip()
+        folded = name.casefold()
+        if folded in seen:
+            first = names[seen[folded]]
+            same = "" if str(first).strip() == name else f" ('{first}' and '{raw}')"
+            raise LogFormatError(
+                f"{path}: column '{name}' appears twice in the header{same}, columns "
+                f"{seen[folded] + 1} and {index + 1}; it is ambiguous which one holds the data: "
+                "remove or rename one (--map NAME=COLUMN picks a column)"
+            )
+        seen[folded] = index
+
+
+def _csv_header(path: Path) -> list[str]:
+    import csv
+
+    try:
+        with open(path, encoding="utf-8", newline="") as handle:
+            return next(csv.reader(handle, skipinitialspace=True), [])
+    except (UnicodeDecodeError, csv.Error) as error:
+        raise LogFormatError(
+            f"{path}: cannot read the header ({error}); save as UTF-8 CSV"
+        ) from None
+
+
 def _read_table(path: Path) -> Any:
     import pandas as pd
 
     if not path.exists():
         raise LogFormatError(f"{path}: file not found; check the path")
-    if path.stat().st_size == 0:
+    if not path.is_file():
+        raise LogFormatError(f"{path}: is not a file; give a .csv or .parquet drive log")
+    size = path.stat().st_size
+    if size == 0:
         raise LogFormatError(f"{path}: file is empty; expected a header row and samples")
+    if size > MAX_LOG_BYTES:
+        raise LogFormatError(
+            f"{path}: {size / (1 << 30):.3g} GB, over the {MAX_LOG_BYTES / (1 << 30):g} GB limit "
+            "for one drive log (refused before parsing); split it into several experiments"
+        )
     suffix = path.suffix.lower()
     try:
         if suffix in (".parquet", ".pq"):
+            import pyarrow.parquet as pq
+
+            _duplicated_columns(path, pq.read_schema(path).names)
             return pd.read_parquet(path)
         if suffix in (".csv", ".txt"):
-            return pd.read_csv(path, skipinitialspace=True)
+            _duplicated_columns(path, _csv_header(path))
+            frame = pd.read_csv(path, skipinitialspace=True)
+            if not isinstance(frame.index, pd.RangeIndex):
+                # pandas turns the first column into the index when every row has one field
+                # more than the header: all columns would be shifted by one.
+                raise LogFormatError(
+                    f"{path}: the rows have more fields than the header "
+                    f"({len(frame.columns)} names); every row needs one value a column"
+                )
+            return frame
+    except LogFormatError:
+        raise
     except pd.errors.EmptyDataError:
         raise LogFormatError(f"{path}: file is empty; expected a header row and samples") from None
     except (OSError, ValueError, pd.errors.ParserError) as error:
-        first = str(error).splitlines()[0] if str(error) else type(error).__name__
-        raise LogFormatError(f"{path}: cannot parse the table ({first})") from None
+        raise LogFormatError(f"{path}: cannot parse the table ({_first_line(error)})") from None
     except Exception as error:  # pyarrow raises its own error types on corrupt files
-        raise LogFormatError(f"{path}: cannot read ({type(error).__name__}: {error})") from None
+        raise LogFormatError(
+            f"{path}: cannot read ({type(error).__name__}: {_first_line(error)})"
+        ) from None
     raise LogFormatError(
         f"{path}: unknown file type '{suffix}'; drive logs are .csv or .parquet files"
     )
+
+
+def _first_line(error: BaseException) -> str:
+    text = str(error).strip()
+    return text.splitlines()[0] if text else type(error).__name__
 
 
 def _resolve_columns(
@@ -263,19 +345,51 @@ def _resolve_columns(
     return time_column, found
 
 
-def _numeric(path: Path, frame: Any, column: str) -> NDArray[np.float64]:
+def _numeric(
+    path: Path, frame: Any, column: str, text_source: bool, limit: float, unit: str
+) -> NDArray[np.float64]:
+    """The column as floats; refused if not numbers, not finite, or beyond ``limit``.
+
+    Numbers stored as something else (booleans, text in a Parquet file, dates) are refused,
+    not coerced: a typed file that stores them so was written by a program that meant
+    something else. Only a CSV, which has no types, has its cells parsed as numbers.
+    """
     import pandas as pd
+    from pandas.api import types
 
     raw = frame[column]
-    values = pd.to_numeric(raw, errors="coerce")
-    bad = values.isna() & raw.notna()
-    if bool(bad.any()):
-        row = int(np.flatnonzero(bad.to_numpy())[0])
+    dtype = raw.dtype
+    if types.is_bool_dtype(dtype):
         raise LogFormatError(
-            f"{path}: column '{column}' row {row + 1} is not a number ({raw.iloc[row]!r}); "
+            f"{path}: column '{column}' holds booleans (true/false), not numbers; "
             "drive logs hold numbers only"
         )
-    array = values.to_numpy(dtype=float)
+    if text_source is False and (types.is_object_dtype(dtype) or types.is_string_dtype(dtype)):
+        raise LogFormatError(
+            f"{path}: column '{column}' holds text (type {dtype}), not numbers, even where the "
+            "text reads as a number; store it as a float or integer column"
+        )
+    if types.is_complex_dtype(dtype) or not (
+        types.is_numeric_dtype(dtype)
+        or (text_source and types.is_object_dtype(dtype))
+        or (text_source and types.is_string_dtype(dtype))
+    ):
+        raise LogFormatError(
+            f"{path}: column '{column}' has type {dtype}, not a real number type; store it as "
+            "a float or integer column"
+        )
+    if types.is_numeric_dtype(dtype):
+        array = raw.to_numpy(dtype=float, na_value=np.nan)
+    else:
+        values = pd.to_numeric(raw, errors="coerce")
+        bad = values.isna() & raw.notna()
+        if bool(bad.any()):
+            row = int(np.flatnonzero(bad.to_numpy())[0])
+            raise LogFormatError(
+                f"{path}: column '{column}' row {row + 1} is not a number ({raw.iloc[row]!r}); "
+                "drive logs hold numbers only"
+            )
+        array = values.to_numpy(dtype=float, na_value=np.nan)
     finite = np.isfinite(array)
     if not finite.all():
         row = int(np.flatnonzero(~finite)[0])
@@ -283,14 +397,50 @@ def _numeric(path: Path, frame: Any, column: str) -> NDArray[np.float64]:
             f"{path}: column '{column}' row {row + 1} is {array[row]} (missing, NaN or inf); "
             "remove or fill the sample"
         )
+    return _plausible(path, column, array, limit, unit)
+
+
+def _plausible(
+    path: Path, column: str, array: NDArray[np.float64], limit: float, unit: str
+) -> NDArray[np.float64]:
+    beyond = np.abs(array) > limit
+    if beyond.any():
+        row = int(np.flatnonzero(beyond)[0])
+        raise LogFormatError(
+            f"{path}: column '{column}' row {row + 1} is {array[row]:.6g}, beyond the "
+            f"plausibility limit of {limit:g} {unit}; check the log's units or remove the sample"
+        )
     return array
 
 
+def _check_rate(path: Path, column: str, median_step: float, time_unit: str) -> None:
+    """Refuse a sample rate no drive log has, naming the ``--time-unit`` that fits."""
+    rate = 1.0 / median_step
+    if MIN_RATE_HZ <= rate <= MAX_RATE_HZ:
+        return
+    declared = f" read as {_UNIT_WORDS[time_unit]}" if time_unit != "s" else ""
+    hint = "check the time column"
+    for unit, factor in TIME_UNITS.items():
+        candidate = rate * TIME_UNITS[time_unit] / factor
+        if unit != time_unit and MIN_RATE_HZ <= candidate <= MAX_RATE_HZ:
+            hint = (
+                f"if '{column}' is in {_UNIT_WORDS[unit]} ({candidate:.6g} Hz), pass "
+                f"--time-unit {unit} (drive.time_unit: {unit} in a study)"
+            )
+            break
+    raise LogFormatError(
+        f"{path}: time column '{column}'{declared} has a median step of {median_step:.6g} s "
+        f"({rate:.6g} Hz), not a plausible drive-log rate ({MIN_RATE_HZ:g} Hz to "
+        f"{MAX_RATE_HZ / 1e3:g} kHz); {hint}"
+    )
+
+
 def read_drive_log(
-    path: str | os.PathLike[str],
+    path: str | os.PathLike[str] | DriveLog,
     column_map: Mapping[str, str] | None = None,
     counts_per_rev: int = DEFAULT_COUNTS_PER_REV,
     battery_voltage_V: float = 24.0,
+    time_unit: str = "s",
 ) -> DriveLog:
     """Read and check one drive log (CSV or Parquet).
 
@@ -304,6 +454,12 @@ def read_drive_log(
         Encoder counts per revolution for ``counts`` columns (default 4096).
     battery_voltage_V : float
         Voltages beyond +/- this value are flagged in :attr:`DriveLog.warnings`.
+    time_unit : str
+        Unit of the time column: ``s`` (default), ``ms``, ``us`` or ``ns``. A time column
+        whose sample rate is implausible in the declared unit is refused, naming the unit that
+        fits.
+
+    A :class:`DriveLog` given as ``path`` is returned as it is (it was checked when read).
 
     Returns
     -------
@@ -315,12 +471,20 @@ def read_drive_log(
     LogFormatError
         Naming the file and the problem, for every failed check listed in the module docstring.
     """
+    if isinstance(path, DriveLog):
+        return path
     target = Path(path)
+    if time_unit not in TIME_UNITS:
+        raise LogFormatError(
+            f"{target}: unknown time unit '{time_unit}'{closest_match(time_unit, TIME_UNITS)}; "
+            f"use one of {list(TIME_UNITS)}"
+        )
     if counts_per_rev <= 0:
         raise LogFormatError(
             f"{target}: counts per revolution must be positive, got {counts_per_rev}"
         )
     frame = _read_table(target)
+    text_source = target.suffix.lower() in (".csv", ".txt")
     columns = [str(c) for c in frame.columns]
     frame.columns = columns
     time_column, channels = _resolve_columns(target, columns, dict(column_map or {}))
@@ -328,16 +492,20 @@ def read_drive_log(
         raise LogFormatError(
             f"{target}: {len(frame)} sample rows; at least {MIN_SAMPLES} are needed to fit a model"
         )
-    time_s = _numeric(target, frame, time_column)
+    time_s = _numeric(target, frame, time_column, text_source, np.inf, "")
+    time_s = time_s * TIME_UNITS[time_unit] if time_unit != "s" else time_s
     steps = np.diff(time_s)
     if np.any(steps <= 0):
         row = int(np.flatnonzero(steps <= 0)[0]) + 1
         what = "repeated" if steps[row - 1] == 0 else "decreasing"
         raise LogFormatError(
-            f"{target}: time is {what} at row {row + 1} ({time_s[row - 1]!r} -> {time_s[row]!r}); "
+            f"{target}: time is {what} at row {row + 1} ({float(time_s[row - 1])!r} -> "
+            f"{float(time_s[row])!r}); "
             "time must increase strictly (sort the log or drop duplicate samples)"
         )
     median_step = float(np.median(steps))
+    _check_rate(target, time_column, median_step, time_unit)
+    _plausible(target, time_column, time_s, MAX_ABS_TIME_S, "s")
     if np.max(steps) > MAX_GAP_RATIO * median_step:
         row = int(np.argmax(steps)) + 1
         raise LogFormatError(
@@ -353,14 +521,16 @@ def read_drive_log(
         )
     voltages, motions, kinds = [], [], []
     for name, (voltage_column, kind, motion_column) in channels.items():
-        voltage = _numeric(target, frame, voltage_column)
+        voltage = _numeric(target, frame, voltage_column, text_source, MAX_ABS_VALUE, "V")
         peak = float(np.max(np.abs(voltage)))
         if peak > battery_voltage_V:
             warnings.append(
                 f"{target}: channel '{name}' voltage reaches {peak:.3g} V, beyond the "
                 f"{battery_voltage_V:g} V battery limit; check the log units"
             )
-        motion = _numeric(target, frame, motion_column)
+        unit = {"velocity": "rad/s", "position": "rad"}.get(kind, "counts")
+        limit = MAX_ABS_VALUE * (counts_per_rev / (2.0 * np.pi) if kind == "counts" else 1.0)
+        motion = _numeric(target, frame, motion_column, text_source, limit, unit)
         if kind == "counts":
             motion = motion * (2.0 * np.pi / counts_per_rev)
         voltages.append(voltage)
@@ -381,15 +551,21 @@ def read_drive_log(
 
 
 def read_drive_logs(
-    paths: Sequence[str | os.PathLike[str]],
+    paths: Sequence[str | os.PathLike[str] | DriveLog],
     column_map: Mapping[str, str] | None = None,
     counts_per_rev: int = DEFAULT_COUNTS_PER_REV,
     battery_voltage_V: float = 24.0,
+    time_unit: str = "s",
 ) -> list[DriveLog]:
-    """Read several logs (several experiments); they must have the same channels."""
+    """Read several logs (several experiments); they must have the same channels.
+
+    Items that are already :class:`DriveLog` objects are taken as they are.
+    """
     if not paths:
         raise LogFormatError("no drive log given; pass at least one LOG file")
-    logs = [read_drive_log(p, column_map, counts_per_rev, battery_voltage_V) for p in paths]
+    logs = [
+        read_drive_log(p, column_map, counts_per_rev, battery_voltage_V, time_unit) for p in paths
+    ]
     first = logs[0]
     for log in logs[1:]:
         if log.channel_names != first.channel_names:

@@ -21,14 +21,21 @@ Paths in the study file are relative to the study file.
 
 from __future__ import annotations
 
+import contextlib
+import json
+import math
 import os
+import re
+import secrets
+import socket
 import sys
-from collections.abc import Callable, Sequence
+import time
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mrba_tune.errors import ConfigError, reject_unknown_keys
+from mrba_tune.errors import ConfigError, closest_match, reject_unknown_keys
 from mrba_tune.stages import StageOutcome, StageRunner
 
 _TOP_KEYS = (
@@ -43,10 +50,39 @@ _TOP_KEYS = (
     "tuning",
     "export",
 )
-_DRIVE_KEYS = ("estimation", "validation", "structure", "fix", "map", "counts_per_rev")
+_DRIVE_KEYS = (
+    "estimation",
+    "validation",
+    "structure",
+    "fix",
+    "map",
+    "counts_per_rev",
+    "time_unit",
+)
 _WALKING_KEYS = ("training", "holdout", "sample_rate_hz")
 _SIMULATION_KEYS = ("substeps", "ideal_sensors", "start")
 _EXPORT_KEYS = ("node", "layout")
+# The extensions the readers take (mrba_tune.logs, mrba_tune.trajectories), checked at load so a
+# wrong file is refused before anything is written.
+_LOG_SUFFIXES = (".csv", ".txt", ".parquet", ".pq")
+_TRAJECTORY_SUFFIXES = (".csv", ".c3d", ".trc", ".bvh")
+_ROS_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+# Files a study writes into its output folder; a study input there would be overwritten.
+OUTPUT_NAMES = (
+    "settings.yaml",
+    "tuning.yaml",
+    "model.yaml",
+    "validation.json",
+    "metrics_paper.json",
+    "metrics_tuned.json",
+    "gains.yaml",
+    "gains_pid.yaml",
+    "gains.tuning.json",
+    "gains_ros2.yaml",
+    "study.html",
+    "study.pdf",
+)
+LOCK_NAME = ".mrba-tune.lock"
 
 
 @dataclass(frozen=True)
@@ -62,6 +98,7 @@ class Study:
     fix: tuple[tuple[str, float], ...] = ()
     column_map: tuple[tuple[str, str], ...] = ()
     counts_per_rev: int = 4096
+    time_unit: str = "s"
     training: tuple[Path, ...] = ()
     holdout: tuple[Path, ...] = ()
     robot: dict[str, Any] = field(default_factory=dict)
@@ -81,35 +118,90 @@ def _mapping(value: Any, where: str) -> dict[str, Any]:
     return value
 
 
-def _paths(value: Any, base: Path, where: str, required: bool) -> tuple[Path, ...]:
+def _paths(
+    value: Any, base: Path, where: str, required: bool, suffixes: Sequence[str], what: str
+) -> tuple[Path, ...]:
     if value is None:
         value = []
     if isinstance(value, str):
         value = [value]
-    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+    if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
         raise ConfigError(f"{where}: expected a list of file paths")
     if required and not value:
         raise ConfigError(f"{where}: needs at least one file")
     paths = tuple((base / v).resolve() for v in value)
     for given, path in zip(value, paths, strict=True):
+        if path.suffix.lower() not in suffixes:
+            raise ConfigError(
+                f"{where}: '{given}' has extension '{path.suffix}', not a {what} "
+                f"({', '.join(suffixes)}); check the path"
+            )
         if not path.is_file():
             raise ConfigError(f"{where}: data file '{given}' not found (looked for {path})")
     return paths
 
 
+def _refuse_non_finite(value: Any, where: str) -> None:
+    """Refuse NaN and infinity anywhere in a section (``.nan`` is valid YAML, not a setting)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ConfigError(f"{where}: {value} is not a finite number; give a number")
+    if isinstance(value, dict):
+        for key, item in value.items():
+            _refuse_non_finite(item, f"{where}.{key}")
+    elif isinstance(value, list):
+        for index, item in enumerate(value):
+            _refuse_non_finite(item, f"{where}[{index}]")
+
+
+def _check_simulation(section: dict[str, Any], where: str) -> None:
+    reject_unknown_keys(section, _SIMULATION_KEYS, where)
+    substeps = section.get("substeps", 1)
+    if not isinstance(substeps, int) or isinstance(substeps, bool) or substeps <= 0:
+        raise ConfigError(f"{where}.substeps: expected a positive integer, found {substeps!r}")
+    if not isinstance(section.get("ideal_sensors", False), bool):
+        raise ConfigError(
+            f"{where}.ideal_sensors: expected true or false, found {section['ideal_sensors']!r}"
+        )
+    if section.get("start", "rest") not in ("rest", "walking"):
+        raise ConfigError(f"{where}.start: expected rest or walking, found {section['start']!r}")
+
+
+def _check_export(section: dict[str, Any], where: str) -> None:
+    reject_unknown_keys(section, _EXPORT_KEYS, where)
+    node = section.get("node", "mrba_user_following")
+    if not isinstance(node, str) or not _ROS_NAME.match(node):
+        raise ConfigError(
+            f"{where}.node: expected a ROS 2 node name (letters, digits, _), found {node!r}"
+        )
+    if section.get("layout", "nested") not in ("nested", "flat"):
+        raise ConfigError(f"{where}.layout: expected nested or flat, found {section['layout']!r}")
+
+
 def load_study(path: str | os.PathLike[str], output: str | os.PathLike[str] | None = None) -> Study:
-    """Read and validate a study file; unknown keys and missing data files are errors."""
-    from mrba_tune.fileio import read_yaml
+    """Read and validate a study file; unknown keys and missing data files are errors.
+
+    Everything is checked here, before a run writes anything: keys, types, ranges and finite
+    numbers of every section (the robot, arm and tuning sections with the same checks as the
+    commands that read them), the data files (present, with an extension their reader takes),
+    and the output folder (a folder, writable, holding no study input it would overwrite).
+    """
+    from mrba_tune.fileio import check_output_path, read_yaml
+    from mrba_tune.logs import TIME_UNITS
+    from mrba_tune.motor_model import STRUCTURES
     from mrba_tune.settings import settings_from_dict
 
     study_path = Path(path).resolve()
     where = str(path)
     data = _mapping(read_yaml(path), where)
     reject_unknown_keys(data, _TOP_KEYS, where)
+    _refuse_non_finite(data, where)
     base = study_path.parent
     name = data.get("name", study_path.stem)
-    if not isinstance(name, str) or not name or "/" in name:
+    if not isinstance(name, str) or not name or "/" in name or name in (".", ".."):
         raise ConfigError(f"{where}: name: expected a folder-safe string, found {name!r}")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        raise ConfigError(f"{where}: description: expected text, found {description!r}")
 
     drive = _mapping(data.get("drive"), f"{where}: drive")
     reject_unknown_keys(drive, _DRIVE_KEYS, f"{where}: drive")
@@ -118,12 +210,23 @@ def load_study(path: str | os.PathLike[str], output: str | os.PathLike[str] | No
         if not isinstance(value, (int, float)) or isinstance(value, bool):
             raise ConfigError(f"{where}: drive.fix.{key}: expected a number, found {value!r}")
     column_map = _mapping(drive.get("map"), f"{where}: drive.map")
+    for key, value in column_map.items():
+        if not isinstance(key, str) or not isinstance(value, str) or not value:
+            raise ConfigError(f"{where}: drive.map.{key}: expected a column name, found {value!r}")
     structure = drive.get("structure", "first-order")
-    if not isinstance(structure, str):
-        raise ConfigError(f"{where}: drive.structure: expected a name, found {structure!r}")
+    if structure not in STRUCTURES:
+        raise ConfigError(
+            f"{where}: drive.structure: unknown structure {structure!r}"
+            f"{closest_match(str(structure), STRUCTURES)}; use one of {list(STRUCTURES)}"
+        )
     counts = drive.get("counts_per_rev", 4096)
     if not isinstance(counts, int) or isinstance(counts, bool) or counts <= 0:
         raise ConfigError(f"{where}: drive.counts_per_rev: expected a positive integer")
+    time_unit = drive.get("time_unit", "s")
+    if time_unit not in TIME_UNITS:
+        raise ConfigError(
+            f"{where}: drive.time_unit: expected one of {list(TIME_UNITS)}, found {time_unit!r}"
+        )
 
     walking = _mapping(data.get("walking"), f"{where}: walking")
     reject_unknown_keys(walking, _WALKING_KEYS, f"{where}: walking")
@@ -131,29 +234,45 @@ def load_study(path: str | os.PathLike[str], output: str | os.PathLike[str] | No
     arm = _mapping(data.get("arm"), f"{where}: arm")
     settings_from_dict({"robot": robot, "arm": arm}, where)
     simulation = _mapping(data.get("simulation"), f"{where}: simulation")
-    reject_unknown_keys(simulation, _SIMULATION_KEYS, f"{where}: simulation")
+    _check_simulation(simulation, f"{where}: simulation")
     tuning = _mapping(data.get("tuning"), f"{where}: tuning")
     _check_tuning(tuning, f"{where}: tuning")
     export = _mapping(data.get("export"), f"{where}: export")
-    reject_unknown_keys(export, _EXPORT_KEYS, f"{where}: export")
+    _check_export(export, f"{where}: export")
 
-    training = _paths(walking.get("training"), base, f"{where}: walking.training", True)
-    holdout = _paths(walking.get("holdout"), base, f"{where}: walking.holdout", False)
+    logs = (_LOG_SUFFIXES, "drive log")
+    walks = (_TRAJECTORY_SUFFIXES, "trajectory")
+    estimation = _paths(drive.get("estimation"), base, f"{where}: drive.estimation", True, *logs)
+    validation = _paths(drive.get("validation"), base, f"{where}: drive.validation", True, *logs)
+    training = _paths(walking.get("training"), base, f"{where}: walking.training", True, *walks)
+    holdout = _paths(walking.get("holdout"), base, f"{where}: walking.holdout", False, *walks)
     if set(training) & set(holdout):
         raise ConfigError(f"{where}: walking: a trajectory is both in training and holdout")
-    out = Path(output) if output is not None else Path(data.get("output", f"reports/{name}"))
+    given_output = data.get("output", f"reports/{name}")
+    if output is None and (not isinstance(given_output, str) or not given_output):
+        raise ConfigError(f"{where}: output: expected a folder path, found {given_output!r}")
+    out = Path(output) if output is not None else Path(given_output)
     if output is None and "output" in data:
         out = base / out
+    out = out.resolve()
+    check_output_path(out, "folder", "output folder")
+    for source in (study_path, *estimation, *validation, *training, *holdout):
+        if source.parent == out and source.name in OUTPUT_NAMES:
+            raise ConfigError(
+                f"{where}: the output folder {out} holds the study input {source.name}, which "
+                "the run would overwrite; choose another output folder"
+            )
     return Study(
         name=name,
         path=study_path,
-        output=out.resolve(),
-        estimation_logs=_paths(drive.get("estimation"), base, f"{where}: drive.estimation", True),
-        validation_logs=_paths(drive.get("validation"), base, f"{where}: drive.validation", True),
+        output=out,
+        estimation_logs=estimation,
+        validation_logs=validation,
         structure=structure,
         fix=tuple((str(k), float(v)) for k, v in fix.items()),
         column_map=tuple((str(k), str(v)) for k, v in column_map.items()),
         counts_per_rev=counts,
+        time_unit=time_unit,
         training=training,
         holdout=holdout,
         robot=robot,
@@ -162,7 +281,7 @@ def load_study(path: str | os.PathLike[str], output: str | os.PathLike[str] | No
         tuning=tuning,
         export_node=str(export.get("node", "mrba_user_following")),
         export_layout=str(export.get("layout", "nested")),
-        description=str(data.get("description", "")),
+        description=description,
     )
 
 
@@ -202,6 +321,7 @@ class StudyResult:
     output: Path
     outcomes: tuple[StageOutcome, ...]
     warnings: tuple[str, ...] = ()
+    run_id: str = ""
 
     @property
     def report_html(self) -> Path:
@@ -217,6 +337,7 @@ class StudyResult:
             "output": str(self.output),
             "outcomes": [o.to_dict() for o in self.outcomes],
             "warnings": list(self.warnings),
+            "run_id": self.run_id,
         }
 
     @classmethod
@@ -226,18 +347,163 @@ class StudyResult:
             Path(data["output"]),
             tuple(StageOutcome.from_dict(o) for o in data["outcomes"]),
             tuple(str(w) for w in data.get("warnings", ())),
+            str(data.get("run_id", "")),
         )
+
+
+@dataclass(frozen=True)
+class RunLock:
+    """The lock a run holds on its output folder (the lock file's content)."""
+
+    path: Path
+    run_id: str
+    pid: int
+    host: str
+    started: str
+    taken_over: str = ""  # the stale lock this run replaced, described; empty if none
+
+
+def _describe_owner(content: dict[str, Any]) -> str:
+    return (
+        f"pid {content.get('pid', '?')} on host {content.get('host', '?')}, started "
+        f"{content.get('started', '?')}, run {content.get('run_id', '?')}"
+    )
+
+
+def _pid_alive(pid: Any) -> bool:
+    if not isinstance(pid, int) or pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by another user
+        return True
+    return True
+
+
+@contextlib.contextmanager
+def output_lock(folder: Path, study: str = "") -> Iterator[RunLock]:
+    """Hold ``folder/.mrba-tune.lock`` for the duration of a run.
+
+    The lock file records the owner's pid, host, start time and run id. It is held with an
+    exclusive ``flock``, which the kernel releases when the owner dies, even by SIGKILL: a lock
+    file whose flock is free is stale. A stale lock from this host is taken over (the caller
+    warns); one from another host is refused, because its pid cannot be checked from here.
+    A second run into a folder whose lock is held fails with :class:`ConfigError` naming the
+    lock and its owner. The file is removed when the run ends.
+    """
+    import fcntl
+
+    path = folder / LOCK_NAME
+    host = socket.gethostname()
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            content = _read_lock(fd)
+            os.close(fd)
+            raise ConfigError(
+                f"{path}: the output folder is in use by another run ({_describe_owner(content)}); "
+                "wait for it to finish or choose another output folder"
+            ) from None
+        # The previous owner may have removed the file between our open and our flock: then
+        # we hold a lock on a deleted file and must start again on the new one.
+        try:
+            same = os.path.samestat(os.fstat(fd), os.stat(path))
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)
+    try:
+        previous = _read_lock(fd)
+        taken_over = ""
+        if previous:
+            if previous.get("host", host) != host:
+                raise ConfigError(
+                    f"{path}: locked by a run on host {previous.get('host')!r} "
+                    f"({_describe_owner(previous)}), which cannot be checked from here; if "
+                    "that run is over, delete the lock file"
+                )
+            state = "still running, but not" if _pid_alive(previous.get("pid")) else "no longer"
+            taken_over = (
+                f"{path}: took over a stale lock ({_describe_owner(previous)}; that process is "
+                f"{state} holding it): the run ended without finishing"
+            )
+        started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+        stamp = started.replace("-", "").replace(":", "")
+        lock = RunLock(
+            path,
+            f"{stamp}-{os.getpid()}-{secrets.token_hex(3)}",
+            os.getpid(),
+            host,
+            started,
+            taken_over,
+        )
+        record = {
+            "pid": lock.pid,
+            "host": host,
+            "started": started,
+            "run_id": lock.run_id,
+            "study": study,
+        }
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, (json.dumps(record, sort_keys=True) + "\n").encode("utf-8"), 0)
+        os.fsync(fd)
+        yield lock
+    finally:
+        # Remove before unlocking, so no one can lock the old file after we let go of it.
+        with contextlib.suppress(FileNotFoundError):
+            if os.path.samestat(os.fstat(fd), os.stat(path)):
+                os.unlink(path)
+        os.close(fd)
+
+
+def _read_lock(fd: int) -> dict[str, Any]:
+    try:
+        size = os.fstat(fd).st_size
+        content = json.loads(os.pread(fd, min(size, 1 << 16), 0).decode("utf-8")) if size else {}
+    except (OSError, ValueError):
+        return {"note": "unreadable lock file"}
+    return content if isinstance(content, dict) else {"note": "unreadable lock file"}
 
 
 def run_study(
     study: Study, announce: Callable[[str], None] = lambda line: print(line, file=sys.stderr)
 ) -> StudyResult:
-    """Run every stage of ``study`` in order, reusing the unchanged ones."""
+    """Run every stage of ``study`` in order, reusing the unchanged ones.
+
+    The output folder is locked for the run (:func:`output_lock`): a second run into it is
+    refused. Temporary files a killed run left behind are removed first, and every stage record
+    names the run that wrote its outputs.
+    """
+    from mrba_tune.fileio import check_output_path, remove_stale_temporaries
+
+    out = study.output
+    check_output_path(out, "folder", "output folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise ConfigError(f"{out}: cannot create the output folder ({error.strerror})") from None
+    with output_lock(out, str(study.path)) as lock:
+        if lock.taken_over:
+            announce(f"mrba-tune study: warning: {lock.taken_over}")
+        removed = remove_stale_temporaries(out) + remove_stale_temporaries(out / ".stages")
+        if removed:
+            announce(
+                f"removed {len(removed)} temporary file(s) an interrupted run left in {out}: "
+                + ", ".join(p.name for p in removed)
+            )
+        return _run_stages(study, lock.run_id, announce)
+
+
+def _run_stages(study: Study, run_id: str, announce: Callable[[str], None]) -> StudyResult:
     from mrba_tune.fileio import dump_yaml
 
     out = study.output
-    out.mkdir(parents=True, exist_ok=True)
-    runner = StageRunner(out / ".stages")
+    runner = StageRunner(out / ".stages", run_id=run_id)
     model, validation = out / "model.yaml", out / "validation.json"
     metrics_paper, metrics_tuned = out / "metrics_paper.json", out / "metrics_tuned.json"
     gains, gains_pid = out / "gains.yaml", out / "gains_pid.yaml"
@@ -268,6 +534,13 @@ def run_study(
     identify += ["--counts-per-rev", str(study.counts_per_rev), "--out", str(model)]
     identify += ["--report", str(out)]
     validate = ["validate", str(model), *map(str, study.validation_logs)]
+    for name, column in study.column_map:
+        validate += ["--map", f"{name}={column}"]
+    if study.counts_per_rev != 4096:
+        validate += ["--counts-per-rev", str(study.counts_per_rev)]
+    if study.time_unit != "s":
+        identify += ["--time-unit", study.time_unit]
+        validate += ["--time-unit", study.time_unit]
     validate += ["--out", str(validation), "--report", str(out)]
     simulate = ["simulate", "--model", str(model), "--trajectory", *map(str, trajectories)]
     simulate += ["--out", str(metrics_paper), "--report", str(out), *sim_flags, *settings_flags]
@@ -339,7 +612,7 @@ def run_study(
     status = _tuning_status(tuning_json)
     if status not in (None, "converged") and not warnings:
         warnings.append(f"{tuning_json}: tuning status {status} (the best stable point was kept)")
-    return StudyResult(study.name, out, tuple(runner.outcomes), tuple(warnings))
+    return StudyResult(study.name, out, tuple(runner.outcomes), tuple(warnings), run_id)
 
 
 def _tuning_status(path: Path) -> str | None:

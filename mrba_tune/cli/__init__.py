@@ -6,8 +6,10 @@ Each command lives in its own module of this package and defines::
     def add_arguments(parser) -> None           # its flags
     def run(args) -> int                        # parse -> one library call -> write files
 
-Nothing is computed here. Errors raised by the library are mapped to exit codes
-(:mod:`mrba_tune.errors`) and printed as one line on stderr, without a traceback.
+Nothing is computed here. Output paths (``--out``, ``--report``, ``--json``) are checked before
+a command runs. Errors raised by the library are mapped to exit codes (:mod:`mrba_tune.errors`)
+and printed as one line on stderr, without a traceback; "internal error" is printed only for an
+exception no check anticipated, which is a bug.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import sys
 from collections.abc import Sequence
 
 from mrba_tune import __version__
+from mrba_tune.cli._arguments import check_output_arguments, output_arguments
 from mrba_tune.errors import EXIT_OTHER, EXIT_USAGE, MrbaTuneError
 
 # Order of the commands in --help: the order of the pipeline.
@@ -62,7 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
             formatter_class=argparse.RawDescriptionHelpFormatter,
         )
         module.add_arguments(sub)
-        sub.set_defaults(_run=module.run)
+        sub.set_defaults(_run=module.run, _outputs=output_arguments(sub))
     return parser
 
 
@@ -74,6 +77,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as stop:  # argparse exits 2 on usage errors, 0 on --help
         return int(stop.code) if isinstance(stop.code, int) else EXIT_USAGE
     try:
+        # Output paths are checked before any work, so a bad --out fails at once, not after a fit.
+        check_output_arguments(args)
         return int(args._run(args))
     except MrbaTuneError as error:
         print(f"mrba-tune {args.command}: error: {error}", file=sys.stderr)

@@ -63,3 +63,42 @@ def non_negative_int(text: str) -> int:
     if value < 0:
         raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
     return value
+
+
+# Flags that name something a command writes; a metavar of DIR marks a folder, else a file.
+OUTPUT_FLAGS = ("--out", "--report", "--json")
+
+
+def output_arguments(parser: argparse.ArgumentParser) -> tuple[tuple[str, str, str], ...]:
+    """(dest, kind, flag) of every output flag of a command's parser (see :data:`OUTPUT_FLAGS`)."""
+    found = []
+    for action in parser._actions:
+        flags = [flag for flag in action.option_strings if flag in OUTPUT_FLAGS]
+        if flags:
+            kind = "folder" if action.metavar == "DIR" else "file"
+            found.append((action.dest, kind, flags[0]))
+    return tuple(found)
+
+
+def check_output_arguments(args: argparse.Namespace) -> None:
+    """Refuse unusable output paths before a command does any work (exit code 3).
+
+    ``args._outputs`` lists the command's output flags (set by :func:`mrba_tune.cli.build_parser`).
+    """
+    from mrba_tune.fileio import check_output_path
+
+    for dest, kind, flag in getattr(args, "_outputs", ()):
+        value = getattr(args, dest, None)
+        if isinstance(value, str) and value:
+            check_output_path(value, kind, flag)
+
+
+def add_time_unit_argument(parser: argparse.ArgumentParser) -> None:
+    """``--time-unit s|ms|us|ns``: the unit of the drive logs' time column."""
+    parser.add_argument(
+        "--time-unit",
+        choices=("s", "ms", "us", "ns"),
+        default="s",
+        help="unit of the drive logs' time column (default %(default)s); a log whose sample "
+        "rate is implausible in this unit is refused, naming the unit that fits",
+    )

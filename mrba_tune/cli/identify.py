@@ -16,7 +16,12 @@ from __future__ import annotations
 import argparse
 import sys
 
-from mrba_tune.cli._arguments import add_log_arguments, name_number, positive_int
+from mrba_tune.cli._arguments import (
+    add_log_arguments,
+    add_time_unit_argument,
+    name_number,
+    positive_int,
+)
 
 HELP = "identify a wheel-motor model from drive logs"
 
@@ -38,6 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="fix a parameter (SI units); NAME or CHANNEL.NAME; repeatable",
     )
     add_log_arguments(parser)
+    add_time_unit_argument(parser)
     parser.add_argument("--out", metavar="MODEL.yaml", help="model file to write")
     parser.add_argument("--report", metavar="DIR", help="write identification.html/.pdf here")
     parser.add_argument(
@@ -78,10 +84,15 @@ def run(args: argparse.Namespace) -> int:
 
     from mrba_tune.fileio import dump_yaml
     from mrba_tune.identification import describe_fit, identify_logs
+    from mrba_tune.logs import read_drive_logs
 
+    # Read (and check) the logs here so --time-unit applies; identify_logs takes them as read.
+    logs = read_drive_logs(
+        args.logs, dict(args.map), args.counts_per_rev, args.battery_voltage, args.time_unit
+    )
     with tqdm(total=None, desc="identify", file=sys.stderr, disable=None, leave=False) as bar:
         fit, logs = identify_logs(
-            args.logs,
+            logs,
             structure=args.model,
             fixes=dict(args.fix),
             column_map=dict(args.map),

@@ -5,10 +5,11 @@ motor model (model.yaml), validation JSON, metrics JSON, simulation series (.jso
 .json.gz, schema mrba-tune/simulation/1: the time series behind Fig. 5 and Fig. 6), tuning
 JSON, gain files (YAML), drive logs (.csv/.parquet, checked against the model's channels) and
 human trajectories (hashed into the provenance). The files are checked against each other
-first: a drive log or validation whose channels are not the model's, a gain file tuned on
-another model, a metrics file simulated with another gain file or not from the runs of the
-series given, or a gain file that is not the tuning result are refused (exit code 3) and
-nothing is written.
+first: a gain file whose checksum does not match its content (edited by hand) is refused, never
+shown with a recomputed checksum; a drive log or validation whose channels are not the model's,
+a gain file tuned on another model, a metrics file simulated with another gain file or not from
+the runs of the series given, or a gain file that is not the tuning result are refused (exit
+code 3) and nothing is written.
 
 --kind auto (default) makes the one stage report the files describe, or the whole-study report
 when they span several stages. Output: DIR/KIND.html (one self-contained page: open it in any
@@ -72,10 +73,33 @@ def _command(args: argparse.Namespace) -> str:
     return shlex.join(words)
 
 
-def run(args: argparse.Namespace) -> int:
-    """Parse -> rebuild_report -> print where the report went."""
-    from mrba_tune.study_report import rebuild_report
+def check_gain_files(paths: list[str]) -> list[str]:
+    """Load every gain file with its full checks; return its warnings (forced gains).
 
+    A report must not present a hand-edited gain file as what was tuned: a file whose checksum
+    does not match its content is refused (exit code 3), as is one whose recorded safety check
+    fails now (exit code 4), exactly as the robot's loader would refuse it.
+    """
+    import warnings
+
+    from mrba_tune.gains import load_gains
+
+    messages = []
+    for path in paths:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            load_gains(path)
+        messages += [str(w.message) for w in caught]
+    return messages
+
+
+def run(args: argparse.Namespace) -> int:
+    """Parse -> check the gain files -> rebuild_report -> print where the report went."""
+    from mrba_tune.study_report import classify_result_files, rebuild_report
+
+    files = classify_result_files(args.files, args.study)
+    for message in check_gain_files(list(files.gains)):
+        print(f"mrba-tune report: {message}", file=sys.stderr)
     html_path, pdf_path = rebuild_report(
         args.files,
         args.out,

@@ -12,8 +12,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from typing import Any
 
-from mrba_tune.cli._arguments import add_log_arguments, positive_int
+from mrba_tune.cli._arguments import add_log_arguments, add_time_unit_argument, positive_int
 
 HELP = "validate a motor model on held-out drive logs"
 
@@ -22,6 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("model", metavar="MODEL.yaml", help="motor model file")
     parser.add_argument("logs", nargs="+", metavar="LOG", help="held-out drive logs")
     add_log_arguments(parser)
+    add_time_unit_argument(parser)
     parser.add_argument(
         "--horizon",
         type=positive_int,
@@ -42,11 +44,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from mrba_tune.fileio import write_json_atomic
+    from mrba_tune.logs import read_drive_logs
+    from mrba_tune.motor_model import MotorModel
     from mrba_tune.validation import describe_validation, validate_logs
 
+    logs = read_drive_logs(
+        args.logs, dict(args.map), args.counts_per_rev, args.battery_voltage, args.time_unit
+    )
+    check_sample_rates(MotorModel.load(args.model).sample_rate_hz, args.model, logs)
     model, result = validate_logs(
         args.model,
-        args.logs,
+        logs,
         column_map=dict(args.map),
         counts_per_rev=args.counts_per_rev,
         battery_voltage_V=args.battery_voltage,
@@ -68,3 +76,22 @@ def run(args: argparse.Namespace) -> int:
         html, pdf = report.write(args.report, "validation")
         print(f"report written to {html} and {pdf}", file=sys.stderr)
     return 0
+
+
+# A log sampled at another rate than the model's is refused: the k-step horizon, the residual
+# tests and the fit figures all assume the model's sample time.
+RATE_TOLERANCE = 0.02
+
+
+def check_sample_rates(model_rate_hz: float, model_path: str, logs: list[Any]) -> None:
+    """Refuse (exit 3) a log whose median sample rate differs from the model's by > 2 %."""
+    from mrba_tune.errors import LogFormatError
+
+    for log in logs:
+        rate = log.sample_rate_hz
+        if abs(rate - model_rate_hz) > RATE_TOLERANCE * model_rate_hz:
+            raise LogFormatError(
+                f"{log.path}: sampled at {rate:.6g} Hz, but the model {model_path} was "
+                f"identified at {model_rate_hz:.6g} Hz; validate on logs at the model's rate "
+                "(if the time column is in another unit, declare it with --time-unit)"
+            )
