@@ -194,7 +194,8 @@ def load_study(path: str | os.PathLike[str], output: str | os.PathLike[str] | No
     where = str(path)
     data = _mapping(read_yaml(path), where)
     reject_unknown_keys(data, _TOP_KEYS, where)
-    _refuse_non_finite(data, where)
+    for key, value in data.items():
+        _refuse_non_finite(value, f"{where}: {key}")
     base = study_path.parent
     name = data.get("name", study_path.stem)
     if not isinstance(name, str) or not name or "/" in name or name in (".", ".."):

@@ -165,6 +165,24 @@ def test_killed_run_resumes_at_the_stage_it_was_in(base: tuple[Path, Path]) -> N
         ({"drive": {"estimation": ["missing.csv"]}}, "data file 'missing.csv' not found"),
         ({"robot": {"delay_samples": "one"}}, "robot.delay_samples: expected int"),
         ({"tuning": {"objective": {"effort_weigth": 1.0}}}, "did you mean 'effort_weight'"),
+        (
+            {"robot": {"controller_rate_hz": float("nan")}},
+            "robot.controller_rate_hz: nan is not a finite number",
+        ),
+        ({"tuning": {"seed": float("inf")}}, "tuning.seed: inf is not a finite number"),
+        (
+            {"walking": {"training": ["../elsewhere/walk.json"]}},
+            "'../elsewhere/walk.json' has extension '.json', not a trajectory",
+        ),
+        (
+            {"drive": {"validation": ["../../etc/hosts"]}},
+            "'../../etc/hosts' has extension '', not a drive log",
+        ),
+        ({"drive": {"structure": "second-order"}}, "unknown structure 'second-order'"),
+        ({"drive": {"time_unit": "minutes"}}, "drive.time_unit: expected one of"),
+        ({"simulation": {"substeps": 0}}, "simulation.substeps: expected a positive integer"),
+        ({"export": {"node": "my node"}}, "export.node: expected a ROS 2 node name"),
+        ({"output": "bad.yaml"}, "bad.yaml: output folder is a file"),
     ],
 )
 def test_bad_study_files_exit_3_naming_the_key_or_file(
@@ -182,8 +200,197 @@ def test_bad_study_files_exit_3_naming_the_key_or_file(
         else:
             data[key] = value
     path.write_text(dump_yaml(data), encoding="utf-8")
+    before = sorted(tmp_path.rglob("*"))
     assert main(["study", str(path)]) == 3
     error = capsys.readouterr().err
     assert message in error and str(path) in error
     assert len(error.strip().splitlines()) == 1
     assert not (tmp_path / "out_bad").exists()
+    assert sorted(tmp_path.rglob("*")) == before  # no settings.yaml, tuning.yaml or anything
+
+
+def test_output_folder_that_is_a_file_or_holds_an_input_is_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log = tmp_path / "drive.csv"
+    shutil.copy(DATA / "drive/synthetic/validation_1.csv", log)
+    path = _study_text(tmp_path, "bad", log, {})
+    (tmp_path / "out_bad").write_text("a file where the output folder goes")
+    assert main(["study", str(path)]) == 3
+    assert "out_bad: output folder is a file, but a folder is expected" in capsys.readouterr().err
+    # An output folder that holds a study input it would overwrite (here: model.yaml).
+    (tmp_path / "out_bad").unlink()
+    (tmp_path / "out_bad").mkdir()
+    shutil.copy(log, tmp_path / "out_bad" / "model.yaml")
+    import yaml
+
+    data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    data["walking"]["holdout"] = ["out_bad/model.yaml"]
+    path.write_text(dump_yaml(data), encoding="utf-8")
+    assert main(["study", str(path)]) == 3
+    error = capsys.readouterr().err
+    assert "extension '.yaml', not a trajectory" in error  # the extension check comes first
+
+
+def test_a_duplicated_key_in_a_study_file_is_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log = tmp_path / "drive.csv"
+    shutil.copy(DATA / "drive/synthetic/validation_1.csv", log)
+    path = _study_text(tmp_path, "bad", log, {})
+    path.write_text(path.read_text(encoding="utf-8") + "robot: {delay_samples: 1}\n")
+    assert main(["study", str(path)]) == 3
+    error = capsys.readouterr().err
+    assert f"{path}: duplicated key 'robot'" in error
+    assert not (tmp_path / "out_bad").exists()
+
+
+# ------------------------------------------------------------------------------------------------
+# Concurrency: one run an output folder; stage records bound to their run
+# ------------------------------------------------------------------------------------------------
+
+
+def test_stage_records_bind_each_output_to_the_run_that_wrote_it(base: tuple[Path, Path]) -> None:
+    from mrba_tune.fileio import read_json, sha256_file
+
+    _, out = base
+    records = {name: read_json(out / ".stages" / f"{name}.json") for name in STAGES}
+    run_ids = {record["run_id"] for record in records.values()}
+    assert len(run_ids) == 1 and run_ids != {""}  # one fresh run wrote every stage
+    export = records["export"]
+    assert export["from"]["gains.yaml"] == {"stage": "tune", "run_id": records["tune"]["run_id"]}
+    assert export["inputs"]["gains.yaml"] == records["tune"]["outputs"]["gains.yaml"]
+    assert export["inputs"]["gains.yaml"] == sha256_file(out / "gains.yaml")
+    assert records["identify"]["from"] == {}
+    assert not (out / ".mrba-tune.lock").exists()  # released at the end of the run
+
+
+def test_a_second_run_into_a_locked_folder_exits_3_naming_the_lock(
+    base: tuple[Path, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    from mrba_tune.study import output_lock
+
+    folder, _ = base
+    path = _variant(base, "locked", folder / "drive.csv", TINY_TUNING)
+    out = folder / "out_locked"
+    (out / "settings.yaml").unlink()
+    before = {p: p.stat().st_mtime_ns for p in out.rglob("*")}
+    with output_lock(out, "the first run") as lock:
+        assert main(["study", str(path)]) == 3
+        assert (out / ".mrba-tune.lock").is_file()
+    error = capsys.readouterr().err.strip()
+    assert len(error.splitlines()) == 1
+    assert f"{out / '.mrba-tune.lock'}: the output folder is in use by another run" in error
+    assert f"pid {os.getpid()} on host " in error and lock.run_id in error
+    assert not (out / "settings.yaml").exists()  # refused before writing anything
+    after = {p: p.stat().st_mtime_ns for p in out.rglob("*")}
+    assert after == before
+
+
+def test_a_lock_left_by_another_host_is_refused(
+    base: tuple[Path, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    import json
+
+    folder, _ = base
+    path = _variant(base, "otherhost", folder / "drive.csv", TINY_TUNING)
+    lock = folder / "out_otherhost" / ".mrba-tune.lock"
+    lock.write_text(json.dumps({"pid": 1, "host": "robot-07", "started": "2026-12-15T08:00:00Z"}))
+    assert main(["study", str(path)]) == 3
+    error = capsys.readouterr().err
+    assert f"{lock}: locked by a run on host 'robot-07'" in error and "delete the lock" in error
+
+
+def test_a_stale_lock_of_a_dead_process_is_taken_over_with_a_warning(
+    base: tuple[Path, Path],
+) -> None:
+    import json
+    import socket
+
+    folder, out = base
+    copy = folder / "out_stale"
+    shutil.copytree(out, copy)
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    lock = copy / ".mrba-tune.lock"
+    owner = {"pid": dead.pid, "host": socket.gethostname(), "started": "2026-12-15T08:00:00Z"}
+    lock.write_text(json.dumps(owner))
+    lines: list[str] = []
+    study = load_study(folder / "base.yaml", output=copy)
+    result = run_study(study, announce=lines.append)
+    assert all(_reused(result.outcomes).values())
+    warning = [line for line in lines if "took over a stale lock" in line]
+    assert len(warning) == 1 and f"pid {dead.pid} on host {owner['host']}" in warning[0]
+    assert not lock.exists()
+
+
+_PAUSE_WHILE_WRITING = """
+import contextlib, os, sys, time
+import mrba_tune.fileio as fileio
+
+real = fileio.atomic_open
+
+@contextlib.contextmanager
+def paused(path, mode="w"):
+    with real(path, mode) as handle:
+        yield handle
+        if os.path.basename(path) == sys.argv[2]:
+            handle.flush()  # the temporary file holds the data; the rename has not happened
+            print("PAUSED", file=sys.stderr, flush=True)
+            time.sleep(120)
+
+fileio.atomic_open = paused
+from mrba_tune.cli import main
+sys.exit(main(["study", sys.argv[1], "--out", sys.argv[3]]))
+"""
+
+
+def test_sigkill_while_a_stage_writes_resumes_consistently(
+    base: tuple[Path, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Kill a study inside the export stage's atomic write, then resume it.
+
+    A copy of the base output folder has every stage cached but a hand-edited gains_ros2.yaml,
+    so only the export reruns. The subprocess is SIGKILLed while its temporary gains_ros2.yaml
+    is written but not yet renamed, holding the folder's lock.
+    """
+    folder, base_out = base
+    out = folder / "out_killmid"
+    shutil.copytree(base_out, out)
+    (out / "gains_ros2.yaml").write_text("edited by hand\n", encoding="utf-8")
+    path = folder / "base.yaml"
+    process = subprocess.Popen(
+        [sys.executable, "-c", _PAUSE_WHILE_WRITING, str(path), "gains_ros2.yaml", str(out)],
+        stderr=subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    assert process.stderr is not None
+    try:
+        for line in process.stderr:
+            if line.startswith("PAUSED"):
+                break
+        temporaries = list(out.glob(".gains_ros2.yaml.*.tmp"))
+        expected = (base_out / "gains_ros2.yaml").read_text(encoding="utf-8")
+        assert len(temporaries) == 1 and temporaries[0].read_text(encoding="utf-8") == expected
+        # A second run while the first one is inside a stage: refused, naming the lock.
+        assert main(["study", str(path), "--out", str(out)]) == 3
+        error = capsys.readouterr().err
+        assert ".mrba-tune.lock: the output folder is in use" in error
+        assert f"pid {process.pid} on host" in error
+    finally:
+        process.send_signal(signal.SIGKILL)
+        process.wait(timeout=60)
+    # Killed inside the write: the old file is whole, the stage has no record, the lock remains.
+    assert (out / "gains_ros2.yaml").read_text(encoding="utf-8") == "edited by hand\n"
+    assert not (out / ".stages" / "export.json").exists()
+    assert (out / ".mrba-tune.lock").is_file()
+    lines: list[str] = []
+    result = run_study(load_study(path, output=out), announce=lines.append)
+    assert _reused(result.outcomes) == {name: name != "export" for name in STAGES}
+    assert (out / "gains_ros2.yaml").read_text(encoding="utf-8") == expected
+    assert any(f"pid {process.pid} on host" in line and "stale lock" in line for line in lines)
+    assert any("removed 1 temporary file(s)" in line for line in lines)
+    assert not list(out.glob(".*.tmp")) and not list((out / ".stages").glob(".*.tmp"))
+    assert not (out / ".mrba-tune.lock").exists()
