@@ -17,8 +17,9 @@ from typing import IO, Any
 from mrba_tune.errors import ConfigError, MrbaTuneError
 
 # Size caps applied before parsing, so a huge file is refused at once instead of after minutes
-# and gigabytes: configuration, study, model and gain files are a few kilobytes.
-MAX_YAML_BYTES = 1 << 20
+# and gigabytes. Configuration, study, model and gain files are 1-3 kB; 256 kB leaves a wide
+# margin and bounds the pure-Python YAML parse of the largest accepted file to about a second.
+MAX_YAML_BYTES = 256 << 10
 MAX_JSON_BYTES = 64 << 20
 
 # Temporary files of atomic writes: ``.<name>.<random>.tmp`` next to the target. A run killed
@@ -231,17 +232,22 @@ def _read_capped(target: Path, limit: int, what: str) -> bytes:
         raise ConfigError(f"{target}: cannot read ({error.strerror or error})") from None
     if len(data) > limit:
         raise ConfigError(
-            f"{target}: {size / (1 << 20):.3g} MB, over the {limit / (1 << 20):g} MB limit for "
-            f"{what} files (refused before parsing); check the path, this is not such a file"
+            f"{target}: {_size(size)}, over the {_size(limit)} limit for {what} files (refused "
+            "before parsing); check the path, this is not such a file"
         )
     return data
+
+
+def _size(size: int) -> str:
+    return f"{size / (1 << 20):.3g} MB" if size >= 1 << 20 else f"{size / (1 << 10):.3g} kB"
 
 
 def _yaml_loader(text: str) -> Any:
     import yaml
 
-    loader_class = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
-    return loader_class(text)
+    # The pure-Python loader, not libyaml's CSafeLoader: the two disagree on corner cases (tabs
+    # before a colon), and the gain-file reader re-scans with the pure-Python parser.
+    return yaml.SafeLoader(text)
 
 
 def _check_nodes(loader: Any, root: Any, target: Path) -> None:
@@ -304,8 +310,9 @@ def read_yaml(path: str | os.PathLike[str], max_bytes: int = MAX_YAML_BYTES) -> 
         raise ConfigError(
             f"{target}: not UTF-8 text (byte {error.start}); save it as UTF-8"
         ) from None
-    loader = _yaml_loader(text)
+    loader = None
     try:
+        loader = _yaml_loader(text)  # checks the characters already
         node = loader.get_single_node()
         if node is None:
             return None
@@ -319,7 +326,8 @@ def read_yaml(path: str | os.PathLike[str], max_bytes: int = MAX_YAML_BYTES) -> 
     except RecursionError:
         raise ConfigError(f"{target}: invalid YAML: nested too deeply") from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
 
 
 def read_json(path: str | os.PathLike[str]) -> Any:

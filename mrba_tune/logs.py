@@ -435,6 +435,38 @@ def _check_rate(path: Path, column: str, median_step: float, time_unit: str) -> 
     )
 
 
+def log_channels(
+    path: str | os.PathLike[str], column_map: Mapping[str, str] | None = None
+) -> tuple[str, ...]:
+    """The channel names of a drive log from its header alone (CSV first line, Parquet schema).
+
+    A cheap check before any work: a missing, unreadable or ambiguous header, or one without a
+    complete drive channel, raises the same :class:`LogFormatError` :func:`read_drive_log` would.
+    """
+    target = Path(path)
+    if not target.is_file():
+        raise LogFormatError(f"{target}: file not found; check the path")
+    suffix = target.suffix.lower()
+    if suffix in (".parquet", ".pq"):
+        import pyarrow.parquet as pq
+
+        try:
+            names = list(pq.read_schema(target).names)
+        except Exception as error:  # pyarrow raises its own error types on corrupt files
+            raise LogFormatError(
+                f"{target}: cannot read ({type(error).__name__}: {_first_line(error)})"
+            ) from None
+    elif suffix in (".csv", ".txt"):
+        names = [name.strip() for name in _csv_header(target)]
+    else:
+        raise LogFormatError(
+            f"{target}: unknown file type '{suffix}'; drive logs are .csv or .parquet files"
+        )
+    _duplicated_columns(target, names)
+    _, channels = _resolve_columns(target, [str(n) for n in names], dict(column_map or {}))
+    return tuple(channels)
+
+
 def read_drive_log(
     path: str | os.PathLike[str] | DriveLog,
     column_map: Mapping[str, str] | None = None,

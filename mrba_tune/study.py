@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mrba_tune.errors import ConfigError, closest_match, reject_unknown_keys
+from mrba_tune.errors import BadInputError, ConfigError, closest_match, reject_unknown_keys
 from mrba_tune.stages import StageOutcome, StageRunner
 
 _TOP_KEYS = (
@@ -249,6 +249,7 @@ def load_study(path: str | os.PathLike[str], output: str | os.PathLike[str] | No
     holdout = _paths(walking.get("holdout"), base, f"{where}: walking.holdout", False, *walks)
     if set(training) & set(holdout):
         raise ConfigError(f"{where}: walking: a trajectory is both in training and holdout")
+    _check_drive_headers(where, estimation, validation, column_map, structure, fix)
     given_output = data.get("output", f"reports/{name}")
     if output is None and (not isinstance(given_output, str) or not given_output):
         raise ConfigError(f"{where}: output: expected a folder path, found {given_output!r}")
@@ -284,6 +285,38 @@ def load_study(path: str | os.PathLike[str], output: str | os.PathLike[str] | No
         export_layout=str(export.get("layout", "nested")),
         description=description,
     )
+
+
+def _check_drive_headers(
+    where: str,
+    estimation: Sequence[Path],
+    validation: Sequence[Path],
+    column_map: dict[str, Any],
+    structure: str,
+    fix: dict[str, Any],
+) -> None:
+    """Check the drive logs' headers (not their samples) and the fixed parameters' names.
+
+    Headers give the channels, so a log without a complete channel, logs of different drives,
+    or a ``drive.fix`` entry naming no parameter of the structure fail at load, not at stage 1.
+    """
+    from mrba_tune.identification import parse_fixes
+    from mrba_tune.logs import log_channels
+
+    try:
+        channels = [log_channels(path, column_map) for path in (*estimation, *validation)]
+    except BadInputError as error:  # a LogFormatError names the log; say which study, too
+        raise ConfigError(f"{where}: drive: {error}") from None
+    for path, found in zip((*estimation, *validation), channels, strict=True):
+        if found != channels[0]:
+            raise ConfigError(
+                f"{where}: drive: {path} has channels {list(found)} but {estimation[0]} has "
+                f"{list(channels[0])}; estimation and validation logs come from one drive"
+            )
+    try:
+        parse_fixes(fix, structure, channels[0])
+    except ConfigError as error:
+        raise ConfigError(f"{where}: drive.fix: {error}") from None
 
 
 def _check_tuning(section: dict[str, Any], where: str) -> None:

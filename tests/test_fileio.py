@@ -104,7 +104,9 @@ def test_read_yaml_refuses_a_file_over_the_cap_before_parsing(tmp_path: Path) ->
     path = tmp_path / "huge.yaml"
     # Invalid YAML beyond the cap: the size message, not a syntax error, proves it was not parsed.
     path.write_bytes(b"a: [" + b"1, " * (MAX_YAML_BYTES // 3 + 10))
-    with pytest.raises(ConfigError, match=r"huge\.yaml: 1 MB, over the 1 MB limit.*before parsing"):
+    with pytest.raises(
+        ConfigError, match=r"huge\.yaml: 256 kB, over the 256 kB limit.*before parsing"
+    ):
         read_yaml(path)
     exactly = tmp_path / "limit.yaml"
     exactly.write_bytes(b"a: 1\n" + b"#" * (MAX_YAML_BYTES - 6) + b"\n")
@@ -120,7 +122,7 @@ def test_read_yaml_peak_memory_on_a_50_mb_file_stays_near_the_cap(tmp_path: Path
         handle.write(b"x" * (50 << 20))
     tracemalloc.start()
     try:
-        with pytest.raises(ConfigError, match="50 MB, over the 1 MB limit"):
+        with pytest.raises(ConfigError, match="50 MB, over the 256 kB limit"):
             read_yaml(path)
         peak = tracemalloc.get_traced_memory()[1]
     finally:
@@ -253,3 +255,21 @@ def test_output_path_in_a_folder_nobody_can_write_is_refused() -> None:
     # sysfs refuses new files even to root, for whom permission bits do not count.
     with pytest.raises(ConfigError, match=r"/sys/kernel/model\.yaml: --out is not writable"):
         check_output_path("/sys/kernel/model.yaml", "file", "--out")
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "\x00schema: x\n",  # refused by the reader when the loader is built
+        "s\t\t:chema: x\n",  # libyaml accepts this, the pure-Python scanner does not
+        "a: 1\n---\nb: 2\n",  # two documents
+        "a: [1\n",  # unclosed flow sequence
+        "? [a, b]\n: 1\n",  # unhashable key
+    ],
+)
+def test_read_yaml_turns_every_parser_error_into_one_line(tmp_path: Path, text: str) -> None:
+    path = tmp_path / "broken.yaml"
+    path.write_text(text, encoding="utf-8")
+    with pytest.raises(ConfigError, match=r"broken\.yaml: invalid YAML") as error:
+        read_yaml(path)
+    assert "\n" not in str(error.value)

@@ -179,6 +179,11 @@ def test_killed_run_resumes_at_the_stage_it_was_in(base: tuple[Path, Path]) -> N
             "'../../etc/hosts' has extension '', not a drive log",
         ),
         ({"drive": {"structure": "second-order"}}, "unknown structure 'second-order'"),
+        (
+            {"drive": {"fix": {"left.inertia_gain": 1.0}}},
+            "drive.fix: --fix: unknown parameter 'left.inertia_gain'",
+        ),
+        ({"drive": {"validation": ["walk_12s.csv"]}}, "walk_12s.csv: no drive channel found"),
         ({"drive": {"time_unit": "minutes"}}, "drive.time_unit: expected one of"),
         ({"simulation": {"substeps": 0}}, "simulation.substeps: expected a positive integer"),
         ({"export": {"node": "my node"}}, "export.node: expected a ROS 2 node name"),
