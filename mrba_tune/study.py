@@ -432,7 +432,13 @@ def output_lock(folder: Path, study: str = "") -> Iterator[RunLock]:
     path = folder / LOCK_NAME
     host = socket.gethostname()
     while True:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666)
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666)
+        except OSError as error:
+            raise ConfigError(
+                f"{path}: cannot open the output folder's lock file ({error.strerror}); remove "
+                "whatever is in its place"
+            ) from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -451,6 +457,7 @@ def output_lock(folder: Path, study: str = "") -> Iterator[RunLock]:
         if same:
             break
         os.close(fd)
+    owned = False
     try:
         previous = _read_lock(fd)
         taken_over = ""
@@ -483,15 +490,18 @@ def output_lock(folder: Path, study: str = "") -> Iterator[RunLock]:
             "run_id": lock.run_id,
             "study": study,
         }
+        owned = True
         os.ftruncate(fd, 0)
         os.pwrite(fd, (json.dumps(record, sort_keys=True) + "\n").encode("utf-8"), 0)
         os.fsync(fd)
         yield lock
     finally:
-        # Remove before unlocking, so no one can lock the old file after we let go of it.
-        with contextlib.suppress(FileNotFoundError):
-            if os.path.samestat(os.fstat(fd), os.stat(path)):
-                os.unlink(path)
+        # Remove before unlocking, so no one can lock the old file after we let go of it. A
+        # lock this run refused to take over (another host's) is left as it is.
+        if owned:
+            with contextlib.suppress(FileNotFoundError):
+                if os.path.samestat(os.fstat(fd), os.stat(path)):
+                    os.unlink(path)
         os.close(fd)
 
 

@@ -304,6 +304,7 @@ def test_a_lock_left_by_another_host_is_refused(
     assert main(["study", str(path)]) == 3
     error = capsys.readouterr().err
     assert f"{lock}: locked by a run on host 'robot-07'" in error and "delete the lock" in error
+    assert json.loads(lock.read_text())["host"] == "robot-07"  # left for its owner
 
 
 def test_a_stale_lock_of_a_dead_process_is_taken_over_with_a_warning(
@@ -399,3 +400,65 @@ def test_sigkill_while_a_stage_writes_resumes_consistently(
     assert any("removed 1 temporary file(s)" in line for line in lines)
     assert not list(out.glob(".*.tmp")) and not list((out / ".stages").glob(".*.tmp"))
     assert not (out / ".mrba-tune.lock").exists()
+
+
+def test_output_lock_records_its_owner_and_refuses_a_second_holder(tmp_path: Path) -> None:
+    import json
+    import socket
+
+    from mrba_tune.errors import ConfigError
+    from mrba_tune.study import output_lock
+
+    path = tmp_path / ".mrba-tune.lock"
+    with output_lock(tmp_path, "s.yaml") as lock:
+        assert json.loads(path.read_text()) == {
+            "pid": os.getpid(),
+            "host": socket.gethostname(),
+            "started": lock.started,
+            "run_id": lock.run_id,
+            "study": "s.yaml",
+        }
+        assert lock.taken_over == ""
+        with (
+            pytest.raises(ConfigError, match=rf"{path}: the output folder is in use"),
+            output_lock(tmp_path),
+        ):
+            pass
+        assert path.is_file()  # the refused attempt leaves the owner's lock alone
+    assert not path.exists()
+
+
+def test_a_lock_held_by_another_process_is_refused_then_taken_over_after_sigkill(
+    tmp_path: Path,
+) -> None:
+    from mrba_tune.errors import ConfigError
+    from mrba_tune.study import output_lock
+
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import sys, time, pathlib\n"
+            "from mrba_tune.study import output_lock\n"
+            "with output_lock(pathlib.Path(sys.argv[1])):\n"
+            "    print('HELD', flush=True)\n"
+            "    time.sleep(120)\n",
+            str(tmp_path),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert holder.stdout is not None
+    try:
+        assert holder.stdout.readline().strip() == "HELD"
+        with (
+            pytest.raises(ConfigError, match=rf"in use by another run \(pid {holder.pid} on"),
+            output_lock(tmp_path),
+        ):
+            pass
+    finally:
+        holder.send_signal(signal.SIGKILL)
+        holder.wait(timeout=60)
+    with output_lock(tmp_path) as lock:
+        assert f"pid {holder.pid} on host" in lock.taken_over
+        assert "that process is no longer holding it" in lock.taken_over
