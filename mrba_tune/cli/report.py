@@ -5,11 +5,11 @@ motor model (model.yaml), validation JSON, metrics JSON, simulation series (.jso
 .json.gz, schema mrba-tune/simulation/1: the time series behind Fig. 5 and Fig. 6), tuning
 JSON, gain files (YAML), drive logs (.csv/.parquet, checked against the model's channels) and
 human trajectories (hashed into the provenance). The files are checked against each other
-first: a gain file whose checksum does not match its content (edited by hand) is refused, never
-shown with a recomputed checksum; a drive log or validation whose channels are not the model's,
-a gain file tuned on another model, a metrics file simulated with another gain file or not from
-the runs of the series given, or a gain file that is not the tuning result are refused (exit
-code 3) and nothing is written.
+first: a drive log or validation whose channels are not the model's, a gain file tuned on
+another model, a metrics file simulated with another gain file or not from the runs of the
+series given, or a gain file that is not the tuning result are refused (exit code 3) and
+nothing is written. A gain file whose checksum does not match its content (edited by hand) is
+refused too (exit code 3), never shown with a recomputed checksum.
 
 --kind auto (default) makes the one stage report the files describe, or the whole-study report
 when they span several stages. Output: DIR/KIND.html (one self-contained page: open it in any
