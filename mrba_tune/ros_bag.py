@@ -318,16 +318,18 @@ def read_bag_log(
 
 
 def read_drive_sources(
-    paths: Sequence[str | os.PathLike[str]],
+    paths: Sequence[str | os.PathLike[str] | DriveLog],
     column_map: Mapping[str, str] | None = None,
     counts_per_rev: int = 4096,
     battery_voltage_V: float = 24.0,
     topics: Mapping[str, str] | None = None,
+    time_unit: str = "s",
 ) -> list[DriveLog]:
     """Read drive logs that are files (CSV, Parquet) or ROS 2 bags; one set of channels.
 
     ``topics`` is needed for bags (and refused without one); for a bag, ``column_map`` maps
-    channels to joint names (``{"left": "wheel_left_joint"}``).
+    channels to joint names (``{"left": "wheel_left_joint"}``). ``time_unit`` is the unit of a
+    file's time column. Items that are already :class:`DriveLog` objects are taken as they are.
     """
     from mrba_tune.logs import read_drive_log
 
@@ -335,7 +337,9 @@ def read_drive_sources(
         raise LogFormatError("no drive log given; pass at least one LOG file or bag")
     logs = []
     for path in paths:
-        if bag_directory(path) is not None:
+        if isinstance(path, DriveLog):
+            logs.append(path)
+        elif bag_directory(path) is not None:
             if not topics:
                 raise LogFormatError(
                     f"{path}: a ROS 2 bag; name its topics: --topic voltage=/TOPIC --topic "
@@ -348,7 +352,9 @@ def read_drive_sources(
                     f"{path}: --topic is for ROS 2 bags; this is not one (a directory with "
                     "metadata.yaml and .db3 or .mcap files)"
                 )
-            logs.append(read_drive_log(path, column_map, counts_per_rev, battery_voltage_V))
+            logs.append(
+                read_drive_log(path, column_map, counts_per_rev, battery_voltage_V, time_unit)
+            )
     first = logs[0]
     for log in logs[1:]:
         if log.channel_names != first.channel_names:

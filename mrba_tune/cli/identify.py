@@ -18,7 +18,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from mrba_tune.cli._arguments import add_bag_arguments, add_log_arguments, name_number, positive_int
+from mrba_tune.cli._arguments import (
+    add_bag_arguments,
+    add_log_arguments,
+    add_time_unit_argument,
+    name_number,
+    positive_int,
+)
 
 HELP = "identify a wheel-motor model from drive logs"
 
@@ -49,6 +55,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     add_log_arguments(parser)
     add_bag_arguments(parser)
+    add_time_unit_argument(parser)
     parser.add_argument("--out", metavar="MODEL.yaml", help="model file to write")
     parser.add_argument("--report", metavar="DIR", help="write identification.html/.pdf here")
     parser.add_argument(
@@ -89,15 +96,24 @@ def run(args: argparse.Namespace) -> int:
 
     from mrba_tune.fileio import dump_yaml
     from mrba_tune.identification import describe_fit, identify_logs
+    from mrba_tune.ros_bag import read_drive_sources
 
+    # Read (and check) the logs here so --time-unit applies; identify_logs takes them as read.
+    logs = read_drive_sources(
+        args.logs,
+        dict(args.map),
+        args.counts_per_rev,
+        args.battery_voltage,
+        _topics(args.topic),
+        args.time_unit,
+    )
     with tqdm(total=None, desc="identify", file=sys.stderr, disable=None, leave=False) as bar:
         fit, logs = identify_logs(
-            args.logs,
+            logs,
             structure=args.model,
             fixes=dict(args.fix),
             column_map=dict(args.map),
             counts_per_rev=args.counts_per_rev,
-            topics=_topics(args.topic),
             battery_voltage_V=args.battery_voltage,
             loss=args.loss,
             starts=args.starts,
