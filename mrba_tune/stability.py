@@ -1446,7 +1446,7 @@ def check_gains(
                 SafetyCheck(
                     "closed_loop_actuator",
                     actuator_ok,
-                    f"closed-loop spectral radius with the drive's speed loop "
+                    f"closed-loop spectral radius with the wheel-speed loop "
                     f"{actuator_radius:.4f} {'<=' if actuator_ok else '>'} {actuator_bound:.4f} "
                     f"at {delay_samples} samples of delay ({drives[0].drive.label()})",
                     actuator_radius,
@@ -1465,7 +1465,7 @@ def check_gains(
                 "delay_robustness",
                 late_ok,
                 f"with {late} samples of delay "
-                f"({'with the drive' if has_actuator else 'ideal actuator'}) the "
+                f"({'with the wheel-speed loop' if has_actuator else 'ideal actuator'}) the "
                 f"spectral radius is {late_radius:.4f} "
                 f"({'stable' if late_ok else 'unstable'}; required < 1)",
                 late_radius,

@@ -30,6 +30,7 @@ _ORDER = (
     "validate",
     "simulate",
     "tune",
+    "analyse",
     "export",
     "report",
     "study",
