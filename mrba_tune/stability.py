@@ -1431,7 +1431,7 @@ def check_gains(
                 "closed_loop",
                 loop_ok,
                 f"closed-loop spectral radius {radius:.4f} {'<=' if loop_ok else '>'} "
-                f"{bound:.4f} at {delay_samples} samples of delay (ideal actuator, observer fed "
+                f"{bound:.4f} at {_samples(delay_samples)} of delay (ideal actuator, observer fed "
                 f"{chosen_input!r})",
                 radius,
                 bound,
@@ -1448,7 +1448,7 @@ def check_gains(
                     actuator_ok,
                     f"closed-loop spectral radius with the wheel-speed loop "
                     f"{actuator_radius:.4f} {'<=' if actuator_ok else '>'} {actuator_bound:.4f} "
-                    f"at {delay_samples} samples of delay ({drives[0].drive.label()})",
+                    f"at {_samples(delay_samples)} of delay ({drives[0].drive.label()})",
                     actuator_radius,
                     actuator_bound,
                 )
@@ -1464,7 +1464,7 @@ def check_gains(
             SafetyCheck(
                 "delay_robustness",
                 late_ok,
-                f"with {late} samples of delay "
+                f"with {_samples(late)} of delay "
                 f"({'with the wheel-speed loop' if has_actuator else 'ideal actuator'}) the "
                 f"spectral radius is {late_radius:.4f} "
                 f"({'stable' if late_ok else 'unstable'}; required < 1)",
@@ -1499,6 +1499,10 @@ def check_gains(
 def _check_form(form: str) -> None:
     if form not in OBSERVER_FORMS:
         raise ValueError(f"unknown observer form {form!r}; expected one of {list(OBSERVER_FORMS)}")
+
+
+def _samples(count: int) -> str:
+    return f"{count} sample" if count == 1 else f"{count} samples"
 
 
 def _check_delay(delay_samples: int) -> None:

@@ -265,7 +265,8 @@ def test_bandwidth_parameterisation_places_both_poles_at_one_frequency(
     # A double pole is ill-conditioned: eigenvalues split by ~sqrt(eps); compare the polynomial.
     np.testing.assert_allclose(np.poly(z).real, np.poly([math.exp(-bandwidth * h)] * 2), atol=1e-12)
     beta_1, beta_2 = bandwidth_to_beta(bandwidth, "continuous", h)
-    assert (beta_1, beta_2) == (2 * bandwidth, bandwidth**2)
+    # w * w and w**2 may differ in the last bit: compare to rounding.
+    assert (beta_1, beta_2) == pytest.approx((2 * bandwidth, bandwidth**2), rel=1e-15)
     np.testing.assert_allclose(np.roots([1, beta_1, beta_2]), [-bandwidth] * 2, rtol=1e-6)
 
 
@@ -531,21 +532,25 @@ def test_casadi_pid_matrix_equals_the_numpy_matrix() -> None:
 def test_different_wheels_are_each_analysed_on_both_sides() -> None:
     from mrba_tune.motor_model import MotorModel
 
-    left, right = nominal_motor_model(inertia=0.5), nominal_motor_model(inertia=1.5)
+    # The right wheel alone (J = 0.25) makes the 200 Hz loop unstable; the left (J = 0.5) not.
+    left, right = nominal_motor_model(inertia=0.5), nominal_motor_model(inertia=0.25)
     model = MotorModel(
         "first-order", 200.0, {"left": left.channels["left"], "right": right.channels["left"]}
     )
     plant = plant_with("pi-200hz", model=model)
     singles = single_wheel_plants(plant)
-    assert [float(p.inertia[0]) for p in singles] == [0.5, 1.5]
+    assert [float(p.inertia[0]) for p in singles] == [0.5, 0.25]
     assert all(p.inertia[0] == p.inertia[1] for p in singles)
-    slow = replace(HAND_DRIVES["pi-200hz"], inertia=1.5)
-    worst = max(hand_paper(0, "command", HAND_DRIVES["pi-200hz"]), hand_paper(0, "command", slow))
-    assert spectral_radius(paper_gains(), 0, plant) == pytest.approx(worst, abs=1e-9)
+    light = replace(HAND_DRIVES["pi-200hz"], inertia=0.25)
+    assert hand_paper(0, "command", HAND_DRIVES["pi-200hz"]) < 1 < hand_paper(0, "command", light)
+    assert spectral_radius(paper_gains(), 0, plant) == pytest.approx(
+        hand_paper(0, "command", light), abs=1e-9
+    )
+    assert max_stable_delay(paper_gains(), plant) == -1
     same = plant_with("default")
     assert len(single_wheel_plants(same)) == 1 and single_wheel_plants(same)[0] is same
     # The deprecated wrapper gives the same per-wheel plants.
-    assert [float(p.inertia[0]) for p in actuators_from_model(model, RobotConfig())] == [0.5, 1.5]
+    assert [float(p.inertia[0]) for p in actuators_from_model(model, RobotConfig())] == [0.5, 0.25]
 
 
 def test_the_plant_must_run_at_the_gains_rate() -> None:
