@@ -76,7 +76,9 @@ def analysis_text(analysis: StabilityAnalysis, gains_source: str, model_source: 
     def delay_text(value: int) -> str:
         if value < 0:
             return "none (unstable without delay)"
-        return f">= {value} (the search limit)" if value >= limit else f"{value} samples"
+        if value >= limit:
+            return f">= {value} samples (the search limit)"
+        return "1 sample" if value == 1 else f"{value} samples"
 
     lines = [
         f"gains: {gains_source} ({analysis.gains.controller}, {analysis.gains.sample_rate_hz:g} "
