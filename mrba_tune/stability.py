@@ -440,8 +440,9 @@ def single_wheel_plants(plant: Plant) -> tuple[Plant, ...]:
         "drive_kp_V_s_rad",
         "drive_ki_V_rad",
     )
-    if all(np.asarray(getattr(plant, n))[0] == np.asarray(getattr(plant, n))[-1] for n in arrays):
-        return (plant,)
+    linear = ("inertia", "input_gain", "viscous_friction", "drive_kp_V_s_rad", "drive_ki_V_rad")
+    if all(np.asarray(getattr(plant, n))[0] == np.asarray(getattr(plant, n))[-1] for n in linear):
+        return (plant,)  # Coulomb friction and offset do not enter the linear loop
     plants = []
     for w in (0, 1):
         same: dict[str, Any] = {

@@ -254,7 +254,8 @@ def test_cli_exit_code_4_for_unsafe_gains_and_force_with_reason(
     gain_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "params.yaml"
-    delay = str(max_stable_delay(paper_gains()) + 1)
+    # The file is read with its own observer input (a v1 file: applied), as the robot runs it.
+    delay = str(max_stable_delay(load_gains(gain_file)) + 1)
     base = [
         "export",
         str(gain_file),
@@ -291,8 +292,9 @@ def test_cli_includes_the_wheel_speed_loop_of_a_motor_model(
     MotorModel("first-order", 200.0, {"left": wheel, "right": wheel}).save(model)
     out = tmp_path / "params.yaml"
     args = ["export", str(gain_file), "--format", "ros2", "--out", str(out), "--model", str(model)]
-    # A 30 rad/s drive loop leaves the paper's gains no sample of delay margin.
-    assert main([*args, "--drive-bandwidth", "30"]) == 4
+    # A 20 rad/s drive loop (default preset otherwise: 1 kHz, filtered encoder difference) is
+    # too slow for the paper's gains with the LESO fed the applied command.
+    assert main([*args, "--drive-bandwidth", "20"]) == 4
     assert "with the wheel-speed loop" in capsys.readouterr().err
     assert main([*args, "--drive-bandwidth", "200"]) == 0
 
