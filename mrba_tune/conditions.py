@@ -98,6 +98,10 @@ class ConditionRow:
     pid_gains: dict[str, Any]
     # (trajectory, stop time [s], reason) of every run that stopped early, per controller
     stops: dict[str, list[tuple[str, float, str]]] = dataclasses.field(default_factory=dict)
+    # share of the samples after onset in which a speed limit scaled the command [%], per
+    # controller: a linearly unstable loop can be held in a limit cycle by the limits and still
+    # end "stable" in simulation; this column shows it
+    limited_percent: dict[str, float] = dataclasses.field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -106,6 +110,7 @@ class ConditionRow:
             "pid": self.pid,
             "pid_gains": self.pid_gains,
             "stops": {key: [list(stop) for stop in value] for key, value in self.stops.items()},
+            "limited_percent": dict(self.limited_percent),
         }
 
 
@@ -173,6 +178,7 @@ def condition_table(
                 summarise(runs[-1])["pid"],
                 pid_gains.pid.to_dict() if pid_gains.pid is not None else {},
                 stops,
+                {"paper": _limited_percent(runs[i]), "pid": _limited_percent(runs[-1])},
             )
     return [outcome[c.name] for c in conditions if c.name in outcome]
 
@@ -184,8 +190,8 @@ def condition_markdown(rows: Sequence[ConditionRow]) -> str:
     controller stops the base), the errors are not comparable and the cells say so instead."""
     lines = [
         "| condition (one change from the paper's) | controller | mean \\|e_x\\| | mean \\|e_y\\| "
-        "| max \\|e_x\\| | max \\|e_y\\| | stable runs |",
-        "|---|---|---|---|---|---|---|",
+        "| max \\|e_x\\| | max \\|e_y\\| | limit active | stable runs |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for row in rows:
         for key, label, summary in (
@@ -194,20 +200,29 @@ def condition_markdown(rows: Sequence[ConditionRow]) -> str:
         ):
             first = f"{row.condition.name}: {row.condition.description}" if key == "paper" else ""
             stable = f"{summary['stable_runs']}/{summary['runs']}"
+            limited = f"{row.limited_percent.get(key, 0.0):.0f} %"
             stops = row.stops.get(key, [])
             if stops:
                 when = ", ".join(f"{t:.1f} s" for _, t, _ in stops)
                 lines.append(
-                    f"| {first} | {label} | stopped | stopped | stopped | stopped | {stable} "
+                    f"| {first} | {label} | stopped | stopped | stopped | stopped | {limited} | "
+                    f"{stable} "
                     f"(stopped at {when}) |"
                 )
                 continue
             lines.append(
                 f"| {first} | {label} | {_cm(summary['mean_abs_ex_cm'])} | "
                 f"{_cm(summary['mean_abs_ey_cm'])} | {_cm(summary['max_abs_ex_cm'])} | "
-                f"{_cm(summary['max_abs_ey_cm'])} | {stable} |"
+                f"{_cm(summary['max_abs_ey_cm'])} | {limited} | {stable} |"
             )
     return "\n".join(lines)
+
+
+def _limited_percent(results: Sequence[Any]) -> float:
+    """Share [%] of the samples after onset, pooled over runs, in which a limit was active."""
+    after = [r.command_clipped[r.time_s >= r.walking_onset_s] for r in results]
+    samples = sum(a.size for a in after)
+    return 100.0 * sum(int(a.sum()) for a in after) / samples if samples else 0.0
 
 
 def _cm(value: float | None) -> str:
