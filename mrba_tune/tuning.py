@@ -59,8 +59,9 @@ from mrba_tune.differentiable_loop import (
     build_rollout,
     pad_trajectories,
 )
-from mrba_tune.errors import ConfigError, reject_unknown_keys
-from mrba_tune.gains import GainSet, PidGains, paper_gains
+from mrba_tune.errors import ConfigError, closest_match, reject_unknown_keys
+from mrba_tune.gains import OBSERVER_INPUTS, GainSet, PidGains, paper_gains
+from mrba_tune.plant import Plant
 
 Array = NDArray[np.float64]
 
@@ -96,7 +97,14 @@ DEFAULT_PID = PidGains(kp=(14.1421, 14.1421), ki=(5.0, 5.0), kd=(0.01, 0.01))
 AGGREGATIONS = ("mean", "worst", "cvar")
 SWEEP_METHODS = ("lhs", "grid")
 STATUS_CONVERGED = "converged"
+#: IPOPT used the iteration budget it was given without converging; the best stable point found
+#: is kept (a normal outcome of a budget the user chose: exit code 0).
+STATUS_BUDGET = "budget-exhausted"
+#: IPOPT failed otherwise (restoration failure, infeasibility, ...); the best stable point is
+#: kept and the command exits with code 4.
 STATUS_FAILED = "failed-best-stable-kept"
+# IPOPT return statuses that mean "stopped at the budget" (iterations or time).
+_BUDGET_STATUSES = ("Maximum_Iterations_Exceeded", "Maximum_CpuTime_Exceeded")
 
 
 # --------------------------------------------------------------------------------------------
@@ -155,8 +163,11 @@ class TuningConfig:
     robustness_samples: int = 4
     delays: tuple[int, ...] = (0, 1, 2)
     sensitivity_step: float = 0.1
-    substeps: int = 4
+    substeps: int = 1  # plant integration steps per drive period (mrba_tune.plant.Plant)
     smoothing: Smoothing = field(default_factory=Smoothing)
+    # What the tuned LESO is fed (mrba_tune.controller); None: the settings file's
+    # simulation.observer_input if it sets one, else "applied".
+    observer_input: str | None = None
     seed: int = 0
     workers: int = 0  # 0: one per local core
 
@@ -180,7 +191,7 @@ class TuningConfig:
         "sweep": ("sweep_method", "sweep_points", "workers"),
         "optimiser": ("starts", "max_iterations", "tolerance"),
         "evaluation": ("folds", "robustness_samples", "delays", "sensitivity_step"),
-        "loop": ("substeps", "smoothing"),
+        "loop": ("substeps", "smoothing", "observer_input"),
     }
 
     @classmethod
@@ -194,7 +205,8 @@ class TuningConfig:
         voltage_excess_tolerance_V2, reach_constraint, reach_excess_tolerance}``,
         ``sweep: {sweep_method: lhs|grid, sweep_points, workers}``, ``optimiser: {starts,
         max_iterations, tolerance}``, ``evaluation: {folds, robustness_samples, delays,
-        sensitivity_step}``, ``loop: {substeps, smoothing: {...}}``, ``seed``.
+        sensitivity_step}``, ``loop: {substeps, smoothing: {...}, observer_input:
+        applied|command|measured}``, ``seed``.
         """
         if data is None:
             data = {}
@@ -278,6 +290,13 @@ class TuningConfig:
         smoothing = Smoothing(
             **{k: _positive(v, f"{where}.loop.smoothing.{k}") for k, v in smoothing_in.items()}
         )
+        observer_input = values.get("observer_input", defaults.observer_input)
+        if observer_input is not None and observer_input not in OBSERVER_INPUTS:
+            raise ConfigError(
+                f"{where}.loop.observer_input: {observer_input!r} unknown"
+                f"{closest_match(str(observer_input), OBSERVER_INPUTS)}; expected one of "
+                f"{list(OBSERVER_INPUTS)}"
+            )
         s = f"{where}.objective"
         return cls(
             observer_parameterisation=form,
@@ -338,6 +357,7 @@ class TuningConfig:
             ),
             substeps=_count(values.get("substeps", defaults.substeps), f"{where}.loop.substeps"),
             smoothing=smoothing,
+            observer_input=observer_input,
             seed=int(values.get("seed", defaults.seed)),
             workers=_count(values.get("workers", defaults.workers), f"{where}.sweep.workers", 0),
         )
@@ -394,44 +414,15 @@ def trajectory_data(trajectory: Any, sample_rate_hz: float) -> TrajectoryData:
     return TrajectoryData(str(trajectory.name), pose, min(max(onset, 0), len(pose) - 1))
 
 
-def loop_plant(
-    model: Any, robot: Any, base: GainSet, controller: str, config: TuningConfig
-) -> LoopPlant:
-    """The fixed loop numbers from a motor model, a robot configuration and a base gain set."""
-    from mrba_tune.drive import drive_pi_gains
-
-    p = model.wheel_parameters()
-    kp, ki = drive_pi_gains(
-        p["inertia"], p["input_gain"], p["viscous_friction"], robot.drive.bandwidth_rad_s
-    )
-
-    def pair(name: str) -> tuple[float, float]:
-        return (float(p[name][0]), float(p[name][1]))
-
-    return LoopPlant(
-        sample_period_s=1.0 / robot.controller_rate_hz,
-        wheel_radius_m=robot.wheel_radius_m,
-        track_width_m=robot.track_width_m,
-        battery_voltage_V=robot.battery_voltage_V,
-        inertia=pair("inertia"),
-        input_gain=pair("input_gain"),
-        viscous_friction=pair("viscous_friction"),
-        coulomb_friction=pair("coulomb_friction"),
-        torque_offset=pair("torque_offset"),
-        drive_kp_V_s_rad=(float(kp[0]), float(kp[1])),
-        drive_ki_V_rad=(float(ki[0]), float(ki[1])),
-        drive_feedforward=robot.drive.feedforward,
-        setpoint_x_m=base.setpoint_x_m,
-        setpoint_y_m=base.setpoint_y_m,
-        max_linear_speed_m_s=base.limits.max_linear_speed_m_s,
-        max_angular_speed_rad_s=base.limits.max_angular_speed_rad_s,
-        min_x_m=base.limits.min_x_m,
-        delay_samples=robot.delay_samples,
-        substeps=config.substeps,
-        observer_form=base.observer_form,
-        controller=controller,
-        derivative_filter_hz=(base.pid or DEFAULT_PID).derivative_filter_hz,
+def loop_plant(plant: Plant, base: GainSet, controller: str, config: TuningConfig) -> LoopPlant:
+    """The smooth loop of ``controller`` on the one plant, with the set-point, limits, observer
+    form and observer input of ``base`` and the smoothing and voltage limit of ``config``."""
+    return LoopPlant.from_plant(
+        plant,
+        base,
+        controller,
         smoothing=config.smoothing,
+        voltage_limit_fraction=config.voltage_limit_fraction,
     )
 
 
@@ -612,12 +603,8 @@ def cost_expressions(
         walking_mask,
         _Backend,
     )
-    limit = config.voltage_limit_fraction * v_bat
-    excess = (
-        ca.fmax(ca.fabs(row["unsaturated_voltage_left_V"]) - limit, 0) ** 2
-        + ca.fmax(ca.fabs(row["unsaturated_voltage_right_V"]) - limit, 0) ** 2
-    )
-    voltage_excess = _masked_mean(excess, valid_mask, _Backend)
+    # beyond config.voltage_limit_fraction of the battery (the loop's voltage_limit_fraction)
+    voltage_excess = _masked_mean(row["voltage_excess_V2"], valid_mask, _Backend)
     reach = _masked_mean(row["arm_travel_excess"], valid_mask, _Backend)
     return tracking, effort, jerk, voltage_excess, reach
 
@@ -665,7 +652,12 @@ def exact_cost_terms(run: Any, onset_s: float, plant: LoopPlant) -> tuple[dict[s
 
 @dataclass(frozen=True)
 class EvaluationSetup:
-    """What a worker needs to simulate gain sets exactly (picklable)."""
+    """What a worker needs to simulate gain sets exactly (picklable).
+
+    ``model``, ``robot`` and ``arm`` are what :func:`mrba_tune.closed_loop.simulate_batch` builds
+    the one plant from; ``plant`` is the smooth loop on that plant (its substeps and the cost
+    scales are read from it).
+    """
 
     model: Any
     robot: Any
@@ -673,6 +665,7 @@ class EvaluationSetup:
     trajectories: tuple[Any, ...]
     config: TuningConfig
     ideal_sensors: bool = False
+    arm: Any = None
 
 
 def _evaluate_chunk(setup: EvaluationSetup, gain_sets: list[GainSet]) -> list[list[dict[str, Any]]]:
@@ -683,6 +676,7 @@ def _evaluate_chunk(setup: EvaluationSetup, gain_sets: list[GainSet]) -> list[li
         setup.model,
         gain_sets,
         setup.robot,
+        setup.arm,
         ideal_sensors=setup.ideal_sensors,
         substeps=setup.plant.substeps,
     )
@@ -805,68 +799,138 @@ def schur_cohn_reflections(coefficients: list[Any], radius: float) -> list[Any]:
     return reflections
 
 
-def paper_spectral_radius(base: GainSet, plant: LoopPlant) -> float:
-    """Spectral radius of the ideal-actuator linearised loop with ``base`` (both axes)."""
-    from mrba_tune.stability import spectral_radius
+@dataclass(frozen=True)
+class LinearAnalysis:
+    """Every linearised-stability question the tuner asks, in one place, on the one plant.
 
-    return float(spectral_radius(base, plant.delay_samples))
+    The tuner's constraints (IPOPT), its feasibility test of sweep points and optima, its
+    stability table and the safety check of the gain files it writes all come from here, so
+    moving to another linear model of the loop is a change to :func:`linear_analysis` alone.
 
-
-def stability_constraints(
-    vmap: VariableMap,
-    theta: Any,
-    plant: LoopPlant,
-    actuators: Sequence[Any],
-    radius: float,
-    actuator_radius: float,
-) -> list[Any]:
-    """Smooth constraint expressions ``1 - k^2`` (must be > 0) of every checked loop.
-
-    Checked: each axis's loop with the ideal actuator at the nominal delay (radius ``radius``),
-    and each axis's loop with each wheel's drive loop at the nominal delay and one sample more
-    (radius ``actuator_radius``, as :func:`mrba_tune.stability.check_gains`).
+    Today it uses :mod:`mrba_tune.stability` as it stands: each axis's linearised loop with the
+    LESO fed the computed v (in the linear regime the same as the ``applied`` input at 0 delay)
+    and, for a speed-loop drive, the drive's PI (the plant's gains, no second design) modelled
+    at the controller rate on a one-sample encoder difference. ``actuators`` is empty for the
+    ideal drive.
     """
-    import casadi as ca
 
-    from mrba_tune import stability
+    sample_period_s: float
+    delay_samples: int
+    actuators: tuple[Any, ...]  # mrba_tune.stability.ActuatorModel, one per wheel
 
-    h = plant.sample_period_s
-    n_d = plant.delay_samples
-    loops: list[tuple[Any, float]] = []
-    build: Callable[..., Any]
-    for axis in range(2):
-        if vmap.controller == "pid":
-            kp, ki, kd = theta[axis], theta[2 + axis], theta[4 + axis]
+    def constraints(
+        self,
+        vmap: VariableMap,
+        theta: Any,
+        loop: LoopPlant,
+        radius: float,
+        actuator_radius: float,
+    ) -> list[Any]:
+        """Smooth constraint expressions ``1 - k^2`` (must be > 0) of every checked loop.
 
-            def pid_matrix(
-                delay: int, actuator: Any, kp: Any = kp, ki: Any = ki, kd: Any = kd
-            ) -> Any:
-                return stability.pid_closed_loop_matrix_casadi(
-                    kp, ki, kd, plant.derivative_filter_hz, h, delay, actuator
-                )
+        Checked: each axis's loop with the ideal actuator at the nominal delay (radius
+        ``radius``), and each axis's loop with each wheel's drive loop at the nominal delay
+        (radius ``actuator_radius``) and one sample more (radius 1), as
+        :func:`mrba_tune.stability.check_gains` does.
+        """
+        import casadi as ca
 
-            build = pid_matrix
-        else:
-            k, b1, b2 = theta[axis], theta[2 + 2 * axis], theta[3 + 2 * axis]
+        from mrba_tune import stability
 
-            def proposed_matrix(
-                delay: int, actuator: Any, k: Any = k, b1: Any = b1, b2: Any = b2
-            ) -> Any:
-                return stability.closed_loop_matrix_casadi(
-                    k, (b1, b2), plant.observer_form, h, delay, actuator
-                )
+        h = self.sample_period_s
+        n_d = self.delay_samples
+        loops: list[tuple[Any, float]] = []
+        build: Callable[..., Any]
+        for axis in range(2):
+            if vmap.controller == "pid":
+                kp, ki, kd = theta[axis], theta[2 + axis], theta[4 + axis]
 
-            build = proposed_matrix
-        loops.append((build(n_d, None), radius))
-        for actuator in actuators:
-            loops.append((build(n_d, actuator), actuator_radius))
-            loops.append((build(n_d + 1, actuator), 1.0))
-    constraints = []
-    for matrix, r in loops:
-        symbolic = ca.SX(matrix) if not isinstance(matrix, ca.SX) else matrix
-        for k in schur_cohn_reflections(characteristic_polynomial(symbolic), r):
-            constraints.append(1 - k * k)
-    return constraints
+                def pid_matrix(
+                    delay: int, actuator: Any, kp: Any = kp, ki: Any = ki, kd: Any = kd
+                ) -> Any:
+                    return stability.pid_closed_loop_matrix_casadi(
+                        kp, ki, kd, loop.derivative_filter_hz, h, delay, actuator
+                    )
+
+                build = pid_matrix
+            else:
+                k, b1, b2 = theta[axis], theta[2 + 2 * axis], theta[3 + 2 * axis]
+
+                def proposed_matrix(
+                    delay: int, actuator: Any, k: Any = k, b1: Any = b1, b2: Any = b2
+                ) -> Any:
+                    return stability.closed_loop_matrix_casadi(
+                        k, (b1, b2), loop.observer_form, h, delay, actuator
+                    )
+
+                build = proposed_matrix
+            loops.append((build(n_d, None), radius))
+            for actuator in self.actuators:
+                loops.append((build(n_d, actuator), actuator_radius))
+                loops.append((build(n_d + 1, actuator), 1.0))
+        constraints = []
+        for matrix, r in loops:
+            symbolic = ca.SX(matrix) if not isinstance(matrix, ca.SX) else matrix
+            for k in schur_cohn_reflections(characteristic_polynomial(symbolic), r):
+                constraints.append(1 - k * k)
+        return constraints
+
+    def ideal_radius(self, gains: GainSet) -> float:
+        """Spectral radius of the loop with the ideal actuator at the nominal delay."""
+        from mrba_tune.stability import spectral_radius
+
+        return float(spectral_radius(gains, self.delay_samples))
+
+    def check(self, gains: GainSet, radius: float) -> tuple[bool, float]:
+        """(passes the gain file's safety check and has ideal-actuator radius <= ``radius``,
+        that radius): the tuner's feasibility test."""
+        from mrba_tune.stability import check_gains
+
+        report = check_gains(gains, self.delay_samples, self.actuators or None)
+        rho = self.ideal_radius(gains)
+        return bool(report.passed) and rho <= radius + 1e-12, rho
+
+    def table(self, gains: GainSet) -> dict[str, Any]:
+        """The stability row of a gain set in the tuning result."""
+        from mrba_tune.stability import check_gains, max_stable_delay, spectral_radius
+
+        actuators: tuple[Any, ...] = self.actuators or (None,)
+        return {
+            "spectral_radius": self.ideal_radius(gains),
+            "spectral_radius_with_drive": max(
+                float(spectral_radius(gains, self.delay_samples, a)) for a in actuators
+            ),
+            "max_stable_delay_with_drive": float(
+                min(max_stable_delay(gains, a) for a in actuators)
+            ),
+            "passes_gain_file_check": float(
+                check_gains(gains, self.delay_samples, self.actuators or None).passed
+            ),
+        }
+
+    def safety_arguments(self) -> dict[str, Any]:
+        """Keyword arguments of :func:`mrba_tune.gains.prepare_gains` / ``save_gains``."""
+        return {"delay_samples": self.delay_samples, "actuator": self.actuators or None}
+
+
+def linear_analysis(plant: Plant) -> LinearAnalysis:
+    """The tuner's :class:`LinearAnalysis` of the one plant (the single place to switch)."""
+    from mrba_tune.stability import ActuatorModel
+
+    actuators: tuple[Any, ...] = ()
+    if not plant.drive.ideal:
+        actuators = tuple(
+            ActuatorModel(
+                float(plant.inertia[i]),
+                float(plant.input_gain[i]),
+                float(plant.viscous_friction[i]),
+                float(plant.drive_kp_V_s_rad[i]),
+                float(plant.drive_ki_V_rad[i]),
+                bool(plant.drive.feedforward),
+            )
+            for i in range(2)
+        )
+    return LinearAnalysis(plant.sample_period_s, plant.delay_samples, actuators)
 
 
 # --------------------------------------------------------------------------------------------
@@ -1029,7 +1093,7 @@ def optimise(
     objective: SmoothObjective,
     starts: Sequence[Array],
     base: GainSet,
-    actuators: Sequence[Any],
+    analysis: LinearAnalysis,
     radius: float,
     on_iteration: Callable[[], None] | None = None,
 ) -> list[StartResult]:
@@ -1047,13 +1111,8 @@ def optimise(
         [zs],
         [
             ca.vertcat(
-                *stability_constraints(
-                    vmap,
-                    vmap.theta_symbolic(zs),
-                    plant,
-                    actuators,
-                    radius,
-                    1 - config.actuator_margin,
+                *analysis.constraints(
+                    vmap, vmap.theta_symbolic(zs), plant, radius, 1 - config.actuator_margin
                 )
             )
         ],
@@ -1253,6 +1312,7 @@ class _ControllerOutcome:
     best_z: Array
     best_exact: float
     converged: bool
+    budget_exhausted: bool  # not converged, and a start stopped at the iteration budget
     sweep: dict[str, Any]
     history: list[dict[str, Any]]
     message: str
@@ -1264,17 +1324,15 @@ def _tune_controller(
     config: TuningConfig,
     setup: EvaluationSetup,
     padded: PaddedTrajectories,
-    actuators: Sequence[Any],
+    analysis: LinearAnalysis,
     radius: float,
     rng: np.random.Generator,
     workers: int,
     scheduler: Any,
-    progress: Any,
+    progress: _Progress | None,
     start_z: Array | None = None,
     sweep: bool = True,
 ) -> _ControllerOutcome:
-    from mrba_tune import stability
-
     vmap = variable_map(config, controller, base)
     plant = setup.plant.replace(controller=controller)
     setup = dataclasses.replace(setup, plant=plant)
@@ -1284,14 +1342,16 @@ def _tune_controller(
 
     def linear_ok(z: Sequence[float] | Array) -> tuple[bool, float]:
         """The safety check the gain file enforces, plus the configured margin."""
-        gains = gain_set(z)
-        report = stability.check_gains(gains, plant.delay_samples, tuple(actuators) or None)
-        rho = float(stability.spectral_radius(gains, plant.delay_samples))
-        return bool(report.passed) and rho <= radius + 1e-12, rho
+        return analysis.check(gain_set(z), radius)
 
     points = sweep_points(vmap, config, rng) if sweep else np.zeros((0, vmap.size))
     if start_z is not None:
         points = np.vstack([points, start_z[None, :]])
+    if progress is not None:
+        progress.phase(
+            f"{controller}: sweep of {len(points)} gain sets on the exact simulator",
+            len(points),
+        )
     rows = evaluate_exact(
         setup,
         [gain_set(p) for p in points],
@@ -1328,17 +1388,27 @@ def _tune_controller(
             "or raise sweep_points"
         )
     starts = [points[i] for i in order[: config.starts]]
+    if progress is not None:
+        progress.phase(f"{controller}: building the CasADi loop over {len(padded.names)} walks")
     objective = build_objective(vmap, plant, config, padded)
+    if progress is not None:
+        progress.phase(
+            f"{controller}: IPOPT from {len(starts)} start(s), at most {config.max_iterations} "
+            "iterations each",
+            len(starts) * config.max_iterations,
+        )
     results = optimise(
         objective,
         starts,
         base,
-        actuators,
+        analysis,
         radius,
         on_iteration=(lambda: progress.update(1)) if progress is not None else None,
     )
     # Honest choice: re-simulate every optimum (and the best start) exactly, keep the best
     # stable point that passes the linear checks.
+    if progress is not None:
+        progress.phase(f"{controller}: re-simulating the IPOPT optima exactly")
     candidates = [np.array(r.final_z) for r in results]
     candidate_rows = evaluate_exact(setup, [gain_set(c) for c in candidates], 1, None)
     best_z, best_cost = starts[0], float(exact[order[0]])
@@ -1352,6 +1422,7 @@ def _tune_controller(
             best_z, best_cost, best_key = z, cost, (saturates, cost)
         if ok and math.isfinite(cost) and result.success:
             converged = True
+    budget_exhausted = not converged and any(r.return_status in _BUDGET_STATUSES for r in results)
     history = [
         {
             "start": i,
@@ -1368,7 +1439,42 @@ def _tune_controller(
     sweep_table["optimum"] = dict(zip(vmap.names, map(float, np.exp(best_z)), strict=True))
     statuses = ", ".join(r.return_status for r in results)
     message = f"{controller}: IPOPT {statuses}"
-    return _ControllerOutcome(vmap, best_z, best_cost, converged, sweep_table, history, message)
+    return _ControllerOutcome(
+        vmap, best_z, best_cost, converged, budget_exhausted, sweep_table, history, message
+    )
+
+
+class _Progress:
+    """What the tuner is doing, on ``stream`` (stderr): a line per phase, and on a terminal a
+    tqdm bar for the counted phases (sweep evaluations, IPOPT iterations). Off a terminal there
+    are no bars and no carriage returns: one line per phase."""
+
+    def __init__(self, stream: Any = None) -> None:
+        import sys
+
+        self.stream = stream if stream is not None else sys.stderr
+        isatty = getattr(self.stream, "isatty", None)
+        self.terminal = bool(isatty()) if callable(isatty) else False
+        self._bar: Any = None
+
+    def phase(self, text: str, total: int | None = None) -> None:
+        """Start a phase: its bar (terminal, counted phase) or its line."""
+        self.close()
+        if self.terminal and total:
+            from tqdm import tqdm
+
+            self._bar = tqdm(total=total, desc=f"tune: {text}", file=self.stream, leave=True)
+        else:
+            print(f"tune: {text}", file=self.stream, flush=True)
+
+    def update(self, n: int = 1) -> None:
+        if self._bar is not None:
+            self._bar.update(n)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
 
 
 def tune(
@@ -1380,8 +1486,14 @@ def tune(
     base: GainSet | None = None,
     scheduler: Any = None,
     progress: bool = False,
+    arm: Any = None,
+    observer_input: str | None = None,
 ) -> tuple[TuningResult, GainSet, GainSet]:
     """Tune the proposed controller and the PID baseline; evaluate both honestly.
+
+    Every stage (sweep, IPOPT, the exact evaluation, held-out, cross-validation, robustness,
+    sensitivity, the linear constraints) runs on the one plant built from ``(model, robot,
+    arm)``: the robot's drive, delay and geometry and the arm's geometry.
 
     Parameters
     ----------
@@ -1392,27 +1504,45 @@ def tune(
     config : TuningConfig, optional
     robot : RobotConfig, optional
     base : GainSet, optional
-        Fixed values and limits (default: the paper's gains).
+        Fixed values and limits (default: the paper's gains, with the paper's observer input
+        unless ``observer_input`` is given). It is also the "paper" row of the evaluation.
     scheduler : str or distributed.Client, optional
         Dask scheduler for the sweeps (default: local processes).
     progress : bool
-        Show tqdm bars on stderr.
+        Say on stderr what is being done (bars on a terminal, one line per phase otherwise).
+    arm : ArmGeometry, optional
+        Arm geometry (default: ``ArmGeometry()``).
+    observer_input : str, optional
+        The settings file's ``simulation.observer_input``: the tuned gains' observer input
+        unless the tuning config sets ``loop.observer_input`` (default "applied"); also applied
+        to the default base (paper) gains.
 
     Returns
     -------
     (TuningResult, tuned GainSet, tuned PID GainSet)
+        The tuned gain sets carry ``observer_input``, ``delay_samples = robot.delay_samples``
+        and ``drive = robot.drive``.
     """
+    from mrba_tune.arm import ArmGeometry
     from mrba_tune.robot import RobotConfig
-    from mrba_tune.stability import (
-        actuators_from_model,
-        check_gains,
-        max_stable_delay,
-        spectral_radius,
-    )
+    from mrba_tune.stability import DEFAULT_MARGIN
 
     config = config if config is not None else TuningConfig()
     robot = robot if robot is not None else RobotConfig()
-    base = base if base is not None else paper_gains()
+    arm = arm if arm is not None else ArmGeometry()
+    if observer_input is not None and observer_input not in OBSERVER_INPUTS:
+        raise ConfigError(
+            f"observer input {observer_input!r} unknown"
+            f"{closest_match(observer_input, OBSERVER_INPUTS)}; expected one of "
+            f"{list(OBSERVER_INPUTS)}"
+        )
+    if base is None:
+        base = paper_gains(observer_input=observer_input or "command")
+    tuned_input = config.observer_input or observer_input or "applied"
+    # The tuned gain sets: the base's set-point and limits, for this robot's delay and drive.
+    template = dataclasses.replace(
+        base, observer_input=tuned_input, delay_samples=int(robot.delay_samples), drive=robot.drive
+    )
     if not trajectories:
         raise ConfigError("the training trajectory set is empty; give at least one --trajectory")
     names = [str(t.name) for t in trajectories]
@@ -1428,16 +1558,15 @@ def tune(
     timing: dict[str, float] = {}
     rng = np.random.default_rng(config.seed)
     workers = config.workers or max(1, _cpu_count())
-    plant = loop_plant(model, robot, base, "proposed", config)
+    one_plant = Plant.build(model, robot, arm, substeps=config.substeps)
+    plant = loop_plant(one_plant, template, "proposed", config)
+    analysis = linear_analysis(one_plant)
     data = [trajectory_data(t, robot.controller_rate_hz) for t in trajectories]
     padded = pad_trajectories(
         plant, [d.name for d in data], [d.pose for d in data], [d.onset_index for d in data]
     )
-    setup = EvaluationSetup(model, robot, plant, tuple(trajectories), config)
-    actuators = actuators_from_model(model, robot)
-    from mrba_tune.stability import DEFAULT_MARGIN
-
-    paper_radius = float(spectral_radius(base, plant.delay_samples))
+    setup = EvaluationSetup(model, robot, plant, tuple(trajectories), config, arm=arm)
+    paper_radius = analysis.ideal_radius(base)
     if config.stability_margin == "paper":
         # "at least as good as the paper's": never a larger spectral radius than the paper's
         radius = min(paper_radius, 1 - DEFAULT_MARGIN)
@@ -1446,89 +1575,99 @@ def tune(
     # The PID baseline has an integrator mode no gain can make as fast as the paper's loop; it is
     # held to the deployable margin of the gain-file check (a looser bound: it favours the PID).
     pid_radius = max(radius, 1 - DEFAULT_MARGIN)
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        total = 2 * (config.sweep_points + config.starts * config.max_iterations + config.starts)
-        bar = tqdm(total=total, desc="tuning", unit="eval", file=__import__("sys").stderr)
+    reporter = _Progress() if progress else None
     try:
         outcomes = {}
         for controller in ("proposed", "pid"):
             stage = time.perf_counter()
             outcomes[controller] = _tune_controller(
                 controller,
-                base,
+                template,
                 config,
                 setup,
                 padded,
-                actuators,
+                analysis,
                 radius if controller == "proposed" else pid_radius,
                 rng,
                 workers,
                 scheduler,
-                bar,
+                reporter,
             )
             timing[f"tune_{controller}"] = time.perf_counter() - stage
-    finally:
-        if bar is not None:
-            bar.close()
-    proposed, pid = outcomes["proposed"], outcomes["pid"]
-    status = STATUS_CONVERGED if proposed.converged and pid.converged else STATUS_FAILED
-    tuned_gains = proposed.vmap.gain_set(proposed.vmap.natural(proposed.best_z), base, {})
-    pid_gains = pid.vmap.gain_set(pid.vmap.natural(pid.best_z), base, {})
-    gain_sets = {"paper": base, "tuned": tuned_gains, "tuned_pid": pid_gains}
+        proposed, pid = outcomes["proposed"], outcomes["pid"]
+        if proposed.converged and pid.converged:
+            status = STATUS_CONVERGED
+        elif all(o.converged or o.budget_exhausted for o in (proposed, pid)):
+            status = STATUS_BUDGET
+        else:
+            status = STATUS_FAILED
+        tuned_gains = proposed.vmap.gain_set(proposed.vmap.natural(proposed.best_z), template, {})
+        pid_gains = pid.vmap.gain_set(pid.vmap.natural(pid.best_z), template, {})
+        gain_sets = {"paper": base, "tuned": tuned_gains, "tuned_pid": pid_gains}
 
-    # Honest evaluation in the exact simulator (realistic sensors), training and held-out.
-    stage = time.perf_counter()
-    rows: list[dict[str, Any]] = []
-    for subset, group in (("training", list(trajectories)), ("holdout", list(holdout))):
-        if not group:
-            continue
-        evaluated = evaluate_exact(
-            dataclasses.replace(setup, trajectories=tuple(group)),
-            list(gain_sets.values()),
-            workers,
-            scheduler,
+        # Honest evaluation in the exact simulator (realistic sensors), training and held-out.
+        stage = time.perf_counter()
+        if reporter is not None:
+            reporter.phase(
+                "exact evaluation of the paper, tuned and tuned PID gains on the "
+                f"{len(trajectories)} training and {len(holdout)} held-out walks"
+            )
+        rows: list[dict[str, Any]] = []
+        for subset, group in (("training", list(trajectories)), ("holdout", list(holdout))):
+            if not group:
+                continue
+            evaluated = evaluate_exact(
+                dataclasses.replace(setup, trajectories=tuple(group)),
+                list(gain_sets.values()),
+                workers,
+                scheduler,
+            )
+            for label, row in zip(gain_sets, evaluated, strict=True):
+                for entry in row:
+                    rows.append(
+                        {
+                            **entry,
+                            "set": subset,
+                            "controller": label,
+                            "cost": _finite(entry["cost"]),
+                        }
+                    )
+        timing["evaluation"] = time.perf_counter() - stage
+        stability_table = {label: analysis.table(gains) for label, gains in gain_sets.items()}
+        stage = time.perf_counter()
+        folds = min(config.folds, len(trajectories))
+        if reporter is not None and folds >= 2:
+            reporter.phase(
+                f"cross-validation: {folds} folds, re-optimising both controllers on each"
+            )
+        cross_validation = _cross_validate(
+            config,
+            template,
+            setup,
+            plant,
+            list(trajectories),
+            analysis,
+            {"proposed": radius, "pid": pid_radius},
+            outcomes,
         )
-        for label, row in zip(gain_sets, evaluated, strict=True):
-            for entry in row:
-                rows.append(
-                    {**entry, "set": subset, "controller": label, "cost": _finite(entry["cost"])}
-                )
-    timing["evaluation"] = time.perf_counter() - stage
-
-    stability_table = {}
-    for label, gains in gain_sets.items():
-        stability_table[label] = {
-            "spectral_radius": float(spectral_radius(gains, plant.delay_samples)),
-            "spectral_radius_with_drive": max(
-                float(spectral_radius(gains, plant.delay_samples, a)) for a in actuators
-            ),
-            "max_stable_delay_with_drive": float(
-                min(max_stable_delay(gains, a) for a in actuators)
-            ),
-            "passes_gain_file_check": float(
-                check_gains(gains, plant.delay_samples, actuators).passed
-            ),
-        }
-    stage = time.perf_counter()
-    cross_validation = _cross_validate(
-        config,
-        base,
-        setup,
-        plant,
-        list(trajectories),
-        actuators,
-        {"proposed": radius, "pid": pid_radius},
-        outcomes,
-    )
-    timing["cross_validation"] = time.perf_counter() - stage
-    stage = time.perf_counter()
-    robustness = _robustness(config, setup, gain_sets, rng, workers, scheduler)
-    timing["robustness"] = time.perf_counter() - stage
-    sensitivity = _sensitivity(config, setup, base, outcomes, workers, scheduler)
-    timing["total"] = time.perf_counter() - started
+        timing["cross_validation"] = time.perf_counter() - stage
+        stage = time.perf_counter()
+        if reporter is not None:
+            reporter.phase(
+                f"robustness: delays {list(config.delays)} samples and "
+                f"{config.robustness_samples} motor parameter draws, exact simulator"
+            )
+        robustness = _robustness(config, setup, gain_sets, rng, workers, scheduler)
+        timing["robustness"] = time.perf_counter() - stage
+        if reporter is not None:
+            reporter.phase(f"sensitivity: each free gain scaled by 1 -/+ {config.sensitivity_step}")
+        sensitivity = _sensitivity(config, setup, template, outcomes, workers, scheduler)
+        timing["total"] = time.perf_counter() - started
+        if reporter is not None:
+            reporter.phase(f"done in {timing['total']:.1f} s: {status}")
+    finally:
+        if reporter is not None:
+            reporter.close()
     gains_table = {
         "paper": natural_gains(base),
         "tuned": natural_gains(tuned_gains),
@@ -1590,7 +1729,7 @@ def _cross_validate(
     setup: EvaluationSetup,
     plant: LoopPlant,
     trajectories: list[Any],
-    actuators: Sequence[Any],
+    analysis: LinearAnalysis,
     radii: dict[str, float],
     outcomes: dict[str, _ControllerOutcome],
 ) -> list[dict[str, Any]]:
@@ -1618,7 +1757,7 @@ def _cross_validate(
                 fold_config,
                 dataclasses.replace(setup, trajectories=tuple(train)),
                 padded,
-                actuators,
+                analysis,
                 radii[controller],
                 np.random.default_rng(config.seed + fold),
                 1,
@@ -1737,6 +1876,11 @@ class TuningJob:
     model_path: str
     trajectory_paths: tuple[str, ...]
     holdout_paths: tuple[str, ...]
+    arm: Any = None
+
+    def linear_analysis(self) -> LinearAnalysis:
+        """The linear analysis the tuner used (for the gain files' safety check)."""
+        return linear_analysis(Plant.build(self.model, self.robot, self.arm))
 
     def provenance(self, controller: str, json_name: str) -> dict[str, Any]:
         """Provenance for the gain file of ``controller`` ('proposed' or 'pid')."""
@@ -1787,12 +1931,16 @@ def run_tuning(
     progress: bool = False,
     robot: Any = None,
     trajectory_options: dict[str, Any] | None = None,
+    arm: Any = None,
+    observer_input: str | None = None,
 ) -> TuningJob:
     """Load the model, trajectories and tuning config from files and run :func:`tune`.
 
     ``config`` is a :class:`TuningConfig`, the mapping of a study's ``tuning`` section, or the
     path of a YAML file holding that mapping. ``trajectory_options`` are passed to
     :func:`mrba_tune.trajectories.load_trajectory` (pelvis joint or markers, length unit).
+    ``robot``, ``arm`` and ``observer_input`` are a settings file's (``robot``, ``arm``,
+    ``simulation.observer_input``).
     """
     from pathlib import Path
 
@@ -1833,7 +1981,15 @@ def run_tuning(
         [load_trajectory(p, sample_rate_hz=rate, **options) for p in holdout_paths], holdout_paths
     )
     result, tuned, tuned_pid = tune(
-        model, training, holdout, config, robot, scheduler=scheduler, progress=progress
+        model,
+        training,
+        holdout,
+        config,
+        robot,
+        scheduler=scheduler,
+        progress=progress,
+        arm=arm,
+        observer_input=observer_input,
     )
     return TuningJob(
         result,
@@ -1844,4 +2000,5 @@ def run_tuning(
         str(model_path),
         tuple(str(p) for p in trajectory_paths),
         tuple(str(p) for p in holdout_paths),
+        arm,
     )

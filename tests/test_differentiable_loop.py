@@ -1,5 +1,6 @@
-"""The CasADi loop against the exact simulator (ideal sensors, no Coulomb friction, no saturation)
-and against finite differences of the exact simulator's objective."""
+"""The CasADi loop against the exact simulator (ideal sensors, no Coulomb friction; each drive
+kind, observer input and delay, with and without the limits binding) and against finite
+differences of the exact simulator's objective."""
 
 from __future__ import annotations
 
@@ -9,9 +10,12 @@ import math
 import numpy as np
 import pytest
 
+from mrba_tune.arm import ArmGeometry
 from mrba_tune.closed_loop import simulate, simulate_batch
+from mrba_tune.controller import D_HAT_LIMIT_M_S
 from mrba_tune.differentiable_loop import (
     OUTPUT_INDEX,
+    LoopPlant,
     Smoothing,
     build_rollout,
     initial_state,
@@ -19,9 +23,11 @@ from mrba_tune.differentiable_loop import (
     rollout_numeric,
     smooth_clip,
 )
+from mrba_tune.drive import DRIVE_PRESETS
 from mrba_tune.errors import ConfigError
-from mrba_tune.gains import PidGains, paper_gains
+from mrba_tune.gains import OBSERVER_INPUTS, ControllerLimits, GainSet, PidGains, paper_gains
 from mrba_tune.motor_model import ChannelModel, MotorModel, Parameter
+from mrba_tune.plant import Plant
 from mrba_tune.robot import RobotConfig
 from mrba_tune.trajectories import HumanTrajectory
 from mrba_tune.tuning import (
@@ -67,37 +73,107 @@ def pose(trajectory: HumanTrajectory) -> np.ndarray:
     return np.column_stack([trajectory.x_m, trajectory.y_m, trajectory.heading_rad])
 
 
-@pytest.mark.parametrize("delay_samples", [0, 1])
-@pytest.mark.parametrize("controller", ["proposed", "pid"])
-def test_rollout_equals_exact_simulator_with_ideal_sensors(
-    controller: str, delay_samples: int
-) -> None:
+def loop_for(
+    model: MotorModel,
+    robot: RobotConfig,
+    gains: GainSet,
+    controller: str = "proposed",
+    config: TuningConfig | None = None,
+    arm: ArmGeometry | None = None,
+) -> LoopPlant:
+    """The tuner's smooth loop on the one plant of (model, robot, arm)."""
+    plant = Plant.build(model, robot, arm, substeps=(config or TuningConfig()).substeps)
+    return loop_plant(plant, gains, controller, config or TuningConfig())
+
+
+# Smoothing widths far below every number of the loop: the smooth substitutes then equal the
+# exact operations except within ~1e-7 (relative) of a limit, see test_rollout_equals_...
+SHARP = Smoothing(saturation_width=1e-7, coulomb_speed_rad_s=1e-7, min_x_width_m=1e-7)
+
+
+def _compare(
+    robot: RobotConfig, gains: GainSet, controller: str, theta: np.ndarray, walk: HumanTrajectory
+) -> tuple[np.ndarray, object]:
     model = reference_model()
-    robot = RobotConfig(delay_samples=delay_samples)
-    gains = paper_gains()
-    if delay_samples:  # the paper's fast observer saturates the drive with a delay
-        gains = dataclasses.replace(gains, beta=(0.1, 2.0, 0.1, 2.0))
-    if controller == "pid":
+    config = TuningConfig(smoothing=SHARP)
+    loop = loop_for(model, robot, gains, controller, config)
+    run = simulate_batch([walk], model, [gains], robot, ideal_sensors=True, record="full")
+    return rollout_numeric(loop, theta, pose(walk)), run.runs[0][0]
+
+
+@pytest.mark.parametrize("drive", ["ideal", "default", "pi-200hz"])
+@pytest.mark.parametrize("delay_samples", [0, 2])
+@pytest.mark.parametrize("observer_input", OBSERVER_INPUTS)
+@pytest.mark.parametrize("limits_bind", [False, True])
+def test_rollout_equals_exact_simulator_with_ideal_sensors(
+    drive: str, delay_samples: int, observer_input: str, limits_bind: bool
+) -> None:
+    """The CasADi loop against closed_loop.simulate_batch (ideal sensors, no Coulomb friction).
+
+    Without limits binding both compute the same arithmetic in another order: agreement to
+    round-off (1e-12 m over a 2.5 s walk, measured <= 3e-15). With the speed limits binding more
+    than half of the time and (speed-loop drives) the 7 V battery saturating, the smooth
+    substitutes differ from clip/min by at most ln(2) * 1e-7 of a limit, and only within 1e-7 of
+    it: a command error <= 3e-8 m/s for one sample, i.e. < 1e-9 m of position; measured <= 2e-15.
+    """
+    gains = dataclasses.replace(
+        paper_gains(observer_input=observer_input), q=(50.0, 50.0), beta=(0.3, 10.0, 0.3, 10.0)
+    )
+    robot = RobotConfig(delay_samples=delay_samples, drive=DRIVE_PRESETS[drive])
+    if limits_bind:
         gains = dataclasses.replace(
-            gains, controller="pid", pid=PidGains(kp=(9.0, 7.0), ki=(3.0, 2.0), kd=(0.02, 0.01))
+            gains, limits=ControllerLimits(max_linear_speed_m_s=0.45, max_angular_speed_rad_s=0.3)
         )
-        theta = np.array([9.0, 7.0, 3.0, 2.0, 0.02, 0.01])
+        robot = dataclasses.replace(robot, battery_voltage_V=7.0)
+    out, run = _compare(robot, gains, "proposed", np.array([*gains.k, *gains.beta]), gentle_walk())
+    assert run.stable
+    clipped = float(np.mean(run.command_clipped))
+    saturated = float(np.mean(np.any(run.voltage_saturated, axis=1)))
+    if limits_bind:
+        assert clipped > 0.5 and (drive == "ideal" or saturated > 0.1)
     else:
-        theta = np.array([*gains.k, *gains.beta])
-    trajectory = gentle_walk()
-    plant = loop_plant(model, robot, gains, controller, TuningConfig())
-    run = simulate(trajectory, model, gains, robot, ideal_sensors=True)
-    assert run.stable and not np.any(run.voltage_saturated) and not np.any(run.command_clipped)
-    out = rollout_numeric(plant, theta, pose(trajectory))
+        assert clipped == 0.0 and saturated == 0.0
+    tolerance = 1e-9 if limits_bind else 1e-12
     error = out[:, [OUTPUT_INDEX["error_x_m"], OUTPUT_INDEX["error_y_m"]]]
+    assert np.max(np.abs(run.error_m)) > 1e-3  # the walk does excite the loop
+    np.testing.assert_allclose(error, run.error_m, rtol=0, atol=tolerance)
+    d_hat = out[:, [OUTPUT_INDEX["d_hat_x_m_s"], OUTPUT_INDEX["d_hat_y_m_s"]]]
+    np.testing.assert_allclose(d_hat, run.d_hat_m_s, rtol=0, atol=100 * tolerance)
     voltage = out[:, [OUTPUT_INDEX["voltage_left_V"], OUTPUT_INDEX["voltage_right_V"]]]
-    assert np.max(np.abs(run.error_m)) > 1e-4  # the walk does excite the loop
-    np.testing.assert_allclose(error, run.error_m, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(voltage, run.voltage_V, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(voltage, run.voltage_V, rtol=0, atol=1e4 * tolerance)
     command = out[
         :, [OUTPUT_INDEX["linear_speed_command_m_s"], OUTPUT_INDEX["angular_speed_command_rad_s"]]
     ]
-    np.testing.assert_allclose(command, run.applied_command, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(command, run.applied_command, rtol=0, atol=100 * tolerance)
+
+
+@pytest.mark.parametrize("drive", ["ideal", "default"])
+@pytest.mark.parametrize("delay_samples", [0, 1])
+def test_pid_rollout_equals_exact_simulator(drive: str, delay_samples: int) -> None:
+    gains = dataclasses.replace(
+        paper_gains(),
+        controller="pid",
+        pid=PidGains(kp=(9.0, 7.0), ki=(3.0, 2.0), kd=(0.02, 0.01)),
+        limits=ControllerLimits(max_linear_speed_m_s=0.45, max_angular_speed_rad_s=0.3),
+    )
+    robot = RobotConfig(delay_samples=delay_samples, drive=DRIVE_PRESETS[drive])
+    theta = np.array([9.0, 7.0, 3.0, 2.0, 0.02, 0.01])
+    out, run = _compare(robot, gains, "pid", theta, gentle_walk())
+    assert run.stable and np.mean(run.command_clipped) > 0.3  # the anti-windup is exercised
+    error = out[:, [OUTPUT_INDEX["error_x_m"], OUTPUT_INDEX["error_y_m"]]]
+    np.testing.assert_allclose(error, run.error_m, rtol=0, atol=1e-9)
+
+
+def test_d_hat_clamp_matches_the_exact_controller() -> None:
+    """The LESO fed the unclipped command winds up against a 3 V battery until the clamp holds
+    d_hat at 3 m/s; the smooth clamp follows the exact one."""
+    gains = paper_gains(observer_input="command")
+    robot = RobotConfig(drive=DRIVE_PRESETS["default"], battery_voltage_V=3.0)
+    out, run = _compare(robot, gains, "proposed", np.array([*gains.k, *gains.beta]), gentle_walk())
+    n = run.samples
+    assert np.max(np.abs(run.d_hat_m_s)) == pytest.approx(D_HAT_LIMIT_M_S)
+    d_hat = out[:n, [OUTPUT_INDEX["d_hat_x_m_s"], OUTPUT_INDEX["d_hat_y_m_s"]]]
+    np.testing.assert_allclose(d_hat, run.d_hat_m_s, rtol=0, atol=1e-6)
 
 
 def _exact_objectives(zs, vmap, model, robot, base, trajectories, config, plant) -> np.ndarray:
@@ -149,7 +225,7 @@ def test_objective_and_gradient_match_exact_simulator_and_finite_differences(
     robot = RobotConfig()
     base = paper_gains()
     config = TuningConfig(jerk_weight=1e-5)
-    plant = loop_plant(model, robot, base, "proposed", config)
+    plant = loop_for(model, robot, base, "proposed", config)
     trajectories = [gentle_walk(1.5, "a"), gentle_walk(1.8, "b")]
     padded = pad_trajectories(plant, ["a", "b"], [pose(t) for t in trajectories], [100, 100])
     vmap = variable_map(config, "proposed", base)
@@ -172,7 +248,7 @@ def test_padding_and_mask_make_a_short_trajectory_count_only_its_own_steps() -> 
     model = reference_model()
     base = paper_gains()
     config = TuningConfig()
-    plant = loop_plant(model, RobotConfig(), base, "proposed", config)
+    plant = loop_for(model, RobotConfig(), base, "proposed", config)
     # same length bucket (within 25 %), so the short one is padded and masked
     short, long = gentle_walk(2.1, "short"), gentle_walk(2.5, "long")
     vmap = variable_map(config, "proposed", base)
@@ -192,9 +268,7 @@ def test_padding_and_mask_make_a_short_trajectory_count_only_its_own_steps() -> 
 
 
 def test_initial_state_puts_the_human_at_the_setpoint() -> None:
-    plant = loop_plant(
-        reference_model(), RobotConfig(), paper_gains(0.55, 0.05), "proposed", TuningConfig()
-    )
+    plant = loop_for(reference_model(), RobotConfig(), paper_gains(0.55, 0.05))
     human = np.array([1.0, -2.0, 0.7])
     state = initial_state(plant, human)
     c, s = math.cos(state[2]), math.sin(state[2])
@@ -220,7 +294,7 @@ def test_coulomb_smoothing_stays_close_to_the_exact_sticking_model() -> None:
     robot = RobotConfig()
     gains = paper_gains()
     trajectory = gentle_walk()
-    plant = loop_plant(model, robot, gains, "proposed", TuningConfig())
+    plant = loop_for(model, robot, gains)
     run = simulate(trajectory, model, gains, robot, ideal_sensors=True)
     out = rollout_numeric(plant, np.array([*gains.k, *gains.beta]), pose(trajectory))
     error = out[:, [OUTPUT_INDEX["error_x_m"], OUTPUT_INDEX["error_y_m"]]]
@@ -229,7 +303,7 @@ def test_coulomb_smoothing_stays_close_to_the_exact_sticking_model() -> None:
 
 
 def test_build_rollout_shapes() -> None:
-    plant = loop_plant(reference_model(), RobotConfig(), paper_gains(), "proposed", TuningConfig())
+    plant = loop_for(reference_model(), RobotConfig(), paper_gains())
     rollout = build_rollout(plant, 7)
     out = rollout(np.zeros(plant.state_size) + 0.5, np.zeros((3, 7)), np.ones(6))
     assert out.shape == (len(OUTPUT_INDEX), 7)
@@ -243,7 +317,7 @@ def test_smoothing_widths_must_be_positive(field_name: str, value: float) -> Non
 
 
 def test_plant_rejects_unknown_controller_and_observer_form() -> None:
-    plant = loop_plant(reference_model(), RobotConfig(), paper_gains(), "proposed", TuningConfig())
+    plant = loop_for(reference_model(), RobotConfig(), paper_gains())
     with pytest.raises(ConfigError, match="controller"):
         plant.replace(controller="lqg")
     with pytest.raises(ConfigError, match="observer form"):
