@@ -123,6 +123,12 @@ def _positive(value: Any, where: str, allow_zero: bool = False) -> float:
     return number
 
 
+def _flag(value: Any, where: str) -> bool:
+    if not isinstance(value, bool):
+        raise ConfigError(f"{where}: expected true or false, found {value!r}")
+    return value
+
+
 def _count(value: Any, where: str, minimum: int = 1) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or value != int(value):
         raise ConfigError(f"{where}: expected a whole number, found {value!r}")
@@ -163,6 +169,8 @@ class TuningConfig:
     robustness_samples: int = 4
     delays: tuple[int, ...] = (0, 1, 2)
     sensitivity_step: float = 0.1
+    # The exact evaluations without encoder quantisation (arm and wheels), as the CasADi loop.
+    ideal_sensors: bool = False
     substeps: int = 1  # plant integration steps per drive period (mrba_tune.plant.Plant)
     smoothing: Smoothing = field(default_factory=Smoothing)
     # What the tuned LESO is fed (mrba_tune.controller); None: the settings file's
@@ -190,7 +198,13 @@ class TuningConfig:
         ),
         "sweep": ("sweep_method", "sweep_points", "workers"),
         "optimiser": ("starts", "max_iterations", "tolerance"),
-        "evaluation": ("folds", "robustness_samples", "delays", "sensitivity_step"),
+        "evaluation": (
+            "folds",
+            "robustness_samples",
+            "delays",
+            "sensitivity_step",
+            "ideal_sensors",
+        ),
         "loop": ("substeps", "smoothing", "observer_input"),
     }
 
@@ -205,7 +219,7 @@ class TuningConfig:
         voltage_excess_tolerance_V2, reach_constraint, reach_excess_tolerance}``,
         ``sweep: {sweep_method: lhs|grid, sweep_points, workers}``, ``optimiser: {starts,
         max_iterations, tolerance}``, ``evaluation: {folds, robustness_samples, delays,
-        sensitivity_step}``, ``loop: {substeps, smoothing: {...}, observer_input:
+        sensitivity_step, ideal_sensors}``, ``loop: {substeps, smoothing: {...}, observer_input:
         applied|command|measured}``, ``seed``.
         """
         if data is None:
@@ -327,7 +341,14 @@ class TuningConfig:
                 values.get("voltage_excess_tolerance_V2", defaults.voltage_excess_tolerance_V2),
                 f"{where}.constraints.voltage_excess_tolerance_V2",
             ),
-            reach_constraint=bool(values.get("reach_constraint", defaults.reach_constraint)),
+            reach_constraint=_flag(
+                values.get("reach_constraint", defaults.reach_constraint),
+                f"{where}.constraints.reach_constraint",
+            ),
+            ideal_sensors=_flag(
+                values.get("ideal_sensors", defaults.ideal_sensors),
+                f"{where}.evaluation.ideal_sensors",
+            ),
             reach_excess_tolerance=_positive(
                 values.get("reach_excess_tolerance", defaults.reach_excess_tolerance),
                 f"{where}.constraints.reach_excess_tolerance",
@@ -1565,7 +1586,9 @@ def tune(
     padded = pad_trajectories(
         plant, [d.name for d in data], [d.pose for d in data], [d.onset_index for d in data]
     )
-    setup = EvaluationSetup(model, robot, plant, tuple(trajectories), config, arm=arm)
+    setup = EvaluationSetup(
+        model, robot, plant, tuple(trajectories), config, config.ideal_sensors, arm
+    )
     paper_radius = analysis.ideal_radius(base)
     if config.stability_margin == "paper":
         # "at least as good as the paper's": never a larger spectral radius than the paper's

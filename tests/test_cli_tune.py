@@ -1,5 +1,6 @@
-"""``mrba-tune tune``: bad input exits 3, an optimiser that runs out of budget exits 4 and keeps
-the best stable point, clearly marked; the outputs are complete and readable."""
+"""``mrba-tune tune``: bad input exits 3; an optimiser that runs out of the budget it was given
+exits 0 and keeps the best stable point, clearly marked; the outputs are complete and readable;
+the settings' arm and drive reach the tuner's evaluation."""
 
 from __future__ import annotations
 
@@ -118,9 +119,12 @@ def test_missing_trajectory_file_exits_3(
     assert "missing.csv" in capsys.readouterr().err
 
 
-def test_budget_exhausted_exits_4_and_keeps_the_best_stable_point_marked(
+def test_budget_exhausted_exits_0_and_keeps_the_best_stable_point_marked(
     files: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
+    """--budget 2: IPOPT stops at the budget the user asked for; that is an outcome, not a
+    failure: exit 0, the best stable point kept, the status in the files and the output, and
+    one line per phase on stderr (not a terminal here: no carriage returns)."""
     args = arguments(
         files,
         tmp_path,
@@ -132,22 +136,112 @@ def test_budget_exhausted_exits_4_and_keeps_the_best_stable_point_marked(
         str(tmp_path / "report"),
         "--seed",
         "3",
+        "--budget",
+        "2",
     )
+    args.remove("--no-progress")
     code = main(args)
     captured = capsys.readouterr()
-    assert code == 4, captured.err
-    assert "best stable point" in captured.err and "failed-best-stable-kept" in captured.err
+    assert code == 0, captured.err
+    assert "status: budget-exhausted" in captured.out and "best stable point" in captured.out
+    assert "None" not in captured.out
     out = tmp_path / "out"
     gains = load_gains(out / "gains.yaml")
     assert gains.controller == "proposed"
-    assert gains.provenance["tuning_status"] == "failed-best-stable-kept"
+    assert gains.provenance["tuning_status"] == "budget-exhausted"
     assert "holdout_metrics" in gains.provenance and "objective" in gains.provenance
     assert load_gains(out / "gains_pid.yaml").controller == "pid"
     tuning = json.loads((out / "gains.tuning.json").read_text())
-    assert tuning["status"] == "failed-best-stable-kept"
+    assert tuning["status"] == "budget-exhausted"
+    assert all(
+        h["return_status"] == "Maximum_Iterations_Exceeded" and h["iterations"] == 2
+        for c in ("proposed", "pid")
+        for h in tuning["history"][c]
+    )
     assert {r["set"] for r in tuning["per_trajectory"]} == {"training", "holdout"}
     assert len(tuning["sweep"]["proposed"]["points"]) == 2
     page = (tmp_path / "report" / "tuning.html").read_text(encoding="utf-8")
     assert "Provenance" in page
     assert sha256_file(out / "gains.yaml") in page  # the report names the gain file it describes
     assert "holdout/tuned" in captured.out
+    # progress off a terminal: one line per phase, after the sweep too
+    assert "\r" not in captured.err
+    for phase in (
+        "tune: proposed: sweep of 2 gain sets",
+        "tune: proposed: IPOPT from 1 start(s), at most 2 iterations each",
+        "tune: pid: IPOPT",
+        "tune: exact evaluation",
+        "tune: robustness",
+        "tune: done in",
+    ):
+        assert phase in captured.err, phase
+
+
+def test_summary_lines_say_unstable_instead_of_none() -> None:
+    from mrba_tune.cli.tune import summary_lines
+
+    row = {
+        "objective": None,
+        "mean_abs_ex_cm": 12.0,
+        "mean_abs_ey_cm": 1.5,
+        "max_abs_ex_cm": 49.0,
+        "max_abs_ey_cm": 3.25,
+        "all_stable": 0.0,
+    }
+    (line,) = summary_lines({"holdout/paper": row})
+    assert "objective unstable" in line and "None" not in line
+    assert "mean |e_x| 12.000 cm" in line and "(not every walk stable)" in line
+    (line,) = summary_lines({"training/tuned": {**row, "objective": 3.7182, "all_stable": 1.0}})
+    assert "objective 3.718 " in line and "not every" not in line
+
+
+def test_settings_arm_and_drive_change_what_tune_computes(
+    files: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The exact evaluation inside ``tune`` of a fixed gain set (the paper's) follows the
+    settings' ``arm`` and ``robot.drive``, and equals closed_loop.simulate_batch run with the
+    same settings and the tuner's cost."""
+    from mrba_tune.closed_loop import simulate_batch
+    from mrba_tune.gains import paper_gains
+    from mrba_tune.plant import Plant
+    from mrba_tune.settings import load_settings_file
+    from mrba_tune.trajectories import load_trajectory
+    from mrba_tune.tuning import TuningConfig, exact_cost_terms, loop_plant
+
+    tiny = {**SMALL, "sweep": {"sweep_points": 1, "workers": 1}}
+    tiny["optimiser"] = {"starts": 1, "max_iterations": 1}
+    config = tmp_path / "tiny.yaml"
+    config.write_text(yaml.safe_dump(tiny))
+    variants = {
+        "defaults": {},
+        "arm": {"arm": {"joint_spacing_m": 0.5, "belt_width_m": 0.3}},
+        "drive": {"robot": {"drive": "pi-200hz"}},
+    }
+    walk = load_trajectory(files["a"], sample_rate_hz=200.0)
+    costs = {}
+    for name, content in variants.items():
+        settings = tmp_path / f"{name}.yaml"
+        settings.write_text(yaml.safe_dump(content))
+        out = tmp_path / name / "gains.yaml"
+        args = ["tune", "--model", str(files["model"]), "--trajectory", str(files["a"])]
+        args += ["--config", str(config), "--settings", str(settings), "--out", str(out)]
+        assert main([*args, "--no-progress"]) == 0, capsys.readouterr().err
+        tuning = json.loads(out.with_name("gains.tuning.json").read_text())
+        (row,) = [r for r in tuning["per_trajectory"] if r["controller"] == "paper"]
+        loaded = load_settings_file(settings)
+        run = simulate_batch(
+            [walk], reference_model(), [paper_gains()], loaded.robot, loaded.arm
+        ).runs[0][0]
+        weights = TuningConfig()
+        plant = Plant.build(reference_model(), loaded.robot, loaded.arm)
+        loop = loop_plant(plant, paper_gains(), "proposed", weights)
+        terms, stable = exact_cost_terms(run, walk.walking_onset_s, loop)
+        expected = (
+            weights.tracking_weight * terms["tracking_cm2"]
+            + weights.effort_weight * terms["effort"]
+            + weights.jerk_weight * terms["jerk"]
+        )
+        assert stable and row["cost"] == pytest.approx(expected, rel=1e-12), name
+        costs[name] = row["cost"]
+    assert costs["arm"] != pytest.approx(costs["defaults"], rel=1e-6)
+    assert costs["drive"] != pytest.approx(costs["defaults"], rel=1e-3)

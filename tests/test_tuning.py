@@ -1,33 +1,37 @@
 """Tuning: configuration validation, the variable map, the stability constraint, aggregation, the
-result round trip and a small end-to-end run (local and on a Dask LocalCluster)."""
+result round trip, a tuning problem whose optimum is computed independently in the test, the
+settings' robot and arm reaching every stage, and a small end-to-end run (local and on a Dask
+LocalCluster)."""
 
 from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from test_differentiable_loop import gentle_walk, reference_model
+from test_differentiable_loop import gentle_walk, loop_for, reference_model
 
+from mrba_tune.drive import DRIVE_PRESETS
 from mrba_tune.errors import ConfigError
-from mrba_tune.gains import paper_gains
+from mrba_tune.gains import GainSet, PidGains, paper_gains
+from mrba_tune.plant import Plant
 from mrba_tune.robot import RobotConfig
 from mrba_tune.stability import bandwidth_to_beta, spectral_radius
+from mrba_tune.trajectories import HumanTrajectory
 from mrba_tune.tuning import (
     STATUS_CONVERGED,
-    STATUS_FAILED,
     EvaluationSetup,
     TuningConfig,
     TuningResult,
     aggregate,
     characteristic_polynomial,
     evaluate_exact,
-    loop_plant,
+    linear_analysis,
     schur_cohn_reflections,
-    stability_constraints,
     sweep_points,
     tune,
     variable_map,
@@ -78,6 +82,8 @@ def test_default_config_round_trips() -> None:
         ({"optimiser": {"max_iterations": 2.5}}, "whole number"),
         ({"evaluation": {"delays": []}}, "delays"),
         ({"loop": {"smoothing": {"coulomb_speed": 1}}}, "did you mean 'coulomb_speed_rad_s'"),
+        ({"loop": {"observer_input": "aplied"}}, "did you mean 'applied'"),
+        ({"evaluation": {"ideal_sensors": "yes"}}, "ideal_sensors: expected true or false"),
         ([1, 2], "expected a mapping"),
     ],
 )
@@ -162,13 +168,15 @@ def test_stability_constraints_match_the_numeric_spectral_radius() -> None:
     model = reference_model()
     robot = RobotConfig()
     base = paper_gains()
-    plant = loop_plant(model, robot, base, "proposed", TuningConfig())
+    loop = loop_for(model, robot, base)
+    analysis = linear_analysis(Plant.build(model, RobotConfig(drive=DRIVE_PRESETS["ideal"])))
+    assert analysis.actuators == ()  # the ideal drive has no drive loop to check
     vmap = variable_map(TuningConfig(), "proposed", base)
     z = ca.SX.sym("z", vmap.size)
     function = ca.Function(
         "g",
         [z],
-        [ca.vertcat(*stability_constraints(vmap, vmap.theta_symbolic(z), plant, [], 0.95, 0.999))],
+        [ca.vertcat(*analysis.constraints(vmap, vmap.theta_symbolic(z), loop, 0.95, 0.999))],
     )
     for natural, expected in (
         (
@@ -246,23 +254,24 @@ def small_config(**changes: object) -> TuningConfig:
     return dataclasses.replace(base, bounds=bounds, **changes)
 
 
-def test_small_tuning_run_improves_on_its_start_and_round_trips() -> None:
+def test_small_tuning_run_has_every_part_and_round_trips() -> None:
     model = reference_model()
     training = [gentle_walk(1.5, "a"), gentle_walk(1.8, "b")]
     holdout = [gentle_walk(1.6, "c")]
-    result, tuned, tuned_pid = tune(model, training, holdout, small_config())
-    assert result.status in (STATUS_CONVERGED, STATUS_FAILED)
+    robot = RobotConfig(delay_samples=1, drive=DRIVE_PRESETS["pi-200hz"])
+    result, tuned, tuned_pid = tune(model, training, holdout, small_config(), robot)
     assert TuningResult.from_dict(result.to_dict()) == result
     assert tuned.controller == "proposed" and tuned_pid.controller == "pid"
+    # the gain sets say what they were tuned for: observer input, delay, drive
+    for gains in (tuned, tuned_pid):
+        assert gains.observer_input == "applied"
+        assert gains.delay_samples == 1 and gains.drive == DRIVE_PRESETS["pi-200hz"]
     sets = {(r["set"], r["controller"]) for r in result.per_trajectory}
     assert ("holdout", "tuned") in sets and ("training", "tuned_pid") in sets
-    # the kept optimum is at least as good as the best sweep start on the exact simulator
-    start = min(c for c in result.sweep["proposed"]["objective"] if c is not None)
-    assert result.summary["training/tuned"]["objective"] <= start + 1e-12
     assert len(result.cross_validation) == 2
     assert {r["kind"] for r in result.robustness} == {"delay", "motor_sample"}
     assert {r["gain"] for r in result.sensitivity} >= {"k_x", "kp_y"}
-    assert spectral_radius(tuned, 0) <= 0.95 + 1e-9
+    assert spectral_radius(tuned, 1) <= 0.95 + 1e-9  # at the robot's delay
 
 
 def test_sweep_on_a_dask_local_cluster_matches_local_evaluation() -> None:
@@ -270,7 +279,7 @@ def test_sweep_on_a_dask_local_cluster_matches_local_evaluation() -> None:
     model = reference_model()
     robot = RobotConfig()
     base = paper_gains()
-    plant = loop_plant(model, robot, base, "proposed", TuningConfig())
+    plant = loop_for(model, robot, base)
     setup = EvaluationSetup(model, robot, plant, (gentle_walk(1.2, "a"),), TuningConfig())
     gain_sets = [base, dataclasses.replace(base, q=(100.0, 100.0))]
     local = evaluate_exact(setup, gain_sets)
@@ -280,3 +289,136 @@ def test_sweep_on_a_dask_local_cluster_matches_local_evaluation() -> None:
     ):
         remote = evaluate_exact(setup, gain_sets, scheduler=client)
     assert [r[0]["cost"] for r in remote] == pytest.approx([r[0]["cost"] for r in local])
+
+
+# -- a tuning problem whose optimum is known ---------------------------------------------------
+RATE_HZ = 200.0
+STRAIGHT_ONSET_S = 0.5
+
+
+def straight_walk(duration_s: float = 3.0, name: str = "straight") -> HumanTrajectory:
+    """Walking straight ahead (y = 0, heading 0): onset at 0.5 s, up to 0.8 m/s in 0.3 s, with a
+    +-8 % gait speed pulse at 1.8 Hz."""
+    t = np.arange(0.0, duration_s, 1.0 / RATE_HZ)
+    ramp = np.clip((t - STRAIGHT_ONSET_S) / 0.3, 0.0, 1.0)
+    speed = 0.8 * ramp * (1 + 0.08 * np.sin(2 * np.pi * 1.8 * t))
+    x = np.cumsum(speed) / RATE_HZ
+    zeros = np.zeros_like(t)
+    return HumanTrajectory(name, t, x, zeros, zeros, RATE_HZ, STRAIGHT_ONSET_S)
+
+
+def straight_walk_objective(
+    controller: str,
+    gains: np.ndarray,
+    walk: HumanTrajectory,
+    base: GainSet,
+    weights: tuple[float, float, float],
+    wheel: tuple[float, float, float] = (0.17, 6.0, 2.8),
+    battery_V: float = 24.0,
+) -> np.ndarray:
+    """The tuner's objective for a straight walk on the ideal drive, written out by hand.
+
+    On a straight walk the base never turns (y = 0, w_r = 0), so the loop is one axis: the
+    relative position x = x_h - x_r, the command v_r = -v_x (u = M^-1 v with y = 0), the robot
+    moving h v_r a sample (ideal drive, no delay), the LESO fed the applied v = -v_r, the wheel
+    voltage b (v_r / r) / k_u (steady voltage, no friction offset), the robot speed at t_k the
+    command of the previous sample. ``gains`` (G,) are k_x (proposed) or kp_x (PID, with the
+    base's ki_x, kd_x and derivative filter); the result (G,) is tracking [cm^2] + effort + jerk,
+    weighted, averaged over the samples after onset.
+    """
+    radius, friction, input_gain = wheel
+    h = 1.0 / RATE_HZ
+    x_d = base.setpoint_x_m
+    beta_1, beta_2 = base.beta[0], base.beta[1]
+    pid = base.pid or PidGains(kp=(1.0, 1.0), ki=(0.0, 0.0), kd=(0.0, 0.0))
+    ki, kd = pid.ki[0], pid.kd[0]
+    alpha = math.exp(-2 * math.pi * pid.derivative_filter_hz * h)
+    human = np.asarray(walk.x_m)
+    g = np.asarray(gains, dtype=float)
+    robot = np.full_like(g, human[0] - x_d)
+    x_hat, d_hat = np.full_like(g, x_d), np.zeros_like(g)
+    integral, derivative, previous_error = (np.zeros_like(g) for _ in range(3))
+    speed, previous_speed, previous_acceleration = (np.zeros_like(g) for _ in range(3))
+    errors, voltages, jerks = [], [], []
+    for k in range(len(human)):
+        x = human[k] - robot
+        e = x - x_d
+        if controller == "proposed":
+            v_x = -g * e - d_hat
+        else:
+            derivative = alpha * derivative + (1 - alpha) * (e - previous_error) / h
+            v_x = -(g * e + ki * integral + kd * derivative)
+        v_r = -v_x
+        acceleration = (speed - previous_speed) / h
+        jerks.append((acceleration - previous_acceleration) / h)
+        errors.append(e)
+        voltages.append(friction * (v_r / radius) / input_gain)
+        if controller == "proposed":
+            observer_error = x_hat - x
+            x_hat = x_hat + h * (-v_r + d_hat) - beta_1 * observer_error
+            d_hat = d_hat - beta_2 * observer_error
+        else:
+            integral, previous_error = integral + h * e, e
+        previous_speed, previous_acceleration, speed = speed, acceleration, v_r
+        robot = robot + h * v_r
+    onset = int(round(STRAIGHT_ONSET_S * RATE_HZ))
+    tracking = np.mean(1e4 * np.array(errors[onset:]) ** 2, axis=0)
+    effort = np.mean(np.array(voltages[onset:]) ** 2, axis=0) / battery_V**2
+    jerk = np.mean(np.array(jerks[onset:]) ** 2, axis=0)
+    return weights[0] * tracking + weights[1] * effort + weights[2] * jerk
+
+
+def brute_force_minimum(function: Any, lower: float, upper: float) -> float:
+    """argmin of ``function`` (vectorised) on a log grid of 4001 points, then a 4001-point grid
+    over the two cells around the best point."""
+    grid = np.exp(np.linspace(math.log(lower), math.log(upper), 4001))
+    i = int(np.argmin(function(grid)))
+    fine = np.linspace(grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)], 4001)
+    return float(fine[np.argmin(function(fine))])
+
+
+def test_tuner_reaches_the_known_optimum_of_a_straight_walk_and_says_converged() -> None:
+    """One free gain per controller (k_x; kp_x with ki_x, kd_x fixed) on a straight walk with the
+    ideal drive and ideal sensors: the test's own one-axis model of the loop gives the optimum by
+    brute force; the jerk weight makes it interior (a stiffer loop tracks better but jerks more).
+    """
+    walk = straight_walk()
+    base = dataclasses.replace(
+        paper_gains(observer_input="applied"),
+        pid=PidGains(kp=(20.0, 20.0), ki=(50.0, 50.0), kd=(0.1, 0.1)),
+    )
+    weights = (1.0, 0.05, 3e-3)
+    config = TuningConfig(
+        observer_parameterisation="betas",  # so the fixed betas are the base's, as written
+        free=("k_x",),
+        pid_free=("kp_x",),
+        jerk_weight=weights[2],
+        sweep_points=5,
+        starts=1,
+        max_iterations=40,
+        tolerance=1e-9,
+        folds=0,
+        robustness_samples=0,
+        delays=(0,),
+        ideal_sensors=True,
+        workers=1,
+    )
+    robot = RobotConfig(drive=DRIVE_PRESETS["ideal"])
+    result, tuned, tuned_pid = tune(reference_model(), [walk], (), config, robot, base)
+    assert result.status == STATUS_CONVERGED, result.message
+    for controller, label, value, (lower, upper) in (
+        ("proposed", "tuned", tuned.k[0], config.bounds["k_x"]),
+        ("pid", "tuned_pid", tuned_pid.pid.kp[0] if tuned_pid.pid else math.nan, (1.0, 60.0)),
+    ):
+
+        def oracle(gains: np.ndarray, controller: str = controller) -> np.ndarray:
+            return straight_walk_objective(controller, gains, walk, base, weights)
+
+        best = brute_force_minimum(oracle, lower, upper)
+        assert lower * 1.05 < best < upper / 1.05  # an interior optimum (3.3 and 44.6)
+        # the grid resolves 5e-7 relative; IPOPT at tolerance 1e-9 lands within 2e-6 (measured)
+        assert value == pytest.approx(best, rel=1e-4), controller
+        # the tuner's exact evaluation is the same problem as the test's model
+        reported = result.summary[f"training/{label}"]["objective"]
+        assert reported == pytest.approx(float(oracle(np.array([value]))[0]), rel=1e-9)
+        assert reported <= float(oracle(np.array([best]))[0]) * (1 + 1e-6)

@@ -3,9 +3,19 @@ over a set of walking trajectories, then check them on held-out walks.
 
 Writes the gain file (--out), the tuned PID baseline next to it (``<stem>_pid.yaml``), a tuning
 JSON (``<stem>.tuning.json``: sweep, optimiser history, per-trajectory results, cross-validation,
-robustness, sensitivity) and, with --report, a report page. If the optimiser fails, the best
-stable point found is written, marked ``tuning_status: failed-best-stable-kept`` in the gain
-file's provenance, and the command exits with code 4.
+robustness, sensitivity) and, with --report, a report page.
+
+Everything runs on the robot and arm of --settings (its ``robot`` section with ``robot.drive``
+and ``delay_samples``, its ``arm`` section, and ``simulation.observer_input`` for the tuned
+gains unless the tuning config's ``loop.observer_input`` says otherwise; default ``applied``).
+The gain files record the observer input, the delay and the drive they were tuned for.
+
+Outcome (``tuning_status`` in the gain files' provenance, ``status`` in the tuning JSON, and the
+last line printed): ``converged``; ``budget-exhausted`` (IPOPT used the iteration budget,
+``--budget`` or ``optimiser.max_iterations``, without converging: the best stable point found
+is kept, exit code 0); ``failed-best-stable-kept`` (IPOPT failed otherwise: the best stable
+point is kept and the command exits with code 4). Gains that fail the safety check are refused
+(exit code 4, nothing written).
 
 Example:
     mrba-tune tune --model model.yaml --trajectory walk1.csv walk2.csv --holdout walk3.csv \\
@@ -51,7 +61,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="robot settings (YAML with a 'robot' section, as for simulate; default: built-in)",
     )
     parser.add_argument("--seed", type=int, help="random seed of the sweep and the draws")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.add_argument(
+        "--no-progress",
+        action="store_true",
+        help="say nothing on stderr while running (default: a line per phase, bars on a terminal)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -62,11 +76,10 @@ def run(args: argparse.Namespace) -> int:
     from mrba_tune.errors import NumericalError
     from mrba_tune.fileio import write_json_atomic
     from mrba_tune.gains import prepare_gains, save_gains
-    from mrba_tune.settings import load_settings
-    from mrba_tune.stability import actuators_from_model
-    from mrba_tune.tuning import STATUS_CONVERGED, run_tuning
+    from mrba_tune.settings import load_settings_file
+    from mrba_tune.tuning import STATUS_FAILED, run_tuning
 
-    robot, _arm = load_settings(args.settings)
+    settings = load_settings_file(args.settings)
     job = run_tuning(
         args.model,
         args.trajectory,
@@ -76,22 +89,23 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         scheduler=args.scheduler,
         progress=not args.no_progress,
-        robot=robot,
+        robot=settings.robot,
         trajectory_options=trajectory_options(args),
+        arm=settings.arm,
+        observer_input=settings.simulation.observer_input,
     )
     out = Path(args.out)
     json_path = out.with_name(out.stem + ".tuning.json")
     pid_path = out.with_name(out.stem + "_pid" + out.suffix)
-    actuators = actuators_from_model(job.model, job.robot)
-    delay = job.robot.delay_samples
+    safety = job.linear_analysis().safety_arguments()
     tuned = dataclasses.replace(job.tuned, provenance=job.provenance("proposed", json_path.name))
     tuned_pid = dataclasses.replace(job.tuned_pid, provenance=job.provenance("pid", json_path.name))
     # Check both before writing either, so no half set of outputs is left behind.
-    prepare_gains(tuned, str(out), delay_samples=delay, actuator=actuators)
-    prepare_gains(tuned_pid, str(pid_path), delay_samples=delay, actuator=actuators)
+    prepare_gains(tuned, str(out), **safety)
+    prepare_gains(tuned_pid, str(pid_path), **safety)
     write_json_atomic(json_path, job.result.to_dict())
-    save_gains(tuned, out, delay_samples=delay, actuator=actuators)
-    save_gains(tuned_pid, pid_path, delay_samples=delay, actuator=actuators)
+    save_gains(tuned, out, **safety)
+    save_gains(tuned_pid, pid_path, **safety)
     if args.report:
         from mrba_tune.provenance import add_provenance, command_line
         from mrba_tune.tuning_report import tuning_report
@@ -108,18 +122,54 @@ def run(args: argparse.Namespace) -> int:
         inputs["PID gain file"] = str(pid_path)
         add_provenance(report, command=command_line(), inputs=inputs)
         report.write(Path(args.report), "tuning")
-    for key, row in job.result.summary.items():
-        objective = row["objective"]
-        print(
-            f"{key:20s} objective {objective if objective is None else f'{objective:.4g}'}  "
-            f"mean |e_x| {row['mean_abs_ex_cm']:.3f} cm, |e_y| {row['mean_abs_ey_cm']:.3f} cm  "
-            f"max |e_x| {row['max_abs_ex_cm']:.3f} cm, |e_y| {row['max_abs_ey_cm']:.3f} cm"
-        )
+    for line in summary_lines(job.result.summary):
+        print(line)
     written = f"wrote {out}, {pid_path}, {json_path}"
     print(written + (f", report in {args.report}" if args.report else ""))
-    if job.result.status != STATUS_CONVERGED:
+    print(status_line(job.result.status, job.result.message))
+    if job.result.status == STATUS_FAILED:
         raise NumericalError(
             f"the optimiser did not converge ({job.result.message}); the best stable point found "
             f"was kept in {out}, marked tuning_status: {job.result.status}"
         )
     return 0
+
+
+def _objective(value: float | None) -> str:
+    """An objective for printing: None (some walk went unstable: no finite cost) reads
+    ``unstable``."""
+    return "unstable" if value is None else f"{value:.4g}"
+
+
+def _centimetres(value: float) -> str:
+    return f"{value:.3f} cm" if value == value else "n/a"  # NaN: nothing was measured
+
+
+def summary_lines(summary: dict[str, dict[str, Any]]) -> list[str]:
+    """One line per (set, controller) of a tuning summary; an unstable objective reads
+    ``unstable``, never ``None``."""
+    lines = []
+    for key, row in summary.items():
+        stable = "" if row.get("all_stable", 1.0) else "  (not every walk stable)"
+        lines.append(
+            f"{key:20s} objective {_objective(row['objective'])}  "
+            f"mean |e_x| {_centimetres(row['mean_abs_ex_cm'])}, "
+            f"|e_y| {_centimetres(row['mean_abs_ey_cm'])}  "
+            f"max |e_x| {_centimetres(row['max_abs_ex_cm'])}, "
+            f"|e_y| {_centimetres(row['max_abs_ey_cm'])}{stable}"
+        )
+    return lines
+
+
+def status_line(status: str, message: str) -> str:
+    """The outcome in words."""
+    from mrba_tune.tuning import STATUS_BUDGET, STATUS_CONVERGED
+
+    if status == STATUS_CONVERGED:
+        return f"status: {status} ({message})"
+    if status == STATUS_BUDGET:
+        return (
+            f"status: {status}: IPOPT used the iteration budget without converging ({message}); "
+            "the best stable point found was kept"
+        )
+    return f"status: {status} ({message})"
