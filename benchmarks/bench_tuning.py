@@ -41,8 +41,8 @@ def run() -> list[dict[str, str]]:
     from mrba_tune.closed_loop import simulate
     from mrba_tune.differentiable_loop import pad_trajectories
     from mrba_tune.gains import paper_gains
+    from mrba_tune.plant import Plant
     from mrba_tune.robot import RobotConfig
-    from mrba_tune.stability import actuators_from_model
     from mrba_tune.tuning import (
         EvaluationSetup,
         TuningConfig,
@@ -50,6 +50,7 @@ def run() -> list[dict[str, str]]:
         build_objective,
         evaluate_exact,
         exact_cost_terms,
+        linear_analysis,
         loop_plant,
         optimise,
         sweep_points,
@@ -72,18 +73,20 @@ def run() -> list[dict[str, str]]:
             "figure": "default tuning run (proposed + PID, sweep, IPOPT, CV, robustness)",
             "value": f"{default_wall:.1f}",
             "unit": "s",
-            "note": f"2 x 12 s walks, status {result.status}",
+            "note": f"2 x 12 s walks, {robot.drive.preset} drive, status {result.status}",
         }
     )
 
-    plant = loop_plant(model, robot, base, "proposed", config)
-    vmap = variable_map(config, "proposed", base)
+    one_plant = Plant.build(model, robot, substeps=config.substeps)
+    tuned_base = paper_gains(observer_input=config.observer_input or "applied")
+    plant = loop_plant(one_plant, tuned_base, "proposed", config)
+    vmap = variable_map(config, "proposed", tuned_base)
 
     def exact_objective(z: np.ndarray) -> float:
         lower, upper = vmap.scaled_bounds
         if np.any(z < lower) or np.any(z > upper):
             return 1e6
-        gains = vmap.gain_set(vmap.natural(z), base, {})
+        gains = vmap.gain_set(vmap.natural(z), tuned_base, {})
         costs = []
         for trajectory in trajectories:
             run_ = simulate(trajectory, model, gains, robot)
@@ -127,7 +130,7 @@ def run() -> list[dict[str, str]]:
     start = time.perf_counter()
     setup = EvaluationSetup(model, robot, plant, tuple(trajectories), config)
     points = sweep_points(vmap, config, np.random.default_rng(config.seed))
-    gain_sets = [vmap.gain_set(vmap.natural(p), base, {}) for p in points]
+    gain_sets = [vmap.gain_set(vmap.natural(p), tuned_base, {}) for p in points]
     sweep_rows = evaluate_exact(setup, gain_sets)
     sweep_costs = np.array([aggregate([r["cost"] for r in row], config) for row in sweep_rows])
     sweep_time = time.perf_counter() - start
@@ -140,8 +143,9 @@ def run() -> list[dict[str, str]]:
     build_start = time.perf_counter()
     objective = build_objective(vmap, plant, config, padded)
     build_time = time.perf_counter() - build_start
-    actuators = actuators_from_model(model, robot)
-    starts_results = optimise(objective, best_points, base, actuators, 1 - 0.005)
+    starts_results = optimise(
+        objective, best_points, tuned_base, linear_analysis(one_plant), 1 - 0.005
+    )
     elapsed = sweep_time + build_time
     if reached is None:
         for result_ in starts_results:

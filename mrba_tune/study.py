@@ -697,7 +697,8 @@ def _run_stages(study: Study, run_id: str, announce: Callable[[str], None]) -> S
         announce(f"[{index}/{len(stages)}] {name}: {verdict}")
     # A non-converged tuning is remembered across reruns: the tuning JSON keeps its status.
     status = _tuning_status(tuning_json)
-    if status not in (None, "converged") and not warnings:
+    # "budget-exhausted" is the study's own iteration budget used up: an outcome, not a failure.
+    if status not in (None, "converged", "budget-exhausted") and not warnings:
         warnings.append(f"{tuning_json}: tuning status {status} (the best stable point was kept)")
     return StudyResult(study.name, out, tuple(runner.outcomes), tuple(warnings), run_id)
 
