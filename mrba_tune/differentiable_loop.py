@@ -31,7 +31,10 @@ Only the non-smooth parts of the exact loop are replaced, and only where they ar
 
 - saturation ``clip(u, -L, L)`` -> ``u - softplus_w(u - L) + softplus_w(-L - u)``, which differs
   from the clip by less than ``w exp(-distance / w)`` away from the limits (``w`` is
-  ``saturation_width`` times the limit); the same for the d_hat clamp;
+  ``saturation_width`` times the limit); the same for the d_hat clamp (the exact simulator
+  stops a run whose d_hat reaches the clamp, as the runtime controller stops the base, and the
+  tuner scores it as unstable; the smooth loop holds d_hat there and goes on, which keeps the
+  rollout bounded);
 - the limit scaling ``min(1, v_max / |v_r|, w_max / |w_r|)`` -> ``1 / smooth_max(...)`` with
   ``smooth_max(a, b) = b + softplus_w(a - b)`` (width ``saturation_width``);
 - ``sgn(w)`` (Coulomb friction, inverse-model feed-forward) -> ``tanh(w / coulomb_speed_rad_s)``;

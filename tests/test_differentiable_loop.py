@@ -111,10 +111,12 @@ def test_rollout_equals_exact_simulator_with_ideal_sensors(
     """The CasADi loop against closed_loop.simulate_batch (ideal sensors, no Coulomb friction).
 
     Without limits binding both compute the same arithmetic in another order: agreement to
-    round-off (1e-12 m over a 2.5 s walk, measured <= 3e-15). With the speed limits binding more
-    than half of the time and (speed-loop drives) the 7 V battery saturating, the smooth
-    substitutes differ from clip/min by at most ln(2) * 1e-7 of a limit, and only within 1e-7 of
-    it: a command error <= 3e-8 m/s for one sample, i.e. < 1e-9 m of position; measured <= 2e-15.
+    round-off (1e-12 m over a 2.5 s walk, measured <= 3e-15). With the speed limits binding (over
+    half of the samples; a fifth when the LESO fed the unclipped command winds up and the exact run
+    stops at the d_hat clamp, compared up to there) and (speed-loop drives) the 7 V battery
+    saturating 16-22 % of the time, the smooth substitutes differ from clip/min by at most
+    ln(2) * 1e-7 of a limit, and only within 1e-7 of it: a command error <= 3e-8 m/s for one
+    sample, i.e. < 1e-9 m of position; measured <= 2e-15.
     """
     gains = dataclasses.replace(
         paper_gains(observer_input=observer_input), q=(50.0, 50.0), beta=(0.3, 10.0, 0.3, 10.0)
@@ -126,11 +128,17 @@ def test_rollout_equals_exact_simulator_with_ideal_sensors(
         )
         robot = dataclasses.replace(robot, battery_voltage_V=7.0)
     out, run = _compare(robot, gains, "proposed", np.array([*gains.k, *gains.beta]), gentle_walk())
-    assert run.stable
+    n = run.samples
+    if observer_input == "command" and limits_bind:
+        # the LESO fed the unclipped command winds up: the exact run stops at the d_hat clamp
+        assert not run.stable and "clamp" in run.stop_reason and n > 250
+    else:
+        assert run.stable
+    out = out[:n]
     clipped = float(np.mean(run.command_clipped))
     saturated = float(np.mean(np.any(run.voltage_saturated, axis=1)))
     if limits_bind:
-        assert clipped > 0.5 and (drive == "ideal" or saturated > 0.1)
+        assert clipped > 0.2 and (drive == "ideal" or saturated > 0.1)
     else:
         assert clipped == 0.0 and saturated == 0.0
     tolerance = 1e-9 if limits_bind else 1e-12
@@ -165,15 +173,19 @@ def test_pid_rollout_equals_exact_simulator(drive: str, delay_samples: int) -> N
 
 
 def test_d_hat_clamp_matches_the_exact_controller() -> None:
-    """The LESO fed the unclipped command winds up against a 3 V battery until the clamp holds
-    d_hat at 3 m/s; the smooth clamp follows the exact one."""
+    """The LESO fed the unclipped command winds up against a 3 V battery until d_hat reaches its
+    clamp: the exact run stops there (as the runtime controller stops the base); the smooth loop
+    agrees up to that sample and its next d_hat is held at the clamp."""
     gains = paper_gains(observer_input="command")
     robot = RobotConfig(drive=DRIVE_PRESETS["default"], battery_voltage_V=3.0)
     out, run = _compare(robot, gains, "proposed", np.array([*gains.k, *gains.beta]), gentle_walk())
     n = run.samples
-    assert np.max(np.abs(run.d_hat_m_s)) == pytest.approx(D_HAT_LIMIT_M_S)
-    d_hat = out[:n, [OUTPUT_INDEX["d_hat_x_m_s"], OUTPUT_INDEX["d_hat_y_m_s"]]]
-    np.testing.assert_allclose(d_hat, run.d_hat_m_s, rtol=0, atol=1e-6)
+    assert not run.stable and "clamp" in run.stop_reason and n < len(gentle_walk().x_m)
+    d_hat = out[:, [OUTPUT_INDEX["d_hat_x_m_s"], OUTPUT_INDEX["d_hat_y_m_s"]]]
+    np.testing.assert_allclose(d_hat[:n], run.d_hat_m_s, rtol=0, atol=1e-6)
+    assert np.max(np.abs(run.d_hat_m_s)) < D_HAT_LIMIT_M_S
+    assert np.max(np.abs(d_hat[n])) == pytest.approx(D_HAT_LIMIT_M_S, abs=1e-6)
+    assert np.max(np.abs(d_hat)) <= D_HAT_LIMIT_M_S  # held there for the rest of the walk
 
 
 def _exact_objectives(zs, vmap, model, robot, base, trajectories, config, plant) -> np.ndarray:
