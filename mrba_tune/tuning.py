@@ -1,21 +1,27 @@
 """Tuning: sweep, then optimise the LQR weights and observer gains (and the PID baseline) over a
 set of human trajectories, then evaluate the optimum honestly.
 
-Pipeline of :func:`tune`::
+Pipeline of :func:`tune`, every stage on the one plant (:class:`mrba_tune.plant.Plant`) built
+once from (motor model, robot, arm): the robot's drive (its PI, rate, speed estimate, filter,
+feed-forward, saturation), delay and geometry, and the arm's geometry::
 
-    study config (TuningConfig) + motor model + robot + training/held-out trajectories
+    study config (TuningConfig) + motor model + robot + arm + training/held-out trajectories
       -> sweep (Latin hypercube or grid in the scaled variables), exact simulator, batched
          -> cost and stability maps
       -> IPOPT multi-start from the best stable sweep points on the smooth CasADi loop
          (mrba_tune.differentiable_loop), exact gradients, limited-memory Hessian,
-         subject to the linearised stability margin, the voltage limit and the arm's reach
+         subject to the linearised stability margin (LinearAnalysis: the one place the linear
+         model of the loop is chosen), the voltage limit and the arm's reach
       -> the best optimum re-simulated in the exact (non-smooth) simulator
       -> held-out trajectories, k-fold cross-validation, robustness (motor parameters drawn from
          the identification covariance, computation delay 0-2 samples), sensitivity
     -> TuningResult (frozen, to_dict/from_dict)
 
 The PID baseline is tuned by the same code with the same objective, data and budget (sweep
-points, starts and IPOPT iterations).
+points, starts and IPOPT iterations). The tuned gain sets record what they are for: the
+observer input they were tuned with (``loop.observer_input``, default ``applied``), the robot's
+``delay_samples`` and ``drive``. Outcome: ``converged``, ``budget-exhausted`` (IPOPT stopped at
+the iteration budget; the best stable point is kept) or ``failed-best-stable-kept``.
 
 Scaled variables: every gain is optimised as its natural logarithm. ``k_x, k_y`` are reported
 back as Q = diag(k_x^2, k_y^2), R = I (K = sqrt(q / r) with A = 0, B = I). The observer is tuned

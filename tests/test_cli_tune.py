@@ -101,6 +101,17 @@ def test_holdout_equal_to_training_exits_3(
     assert "both as --trajectory and --holdout" in capsys.readouterr().err
 
 
+def test_settings_that_start_walking_exit_3_naming_the_key(
+    files: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    settings = tmp_path / "walking.yaml"
+    settings.write_text(yaml.safe_dump({"simulation": {"start": "walking"}}))
+    assert main(arguments(files, tmp_path, "--settings", str(settings))) == 3
+    error = capsys.readouterr().err
+    assert str(settings) in error and "simulation.start" in error and "Traceback" not in error
+    assert not (tmp_path / "out").exists()
+
+
 def test_bad_budget_and_seed_exit_3(
     files: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -8,7 +8,7 @@ robustness, sensitivity) and, with --report, a report page.
 Everything runs on the robot and arm of --settings (its ``robot`` section with ``robot.drive``
 and ``delay_samples``, its ``arm`` section, and ``simulation.observer_input`` for the tuned
 gains unless the tuning config's ``loop.observer_input`` says otherwise; default ``applied``).
-The gain files record the observer input, the delay and the drive they were tuned for.
+The tuned gain sets carry the observer input, the delay and the drive they were tuned for.
 
 Outcome (``tuning_status`` in the gain files' provenance, ``status`` in the tuning JSON, and the
 last line printed): ``converged``; ``budget-exhausted`` (IPOPT used the iteration budget,
@@ -58,7 +58,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--settings",
         metavar="FILE",
-        help="robot settings (YAML with a 'robot' section, as for simulate; default: built-in)",
+        help=(
+            "settings file as for simulate: 'robot' (incl. drive, delay_samples), 'arm', "
+            "'simulation.observer_input' (default: built-in robot and arm)"
+        ),
     )
     parser.add_argument("--seed", type=int, help="random seed of the sweep and the draws")
     parser.add_argument(
@@ -80,6 +83,13 @@ def run(args: argparse.Namespace) -> int:
     from mrba_tune.tuning import STATUS_FAILED, run_tuning
 
     settings = load_settings_file(args.settings)
+    if settings.simulation.start not in (None, "rest"):
+        from mrba_tune.errors import ConfigError
+
+        raise ConfigError(
+            f"{args.settings}: simulation.start {settings.simulation.start!r}: the tuner's loop "
+            "starts at rest; remove the key (or set it to rest) to tune"
+        )
     job = run_tuning(
         args.model,
         args.trajectory,
