@@ -1150,7 +1150,7 @@ def optimise(
     scale = 1.0 / max(float(objective.mean_cost(starts[0])), 1e-12)
     extra: list[Any] = []
     g_list: list[Any] = [stab_fn(z)]
-    lbg: list[float] = [1e-9] * stab_fn.size1_out(0)
+    lbg: list[float] = [1e-6] * stab_fn.size1_out(0)
     ubg: list[float] = [math.inf] * stab_fn.size1_out(0)
     # Voltage and reach excess per trajectory, scaled by their tolerance (<= 1). A trajectory on
     # which the start already violates one (a walk that begins at full speed saturates the drive
@@ -1202,6 +1202,11 @@ def optimise(
                 "ipopt.tol": config.tolerance,
                 "ipopt.acceptable_tol": 1e-2,
                 "ipopt.acceptable_iter": 3,
+                # An optimum must pass the exact stability re-check: IPOPT's default tolerated
+                # violations (1e-4, 1e-2 at the acceptable level) of 1 - k^2 >= 1e-6 would let
+                # the spectral radius slip past the bound.
+                "ipopt.constr_viol_tol": 1e-8,
+                "ipopt.acceptable_constr_viol_tol": 1e-7,
                 "ipopt.print_level": 0,
                 "ipopt.sb": "yes",
                 "print_time": False,
@@ -1441,10 +1446,19 @@ def _tune_controller(
     best_z, best_cost = starts[0], float(exact[order[0]])
     best_key = (bool(saturation[order[0]] > 0), best_cost)
     converged = False
+    verdicts = []
     for result, z, row in zip(results, candidates, candidate_rows, strict=True):
         cost = aggregate([r["cost"] for r in row], config)
         ok, _ = linear_ok(z)
         saturates = any(r["voltage_saturated_fraction"] > 0 for r in row)
+        verdicts.append(
+            (
+                _finite(cost),
+                "fails the linear stability check"
+                if not ok
+                else ("unstable in the exact simulator" if not math.isfinite(cost) else ""),
+            )
+        )
         if ok and math.isfinite(cost) and (saturates, cost) < best_key:
             best_z, best_cost, best_key = z, cost, (saturates, cost)
         if ok and math.isfinite(cost) and result.success:
@@ -1459,9 +1473,11 @@ def _tune_controller(
             "success": r.success,
             "iterations": r.iterations,
             "smooth_objective": r.smooth_objective,
+            "exact_objective": verdict[0],
+            "rejected": verdict[1],  # why the optimum could not be kept ("" if it could)
             "trace": list(r.history),
         }
-        for i, r in enumerate(results)
+        for i, (r, verdict) in enumerate(zip(results, verdicts, strict=True))
     ]
     sweep_table["optimum"] = dict(zip(vmap.names, map(float, np.exp(best_z)), strict=True))
     statuses = ", ".join(r.return_status for r in results)
