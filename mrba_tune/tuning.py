@@ -832,18 +832,31 @@ class LinearAnalysis:
 
     The tuner's constraints (IPOPT), its feasibility test of sweep points and optima, its
     stability table and the safety check of the gain files it writes all come from here, so
-    moving to another linear model of the loop is a change to :func:`linear_analysis` alone.
+    another linear model of the loop is a change to this class alone.
 
-    Today it uses :mod:`mrba_tune.stability` as it stands: each axis's linearised loop with the
-    LESO fed the computed v (in the linear regime the same as the ``applied`` input at 0 delay)
-    and, for a speed-loop drive, the drive's PI (the plant's gains, no second design) modelled
-    at the controller rate on a one-sample encoder difference. ``actuators`` is empty for the
-    ideal drive.
+    It is :mod:`mrba_tune.stability` on the plant: each axis's linearised loop with the LESO fed
+    the gain set's observer input (``applied``, ``command`` or ``measured``), the computation
+    delay, and for a speed-loop drive the drive's PI at its own rate with its speed estimate and
+    filter (:func:`mrba_tune.stability.single_wheel_plants`: each wheel on both sides, the worst
+    counts). ``wheels`` is empty for the ideal drive.
     """
 
-    sample_period_s: float
-    delay_samples: int
-    actuators: tuple[Any, ...]  # mrba_tune.stability.ActuatorModel, one per wheel
+    plant: Plant
+
+    @property
+    def sample_period_s(self) -> float:
+        return self.plant.sample_period_s
+
+    @property
+    def delay_samples(self) -> int:
+        return self.plant.delay_samples
+
+    @property
+    def wheels(self) -> tuple[Plant, ...]:
+        """The plants the drive's loop is checked on (one per distinct wheel; none if ideal)."""
+        from mrba_tune.stability import single_wheel_plants
+
+        return () if self.plant.drive.ideal else single_wheel_plants(self.plant)
 
     def constraints(
         self,
@@ -855,10 +868,10 @@ class LinearAnalysis:
     ) -> list[Any]:
         """Smooth constraint expressions ``1 - k^2`` (must be > 0) of every checked loop.
 
-        Checked: each axis's loop with the ideal actuator at the nominal delay (radius
-        ``radius``), and each axis's loop with each wheel's drive loop at the nominal delay
-        (radius ``actuator_radius``) and one sample more (radius 1), as
-        :func:`mrba_tune.stability.check_gains` does.
+        Checked, as :func:`mrba_tune.stability.check_gains` does: each axis's loop with the ideal
+        actuator at the nominal delay (radius ``radius``), and each axis's loop with the drive
+        (each wheel of :attr:`wheels`) at the nominal delay (radius ``actuator_radius``) and one
+        sample more (radius 1). The LESO is fed ``loop.observer_input``.
         """
         import casadi as ca
 
@@ -873,10 +886,10 @@ class LinearAnalysis:
                 kp, ki, kd = theta[axis], theta[2 + axis], theta[4 + axis]
 
                 def pid_matrix(
-                    delay: int, actuator: Any, kp: Any = kp, ki: Any = ki, kd: Any = kd
+                    delay: int, plant: Plant | None, kp: Any = kp, ki: Any = ki, kd: Any = kd
                 ) -> Any:
                     return stability.pid_closed_loop_matrix_casadi(
-                        kp, ki, kd, loop.derivative_filter_hz, h, delay, actuator
+                        kp, ki, kd, loop.derivative_filter_hz, h, delay, plant
                     )
 
                 build = pid_matrix
@@ -884,17 +897,23 @@ class LinearAnalysis:
                 k, b1, b2 = theta[axis], theta[2 + 2 * axis], theta[3 + 2 * axis]
 
                 def proposed_matrix(
-                    delay: int, actuator: Any, k: Any = k, b1: Any = b1, b2: Any = b2
+                    delay: int, plant: Plant | None, k: Any = k, b1: Any = b1, b2: Any = b2
                 ) -> Any:
                     return stability.closed_loop_matrix_casadi(
-                        k, (b1, b2), loop.observer_form, h, delay, actuator
+                        k,
+                        (b1, b2),
+                        loop.observer_form,
+                        h,
+                        delay,
+                        plant,
+                        observer_input=loop.observer_input,
                     )
 
                 build = proposed_matrix
             loops.append((build(n_d, None), radius))
-            for actuator in self.actuators:
-                loops.append((build(n_d, actuator), actuator_radius))
-                loops.append((build(n_d + 1, actuator), 1.0))
+            for wheel in self.wheels:
+                loops.append((build(n_d, wheel), actuator_radius))
+                loops.append((build(n_d + 1, wheel), 1.0))
         constraints = []
         for matrix, r in loops:
             symbolic = ca.SX(matrix) if not isinstance(matrix, ca.SX) else matrix
@@ -903,7 +922,8 @@ class LinearAnalysis:
         return constraints
 
     def ideal_radius(self, gains: GainSet) -> float:
-        """Spectral radius of the loop with the ideal actuator at the nominal delay."""
+        """Spectral radius of the loop with the ideal actuator at the nominal delay (the LESO
+        fed the gain set's observer input)."""
         from mrba_tune.stability import spectral_radius
 
         return float(spectral_radius(gains, self.delay_samples))
@@ -913,51 +933,34 @@ class LinearAnalysis:
         that radius): the tuner's feasibility test."""
         from mrba_tune.stability import check_gains
 
-        report = check_gains(gains, self.delay_samples, self.actuators or None)
+        report = check_gains(gains, self.delay_samples, self.plant)
         rho = self.ideal_radius(gains)
         return bool(report.passed) and rho <= radius + 1e-12, rho
 
     def table(self, gains: GainSet) -> dict[str, Any]:
-        """The stability row of a gain set in the tuning result."""
+        """The stability row of a gain set in the tuning result (with the drive: the plant's;
+        the ideal drive gives the ideal-actuator values)."""
         from mrba_tune.stability import check_gains, max_stable_delay, spectral_radius
 
-        actuators: tuple[Any, ...] = self.actuators or (None,)
         return {
             "spectral_radius": self.ideal_radius(gains),
-            "spectral_radius_with_drive": max(
-                float(spectral_radius(gains, self.delay_samples, a)) for a in actuators
+            "spectral_radius_with_drive": float(
+                spectral_radius(gains, self.delay_samples, self.plant)
             ),
-            "max_stable_delay_with_drive": float(
-                min(max_stable_delay(gains, a) for a in actuators)
-            ),
+            "max_stable_delay_with_drive": float(max_stable_delay(gains, self.plant)),
             "passes_gain_file_check": float(
-                check_gains(gains, self.delay_samples, self.actuators or None).passed
+                check_gains(gains, self.delay_samples, self.plant).passed
             ),
         }
 
     def safety_arguments(self) -> dict[str, Any]:
         """Keyword arguments of :func:`mrba_tune.gains.prepare_gains` / ``save_gains``."""
-        return {"delay_samples": self.delay_samples, "actuator": self.actuators or None}
+        return {"delay_samples": self.delay_samples, "actuator": self.plant}
 
 
 def linear_analysis(plant: Plant) -> LinearAnalysis:
     """The tuner's :class:`LinearAnalysis` of the one plant (the single place to switch)."""
-    from mrba_tune.stability import ActuatorModel
-
-    actuators: tuple[Any, ...] = ()
-    if not plant.drive.ideal:
-        actuators = tuple(
-            ActuatorModel(
-                float(plant.inertia[i]),
-                float(plant.input_gain[i]),
-                float(plant.viscous_friction[i]),
-                float(plant.drive_kp_V_s_rad[i]),
-                float(plant.drive_ki_V_rad[i]),
-                bool(plant.drive.feedforward),
-            )
-            for i in range(2)
-        )
-    return LinearAnalysis(plant.sample_period_s, plant.delay_samples, actuators)
+    return LinearAnalysis(plant)
 
 
 # --------------------------------------------------------------------------------------------

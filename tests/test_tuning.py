@@ -170,7 +170,7 @@ def test_stability_constraints_match_the_numeric_spectral_radius() -> None:
     base = paper_gains()
     loop = loop_for(model, robot, base)
     analysis = linear_analysis(Plant.build(model, RobotConfig(drive=DRIVE_PRESETS["ideal"])))
-    assert analysis.actuators == ()  # the ideal drive has no drive loop to check
+    assert analysis.wheels == ()  # the ideal drive has no drive loop to check
     vmap = variable_map(TuningConfig(), "proposed", base)
     z = ca.SX.sym("z", vmap.size)
     function = ca.Function(
@@ -422,3 +422,50 @@ def test_tuner_reaches_the_known_optimum_of_a_straight_walk_and_says_converged()
         reported = result.summary[f"training/{label}"]["objective"]
         assert reported == pytest.approx(float(oracle(np.array([value]))[0]), rel=1e-9)
         assert reported <= float(oracle(np.array([best]))[0]) * (1 + 1e-6)
+
+
+@pytest.mark.parametrize("observer_input", ["applied", "measured", "command"])
+def test_constraints_follow_the_plant_drive_delay_and_observer_input(observer_input: str) -> None:
+    """The tuner's smooth constraints hold exactly where the numeric linear analysis of the same
+    plant (the default drive's speed loop at 1 kHz, 1 sample of delay) says the three loops are
+    within their radii."""
+    import casadi as ca
+
+    from mrba_tune.stability import single_wheel_plants
+
+    model = reference_model()
+    robot = RobotConfig(delay_samples=1)
+    plant = Plant.build(model, robot)
+    base = paper_gains(observer_input=observer_input)
+    loop = loop_for(model, robot, base)
+    analysis = linear_analysis(plant)
+    vmap = variable_map(TuningConfig(), "proposed", base)
+    z = ca.SX.sym("z", vmap.size)
+    radius, actuator_radius = 0.97, 0.99
+    function = ca.Function(
+        "g",
+        [z],
+        [
+            ca.vertcat(
+                *analysis.constraints(vmap, vmap.theta_symbolic(z), loop, radius, actuator_radius)
+            )
+        ],
+    )
+    verdicts = []
+    for k, w_o in ((3.0, 20.0), (10.0, 60.0), (25.0, 90.0), (6.0, 8.0), (14.0, 150.0)):
+        natural = {
+            "k_x": k,
+            "k_y": k,
+            "observer_bandwidth_x_rad_s": w_o,
+            "observer_bandwidth_y_rad_s": w_o,
+        }
+        gains = vmap.gain_set(natural, base, {})
+        expected = spectral_radius(gains, 1) <= radius and all(
+            spectral_radius(gains, 1, wheel) <= actuator_radius
+            and spectral_radius(gains, 2, wheel) < 1
+            for wheel in single_wheel_plants(plant)
+        )
+        values = np.asarray(function(vmap.scaled(natural))).ravel()
+        assert bool(np.all(values > 0)) == expected, (k, w_o)
+        verdicts.append(expected)
+    assert any(verdicts) and not all(verdicts)  # both sides of the boundary are checked
