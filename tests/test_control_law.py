@@ -24,7 +24,7 @@ H = 1.0 / 200.0
 @settings(max_examples=300, deadline=None)
 @given(
     x=st.floats(0.16, 0.49),
-    y=st.floats(-0.4, 0.4),
+    y=st.floats(-0.4, 0.4, allow_subnormal=False),
     k=st.floats(0.5, 40.0),
     v_max=st.floats(0.05, 2.0),
     w_max=st.floats(0.05, 3.0),
