@@ -316,7 +316,7 @@ def limit_command(
     Also return where a limit was active (B,)."""
     limit = np.stack([max_linear_speed_m_s, max_angular_speed_rad_s], axis=-1)
     magnitude = np.abs(command)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         ratios = np.where(magnitude > limit, limit / magnitude, 1.0)
     scale = np.min(ratios, axis=-1)
     return command * scale[:, None], np.asarray(scale < 1.0)
