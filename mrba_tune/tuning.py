@@ -1297,6 +1297,9 @@ class TuningResult:
     robustness: list[dict[str, Any]]
     sensitivity: list[dict[str, Any]]
     timing_s: dict[str, float]
+    #: gain-set label -> robustness map of the linearised loop (mrba_tune.stability.robustness_map:
+    #: spectral radius over drive bandwidth x delay x observer input, on the tuning's plant)
+    robustness_map: dict[str, list[dict[str, Any]]] = dataclasses.field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return {"schema": "mrba-tune/tuning/1", **dataclasses.asdict(self)}
@@ -1304,10 +1307,11 @@ class TuningResult:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TuningResult:
         names = [f.name for f in dataclasses.fields(cls)]
-        missing = [n for n in names if n not in data]
+        optional = {"robustness_map"}
+        missing = [n for n in names if n not in data and n not in optional]
         if missing:
             raise ConfigError(f"tuning result: keys {missing} missing")
-        return cls(**{n: data[n] for n in names})
+        return cls(**{n: data[n] for n in names if n in data})
 
 
 def _finite(value: float) -> float | None:
@@ -1710,6 +1714,9 @@ def tune(
         if reporter is not None:
             reporter.phase(f"sensitivity: each free gain scaled by 1 -/+ {config.sensitivity_step}")
         sensitivity = _sensitivity(config, setup, template, outcomes, workers, scheduler)
+        from mrba_tune.stability import robustness_map
+
+        maps = {label: robustness_map(gains, one_plant) for label, gains in gain_sets.items()}
         timing["total"] = time.perf_counter() - started
         if reporter is not None:
             reporter.phase(f"done in {timing['total']:.1f} s: {status}")
@@ -1735,6 +1742,7 @@ def tune(
         robustness=robustness,
         sensitivity=sensitivity,
         timing_s=timing,
+        robustness_map=maps,
     )
     return result, tuned_gains, pid_gains
 

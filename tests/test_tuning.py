@@ -272,6 +272,15 @@ def test_small_tuning_run_has_every_part_and_round_trips() -> None:
     assert {r["kind"] for r in result.robustness} == {"delay", "motor_sample"}
     assert {r["gain"] for r in result.sensitivity} >= {"k_x", "kp_y"}
     assert spectral_radius(tuned, 1) <= 0.95 + 1e-9  # at the robot's delay
+    # the robustness map of each gain set rides along (for the tuning and study reports); the
+    # paper's gains, ideal actuator, LESO fed the computed v: the published check values
+    paper = {
+        (e["drive_bandwidth_rad_s"], e["delay_samples"], e["observer_input"]): e
+        for e in result.robustness_map["paper"]
+    }
+    assert set(result.robustness_map) == {"paper", "tuned", "tuned_pid"}
+    for delay, radius in ((0, 0.9293), (1, 0.9305), (2, 0.9798)):
+        assert paper[(None, delay, "command")]["spectral_radius"] == pytest.approx(radius, abs=5e-5)
 
 
 def test_sweep_on_a_dask_local_cluster_matches_local_evaluation() -> None:
