@@ -183,38 +183,53 @@ def condition_table(
     return [outcome[c.name] for c in conditions if c.name in outcome]
 
 
-def condition_markdown(rows: Sequence[ConditionRow]) -> str:
-    """The rows as a Markdown table (pooled mean / max |e_x|, |e_y| in cm, stable runs).
+TABLE_HEADER = (
+    "condition (one change from the paper's)",
+    "controller",
+    "mean |e_x| [cm]",
+    "mean |e_y| [cm]",
+    "max |e_x| [cm]",
+    "max |e_y| [cm]",
+    "limit active",
+    "stable runs",
+)
+
+
+def table_cells(rows: Sequence[dict[str, Any]], pid_label: str = "PID baseline") -> list[list[str]]:
+    """Table cells of rows as :meth:`ConditionRow.to_dict` writes them (the JSON's ``rows``).
 
     Where a run stopped early (the person lost, or d_hat at its clamp, where the runtime
-    controller stops the base), the errors are not comparable and the cells say so instead."""
-    lines = [
-        "| condition (one change from the paper's) | controller | mean \\|e_x\\| | mean \\|e_y\\| "
-        "| max \\|e_x\\| | max \\|e_y\\| | limit active | stable runs |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
+    controller stops the base), the errors are not comparable and the cells say so instead.
+    """
+    cells = []
     for row in rows:
-        for key, label, summary in (
-            ("paper", "paper gains", row.paper),
-            ("pid", "PID baseline", row.pid),
-        ):
-            first = f"{row.condition.name}: {row.condition.description}" if key == "paper" else ""
+        condition = row["condition"]
+        for key, label in (("paper", "paper gains"), ("pid", pid_label)):
+            summary = row[key]
+            first = f"{condition['name']}: {condition['description']}" if key == "paper" else ""
             stable = f"{summary['stable_runs']}/{summary['runs']}"
-            limited = f"{row.limited_percent.get(key, 0.0):.0f} %"
-            stops = row.stops.get(key, [])
+            limited = f"{row.get('limited_percent', {}).get(key, 0.0):.0f} %"
+            stops = row.get("stops", {}).get(key, [])
             if stops:
-                when = ", ".join(f"{t:.1f} s" for _, t, _ in stops)
-                lines.append(
-                    f"| {first} | {label} | stopped | stopped | stopped | stopped | {limited} | "
-                    f"{stable} "
-                    f"(stopped at {when}) |"
+                when = ", ".join(f"{stop[1]:.1f} s" for stop in stops)
+                cells.append(
+                    [first, label, *["stopped"] * 4, limited, f"{stable} (stopped at {when})"]
                 )
                 continue
-            lines.append(
-                f"| {first} | {label} | {_cm(summary['mean_abs_ex_cm'])} | "
-                f"{_cm(summary['mean_abs_ey_cm'])} | {_cm(summary['max_abs_ex_cm'])} | "
-                f"{_cm(summary['max_abs_ey_cm'])} | {limited} | {stable} |"
-            )
+            errors = [
+                _cm(summary[name])
+                for name in ("mean_abs_ex_cm", "mean_abs_ey_cm", "max_abs_ex_cm", "max_abs_ey_cm")
+            ]
+            cells.append([first, label, *errors, limited, stable])
+    return cells
+
+
+def condition_markdown(rows: Sequence[ConditionRow], pid_label: str = "PID baseline") -> str:
+    """The rows as a Markdown table (pooled mean / max |e_x|, |e_y| in cm, stable runs)."""
+    header = [h.replace("|", "\\|").replace(" [cm]", "") for h in TABLE_HEADER]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for cells in table_cells([row.to_dict() for row in rows], pid_label):
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 

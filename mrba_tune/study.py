@@ -49,6 +49,7 @@ _TOP_KEYS = (
     "simulation",
     "tuning",
     "export",
+    "conditions",
 )
 _DRIVE_KEYS = (
     "estimation",
@@ -86,6 +87,9 @@ OUTPUT_NAMES = (
     "gains_pid.yaml",
     "gains.tuning.json",
     "gains_ros2.yaml",
+    "simulation_paper.json.gz",
+    "simulation_tuned.json.gz",
+    "conditions.json",
     "study.html",
     "study.pdf",
 )
@@ -117,6 +121,10 @@ class Study:
     description: str = ""
     # Flags for reading the walks (walking.pelvis_joint, pelvis_markers, length_unit).
     trajectory_flags: tuple[str, ...] = ()
+    # The one-change-at-a-time table (mrba-tune conditions): walks that start stepping in
+    # place and walks that begin mid-stride; empty: no conditions stage.
+    conditions_stepping: tuple[Path, ...] = ()
+    conditions_mid_stride: tuple[Path, ...] = ()
 
 
 def _trajectory_flags(walking: dict[str, Any], where: str) -> tuple[str, ...]:
@@ -290,6 +298,19 @@ def load_study(path: str | os.PathLike[str], output: str | os.PathLike[str] | No
     holdout = _paths(walking.get("holdout"), base, f"{where}: walking.holdout", False, *walks)
     if set(training) & set(holdout):
         raise ConfigError(f"{where}: walking: a trajectory is both in training and holdout")
+    conditions = _mapping(data.get("conditions"), f"{where}: conditions")
+    reject_unknown_keys(conditions, ("stepping", "mid_stride"), f"{where}: conditions")
+    stepping = _paths(
+        conditions.get("stepping"), base, f"{where}: conditions.stepping", False, *walks
+    )
+    mid_stride = _paths(
+        conditions.get("mid_stride"), base, f"{where}: conditions.mid_stride", False, *walks
+    )
+    if mid_stride and not stepping:
+        raise ConfigError(
+            f"{where}: conditions: 'mid_stride' walks need 'stepping' walks too (the paper's "
+            "conditions row runs on walks that start stepping in place)"
+        )
     _check_drive_headers(where, estimation, validation, column_map, structure, fix)
     given_output = data.get("output", f"reports/{name}")
     if output is None and (not isinstance(given_output, str) or not given_output):
@@ -299,7 +320,15 @@ def load_study(path: str | os.PathLike[str], output: str | os.PathLike[str] | No
         out = base / out
     out = out.resolve()
     check_output_path(out, "folder", "output folder")
-    for source in (study_path, *estimation, *validation, *training, *holdout):
+    for source in (
+        study_path,
+        *estimation,
+        *validation,
+        *training,
+        *holdout,
+        *stepping,
+        *mid_stride,
+    ):
         if source.parent == out and source.name in OUTPUT_NAMES:
             raise ConfigError(
                 f"{where}: the output folder {out} holds the study input {source.name}, which "
@@ -319,6 +348,8 @@ def load_study(path: str | os.PathLike[str], output: str | os.PathLike[str] | No
         training=training,
         holdout=holdout,
         trajectory_flags=_trajectory_flags(walking, where),
+        conditions_stepping=stepping,
+        conditions_mid_stride=mid_stride,
         robot=robot,
         arm=arm,
         simulation=simulation,
@@ -557,9 +588,13 @@ def _read_lock(fd: int) -> dict[str, Any]:
 
 
 def run_study(
-    study: Study, announce: Callable[[str], None] = lambda line: print(line, file=sys.stderr)
+    study: Study,
+    announce: Callable[[str], None] = lambda line: print(line, file=sys.stderr),
+    report_command: str | None = None,
 ) -> StudyResult:
     """Run every stage of ``study`` in order, reusing the unchanged ones.
+
+    ``report_command`` is the ``mrba-tune study ...`` line the study report's provenance shows.
 
     The output folder is locked for the run (:func:`output_lock`): a second run into it is
     refused. Temporary files a killed run left behind are removed first, and every stage record
@@ -582,10 +617,15 @@ def run_study(
                 f"removed {len(removed)} temporary file(s) an interrupted run left in {out}: "
                 + ", ".join(p.name for p in removed)
             )
-        return _run_stages(study, lock.run_id, announce)
+        return _run_stages(study, lock.run_id, announce, report_command)
 
 
-def _run_stages(study: Study, run_id: str, announce: Callable[[str], None]) -> StudyResult:
+def _run_stages(
+    study: Study,
+    run_id: str,
+    announce: Callable[[str], None],
+    report_command: str | None = None,
+) -> StudyResult:
     from mrba_tune.fileio import dump_yaml
 
     out = study.output
@@ -594,6 +634,8 @@ def _run_stages(study: Study, run_id: str, announce: Callable[[str], None]) -> S
     metrics_paper, metrics_tuned = out / "metrics_paper.json", out / "metrics_tuned.json"
     gains, gains_pid = out / "gains.yaml", out / "gains_pid.yaml"
     tuning_json, ros2 = out / "gains.tuning.json", out / "gains_ros2.yaml"
+    series_paper, series_tuned = out / "simulation_paper.json.gz", out / "simulation_tuned.json.gz"
+    conditions_json = out / "conditions.json"
     settings_file = out / "settings.yaml"
     tuning_file = out / "tuning.yaml"
     trajectories = [*study.training, *study.holdout]
@@ -628,9 +670,10 @@ def _run_stages(study: Study, run_id: str, announce: Callable[[str], None]) -> S
     if study.time_unit != "s":
         identify += ["--time-unit", study.time_unit]
         validate += ["--time-unit", study.time_unit]
-    validate += ["--out", str(validation), "--report", str(out)]
+    validate += ["--out", str(validation), "--report", str(out), "--traces"]
     simulate = ["simulate", "--model", str(model), "--trajectory", *map(str, trajectories)]
     simulate += ["--out", str(metrics_paper), "--report", str(out), *sim_flags, *settings_flags]
+    simulate += ["--series", str(series_paper)]
     tune = ["tune", "--model", str(model), "--trajectory", *map(str, study.training)]
     if study.holdout:
         tune += ["--holdout", *map(str, study.holdout)]
@@ -638,7 +681,7 @@ def _run_stages(study: Study, run_id: str, announce: Callable[[str], None]) -> S
     tune += [*settings_flags, *study.trajectory_flags]
     evaluate = ["simulate", "--model", str(model), "--gains", str(gains)]
     evaluate += ["--trajectory", *map(str, evaluation_set), "--out", str(metrics_tuned)]
-    evaluate += ["--no-compare"]
+    evaluate += ["--no-compare", "--series", str(series_tuned)]
     evaluate += [*sim_flags, *settings_flags]
     export = ["export", str(gains), "--format", "ros2", "--node", study.export_node]
     export += ["--layout", study.export_layout, "--model", str(model), "--out", str(ros2)]
@@ -655,15 +698,30 @@ def _run_stages(study: Study, run_id: str, announce: Callable[[str], None]) -> S
 
     add("identify", identify, list(study.estimation_logs), [model, out / "identification.html"])
     add("validate", validate, [model, *study.validation_logs], [validation])
-    add("simulate", simulate, [model, settings_file, *trajectories], [metrics_paper])
+    add("simulate", simulate, [model, settings_file, *trajectories], [metrics_paper, series_paper])
     add(
         "tune",
         tune,
         [model, settings_file, tuning_file, *trajectories],
         [gains, gains_pid, tuning_json],
     )
-    add("evaluate", evaluate, [model, settings_file, gains, *evaluation_set], [metrics_tuned])
+    add(
+        "evaluate",
+        evaluate,
+        [model, settings_file, gains, *evaluation_set],
+        [metrics_tuned, series_tuned],
+    )
     add("export", export, [model, gains], [ros2])
+    if study.conditions_stepping:
+        # The paper's gains and the study's tuned PID (fixed in every row, like the paper's
+        # gains) under the paper's conditions, then one change at a time.
+        walks = [*study.conditions_stepping, *study.conditions_mid_stride]
+        conditions = ["conditions", "--model", str(model)]
+        conditions += ["--stepping", *map(str, study.conditions_stepping)]
+        if study.conditions_mid_stride:
+            conditions += ["--mid-stride", *map(str, study.conditions_mid_stride)]
+        conditions += ["--pid", str(gains_pid), *settings_flags, "--json", str(conditions_json)]
+        add("conditions", conditions, [model, settings_file, gains_pid, *walks], [conditions_json])
 
     def report() -> None:
         from mrba_tune.study_report import write_study_report
@@ -674,14 +732,20 @@ def _run_stages(study: Study, run_id: str, announce: Callable[[str], None]) -> S
             model=model,
             validation=[validation],
             metrics=[metrics_paper, metrics_tuned],
+            simulations=[series_paper, series_tuned],
+            conditions=conditions_json if study.conditions_stepping else None,
             logs=[*study.estimation_logs, *study.validation_logs],
             trajectories=trajectories,
             tuning=tuning_json,
             gains=[gains, gains_pid],
             study=study.path,
+            command=report_command,
         )
 
     report_inputs = [model, validation, metrics_paper, metrics_tuned, tuning_json, gains]
+    report_inputs += [series_paper, series_tuned]
+    if study.conditions_stepping:
+        report_inputs.append(conditions_json)
     report_inputs += [gains_pid, study.path, *study.estimation_logs, *study.validation_logs]
     report_inputs += trajectories
     stages.append(

@@ -97,6 +97,7 @@ class ResultFiles:
     trajectories: tuple[str, ...] = ()
     study: str | None = None
     simulations: tuple[str, ...] = ()
+    conditions: str | None = None  # the one-change table (mrba-tune conditions --json)
 
     def roles(self) -> dict[str, list[str]]:
         """Role -> paths, for :func:`mrba_tune.provenance.add_provenance`."""
@@ -109,6 +110,7 @@ class ResultFiles:
             "simulation series": list(self.simulations),
             "tuning result": [self.tuning] if self.tuning else [],
             "gain file": list(self.gains),
+            "conditions table": [self.conditions] if self.conditions else [],
         }
         return {role: paths for role, paths in out.items() if paths}
 
@@ -1220,6 +1222,7 @@ def build_study_report(
     command: str | Sequence[str] | None = None,
     title: str | None = None,
     base: PathLike | None = None,
+    conditions: PathLike | None = None,
 ) -> Report:
     """The whole-study report from the files each stage wrote (nothing is recomputed).
 
@@ -1252,6 +1255,9 @@ def build_study_report(
     base : path, optional
         The folder the report is written to; every path is shown relative to it
         (:func:`write_study_report` passes its folder).
+    conditions : path, optional
+        The one-change-at-a-time table (``mrba-tune conditions --json``, schema
+        ``mrba-tune/conditions/1``), shown after Table 1.
 
     Raises
     ------
@@ -1268,6 +1274,7 @@ def build_study_report(
         logs=tuple(str(p) for p in logs),
         trajectories=tuple(str(p) for p in trajectories),
         study=None if study is None else str(study),
+        conditions=None if conditions is None else str(conditions),
     )
     for path in (
         files.model,
@@ -1279,6 +1286,7 @@ def build_study_report(
         *files.trajectories,
         files.tuning,
         files.study,
+        files.conditions,
     ):
         if path is not None and not Path(path).is_file():
             raise ConfigError(f"{path}: result file not found; run the stage that writes it")
@@ -1345,6 +1353,8 @@ def study_report(loaded: LoadedResults, command: str | Sequence[str] | None, tit
         for path, metrics in zip(loaded.files.metrics, loaded.metrics, strict=True):
             report.heading(f"Closed-loop metrics: {loaded.name(path)}", 3)
             metrics_section(report, metrics, loaded.name(path))
+    if loaded.files.conditions is not None:
+        _conditions_section(report, loaded)
     if loaded.model is not None:
         report.extend(_model_part(loaded))
         _model_response_section(report, loaded)
@@ -1367,6 +1377,30 @@ def study_report(loaded: LoadedResults, command: str | Sequence[str] | None, tit
         base=loaded.base,
     )
     return report
+
+
+def _conditions_section(report: Report, loaded: LoadedResults) -> None:
+    """The paper's conditions, then one change at a time (mrba-tune conditions)."""
+    from mrba_tune.conditions import TABLE_HEADER, table_cells
+    from mrba_tune.fileio import read_json
+
+    path = loaded.files.conditions
+    assert path is not None  # checked by the caller
+    data = read_json(path)
+    if not isinstance(data, dict) or data.get("schema") != "mrba-tune/conditions/1":
+        raise ConfigError(f"{path}: not a conditions table (schema mrba-tune/conditions/1)")
+    report.heading("The paper's conditions, then one change at a time")
+    report.paragraph(
+        "The paper's gains and a PID under the paper's conditions (drive 'paper': a near-ideal "
+        "velocity-controlled base without a voltage limit; the LESO fed the v the law computed; "
+        "no delay; the robot at rest behind a person who steps in place), then under each of "
+        "the toolkit's assumptions alone, then two rows with two changes. 'stopped': d_hat "
+        "reached its clamp, where the runtime controller stops the base (errors up to then are "
+        "not comparable); 'limit active': share of the samples after onset in which a speed "
+        f"limit scaled the command. PID: {data.get('pid_source', 'see the file')}. "
+        f"From {loaded.name(path)}."
+    )
+    report.table(list(TABLE_HEADER), table_cells(data["rows"], str(data.get("pid_label", "PID"))))
 
 
 def _coverage(loaded: LoadedResults) -> list[str]:

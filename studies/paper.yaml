@@ -40,6 +40,9 @@ walking:
 robot:
   controller_rate_hz: 200.0
   delay_samples: 0
+  # The motor driver's speed loop (mrba_tune.drive): our plausible commercial wheelchair drive,
+  # 1 kHz, 60 rad/s, encoder speed, 24 V. studies/settings/paper.yaml holds the paper's.
+  drive: default
 
 tuning:
   objective:
@@ -58,3 +61,14 @@ tuning:
 
 export:
   node: mrba_user_following
+
+# The paper's conditions, then one change at a time (the README's table): the paper's gains and
+# the tuned PID on walks that start stepping in place, and on walks that begin mid-stride.
+conditions:
+  stepping:
+    - ../datasets/walking/generated/scenario_30s_seed1.csv
+    - ../datasets/walking/generated/scenario_60s.csv
+  mid_stride:
+    - ../datasets/walking/qualisys_c3d/Qualisys.c3d
+    - ../datasets/walking/kineticstoolkit_c3d/walk.c3d
+    - ../datasets/walking/opensim_trc/motion_capture_walk.trc

@@ -70,11 +70,17 @@ def run(args: argparse.Namespace) -> int:
         pid=load_gains(args.pid) if args.pid else None,
         progress=lambda name: print(f"conditions: {name}", file=sys.stderr, flush=True),
     )
-    print(condition_markdown(rows))
+    pid_label = f"PID ({args.pid})" if args.pid else "PID baseline"
+    print(condition_markdown(rows, pid_label))
     if args.json:
         write_json_atomic(
             args.json,
-            {"schema": "mrba-tune/conditions/1", "rows": [row.to_dict() for row in rows]},
+            {
+                "schema": "mrba-tune/conditions/1",
+                "pid_label": pid_label,
+                "pid_source": args.pid or "baseline procedure, tuned per row on --pid-training",
+                "rows": [row.to_dict() for row in rows],
+            },
         )
         print(f"rows written to {args.json}", file=sys.stderr)
     return 0
