@@ -68,7 +68,7 @@ _WALKING_KEYS = (
     "pelvis_markers",
     "length_unit",
 )
-_SIMULATION_KEYS = ("substeps", "ideal_sensors", "start")
+_SIMULATION_KEYS = ("substeps", "ideal_sensors", "start", "observer_input")
 _EXPORT_KEYS = ("node", "layout")
 # The extensions the readers take (mrba_tune.logs, mrba_tune.trajectories), checked at load so a
 # wrong file is refused before anything is written.
@@ -213,6 +213,14 @@ def _check_simulation(section: dict[str, Any], where: str) -> None:
         )
     if section.get("start", "rest") not in ("rest", "walking"):
         raise ConfigError(f"{where}.start: expected rest or walking, found {section['start']!r}")
+    from mrba_tune.gains import OBSERVER_INPUTS
+
+    observer_input = section.get("observer_input", "applied")
+    if observer_input not in OBSERVER_INPUTS:
+        raise ConfigError(
+            f"{where}.observer_input: expected one of {list(OBSERVER_INPUTS)}, found "
+            f"{observer_input!r}"
+        )
 
 
 def _check_export(section: dict[str, Any], where: str) -> None:
@@ -653,6 +661,8 @@ def _run_stages(
         sim_flags.append("--ideal-sensors")
     if "start" in study.simulation:
         sim_flags += ["--start", str(study.simulation["start"])]
+    if "observer_input" in study.simulation:
+        sim_flags += ["--observer-input", str(study.simulation["observer_input"])]
     sim_flags += list(study.trajectory_flags)
 
     identify = ["identify", *map(str, study.estimation_logs), "--model", study.structure]
@@ -802,6 +812,7 @@ def table_1_summary(result: StudyResult) -> str:
 
     lines = [
         "Table 1 (errors after walking onset, cm)   mean|e_x|  mean|e_y|   max|e_x|   max|e_y|"
+        "  stable runs"
     ]
     names = {"pid": "PID baseline", "proposed": "paper gains"}
     files = (("all walks", "metrics_paper.json", names), ("held-out", "metrics_tuned.json", None))
@@ -818,5 +829,9 @@ def table_1_summary(result: StudyResult) -> str:
                 f"{v:11.2f}" if isinstance(v, (int, float)) else f"{'-':>11}" for v in values
             )
             label = f"{labels[key] if labels else 'tuned ' + key}, {where}"
-            lines.append(f"{label[:40]:40s} {cells}")
+            stable, runs = row.get("stable_runs"), row.get("runs")
+            note = f"  {stable}/{runs}"
+            if stable != runs:
+                note += " (errors up to where runs stopped)"
+            lines.append(f"{label[:40]:40s} {cells}{note}")
     return "\n".join(lines)

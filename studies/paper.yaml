@@ -44,6 +44,12 @@ robot:
   # 1 kHz, 60 rad/s, encoder speed, 24 V. studies/settings/paper.yaml holds the paper's.
   drive: default
 
+simulation:
+  # What the LESO is fed: the command the base was given (the toolkit's default; the tuned gains
+  # use it too), so the paper's and the tuned gains differ in their gains only. The paper's
+  # literal reading (the computed v) is a row of the conditions table below.
+  observer_input: applied
+
 tuning:
   objective:
     aggregation: mean

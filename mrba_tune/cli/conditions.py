@@ -46,6 +46,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
     from mrba_tune.conditions import condition_markdown, condition_table
     from mrba_tune.fileio import write_json_atomic
     from mrba_tune.gains import load_gains
@@ -70,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
         pid=load_gains(args.pid) if args.pid else None,
         progress=lambda name: print(f"conditions: {name}", file=sys.stderr, flush=True),
     )
-    pid_label = f"PID ({args.pid})" if args.pid else "PID baseline"
+    pid_label = f"PID ({Path(args.pid).name})" if args.pid else "PID baseline"
     print(condition_markdown(rows, pid_label))
     if args.json:
         write_json_atomic(
