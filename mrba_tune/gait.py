@@ -236,7 +236,8 @@ def generate_scenario(
     if per_mode_s < MIN_MODE_DURATION_S:
         raise ConfigError(
             f"duration {duration_s} s is too short for {len(chosen)} mode(s): give at least "
-            f"{LEAD_IN_S + MIN_MODE_DURATION_S * len(chosen):g} s"
+            f"{LEAD_IN_S + MIN_MODE_DURATION_S * len(chosen):g} s (--duration), or fewer modes "
+            "(--modes)"
         )
     if parameters.blend_s > 0.5 * MIN_MODE_DURATION_S:
         raise ConfigError(

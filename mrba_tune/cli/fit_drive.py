@@ -52,10 +52,18 @@ def run(args: argparse.Namespace) -> int:
         )
     except BadInputError as error:
         raise BadInputError(f"{path}: {error}") from None
-    damping = "" if fit.damping is None else f", damping {fit.damping:.3f}"
+    if fit.damping is None:
+        shape = f"bandwidth {fit.bandwidth_rad_s:.2f} rad/s (1 / time constant)"
+        advice = f"robot.drive.bandwidth_rad_s: {fit.bandwidth_rad_s:.4g}"
+    else:
+        shape = f"natural frequency {fit.bandwidth_rad_s:.2f} rad/s, damping {fit.damping:.3f}"
+        advice = (
+            "a second-order loop; robot.drive models a first-order closed speed loop, so fit "
+            "with --order 1 for its bandwidth_rad_s"
+        )
     print(
-        f"{path.name}: order {fit.order}, bandwidth {fit.bandwidth_rad_s:.2f} rad/s{damping}, "
-        f"delay {1000 * fit.delay_s:.2f} ms, gain {fit.gain:.4f}, fit {fit.fit_percent:.1f} %",
+        f"{path.name}: order {fit.order}, {shape}, delay {1000 * fit.delay_s:.2f} ms, gain "
+        f"{fit.gain:.4f}, fit {fit.fit_percent:.1f} %; {advice}",
         file=sys.stderr,
     )
     if args.json:

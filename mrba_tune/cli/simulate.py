@@ -192,6 +192,12 @@ def run(args: argparse.Namespace) -> int:
         if args.gains:
             inputs["gain file"] = args.gains
         report = simulation_report(study, inputs, command_line())
+    print(
+        f"simulated: {study.gains_source or 'gains'} ({study.controller}), LESO fed "
+        f"'{study.observer_input}'; comparison: {study.comparison_source or 'none'}; drive "
+        f"{robot.drive.label()}; delay {study.delay_samples} sample(s); start {start}",
+        file=sys.stderr,
+    )
     for controller, summary in metrics.summary.items():
         print(
             f"{controller}: mean |e_x| {_cm(summary['mean_abs_ex_cm'])}, |e_y| "
