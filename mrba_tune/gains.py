@@ -16,28 +16,55 @@ Observer forms (DESIGN.md):
 
 with e = x_hat - x (the paper's e_1, e_2).
 
-The gain file (schema ``mrba-tune/gains/1``, YAML) is the one artefact that reaches the robot.
-:func:`save_gains` writes it atomically, only after the gain set passed
-:func:`mrba_tune.stability.check_gains` (or was forced, with a reason recorded in the file), with
-a SHA-256 checksum over its canonical content; :func:`load_gains` validates every key, type,
-range and the checksum, so a hand-edited or corrupted file is refused. Layout::
+The gain file (schema ``mrba-tune/gains/2``, YAML) is the one artefact that reaches the robot.
+:func:`save_gains` writes it atomically, only after the gain set passed the safety check
+(:func:`recheck_safety`; or was forced, with a reason recorded in the file), with a SHA-256
+checksum over its canonical content; :func:`load_gains` validates every key, type, range and the
+checksum, so a hand-edited or corrupted file is refused, and then recomputes the safety check
+from the gains and the actuator the file records: the file's own claims are checked, never
+trusted. Layout::
 
-    schema: mrba-tune/gains/1
+    schema: mrba-tune/gains/2
     controller: proposed                 # or pid
     sample_rate_hz: 200.0
     setpoint: {x_m: 0.5, y_m: 0.0}
     lqr: {Q: [q_x, q_y], R: [r_x, r_y], K: [k_x, k_y]}      # K = sqrt(Q / R) per axis
-    observer: {form: discrete, beta: [beta_1, beta_2, beta_3, beta_4]}
+    observer: {form: discrete, beta: [beta_1, beta_2, beta_3, beta_4], input: applied}
     pid: {kp: [..], ki: [..], kd: [..], derivative_filter_hz: ..}   # only when controller: pid
     limits: {max_linear_speed_m_s: .., max_angular_speed_rad_s: .., min_x_m: ..}
+    actuator:                            # what the gains were checked against
+      delay_samples: 0                   # computation delay; 'applied' is delayed by it
+      drive: {preset: .., kind: .., rate_hz: .., bandwidth_rad_s: .., speed_estimate: ..,
+              speed_filter_hz: .., feedforward: .., saturation: ..}      # or null
+      wheels: {inertia: [J_L, J_R], input_gain: [..], viscous_friction: [..]}  # or null
     safety: {passed: .., forced: .., delay_samples: .., margin: .., extra_delay_samples: ..,
-             actuator_included: .., spectral_radius: .., max_stable_delay: ..}  # + reason if forced
+             actuator_included: .., spectral_radius: .., max_stable_delay: ..,
+             actuator_spectral_radius: .., actuator_max_stable_delay: ..}  # + reason if forced
     provenance: {toolkit_version: .., created_utc: .., ...}
     checksum: sha256:<64 hex digits>     # over the canonical JSON of everything above
+
+What the loader refuses (exit code 3, one line naming the field): duplicated YAML keys (this
+module's own loader checks them, whatever the shared YAML reader does), tags, anchors, unknown
+or missing keys, speed limits above the hard ceilings
+:data:`mrba_tune.robot.MAX_LINEAR_SPEED_CEILING_M_S` and
+:data:`~mrba_tune.robot.MAX_ANGULAR_SPEED_CEILING_RAD_S`, a ``safety.margin`` below
+:data:`SAFETY_MARGIN_FLOOR`, and safety claims (``spectral_radius``, ``max_stable_delay`` and
+their actuator counterparts, ``actuator_included``, ``delay_samples``) that differ from the
+recomputed check. A file that claims ``passed`` but fails the recomputed check is refused with
+exit code 4.
+
+Version 1 files (``mrba-tune/gains/1``) still load, by this rule (with a
+:class:`LegacyGainFileWarning`): v1 controllers fed the LESO the computed v, so
+``observer.input`` is ``command``; no actuator was recorded, so ``drive`` and ``wheels`` are
+None and the safety check is recomputed with the ideal actuator at the safety record's
+``delay_samples`` (which becomes the controller's delay). Their checksum is verified over the
+file's content as written. ``mrba-tune export OLD.yaml --format gains --out NEW.yaml`` writes
+them as version 2.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -55,7 +82,9 @@ if TYPE_CHECKING:
 
     from mrba_tune.stability import ActuatorModel, SafetyReport
 
-SCHEMA = "mrba-tune/gains/1"
+SCHEMA = "mrba-tune/gains/2"
+#: The first gain-file version, still read (module docstring: the load rule).
+SCHEMA_V1 = "mrba-tune/gains/1"
 CONTROLLERS = ("proposed", "pid")
 OBSERVER_FORMS = ("discrete", "continuous")
 #: What the LESO is fed as v (``observer.input``): ``applied``, M(x) times the command after the
@@ -63,9 +92,19 @@ OBSERVER_FORMS = ("discrete", "continuous")
 #: ``command``, the unclipped v the law computed (the paper's eq. 14 read literally);
 #: ``measured``, M(x) times the base velocity from the wheel encoders.
 OBSERVER_INPUTS = ("applied", "command", "measured")
+OBSERVER_KEYS = ("form", "beta", "input")
 CHECKSUM_PREFIX = "sha256:"
 #: Relative tolerance of the stored K against sqrt(Q / R).
 K_RELATIVE_TOLERANCE = 1e-9
+#: The smallest stability margin the safety check is run with, whatever a file or a caller asks
+#: for: spectral radius <= 1 - 0.005 = 0.995. At 200 Hz that refuses any loop mode decaying more
+#: slowly than a time constant of -h / ln(0.995) = 1.0 s; a file can raise it, never lower it.
+SAFETY_MARGIN_FLOOR = 0.005
+#: The smallest extra delay [samples] the loop must tolerate (the ``delay_robustness`` check).
+EXTRA_DELAY_FLOOR = 1
+#: Absolute tolerance of a file's claimed spectral radii against the recomputed ones: far above
+#: the rounding of an eigenvalue computation (~1e-15), far below any margin (0.005).
+SPECTRAL_RADIUS_TOLERANCE = 1e-6
 
 PAPER_SAMPLE_RATE_HZ = 200.0
 PAPER_Q = (200.0, 200.0)
@@ -81,6 +120,14 @@ _HEADER = (
 
 class ForcedGainsWarning(UserWarning):
     """Loading a gain file whose gains failed the safety check and were written with force."""
+
+
+class LegacyGainFileWarning(UserWarning):
+    """Loading a version 1 gain file, read by the documented rule (module docstring)."""
+
+
+class GainFileChecksumError(ConfigError):
+    """A gain file whose checksum does not match its content (changed after it was written)."""
 
 
 def lqr_gain(q: float, r: float) -> float:
@@ -148,7 +195,29 @@ class ControllerLimits:
         names = ("max_linear_speed_m_s", "max_angular_speed_rad_s", "min_x_m")
         _exact_keys(mapping, names, where)
         values = [_number(mapping[name], f"{where}.{name}", 0.0, strict=True) for name in names]
-        return cls(*values)
+        limits = cls(*values)
+        limits.check_ceilings(where)
+        return limits
+
+    def check_ceilings(self, where: str) -> None:
+        """Refuse speed limits above the hard ceilings of :mod:`mrba_tune.robot`
+        (:class:`ConfigError` naming the field)."""
+        from mrba_tune.robot import MAX_ANGULAR_SPEED_CEILING_RAD_S, MAX_LINEAR_SPEED_CEILING_M_S
+
+        ceilings = (
+            ("max_linear_speed_m_s", self.max_linear_speed_m_s, MAX_LINEAR_SPEED_CEILING_M_S),
+            (
+                "max_angular_speed_rad_s",
+                self.max_angular_speed_rad_s,
+                MAX_ANGULAR_SPEED_CEILING_RAD_S,
+            ),
+        )
+        for name, value, ceiling in ceilings:
+            if not value <= ceiling:
+                raise ConfigError(
+                    f"{where}.{name} = {value} is above the hard ceiling {ceiling} that the "
+                    "toolkit enforces behind a person with poor balance; lower it"
+                )
 
 
 @dataclass(frozen=True)
@@ -169,6 +238,8 @@ class SafetyRecord:
     actuator_included: bool = False
     spectral_radius: float | None = None
     max_stable_delay: int | None = None
+    actuator_spectral_radius: float | None = None
+    actuator_max_stable_delay: int | None = None
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -182,15 +253,20 @@ class SafetyRecord:
             if self.spectral_radius is None
             else float(self.spectral_radius),
             "max_stable_delay": self.max_stable_delay,
+            "actuator_spectral_radius": None
+            if self.actuator_spectral_radius is None
+            else float(self.actuator_spectral_radius),
+            "actuator_max_stable_delay": self.actuator_max_stable_delay,
         }
         if self.forced:
             out["reason"] = self.reason
         return out
 
     @classmethod
-    def from_dict(cls, data: Any, where: str) -> SafetyRecord:
+    def from_dict(cls, data: Any, where: str, schema: str = SCHEMA) -> SafetyRecord:
+        """Validate a safety section (``schema`` v1 has no ``actuator_*`` figures)."""
         mapping = _mapping(data, where)
-        required = (
+        required: tuple[str, ...] = (
             "passed",
             "forced",
             "delay_samples",
@@ -200,6 +276,8 @@ class SafetyRecord:
             "spectral_radius",
             "max_stable_delay",
         )
+        if schema != SCHEMA_V1:
+            required = (*required, "actuator_spectral_radius", "actuator_max_stable_delay")
         reject_unknown_keys(mapping, (*required, "reason"), where)
         _require_keys(mapping, required, where)
         passed = _boolean(mapping["passed"], f"{where}.passed")
@@ -219,6 +297,8 @@ class SafetyRecord:
             )
         radius = mapping["spectral_radius"]
         delay = mapping["max_stable_delay"]
+        actuator_radius = mapping.get("actuator_spectral_radius")
+        actuator_delay = mapping.get("actuator_max_stable_delay")
         return cls(
             passed=passed,
             forced=forced,
@@ -235,6 +315,12 @@ class SafetyRecord:
             max_stable_delay=None
             if delay is None
             else _integer(delay, f"{where}.max_stable_delay", -1),
+            actuator_spectral_radius=None
+            if actuator_radius is None
+            else _number(actuator_radius, f"{where}.actuator_spectral_radius", 0.0),
+            actuator_max_stable_delay=None
+            if actuator_delay is None
+            else _integer(actuator_delay, f"{where}.actuator_max_stable_delay", -1),
         )
 
     @classmethod
@@ -251,10 +337,12 @@ class SafetyRecord:
             actuator_included=report.actuator_included,
             spectral_radius=report.spectral_radius,
             max_stable_delay=report.max_stable_delay,
+            actuator_spectral_radius=report.actuator_spectral_radius,
+            actuator_max_stable_delay=report.actuator_max_stable_delay,
         )
 
 
-_TOP_LEVEL_KEYS = (
+_TOP_LEVEL_KEYS_V1 = (
     "schema",
     "controller",
     "sample_rate_hz",
@@ -267,6 +355,67 @@ _TOP_LEVEL_KEYS = (
     "provenance",
     "checksum",
 )
+_TOP_LEVEL_KEYS = (*_TOP_LEVEL_KEYS_V1[:8], "actuator", *_TOP_LEVEL_KEYS_V1[8:])
+_WHEEL_NAMES = ("inertia", "input_gain", "viscous_friction")
+
+
+@dataclass(frozen=True)
+class WheelParameters:
+    """The linear parameters of the two wheels (left, right) that the drive analysis needs.
+
+    Rotary SI units at the wheel: ``inertia`` [kg m^2] and ``input_gain`` [N m/V] (> 0),
+    ``viscous_friction`` [N m s/rad] (>= 0), of the first-order wheel of the motor model
+    ``inertia w' = input_gain V - viscous_friction w - ...``. Coulomb friction and the torque
+    offset drop out of the linearised loop, so they are not recorded.
+    """
+
+    inertia: tuple[float, float]
+    input_gain: tuple[float, float]
+    viscous_friction: tuple[float, float]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {name: [float(v) for v in getattr(self, name)] for name in _WHEEL_NAMES}
+
+    @classmethod
+    def from_dict(cls, data: Any, where: str) -> WheelParameters:
+        mapping = _mapping(data, where)
+        _exact_keys(mapping, _WHEEL_NAMES, where)
+        inertia = _number_list(mapping["inertia"], 2, f"{where}.inertia", 0.0, strict=True)
+        gain = _number_list(mapping["input_gain"], 2, f"{where}.input_gain", 0.0, strict=True)
+        friction = _number_list(mapping["viscous_friction"], 2, f"{where}.viscous_friction", 0.0)
+        return cls((inertia[0], inertia[1]), (gain[0], gain[1]), (friction[0], friction[1]))
+
+    @classmethod
+    def from_model(cls, model: Any) -> WheelParameters:
+        """The wheels of a :class:`~mrba_tune.motor_model.MotorModel`: channels ``left`` and
+        ``right``, or one channel (``axis``) used for both wheels."""
+        channels = model.channels
+        if "left" in channels and "right" in channels:
+            chosen = (channels["left"], channels["right"])
+        elif len(channels) == 1:
+            only = next(iter(channels.values()))
+            chosen = (only, only)
+        else:
+            raise ConfigError(
+                f"motor model channels {sorted(channels)}: expected 'left' and 'right', or one "
+                "channel for both wheels"
+            )
+
+        def pair(name: str) -> tuple[float, float]:
+            return (float(chosen[0].value(name)), float(chosen[1].value(name)))
+
+        return cls(pair("inertia"), pair("input_gain"), pair("viscous_friction"))
+
+    @classmethod
+    def from_plant(cls, plant: Any) -> WheelParameters:
+        """The wheels of a :class:`mrba_tune.plant.Plant` (its per-wheel arrays)."""
+
+        def pair(values: Any) -> tuple[float, float]:
+            return (float(values[0]), float(values[1]))
+
+        return cls(
+            pair(plant.inertia), pair(plant.input_gain), pair(plant.viscous_friction)
+        )
 
 
 @dataclass(frozen=True)
@@ -290,6 +439,8 @@ class GainSet:
     # for (the 'applied' observer input is delayed by it) and the drive model (None: not recorded).
     delay_samples: int = 0
     drive: DriveModel | None = None
+    # The linear wheel parameters the drive analysis needs (None: made without a motor model).
+    wheels: WheelParameters | None = None
 
     @property
     def k(self) -> tuple[float, float]:
@@ -313,11 +464,20 @@ class GainSet:
                 "R": [float(v) for v in self.r],
                 "K": [float(v) for v in self.k],
             },
-            "observer": {"form": self.observer_form, "beta": [float(v) for v in self.beta]},
+            "observer": {
+                "form": self.observer_form,
+                "beta": [float(v) for v in self.beta],
+                "input": self.observer_input,
+            },
         }
         if self.pid is not None:
             out["pid"] = self.pid.to_dict()
         out["limits"] = self.limits.to_dict()
+        out["actuator"] = {
+            "delay_samples": int(self.delay_samples),
+            "drive": None if self.drive is None else self.drive.to_dict(),
+            "wheels": None if self.wheels is None else self.wheels.to_dict(),
+        }
         out["safety"] = self.safety.to_dict()
         out["provenance"] = _plain(self.provenance, "provenance")
         return out
@@ -327,16 +487,22 @@ class GainSet:
         """Validate a gain file's content (schema, keys, types, finiteness, ranges).
 
         A ``checksum`` key is allowed (and its format checked) but not verified here: that is
-        :func:`load_gains`'s job, since it needs the file's whole content.
+        :func:`load_gains`'s job, since it needs the file's whole content. Version 1 content is
+        read by the rule of the module docstring (observer input ``command``, no actuator,
+        the safety record's delay).
         """
         mapping = _mapping(data, where)
-        reject_unknown_keys(mapping, _TOP_LEVEL_KEYS, where)
         schema = mapping.get("schema")
-        if schema != SCHEMA:
+        if schema not in (SCHEMA, SCHEMA_V1):
             raise ConfigError(
-                f"{where}: schema is {schema!r}; this toolkit reads {SCHEMA!r} gain files"
+                f"{where}: schema is {schema!r}; this toolkit reads {SCHEMA!r} (and "
+                f"{SCHEMA_V1!r}) gain files"
             )
+        legacy = schema == SCHEMA_V1
+        reject_unknown_keys(mapping, _TOP_LEVEL_KEYS_V1 if legacy else _TOP_LEVEL_KEYS, where)
         required = ("controller", "sample_rate_hz", "setpoint", "lqr", "observer", "limits")
+        if not legacy:
+            required = (*required, "actuator")
         _require_keys(mapping, (*required, "safety", "provenance"), where)
         controller = mapping["controller"]
         if controller not in CONTROLLERS:
@@ -366,7 +532,15 @@ class GainSet:
                 )
 
         observer = _mapping(mapping["observer"], f"{where}.observer")
-        _exact_keys(observer, ("form", "beta"), f"{where}.observer")
+        _exact_keys(observer, ("form", "beta") if legacy else OBSERVER_KEYS, f"{where}.observer")
+        # v1 controllers fed the LESO the v the law computed: the 'command' input.
+        observer_input = "command" if legacy else observer["input"]
+        if observer_input not in OBSERVER_INPUTS:
+            raise ConfigError(
+                f"{where}.observer.input {observer_input!r} is unknown"
+                f"{_suggest(observer_input, OBSERVER_INPUTS)}; expected one of "
+                f"{list(OBSERVER_INPUTS)}"
+            )
         form = observer["form"]
         if form not in OBSERVER_FORMS:
             raise ConfigError(
@@ -390,7 +564,21 @@ class GainSet:
             raise ConfigError(
                 f"{where}.limits.min_x_m = {limits.min_x_m} must be below setpoint.x_m = {x_m}"
             )
-        safety = SafetyRecord.from_dict(mapping["safety"], f"{where}.safety")
+        safety = SafetyRecord.from_dict(mapping["safety"], f"{where}.safety", str(schema))
+        drive: DriveModel | None = None
+        wheels: WheelParameters | None = None
+        if legacy:
+            delay_samples = safety.delay_samples  # the delay v1 gains were checked at
+        else:
+            actuator = _mapping(mapping["actuator"], f"{where}.actuator")
+            _exact_keys(actuator, ("delay_samples", "drive", "wheels"), f"{where}.actuator")
+            delay_samples = _integer(
+                actuator["delay_samples"], f"{where}.actuator.delay_samples", 0
+            )
+            if actuator["drive"] is not None:
+                drive = _drive(actuator["drive"], f"{where}.actuator.drive", rate)
+            if actuator["wheels"] is not None:
+                wheels = WheelParameters.from_dict(actuator["wheels"], f"{where}.actuator.wheels")
         provenance = _mapping(mapping["provenance"], f"{where}.provenance")
         _plain(provenance, f"{where}.provenance")
         if "checksum" in mapping:
@@ -408,6 +596,10 @@ class GainSet:
             limits=limits,
             provenance=dict(provenance),
             safety=safety,
+            observer_input=str(observer_input),
+            delay_samples=delay_samples,
+            drive=drive,
+            wheels=wheels,
         )
 
 
@@ -492,20 +684,211 @@ def make_provenance(
     return _plain(out, "provenance")
 
 
+# --------------------------------------------------------------------------------------------
+# The safety check, recomputed from the gains and the actuator they record
+# --------------------------------------------------------------------------------------------
+
+
+def actuator_models(gains: GainSet) -> tuple[ActuatorModel, ActuatorModel] | None:
+    """The wheel-speed loops (left, right) the gain set records, for the safety check.
+
+    None (the ideal actuator) when the drive is not recorded, is ``ideal``, or no wheels are
+    recorded (the drive's loop cannot be built without them). Each loop is the wheel with the
+    drive PI of :func:`mrba_tune.drive.drive_pi_gains` at the drive's bandwidth.
+    """
+    from mrba_tune.stability import ActuatorModel
+
+    drive, wheels = gains.drive, gains.wheels
+    if drive is None or drive.ideal or wheels is None:
+        return None
+    left, right = (
+        ActuatorModel.from_wheel(
+            wheels.inertia[i],
+            wheels.input_gain[i],
+            wheels.viscous_friction[i],
+            drive.bandwidth_rad_s,
+            drive.feedforward,
+        )
+        for i in range(2)
+    )
+    return (left, right)
+
+
+def recheck_safety(
+    gains: GainSet, *, margin: float | None = None, extra_delay_samples: int | None = None
+) -> SafetyReport:
+    """The safety check of a gain set, from its gains and the actuator it records.
+
+    This is the one place the gain file, the runtime loader and the export call the stability
+    analysis: the delay is ``gains.delay_samples``, the wheel-speed loops
+    :func:`actuator_models`; ``margin`` (default: the gain set's ``safety.margin``) and
+    ``extra_delay_samples`` (default: its ``safety.extra_delay_samples``) are raised to
+    :data:`SAFETY_MARGIN_FLOOR` and :data:`EXTRA_DELAY_FLOOR` if below.
+    """
+    from mrba_tune.stability import check_gains
+
+    chosen = gains.safety.margin if margin is None else float(margin)
+    extra = gains.safety.extra_delay_samples if extra_delay_samples is None else extra_delay_samples
+    return check_gains(
+        gains,
+        delay_samples=int(gains.delay_samples),
+        actuator=actuator_models(gains),
+        margin=max(chosen, SAFETY_MARGIN_FLOOR),
+        extra_delay_samples=max(int(extra), EXTRA_DELAY_FLOOR),
+    )
+
+
+def check_safety_claims(
+    gains: GainSet, report: SafetyReport, where: str, *, legacy: bool = False
+) -> None:
+    """Hold a gain file's safety record to the recomputed ``report`` (:func:`recheck_safety`).
+
+    Raises :class:`UnsafeGainsError` (exit code 4) when the file says ``passed`` and the check
+    fails, and :class:`ConfigError` (exit code 3) for any claim that differs from the
+    recomputation: ``passed`` on a forced file that now passes, ``margin`` below the floor,
+    ``delay_samples`` other than the actuator's, ``actuator_included``, and the spectral radii
+    (tolerance :data:`SPECTRAL_RADIUS_TOLERANCE`) and largest stable delays. ``legacy`` (a v1
+    file, whose actuator was never recorded) skips the actuator claims.
+    """
+    record = gains.safety
+    if not report.passed and not record.forced:
+        raise UnsafeGainsError(
+            f"{where}: safety.passed: the file says its gains passed the safety check, but the "
+            f"check recomputed from its gains and actuator fails: {report.summary()}"
+        )
+    regenerate = "regenerate the file with 'mrba-tune tune' (or re-check it with 'mrba-tune "
+    regenerate += f"export {where} --format gains --accept-edits --out FILE')"
+    if report.passed and record.forced:
+        raise ConfigError(
+            f"{where}: safety.passed: the file says its gains failed the safety check, but the "
+            f"recomputed check passes; {regenerate}"
+        )
+    if record.margin < SAFETY_MARGIN_FLOOR:
+        raise ConfigError(
+            f"{where}: safety.margin = {record.margin} is below the floor "
+            f"{SAFETY_MARGIN_FLOOR} that a gain file cannot lower"
+        )
+    if record.delay_samples != gains.delay_samples:
+        raise ConfigError(
+            f"{where}: safety.delay_samples = {record.delay_samples} differs from "
+            f"actuator.delay_samples = {gains.delay_samples}: the check must be at the delay "
+            f"the controller accounts for; {regenerate}"
+        )
+    claims: list[tuple[str, Any, Any]] = [
+        ("spectral_radius", record.spectral_radius, report.spectral_radius),
+        ("max_stable_delay", record.max_stable_delay, report.max_stable_delay),
+    ]
+    if not legacy:
+        claims += [
+            ("actuator_included", record.actuator_included, report.actuator_included),
+            (
+                "actuator_spectral_radius",
+                record.actuator_spectral_radius,
+                report.actuator_spectral_radius,
+            ),
+            (
+                "actuator_max_stable_delay",
+                record.actuator_max_stable_delay,
+                report.actuator_max_stable_delay,
+            ),
+        ]
+    for name, claimed, actual in claims:
+        if isinstance(claimed, float) and isinstance(actual, float):
+            same = abs(claimed - actual) <= SPECTRAL_RADIUS_TOLERANCE
+        else:
+            same = claimed == actual and type(claimed) is type(actual)
+        if not same:
+            shown = f"{actual:.9f}" if isinstance(actual, float) else repr(actual)
+            raise ConfigError(
+                f"{where}: safety.{name} = {claimed!r} differs from the recomputed {shown}"
+                f"{' (tolerance %g)' % SPECTRAL_RADIUS_TOLERANCE if 'radius' in name else ''}: "
+                f"the file's safety claims do not match its gains; {regenerate}"
+            )
+
+
+def with_actuator(
+    gains: GainSet,
+    *,
+    delay_samples: int | None = None,
+    actuator: ActuatorModel | Sequence[ActuatorModel] | None = None,
+    drive: DriveModel | None = None,
+    wheels: WheelParameters | None = None,
+    where: str = "gain set",
+) -> GainSet:
+    """The gain set with its recorded actuator replaced where given.
+
+    ``actuator`` (one :class:`~mrba_tune.stability.ActuatorModel` for both wheels, or one a
+    wheel) is the older way to say it: its wheels are recorded, and its drive PI must be the one
+    the drive designs (if the gain set records no drive, a speed loop of the default preset at
+    the PI's bandwidth kp k_u / J and feed-forward is recorded, preset ``custom``).
+    """
+    from mrba_tune.drive import DEFAULT_DRIVE, drive_pi_gains
+    from mrba_tune.stability import ActuatorModel
+
+    changes: dict[str, Any] = {}
+    if delay_samples is not None:
+        if isinstance(delay_samples, bool) or int(delay_samples) != delay_samples:
+            raise ConfigError(f"{where}: delay_samples must be an integer >= 0")
+        if delay_samples < 0:
+            raise ConfigError(f"{where}: delay_samples must be >= 0, found {delay_samples}")
+        changes["delay_samples"] = int(delay_samples)
+    chosen_drive = drive if drive is not None else gains.drive
+    if actuator is not None:
+        units = (actuator,) * 2 if isinstance(actuator, ActuatorModel) else tuple(actuator)
+        if len(units) == 1:
+            units = units * 2
+        if len(units) != 2:
+            raise ConfigError(f"{where}: expected one wheel-speed loop a wheel, found {len(units)}")
+        wheels = WheelParameters(
+            (units[0].inertia, units[1].inertia),
+            (units[0].input_gain, units[1].input_gain),
+            (units[0].viscous_friction, units[1].viscous_friction),
+        )
+        bandwidth = units[0].drive_kp_V_s_rad * units[0].input_gain / units[0].inertia
+        if chosen_drive is None or chosen_drive.ideal:
+            chosen_drive = replace(
+                DEFAULT_DRIVE,
+                bandwidth_rad_s=bandwidth,
+                feedforward=units[0].feedforward,
+                preset="custom",
+            )
+        for unit in units:
+            kp, ki = drive_pi_gains(
+                unit.inertia, unit.input_gain, unit.viscous_friction, chosen_drive.bandwidth_rad_s
+            )
+            if (
+                not math.isclose(float(kp), unit.drive_kp_V_s_rad, rel_tol=1e-9)
+                or not math.isclose(float(ki), unit.drive_ki_V_rad, rel_tol=1e-9, abs_tol=1e-12)
+                or unit.feedforward != chosen_drive.feedforward
+            ):
+                raise ConfigError(
+                    f"{where}: the wheel-speed loop given (kp {unit.drive_kp_V_s_rad}, ki "
+                    f"{unit.drive_ki_V_rad}) is not the PI of the drive "
+                    f"{chosen_drive.label()}; record the drive and the wheels instead"
+                )
+    if chosen_drive is not gains.drive:
+        changes["drive"] = chosen_drive
+    if wheels is not None:
+        changes["wheels"] = wheels
+    return replace(gains, **changes) if changes else gains
+
+
 def save_gains(
     gains: GainSet,
     path: str | os.PathLike[str],
     *,
     force: bool = False,
     reason: str | None = None,
-    delay_samples: int = 0,
+    delay_samples: int | None = None,
     actuator: ActuatorModel | Sequence[ActuatorModel] | None = None,
     margin: float | None = None,
 ) -> GainSet:
     """Check a gain set, then write the gain file atomically; return the gain set as written.
 
-    The safety record and the checksum are computed here; ``toolkit_version`` and
-    ``created_utc`` are added to the provenance if absent. Nothing is written on any error.
+    The safety check runs on the gain set's own actuator (``delay_samples``, ``drive``,
+    ``wheels``; :func:`recheck_safety`), which the file records. The safety record and the
+    checksum are computed here; ``toolkit_version`` and ``created_utc`` are added to the
+    provenance if absent. Nothing is written on any error.
 
     Parameters
     ----------
@@ -513,21 +896,22 @@ def save_gains(
     path : path
         The gain file (YAML) to write.
     force : bool
-        Write a gain set that fails :func:`mrba_tune.stability.check_gains`; needs ``reason``,
-        which is recorded in the file (``safety: {forced: true, reason: ...}``).
+        Write a gain set that fails the safety check; needs ``reason``, which is recorded in
+        the file (``safety: {forced: true, reason: ...}``).
     reason : str, optional
         Why the safety check is overridden.
-    delay_samples : int
-        Computation delay [samples] of the robot, for the safety check.
+    delay_samples : int, optional
+        Computation delay [samples] of the robot (replaces ``gains.delay_samples``).
     actuator : ActuatorModel or sequence, optional
-        Wheel-speed loops to include in the safety check.
+        Wheel-speed loops (see :func:`with_actuator`): their wheels are recorded.
     margin : float, optional
-        Stability margin (default :data:`mrba_tune.stability.DEFAULT_MARGIN`).
+        Stability margin (default and minimum :data:`SAFETY_MARGIN_FLOOR`).
 
     Raises
     ------
     ConfigError
-        The gain set is malformed, or ``force`` is given without a reason.
+        The gain set is malformed, the margin is below the floor, or ``force`` is given
+        without a reason.
     UnsafeGainsError
         The gain set fails the safety check and ``force`` is not given.
     """
@@ -550,7 +934,7 @@ def prepare_gains(
     *,
     force: bool = False,
     reason: str | None = None,
-    delay_samples: int = 0,
+    delay_samples: int | None = None,
     actuator: ActuatorModel | Sequence[ActuatorModel] | None = None,
     margin: float | None = None,
     report_out: list[Any] | None = None,
@@ -560,25 +944,25 @@ def prepare_gains(
     Returns the gain set exactly as :func:`write_gain_file` would store it; the
     :class:`~mrba_tune.stability.SafetyReport` is appended to ``report_out`` if given.
     """
-    from mrba_tune.stability import DEFAULT_MARGIN, check_gains
-
     if force and (reason is None or not reason.strip()):
         raise ConfigError(f"{where}: forcing unsafe gains needs a reason (--reason TEXT)")
+    chosen_margin = SAFETY_MARGIN_FLOOR if margin is None else float(margin)
+    if not chosen_margin >= SAFETY_MARGIN_FLOOR:
+        raise ConfigError(
+            f"{where}: margin = {chosen_margin} is below the floor {SAFETY_MARGIN_FLOOR}"
+        )
+    gains = with_actuator(gains, delay_samples=delay_samples, actuator=actuator, where=where)
     provenance = dict(gains.provenance)
     if "toolkit_version" not in provenance:
         from mrba_tune import __version__
 
         provenance["toolkit_version"] = __version__
     provenance.setdefault("created_utc", _utc_now())
-    candidate = replace(gains, provenance=provenance, safety=SafetyRecord())
+    placeholder = SafetyRecord(delay_samples=gains.delay_samples, margin=chosen_margin)
+    candidate = replace(gains, provenance=provenance, safety=placeholder)
     # The in-memory set must survive the file's own validation, so what is written will load.
     GainSet.from_dict(candidate.to_dict(), where)
-    report = check_gains(
-        candidate,
-        delay_samples=delay_samples,
-        actuator=actuator,
-        margin=DEFAULT_MARGIN if margin is None else margin,
-    )
+    report = recheck_safety(candidate, margin=chosen_margin)
     if not report.passed and not force:
         raise UnsafeGainsError(
             f"{where}: refused: the gains fail the safety check: {report.summary()}; fix the "
@@ -618,15 +1002,66 @@ def _dump_gain_yaml(content: dict[str, Any]) -> str:
     return yaml.dump(content, Dumper=_Dumper, sort_keys=False, default_flow_style=False)
 
 
-def load_gains(path: str | os.PathLike[str], *, verify_checksum: bool = True) -> GainSet:
-    """Read and validate a gain file.
+def read_gain_yaml(path: str | os.PathLike[str]) -> Any:
+    """The YAML content of a gain file; refuses, with one line naming the file: an unreadable
+    file, invalid YAML, a duplicated key (with its line), tags and anchors.
 
-    Refuses (``ConfigError``, exit code 3): YAML tags and anchors, unknown keys (with the closest
-    match), missing keys, wrong types (a boolean is not a number), non-finite values, values
-    out of range, K inconsistent with sqrt(Q / R), an unknown observer form or controller, a
-    missing or mismatching checksum (a hand-edited file). A file whose gains were forced past
-    the safety check loads with a :class:`ForcedGainsWarning`; a file that claims to have
-    passed but fails the check now is refused with ``UnsafeGainsError`` (exit code 4).
+    Duplicated keys are checked here by this module's own loader (PyYAML would silently keep
+    the last value), independently of :func:`mrba_tune.fileio.read_yaml`.
+    """
+    import yaml
+
+    target = Path(path)
+    try:
+        text = target.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{target}: file not found") from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise ConfigError(f"{target}: cannot read ({error})") from None
+    try:
+        for event in yaml.parse(text, Loader=yaml.SafeLoader):
+            mark = getattr(event, "start_mark", None)
+            line = f" (line {mark.line + 1})" if mark is not None else ""
+            if getattr(event, "anchor", None) is not None or isinstance(event, yaml.AliasEvent):
+                raise ConfigError(
+                    f"{target}: YAML anchors and aliases are not allowed in a gain file{line}; "
+                    "write values out"
+                )
+            tag = getattr(event, "tag", None)
+            if tag is not None:
+                raise ConfigError(
+                    f"{target}: YAML tags such as {tag!r} are not allowed in a gain file{line}"
+                )
+        loader = _unique_key_loader()(text)
+        try:
+            return loader.get_single_data()
+        finally:
+            loader.dispose()
+    except _DuplicateKeyError as error:
+        raise ConfigError(
+            f"{target}: duplicated key '{error.key}' at line {error.line}: a gain file names "
+            "each key once (YAML would silently keep the last value); remove one"
+        ) from None
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        problem = getattr(error, "problem", None) or str(error).splitlines()[0]
+        raise ConfigError(f"{target}: invalid YAML{where}: {problem}") from None
+
+
+def load_gains(path: str | os.PathLike[str], *, verify_checksum: bool = True) -> GainSet:
+    """Read and validate a gain file, and recompute its safety check.
+
+    Refuses (``ConfigError``, exit code 3): duplicated keys, YAML tags and anchors, unknown keys
+    (with the closest match), missing keys, wrong types (a boolean is not a number),
+    non-finite values, values out of range, speed limits above the hard ceilings, K
+    inconsistent with sqrt(Q / R), an unknown observer form, input or controller, a missing
+    checksum, a mismatching one (:class:`GainFileChecksumError`: a hand-edited file), and
+    safety claims that differ from the check recomputed from the gains and the recorded
+    actuator (:func:`check_safety_claims`). A file that claims to have passed but fails the
+    recomputed check is refused with ``UnsafeGainsError`` (exit code 4). A file whose gains
+    were forced past the check loads with a :class:`ForcedGainsWarning`; a version 1 file
+    with a :class:`LegacyGainFileWarning` (module docstring: the load rule).
 
     Parameters
     ----------
@@ -636,13 +1071,10 @@ def load_gains(path: str | os.PathLike[str], *, verify_checksum: bool = True) ->
         Only for re-signing an intended hand edit (``export --accept-edits``): skips the
         checksum and the safety re-check (the re-signing write runs the full check).
     """
-    from mrba_tune.fileio import read_yaml
-    from mrba_tune.stability import check_gains
-
     where = str(path)
-    data = read_yaml(path)
-    _refuse_tags_and_anchors(Path(path))
+    data = read_gain_yaml(path)
     gains = GainSet.from_dict(data, where)
+    legacy = data.get("schema") == SCHEMA_V1
     if "checksum" not in data:
         raise ConfigError(
             f"{where}: 'checksum' missing; gain files are written by 'mrba-tune tune' or "
@@ -650,14 +1082,34 @@ def load_gains(path: str | os.PathLike[str], *, verify_checksum: bool = True) ->
         )
     if verify_checksum:
         stored = data["checksum"]
-        actual = gains_checksum(gains)
+        # v1 content is checked as written (its layout is no longer GainSet.to_dict()'s).
+        if legacy:
+            from mrba_tune.fileio import sha256_text
+
+            body = {key: value for key, value in data.items() if key != "checksum"}
+            actual = CHECKSUM_PREFIX + sha256_text(canonical_json(body))
+        else:
+            actual = gains_checksum(gains)
         if stored != actual:
-            raise ConfigError(
+            raise GainFileChecksumError(
                 f"{where}: checksum mismatch (stored {stored[:19]}..., content "
                 f"{actual[:19]}...): the file was changed after it was written. Regenerate it "
                 "with 'mrba-tune tune', or if the edit is intended re-sign it with "
                 f"'mrba-tune export {where} --format gains --accept-edits --out {where}'"
             )
+    if legacy:
+        warnings.warn(
+            f"{where}: a {SCHEMA_V1} gain file, read as observer.input = command (what v1 "
+            "controllers fed the LESO) with no actuator recorded: the safety check is "
+            f"recomputed with the ideal actuator at the recorded {gains.delay_samples} "
+            f"sample(s) of delay. Write it as {SCHEMA} with 'mrba-tune export {where} "
+            "--format gains --out NEW.yaml'.",
+            LegacyGainFileWarning,
+            stacklevel=2,
+        )
+    if verify_checksum:
+        # Re-signing (verify_checksum=False) re-runs the full check when it writes the file.
+        check_safety_claims(gains, recheck_safety(gains), where, legacy=legacy)
     if gains.safety.forced:
         warnings.warn(
             f"{where}: WARNING: these gains FAILED the safety check and were written with "
@@ -666,17 +1118,41 @@ def load_gains(path: str | os.PathLike[str], *, verify_checksum: bool = True) ->
             ForcedGainsWarning,
             stacklevel=2,
         )
-    elif verify_checksum:
-        # Re-signing (verify_checksum=False) re-runs the full check when it writes the file.
-        report = check_gains(
-            gains, delay_samples=gains.safety.delay_samples, margin=gains.safety.margin
-        )
-        if not report.passed:
-            raise UnsafeGainsError(
-                f"{where}: the file says its gains passed the safety check, but they fail it: "
-                f"{report.summary()}"
-            )
     return gains
+
+
+class _DuplicateKeyError(Exception):
+    def __init__(self, key: Any, line: int) -> None:
+        super().__init__(key, line)
+        self.key, self.line = key, line
+
+
+@functools.lru_cache(maxsize=1)
+def _unique_key_loader() -> Any:
+    """A ``yaml.SafeLoader`` subclass that refuses duplicated keys (built on first use, so
+    importing this module does not import yaml)."""
+    import yaml
+
+    class UniqueKeyLoader(yaml.SafeLoader):
+        """``yaml.SafeLoader`` that refuses a key given twice in one mapping."""
+
+        def construct_mapping(self, node: Any, deep: bool = False) -> Any:
+            if isinstance(node, yaml.MappingNode):
+                seen: set[Any] = set()
+                for key_node, _ in node.value:
+                    key = self.construct_object(key_node, deep=True)
+                    try:
+                        duplicate = key in seen
+                    except TypeError:  # an unhashable key; construct_mapping reports it
+                        continue
+                    if duplicate:
+                        raise _DuplicateKeyError(key, key_node.start_mark.line + 1)
+                    seen.add(key)
+            return super().construct_mapping(node, deep)
+
+    return UniqueKeyLoader
+
+
 
 
 # --------------------------------------------------------------------------------------------
@@ -765,6 +1241,34 @@ def _number_list(
     return [_number(item, f"{where}[{i}]", minimum, strict) for i, item in enumerate(value)]
 
 
+def _drive(value: Any, where: str, controller_rate_hz: float) -> DriveModel:
+    """A recorded drive: every :class:`~mrba_tune.drive.DriveModel` field, exactly as written
+    (``preset`` is a label here, nothing is filled in from it)."""
+    from dataclasses import fields
+
+    mapping = _mapping(value, where)
+    names = [item.name for item in fields(DriveModel)]
+    _exact_keys(mapping, names, where)
+    values: dict[str, Any] = {}
+    for name in names:
+        item = mapping[name]
+        kind = type(getattr(DriveModel(), name))
+        if kind is float:
+            values[name] = _number(item, f"{where}.{name}")
+        elif kind is bool:
+            values[name] = _boolean(item, f"{where}.{name}")
+        elif not isinstance(item, str):
+            raise ConfigError(f"{where}.{name}: expected text, found {_type_name(item)}")
+        else:
+            values[name] = item
+    try:
+        drive = DriveModel(**values)
+        drive.periods_per_sample(controller_rate_hz)
+    except ConfigError as error:
+        raise ConfigError(f"{where}: {error}") from None
+    return drive
+
+
 def _checksum_format(value: Any, where: str) -> None:
     digits = value[len(CHECKSUM_PREFIX) :] if isinstance(value, str) else ""
     if (
@@ -801,22 +1305,3 @@ def _plain(value: Any, where: str) -> Any:
         f"{where}: expected plain data (text, numbers, true/false, lists, mappings), found "
         f"{type(value).__name__} {value!r}"
     )
-
-
-def _refuse_tags_and_anchors(path: Path) -> None:
-    """Refuse any explicit YAML tag (``!!float``, ``!thing``) or anchor (``&name``)."""
-    import yaml
-
-    text = path.read_text(encoding="utf-8")
-    for event in yaml.parse(text, Loader=yaml.SafeLoader):
-        mark = getattr(event, "start_mark", None)
-        line = f" (line {mark.line + 1})" if mark is not None else ""
-        if getattr(event, "anchor", None) is not None:
-            raise ConfigError(
-                f"{path}: YAML anchors are not allowed in a gain file{line}; write values out"
-            )
-        tag = getattr(event, "tag", None)
-        if tag is not None:
-            raise ConfigError(
-                f"{path}: YAML tags such as {tag!r} are not allowed in a gain file{line}"
-            )
