@@ -51,7 +51,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from mrba_tune.arm import ArmGeometry, forward_kinematics
+from mrba_tune.arm import ArmGeometry, forward_kinematics, inverse_kinematics
 from mrba_tune.errors import BadInputError, ConfigError
 from mrba_tune.gains import OBSERVER_FORMS, OBSERVER_INPUTS, GainSet
 
@@ -411,16 +411,98 @@ def controller_step(
     )
 
 
+# --------------------------------------------------------------------------------------------
+# The runtime controller: one gain set on the robot, with the fault monitor that stops the base
+# --------------------------------------------------------------------------------------------
+
+#: A sample later than this many sample periods after the previous one is a stalled stream.
+STALL_GAP_SAMPLES = 3.0
+#: The arm reading may stay bit-identical this long [s] while the base is commanded to move;
+#: one sample more is a frozen sensor (N = ceil(0.1 s x rate) = 20 samples at 200 Hz). Why 0.1 s:
+#: a live arm reading is never bit-identical that long while the base moves relative to the
+#: person. The sliders read 15.3 um a count and the angles 1.5 mrad, a walking pelvis moves
+#: centimetres relative to the base within a stride, and a commanded 0.01 m/s moves a still
+#: person by 1 mm (65 slider counts) in 0.1 s. Blind for 0.1 s at the 2 m/s ceiling the base
+#: travels 0.2 m, within the 0.26 m of slider travel left at the set-point.
+REPEATED_READING_LIMIT_S = 0.1
+#: The command counts as moving (for the repeated-reading check) above these [m/s, rad/s];
+#: below them a still person and a still base legitimately read the same counts.
+MOVING_SPEED_M_S = 0.01
+MOVING_ANGULAR_SPEED_RAD_S = 0.02
+#: Encoder readings may lie this many counts outside the arm's travel (rounding to whole counts
+#: at a mechanical stop) before the reading counts as out of travel.
+TRAVEL_TOLERANCE_COUNTS = 1.0
+#: Headings tried when a pose reading comes without one (the workspace test of a position).
+_WORKSPACE_HEADINGS = 360
+
+#: Why the runtime controller stopped (:attr:`StopReason.kind`).
+STOP_KINDS = (
+    "stalled",  # t_s not increasing, or not finite
+    "sample_gap",  # more than STALL_GAP_SAMPLES sample periods since the previous sample
+    "timestamp_missing",  # no t_s after earlier samples had one
+    "repeated_reading",  # the identical arm reading for too long while moving
+    "non_finite",  # a reading or base velocity with NaN or infinity
+    "out_of_travel",  # an arm encoder outside its travel
+    "out_of_workspace",  # a pose the arm cannot reach
+    "arm_fault",  # the four arm encoders disagree (faulty sensor)
+    "below_min_x",  # x below limits.min_x_m: feedback linearisation divides by x
+    "base_velocity_missing",  # observer input 'measured' without the base velocity
+    "d_hat_clamped",  # the disturbance estimate reached D_HAT_LIMIT_M_S
+)
+
+
+@dataclass(frozen=True)
+class StopReason:
+    """Why :class:`Controller` stopped: ``kind`` (one of :data:`STOP_KINDS`), a sentence for
+    the log, the index of the sample that tripped it (0 = the first since construction or
+    :meth:`Controller.reset`) and its timestamp (None when the sample had none)."""
+
+    kind: str
+    message: str
+    sample: int
+    t_s: float | None = None
+
+    def __str__(self) -> str:
+        return f"{self.kind}: {self.message}"
+
+
 class Controller:
     """The runtime controller the robot runs: one gain set, stepped once a sample.
+
+    The robot-side entry points are :meth:`from_gain_file` and :meth:`step_pose` (or
+    :meth:`step_encoders` with the four arm encoders), called once a sample with the sample's
+    timestamp ``t_s`` [s].
+
+    Fail-safe behaviour: a runtime fault never raises (a robot loop must not crash on a bad
+    sample). It returns the stop command ``(0.0, 0.0)``, latches the stop, and every later
+    sample returns ``(0.0, 0.0)`` until :meth:`reset`; :attr:`last_stop_reason` says why
+    (:class:`StopReason`). The faults (:data:`STOP_KINDS`): a stalled sample stream (``t_s``
+    not increasing or not finite, or more than :data:`STALL_GAP_SAMPLES` sample periods after
+    the previous sample, or missing after earlier samples had one), the identical arm reading
+    for more than ``ceil(REPEATED_READING_LIMIT_S x rate)`` samples while the command moves the
+    base, a non-finite reading, arm encoders outside their travel (by more than
+    :data:`TRAVEL_TOLERANCE_COUNTS`) or inconsistent with each other, a pose outside the arm's
+    workspace (:func:`mrba_tune.arm.in_workspace`), x below ``limits.min_x_m``, the
+    ``measured`` observer input without a base velocity, and d_hat at its clamp
+    (:data:`D_HAT_LIMIT_M_S`). On a stop the controller state is not advanced. Without
+    timestamps (``t_s=None`` throughout, as the simulators call it) the stream checks are off.
+
+    Programming errors still raise :class:`~mrba_tune.errors.BadInputError`: a reading of the
+    wrong length, values that are not numbers, a timestamp that is not a real number, a bad
+    :meth:`initialise`. They are deterministic, so they show on the first sample of a bench
+    test, where an exception is the clearest report.
 
     Examples
     --------
     >>> from mrba_tune.gains import paper_gains
     >>> controller = Controller.from_gains(paper_gains())
-    >>> v_r, w_r = controller.step((0.52, 0.0))
+    >>> v_r, w_r = controller.step_pose(0.52, 0.0, t_s=0.0)
     >>> round(v_r, 4), round(w_r, 4)
     (0.2828, 0.0)
+    >>> controller.step_pose(0.52, 0.0, t_s=0.0)  # the same timestamp again: stalled
+    (0.0, 0.0)
+    >>> controller.last_stop_reason.kind
+    'stalled'
     """
 
     def __init__(
@@ -431,13 +513,25 @@ class Controller:
         observer_input: str | None = None,
         delay_samples: int | None = None,
     ) -> None:
+        gains.limits.check_ceilings("gain set limits")
         self.gains = gains
         self.arm = arm if arm is not None else ArmGeometry()
         self.parameters = ControllerParameters.from_gains(
             [gains], observer_input=observer_input, delay_samples=delay_samples
         )
+        #: Samples of an unchanged arm reading tolerated while moving (see the class docstring).
+        self.repeated_reading_limit = max(
+            1, math.ceil(REPEATED_READING_LIMIT_S / self.parameters.sample_period_s - 1e-9)
+        )
         self.state: ControllerState | None = None
         self.last_output: ControllerOutput | None = None
+        self._stop: StopReason | None = None
+        self._sample = 0
+        self._timed = False
+        self._last_t_s: float | None = None
+        self._last_reading: tuple[float, ...] | None = None
+        self._repeats = 0
+        self._moving = False
 
     @classmethod
     def from_gains(cls, gains: GainSet, arm: ArmGeometry | None = None) -> Controller:
@@ -446,21 +540,66 @@ class Controller:
 
     @classmethod
     def from_gain_file(
-        cls, path: str | os.PathLike[str], arm: ArmGeometry | None = None
+        cls,
+        path: str | os.PathLike[str],
+        arm: ArmGeometry | None = None,
+        *,
+        allow_forced: bool = False,
     ) -> Controller:
-        """Load and validate a gain file (schema, ranges, checksum), then build the controller."""
-        from mrba_tune.gains import load_gains
+        """Load a gain file, recompute its safety check, then build the controller.
 
-        return cls(load_gains(path), arm)
+        :func:`mrba_tune.gains.load_gains` validates the file (schema, keys, ranges, the speed
+        ceilings, duplicated keys, the checksum) and recomputes the safety check from the gains
+        and the actuator the file records, with the margin floor: a file whose safety claims
+        differ from the recomputation is refused (``ConfigError``, exit code 3), one that
+        claims to pass but fails (``UnsafeGainsError``, exit code 4). Gains that were forced
+        past the check are refused too (``UnsafeGainsError``) unless ``allow_forced``.
+        """
+        import warnings
+
+        from mrba_tune.errors import UnsafeGainsError
+        from mrba_tune.gains import ForcedGainsWarning, load_gains
+
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            gains = load_gains(path)
+        if gains.safety.forced and not allow_forced:
+            raise UnsafeGainsError(
+                f"{path}: safety.forced: these gains failed the safety check and were written "
+                f"with --force (reason: {gains.safety.reason!r}); the runtime controller refuses "
+                "them unless from_gain_file(..., allow_forced=True)"
+            )
+        for item in caught:
+            if not issubclass(item.category, ForcedGainsWarning) or allow_forced:
+                warnings.warn_explicit(item.message, item.category, item.filename, item.lineno)
+        return cls(gains, arm)
 
     @property
     def sample_period_s(self) -> float:
         return self.parameters.sample_period_s
 
+    @property
+    def stopped(self) -> bool:
+        """True while a stop is latched (until :meth:`reset`)."""
+        return self._stop is not None
+
+    @property
+    def last_stop_reason(self) -> StopReason | None:
+        """Why the controller stopped (None while it runs)."""
+        return self._stop
+
     def reset(self) -> None:
-        """Forget the observer and PID state; the next reading re-initialises them."""
+        """Clear a latched stop and forget the observer and PID state, the timestamps and the
+        repeated-reading count; the next reading re-initialises them."""
         self.state = None
         self.last_output = None
+        self._stop = None
+        self._sample = 0
+        self._timed = False
+        self._last_t_s = None
+        self._last_reading = None
+        self._repeats = 0
+        self._moving = False
 
     def initialise(
         self,
@@ -470,11 +609,17 @@ class Controller:
         integral_m_s: Sequence[float] = (0.0, 0.0),
         command: Sequence[float] = (0.0, 0.0),
     ) -> None:
-        """Start the observer at (x_m, y_m) with the given d_hat and PID integral.
+        """Start the observer at (x_m, y_m) with the given d_hat and PID integral, and the
+        command history full of ``command`` (v_r, w_r).
 
         Without this call the first :meth:`step` starts with d_hat = 0 and the integral at 0.
+        A set-up call, not a sample: bad values raise :class:`BadInputError`, and a latched
+        stop stays latched.
         """
-        values = np.array([x_m, y_m, *d_hat_m_s, *integral_m_s, *command], dtype=float)
+        try:
+            values = np.array([x_m, y_m, *d_hat_m_s, *integral_m_s, *command], dtype=float)
+        except (TypeError, ValueError):
+            raise BadInputError("controller initial state must be 8 finite numbers") from None
         if values.shape != (8,) or not np.all(np.isfinite(values)):
             raise BadInputError(f"controller initial state must be 8 finite numbers: {values}")
         self.state = initial_state(
@@ -486,63 +631,270 @@ class Controller:
         )
         self.last_output = None
 
-    def step(self, reading: Sequence[float] | Array) -> tuple[float, float]:
+    def step(
+        self, reading: Sequence[float] | Array, *, t_s: float | None = None
+    ) -> tuple[float, float]:
         """One sample: four arm encoders (d_L, d_R, theta_L, theta_R) or a pose (x_m, y_m) in,
-        (v_r [m/s], w_r [rad/s]) out.
+        (v_r [m/s], w_r [rad/s]) out; see :meth:`step_encoders` and :meth:`step_pose`.
 
         Raises
         ------
         BadInputError
-            If the reading has the wrong length, is not finite, the arm encoders are
-            inconsistent (faulty sensor), or x_m is below ``limits.min_x_m``: the base must stop.
+            Only for programming errors: the reading is not 4 or 2 numbers.
         """
-        values = np.asarray(reading, dtype=float).reshape(-1)
+        values = _numbers(reading, "controller reading")
         if values.shape == (4,):
-            return self.step_encoders(values)
+            return self.step_encoders(values, t_s=t_s)
         if values.shape == (2,):
-            return self.step_pose(float(values[0]), float(values[1]))
+            return self.step_pose(float(values[0]), float(values[1]), t_s=t_s)
         raise BadInputError(
             f"controller reading must be 4 arm encoders or (x_m, y_m); found {values.shape[0]} "
             "values"
         )
 
-    def step_encoders(self, encoders: Sequence[float] | Array) -> tuple[float, float]:
-        """One sample from the four arm encoders (d_L, d_R, theta_L, theta_R) [m, m, rad, rad]."""
-        values = np.asarray(encoders, dtype=float).reshape(4)
-        if not np.all(np.isfinite(values)):
-            raise BadInputError(f"arm encoder reading is not finite: {values.tolist()}")
+    def step_encoders(
+        self,
+        encoders: Sequence[float] | Array,
+        base_velocity: Sequence[float] | None = None,
+        *,
+        t_s: float | None = None,
+    ) -> tuple[float, float]:
+        """One sample from the four arm encoders (d_L, d_R, theta_L, theta_R) [m, m, rad, rad].
+
+        Checks the encoders against the arm's travel (:class:`~mrba_tune.arm.ArmGeometry`
+        slider and angle ranges) and against each other (the belt-width residual), then steps
+        on the pose they give. ``base_velocity`` and ``t_s`` as in :meth:`step_pose`.
+        """
+        values = _numbers(encoders, "arm encoder reading")
+        if values.shape != (4,):
+            raise BadInputError(f"arm encoder reading must be 4 numbers, found {values.size}")
+        velocity = _optional_pair(base_velocity)
+        stop = self._check_stream(t_s, values)
+        if stop is None:
+            stop = self._check_encoders(values)
+        if stop is not None:
+            return self._stop_with(*stop, t_s=t_s)
         reading = forward_kinematics(values, self.arm)
-        if bool(reading.faulty):
-            raise BadInputError(
-                f"arm encoders inconsistent: residual {float(reading.residual_m):.4f} m exceeds "
-                f"{self.arm.residual_threshold_m} m (faulty sensor?); stop the base"
-            )
-        return self.step_pose(float(reading.pose[0]), float(reading.pose[1]))
+        x_m, y_m = float(reading.pose[0]), float(reading.pose[1])
+        return self._advance(x_m, y_m, velocity, t_s)
 
     def step_pose(
-        self, x_m: float, y_m: float, base_velocity: Sequence[float] | None = None
+        self,
+        x_m: float,
+        y_m: float,
+        base_velocity: Sequence[float] | None = None,
+        *,
+        t_s: float | None = None,
+        heading_rad: float | None = None,
     ) -> tuple[float, float]:
-        """One sample from the measured relative position (x_m, y_m) [m].
+        """One sample from the measured relative position (x_m, y_m) [m] of the person.
 
-        ``base_velocity`` (v [m/s], w [rad/s]) measured by the wheel encoders, if given, is
-        what the observer is fed instead of the computed command (see :func:`controller_step`).
+        Parameters
+        ----------
+        x_m, y_m : float
+            The measured position of the HRI centre in the robot frame [m].
+        base_velocity : (v [m/s], w [rad/s]), optional
+            The base velocity measured by the wheel encoders over the last sample: what the
+            ``measured`` observer input is fed (required for it; ignored by the others).
+        t_s : float, optional
+            The sample's timestamp [s], strictly increasing from sample to sample. Give it on
+            the robot: without it the stalled-stream checks cannot run.
+        heading_rad : float, optional
+            The measured heading of the HRI centre [rad], if known: the workspace check then
+            tests the pose; without it, whether any heading makes the position reachable.
+
+        Returns
+        -------
+        (v_r [m/s], w_r [rad/s])
+            The command, or ``(0.0, 0.0)`` on a stop (class docstring).
         """
-        if not (math.isfinite(x_m) and math.isfinite(y_m)):
-            raise BadInputError(f"measured position ({x_m}, {y_m}) is not finite")
+        position = _numbers((x_m, y_m), "measured position")
+        heading = None if heading_rad is None else float(_numbers((heading_rad,), "heading")[0])
+        velocity = _optional_pair(base_velocity)
+        key = (*position.tolist(), *(() if heading is None else (heading,)))
+        stop = self._check_stream(t_s, np.array(key))
+        if stop is None:
+            stop = self._check_pose(float(position[0]), float(position[1]), heading)
+        if stop is not None:
+            return self._stop_with(*stop, t_s=t_s)
+        return self._advance(float(position[0]), float(position[1]), velocity, t_s)
+
+    # -- the fault monitor ----------------------------------------------------------------------
+
+    def _check_stream(self, t_s: float | None, reading: Array) -> tuple[str, str] | None:
+        """Timestamp and repeated-reading checks (and the latched stop)."""
+        if self._stop is not None:
+            return self._stop.kind, f"stopped since sample {self._stop.sample}: {self._stop}"
+        if t_s is None:
+            if self._timed:
+                return "timestamp_missing", "no timestamp t_s after earlier samples had one"
+        else:
+            if isinstance(t_s, bool) or not isinstance(t_s, (int, float, np.integer, np.floating)):
+                raise BadInputError(f"timestamp t_s must be a real number [s], found {t_s!r}")
+            now, previous = float(t_s), self._last_t_s
+            self._timed, self._last_t_s = True, now
+            if not math.isfinite(now):
+                return "stalled", f"timestamp t_s = {now} is not finite"
+            if previous is not None:
+                step = now - previous
+                if not step > 0:
+                    return (
+                        "stalled",
+                        f"timestamp t_s = {now!r} s does not increase (previous {previous!r} s)",
+                    )
+                if step > STALL_GAP_SAMPLES * self.sample_period_s:
+                    return (
+                        "sample_gap",
+                        f"{step:.4f} s since the previous sample, more than "
+                        f"{STALL_GAP_SAMPLES:g} sample periods ({self.sample_period_s:g} s)",
+                    )
+        if not np.all(np.isfinite(reading)):
+            return "non_finite", f"reading {reading.tolist()} is not finite"
+        key = tuple(reading.tolist())
+        self._repeats = self._repeats + 1 if key == self._last_reading and self._moving else 0
+        self._last_reading = key
+        if self._repeats >= self.repeated_reading_limit:
+            return (
+                "repeated_reading",
+                f"the arm reading {list(key)} has not changed for {self._repeats + 1} samples "
+                "while the base was commanded to move (frozen sensor?)",
+            )
+        return None
+
+    def _check_encoders(self, encoders: Array) -> tuple[str, str] | None:
+        arm = self.arm
+        slack = TRAVEL_TOLERANCE_COUNTS * arm.encoder_resolution
+        outside = (encoders < arm.lower_limits - slack) | (encoders > arm.upper_limits + slack)
+        if np.any(outside):
+            names = ("d_L", "d_R", "theta_L", "theta_R")
+            index = int(np.flatnonzero(outside)[0])
+            return (
+                "out_of_travel",
+                f"arm encoder {names[index]} = {encoders[index]:.4f} is outside its travel "
+                f"[{arm.lower_limits[index]:g}, {arm.upper_limits[index]:g}]",
+            )
+        reading = forward_kinematics(encoders, arm)
+        if bool(reading.faulty):
+            return (
+                "arm_fault",
+                f"arm encoders inconsistent: residual {float(reading.residual_m):.4f} m exceeds "
+                f"{arm.residual_threshold_m} m (faulty sensor?)",
+            )
+        return None
+
+    def _check_pose(self, x_m: float, y_m: float, heading: float | None) -> tuple[str, str] | None:
+        arm = self.arm
+        if heading is not None:
+            headings = np.array([heading])
+            turn = 0.0
+        else:
+            headings = np.linspace(-math.pi, math.pi, _WORKSPACE_HEADINGS, endpoint=False)
+            turn = math.pi / _WORKSPACE_HEADINGS  # at most half a grid step from any heading
+        poses = np.column_stack(
+            [np.full(headings.size, x_m), np.full(headings.size, y_m), headings]
+        )
+        encoders = inverse_kinematics(poses, arm)
+        # A heading within `turn` of a reachable one moves a slider point by <= (W / 2) turn, so
+        # the limits widened by that (and one count) never reject a reachable position.
+        slider_slack = 0.5 * arm.belt_width_m * turn
+        angle_slack = slider_slack / max(arm.min_slider_m - slider_slack, 1e-3)
+        slack = TRAVEL_TOLERANCE_COUNTS * arm.encoder_resolution + np.array(
+            [slider_slack, slider_slack, angle_slack, angle_slack]
+        )
+        ahead = np.all(np.abs(encoders[:, 2:]) < math.pi / 2, axis=-1)
+        within = np.all(
+            (encoders >= arm.lower_limits - slack) & (encoders <= arm.upper_limits + slack), axis=-1
+        )
+        if not np.any(ahead & within):
+            shown = "" if heading is None else f", heading {heading:.3f} rad"
+            return (
+                "out_of_workspace",
+                f"pose reading ({x_m:.4f}, {y_m:.4f}) m{shown} is outside the arm's workspace",
+            )
+        return None
+
+    def _advance(
+        self, x_m: float, y_m: float, velocity: Array | None, t_s: float | None
+    ) -> tuple[float, float]:
+        """Checks that need the position, then one :func:`controller_step`."""
         min_x = self.gains.limits.min_x_m
-        if x_m < min_x:
-            raise BadInputError(
-                f"measured x = {x_m:.3f} m is below min_x_m = {min_x} m: feedback linearisation "
-                "is not safe this close; stop the base"
+        if not x_m >= min_x:
+            return self._stop_with(
+                "below_min_x",
+                f"measured x = {x_m:.3f} m is below min_x_m = {min_x} m: feedback "
+                "linearisation is not safe this close",
+                t_s=t_s,
+            )
+        if velocity is not None and not np.all(np.isfinite(velocity)):
+            return self._stop_with(
+                "non_finite", f"base velocity {velocity[0].tolist()} is not finite", t_s=t_s
+            )
+        measured_input = OBSERVER_INPUTS[int(self.parameters.observer_input[0])] == "measured"
+        if velocity is None and measured_input:
+            return self._stop_with(
+                "base_velocity_missing",
+                "observer input 'measured' needs the base velocity (base_velocity=(v, w))",
+                t_s=t_s,
             )
         measured = np.array([[x_m, y_m]])
-        velocity = None
-        if base_velocity is not None:
-            velocity = np.asarray(base_velocity, dtype=float).reshape(1, 2)
-            if not np.all(np.isfinite(velocity)):
-                raise BadInputError(f"base velocity {velocity[0].tolist()} is not finite")
         state = self.state if self.state is not None else initial_state(measured, self.parameters)
         output = controller_step(state, measured, self.parameters, velocity)
+        if bool(output.d_hat_clamped[0]):
+            self.state = state
+            return self._stop_with(
+                "d_hat_clamped",
+                f"the disturbance estimate reached its clamp of {D_HAT_LIMIT_M_S} m/s "
+                "(observer wind-up or a fault, not a walking person)",
+                t_s=t_s,
+                clamped=True,
+            )
         self.state = output.state
         self.last_output = output
-        return float(output.command[0, 0]), float(output.command[0, 1])
+        self._sample += 1
+        v_r, w_r = float(output.command[0, 0]), float(output.command[0, 1])
+        self._moving = abs(v_r) >= MOVING_SPEED_M_S or abs(w_r) >= MOVING_ANGULAR_SPEED_RAD_S
+        return v_r, w_r
+
+    def _stop_with(
+        self, kind: str, message: str, *, t_s: float | None, clamped: bool = False
+    ) -> tuple[float, float]:
+        """Latch the stop (the first reason is kept), publish a zero output, return (0, 0)."""
+        if self._stop is None:
+            stamp = None if t_s is None or isinstance(t_s, bool) else float(t_s)
+            self._stop = StopReason(kind, message, self._sample, stamp)
+        state = self.state
+        if state is None:
+            state = initial_state(self.parameters.setpoint_m.copy(), self.parameters)
+        zeros = np.zeros((1, 2))
+        no = np.zeros(1, dtype=bool)
+        self.last_output = ControllerOutput(
+            state,
+            zeros,
+            zeros.copy(),
+            no,
+            np.ones(1, dtype=bool),
+            zeros.copy(),
+            np.array([clamped]),
+        )
+        self._sample += 1
+        self._moving = False
+        return 0.0, 0.0
+
+
+def _numbers(values: Any, what: str) -> Array:
+    """``values`` as a flat float array; anything that is not numbers is a programming error."""
+    if isinstance(values, (str, bytes)):
+        raise BadInputError(f"{what} must be numbers, found {values!r}")
+    try:
+        return np.asarray(values, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise BadInputError(f"{what} must be numbers, found {values!r}") from None
+
+
+def _optional_pair(values: Sequence[float] | None) -> Array | None:
+    if values is None:
+        return None
+    pair = _numbers(values, "base velocity")
+    if pair.shape != (2,):
+        raise BadInputError(f"base velocity must be (v [m/s], w [rad/s]), found {pair.size} values")
+    return pair.reshape(1, 2)

@@ -11,10 +11,17 @@ Parameters, nested (``layout="nested"``, ROS 2 reads nested mappings as dotted n
 (``layout="flat"``, the same dotted names written out)::
 
     gain_schema, controller, sample_rate_hz, setpoint.{x_m, y_m}, lqr.{Q, R, K},
-    observer.{form, beta}, pid.{kp, ki, kd, derivative_filter_hz} (PID only),
+    observer.{form, beta, input}, pid.{kp, ki, kd, derivative_filter_hz} (PID only),
     limits.{max_linear_speed_m_s, max_angular_speed_rad_s, min_x_m},
-    safety.{passed, forced, reason (if forced), delay_samples, margin},
-    provenance.{toolkit_version, created_utc, study} (those present), gain_file_checksum
+    actuator.delay_samples (integer), actuator.drive.{preset, kind, rate_hz, bandwidth_rad_s,
+    speed_estimate, speed_filter_hz, feedforward, saturation} (absent when the gain file records
+    no drive), actuator.wheels.{inertia, input_gain, viscous_friction} ([left, right]; absent
+    when it records no wheels), safety.{passed, forced, reason (if forced), delay_samples,
+    margin}, provenance.{toolkit_version, created_utc, study} (those present),
+    gain_file_checksum
+
+The export never trusts the gain file's safety record: it recomputes the check
+(:func:`mrba_tune.gains.recheck_safety`) from the gains and the actuator that is exported.
 """
 
 from __future__ import annotations
@@ -29,12 +36,16 @@ from typing import TYPE_CHECKING, Any
 
 from mrba_tune.errors import ConfigError, UnsafeGainsError
 from mrba_tune.gains import (
+    SAFETY_MARGIN_FLOOR,
     SCHEMA,
     ControllerLimits,
     GainSet,
     PidGains,
     SafetyRecord,
+    WheelParameters,
     gains_checksum,
+    recheck_safety,
+    with_actuator,
 )
 
 if TYPE_CHECKING:
@@ -60,25 +71,33 @@ class ExportResult:
 
 
 def ros2_parameters(
-    gains: GainSet, forced: bool = False, reason: str = "", delay_samples: int | None = None
+    gains: GainSet,
+    forced: bool = False,
+    reason: str = "",
+    delay_samples: int | None = None,
+    *,
+    gain_file_checksum: str | None = None,
 ) -> dict[str, Any]:
     """The nested ``ros__parameters`` mapping of a gain set.
 
     ``forced``/``reason`` record an export that overrode the safety check; a gain file that was
-    itself forced keeps its reason as ``safety.gain_file_reason``. ``delay_samples`` is the
-    delay the export checked (default: the gain file's).
+    itself forced keeps its reason as ``safety.gain_file_reason``. ``delay_samples`` replaces
+    the gain set's computation delay (``actuator.delay_samples``). ``gain_file_checksum`` is the
+    checksum of the gain file the parameters come from (default: the gain set's own).
     """
+    if delay_samples is not None:
+        gains = with_actuator(gains, delay_samples=delay_samples)
     # The gain file's own content, without its safety record and provenance (written below).
     content = gains.to_dict()
     del content["safety"], content["provenance"]
+    # ROS 2 parameters have no null: a drive or wheels the gain file does not record is absent.
+    content["actuator"] = {k: v for k, v in content["actuator"].items() if v is not None}
     params: dict[str, Any] = {"gain_schema": content.pop("schema"), **content}
     safety: dict[str, Any] = {
         "passed": bool(gains.safety.passed and not forced),
         "forced": bool(forced or gains.safety.forced),
-        "delay_samples": int(
-            gains.safety.delay_samples if delay_samples is None else delay_samples
-        ),
-        "margin": float(gains.safety.margin),
+        "delay_samples": int(gains.delay_samples),
+        "margin": float(max(gains.safety.margin, SAFETY_MARGIN_FLOOR)),
     }
     if forced:
         safety["reason"] = reason
@@ -90,7 +109,9 @@ def ros2_parameters(
     }
     if provenance:
         params["provenance"] = provenance
-    params["gain_file_checksum"] = gains_checksum(gains)
+    params["gain_file_checksum"] = (
+        gains_checksum(gains) if gain_file_checksum is None else gain_file_checksum
+    )
     return params
 
 
@@ -125,31 +146,35 @@ def write_ros2_parameter_file(
     delay_samples: int | None = None,
     actuator: ActuatorModel | Sequence[ActuatorModel] | None = None,
     source: str | None = None,
+    gain_file_checksum: str | None = None,
 ) -> ExportResult:
     """Check the gains, then write the ROS 2 parameter file atomically.
 
-    The safety check (:func:`mrba_tune.stability.check_gains`) runs at the gain file's recorded
-    delay and margin (or ``delay_samples``), with ``actuator`` if given. Gains that fail it are
-    refused (:class:`UnsafeGainsError`) unless ``force`` with a ``reason``, which the file
-    records. Nothing is written on any error. ``source`` names the gain file in messages.
+    The safety check is recomputed (:func:`mrba_tune.gains.recheck_safety`) from the gains and
+    their actuator: the recorded one, with ``delay_samples`` and ``actuator`` (wheel-speed
+    loops, :func:`mrba_tune.gains.with_actuator`) replacing it where given; what is checked is
+    what is exported. Gains that fail it are refused (:class:`UnsafeGainsError`) unless
+    ``force`` with a ``reason``, which the file records. Nothing is written on any error.
+    ``source`` names the gain file in messages.
     """
     from mrba_tune.fileio import write_text_atomic
-    from mrba_tune.stability import check_gains
 
     where = str(path) if source is None else source
     if force and (reason is None or not reason.strip()):
         raise ConfigError(f"{where}: forcing unsafe gains needs a reason (--reason TEXT)")
-    delay = gains.safety.delay_samples if delay_samples is None else int(delay_samples)
-    report = check_gains(gains, delay_samples=delay, actuator=actuator, margin=gains.safety.margin)
+    checked = with_actuator(gains, delay_samples=delay_samples, actuator=actuator, where=where)
+    checked.limits.check_ceilings(f"{where}: limits")
+    report = recheck_safety(checked)
     if not report.passed and not force:
         raise UnsafeGainsError(
             f"{where}: refused to export: the gains fail the safety check: {report.summary()}; "
             "fix the gains, or override with --force --reason TEXT (recorded in the file)"
         )
     forced = force and not report.passed
-    text = format_ros2_parameter_file(
-        ros2_parameters(gains, forced, (reason or "").strip(), delay), node_name, layout
+    parameters = ros2_parameters(
+        checked, forced, (reason or "").strip(), gain_file_checksum=gain_file_checksum
     )
+    text = format_ros2_parameter_file(parameters, node_name, layout)
     write_text_atomic(path, text)
     return ExportResult(str(path), "ros2", node_name, forced, report.summary())
 
@@ -228,6 +253,27 @@ def gains_from_ros2(path: str | os.PathLike[str], node_name: str | None = None) 
             get("pid.derivative_filter_hz", float),
         )
     forced = get("safety.forced", bool)
+    drive = None
+    if "actuator.drive.kind" in flat:
+        from mrba_tune.drive import DriveModel
+
+        drive = DriveModel(
+            kind=get("actuator.drive.kind", str),
+            rate_hz=get("actuator.drive.rate_hz", float),
+            bandwidth_rad_s=get("actuator.drive.bandwidth_rad_s", float),
+            speed_estimate=get("actuator.drive.speed_estimate", str),
+            speed_filter_hz=get("actuator.drive.speed_filter_hz", float),
+            feedforward=get("actuator.drive.feedforward", bool),
+            saturation=get("actuator.drive.saturation", bool),
+            preset=get("actuator.drive.preset", str),
+        )
+    wheels = None
+    if "actuator.wheels.inertia" in flat:
+        wheels = WheelParameters(
+            tuple(get("actuator.wheels.inertia", float, 2)),
+            tuple(get("actuator.wheels.input_gain", float, 2)),
+            tuple(get("actuator.wheels.viscous_friction", float, 2)),
+        )
     provenance = {
         key: get(f"provenance.{key}", str)
         for key in _PROVENANCE_KEYS
@@ -256,6 +302,10 @@ def gains_from_ros2(path: str | os.PathLike[str], node_name: str | None = None) 
             delay_samples=get("safety.delay_samples", int),
             margin=get("safety.margin", float),
         ),
+        observer_input=get("observer.input", str),
+        delay_samples=get("actuator.delay_samples", int),
+        drive=drive,
+        wheels=wheels,
     )
     k = get("lqr.K", float, 2)
     for index, value in enumerate(k):
@@ -280,15 +330,19 @@ def export_gains(
 ) -> ExportResult:
     """Load a gain file, check it, and write it as ``format`` ("ros2", or "gains" to re-sign).
 
-    ``model_path`` adds the wheel-speed loops of that motor model (drive PI of
-    :class:`mrba_tune.robot.RobotConfig`, bandwidth ``drive_bandwidth_rad_s`` if given) to the
-    safety check. ``accept_edits`` (format "gains" only) re-signs a hand-edited gain file after
-    every check has passed again. Warnings (a forced gain file) are returned, not printed.
+    Loading (:func:`mrba_tune.gains.load_gains`) recomputes the safety check from the file's
+    gains and recorded actuator and refuses a file whose claims differ. The export then checks
+    the actuator it exports: the recorded one, where given replaced by ``model_path`` (that
+    motor model's wheels; the drive is the file's speed loop, or the default preset when the file
+    records none or the ideal drive), ``drive_bandwidth_rad_s`` (the drive's bandwidth; needs a
+    speed loop and wheels) and ``delay_samples``. ``accept_edits`` (format "gains" only)
+    re-signs a hand-edited gain file after every check has passed again; format "gains" also
+    writes a version 1 file as version 2. Warnings (a forced or version 1 gain file) are
+    returned, not printed.
     """
     import warnings as warnings_module
 
-    from mrba_tune.gains import load_gains, prepare_gains, write_gain_file
-    from mrba_tune.stability import actuators_from_model
+    from mrba_tune.gains import load_gains, prepare_gains, read_gain_yaml, write_gain_file
 
     if format not in EXPORT_FORMATS:
         raise ConfigError(
@@ -300,44 +354,51 @@ def export_gains(
         warnings_module.simplefilter("always")
         gains = load_gains(gains_path, verify_checksum=not accept_edits)
     messages = tuple(str(item.message) for item in caught)
-    actuators = None
+    where = str(gains_path)
+    drive, wheels = None, None
     if model_path is not None:
+        from mrba_tune.drive import DEFAULT_DRIVE
         from mrba_tune.motor_model import MotorModel
-        from mrba_tune.robot import RobotConfig
 
-        robot = RobotConfig()
-        if drive_bandwidth_rad_s is not None:
-            robot = replace(
-                robot, drive=replace(robot.drive, bandwidth_rad_s=float(drive_bandwidth_rad_s))
+        wheels = WheelParameters.from_model(MotorModel.load(model_path))
+        recorded = gains.drive
+        drive = recorded if recorded is not None and not recorded.ideal else DEFAULT_DRIVE
+    if drive_bandwidth_rad_s is not None:
+        base = drive if drive is not None else gains.drive
+        if base is None or base.ideal or (wheels is None and gains.wheels is None):
+            raise ConfigError(
+                f"{where}: --drive-bandwidth needs a speed-loop drive and the wheels; the file "
+                "records none: give --model MODEL.yaml"
             )
-        actuators = actuators_from_model(MotorModel.load(model_path), robot)
-    delay = gains.safety.delay_samples if delay_samples is None else int(delay_samples)
+        drive = replace(
+            base, bandwidth_rad_s=float(drive_bandwidth_rad_s), preset=f"{base.preset} (modified)"
+        )
+    checked = with_actuator(
+        gains, delay_samples=delay_samples, drive=drive, wheels=wheels, where=where
+    )
     if format == "ros2":
         result = write_ros2_parameter_file(
-            gains,
+            checked,
             out_path,
             node_name,
             layout,
             force=force,
             reason=reason,
-            delay_samples=delay,
-            actuator=actuators,
-            source=str(gains_path),
+            source=where,
+            gain_file_checksum=str(read_gain_yaml(gains_path)["checksum"]),
         )
         return replace(result, warnings=messages)
     if accept_edits:
         from mrba_tune.gains import _utc_now
 
-        gains = replace(gains, provenance={**gains.provenance, "re_signed_utc": _utc_now()})
+        checked = replace(checked, provenance={**checked.provenance, "re_signed_utc": _utc_now()})
     report_holder: list[Any] = []
     prepared = prepare_gains(
-        gains,
-        str(gains_path),
+        checked,
+        where,
         force=force,
         reason=reason,
-        delay_samples=delay,
-        actuator=actuators,
-        margin=gains.safety.margin,
+        margin=max(gains.safety.margin, SAFETY_MARGIN_FLOOR),
         report_out=report_holder,
     )
     write_gain_file(prepared, out_path)

@@ -413,9 +413,7 @@ class WheelParameters:
         def pair(values: Any) -> tuple[float, float]:
             return (float(values[0]), float(values[1]))
 
-        return cls(
-            pair(plant.inertia), pair(plant.input_gain), pair(plant.viscous_friction)
-        )
+        return cls(pair(plant.inertia), pair(plant.input_gain), pair(plant.viscous_friction))
 
 
 @dataclass(frozen=True)
@@ -500,7 +498,14 @@ class GainSet:
             )
         legacy = schema == SCHEMA_V1
         reject_unknown_keys(mapping, _TOP_LEVEL_KEYS_V1 if legacy else _TOP_LEVEL_KEYS, where)
-        required = ("controller", "sample_rate_hz", "setpoint", "lqr", "observer", "limits")
+        required: tuple[str, ...] = (
+            "controller",
+            "sample_rate_hz",
+            "setpoint",
+            "lqr",
+            "observer",
+            "limits",
+        )
         if not legacy:
             required = (*required, "actuator")
         _require_keys(mapping, (*required, "safety", "provenance"), where)
@@ -799,9 +804,10 @@ def check_safety_claims(
             same = claimed == actual and type(claimed) is type(actual)
         if not same:
             shown = f"{actual:.9f}" if isinstance(actual, float) else repr(actual)
+            tolerance = f" (tolerance {SPECTRAL_RADIUS_TOLERANCE:g})" if "radius" in name else ""
             raise ConfigError(
                 f"{where}: safety.{name} = {claimed!r} differs from the recomputed {shown}"
-                f"{' (tolerance %g)' % SPECTRAL_RADIUS_TOLERANCE if 'radius' in name else ''}: "
+                f"{tolerance}: "
                 f"the file's safety claims do not match its gains; {regenerate}"
             )
 
@@ -1151,8 +1157,6 @@ def _unique_key_loader() -> Any:
             return super().construct_mapping(node, deep)
 
     return UniqueKeyLoader
-
-
 
 
 # --------------------------------------------------------------------------------------------

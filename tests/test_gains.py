@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 import warnings
 from dataclasses import replace
@@ -15,13 +16,19 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from mrba_tune.drive import DRIVE_PRESETS
 from mrba_tune.errors import ConfigError, UnsafeGainsError
 from mrba_tune.gains import (
+    OBSERVER_INPUTS,
+    SAFETY_MARGIN_FLOOR,
     ControllerLimits,
     ForcedGainsWarning,
+    GainFileChecksumError,
     GainSet,
+    LegacyGainFileWarning,
     PidGains,
     SafetyRecord,
+    WheelParameters,
     canonical_json,
     gains_checksum,
     load_gains,
@@ -33,6 +40,9 @@ from mrba_tune.gains import (
     write_gain_file,
 )
 from mrba_tune.stability import max_stable_delay
+
+#: Two slightly different wheels (the nominal 24 V wheelchair wheel and a 10 % heavier one).
+WHEELS = WheelParameters((0.5, 0.55), (0.925, 0.925), (2.0, 2.1))
 
 positive = st.floats(min_value=1e-3, max_value=1e4, allow_nan=False, allow_infinity=False)
 pairs = st.tuples(positive, positive)
@@ -76,11 +86,20 @@ def gain_sets(draw: st.DrawFn) -> GainSet:
         beta=draw(st.tuples(positive, positive, positive, positive)),
         pid=pid,
         limits=ControllerLimits(
-            draw(st.floats(min_value=0.1, max_value=5.0)),
-            draw(st.floats(min_value=0.1, max_value=10.0)),
+            draw(st.floats(min_value=0.1, max_value=2.0)),  # the hard ceilings
+            draw(st.floats(min_value=0.1, max_value=3.0)),
             draw(st.floats(min_value=0.01, max_value=setpoint_x * 0.9)),
         ),
         provenance=draw(st.dictionaries(plain_text, provenance_values, max_size=4)),
+        observer_input=draw(st.sampled_from(OBSERVER_INPUTS)),
+        delay_samples=draw(st.integers(0, 2)),
+        # a speed loop at the controller's rate (a drive's rate is a whole multiple of it)
+        drive=draw(
+            st.sampled_from(
+                [None, DRIVE_PRESETS["ideal"], replace(DRIVE_PRESETS["pi-200hz"], rate_hz=rate)]
+            )
+        ),
+        wheels=draw(st.sampled_from([None, WHEELS])),
     )
 
 
@@ -110,15 +129,24 @@ def test_paper_gains_round_trip_and_read_as_the_interface_says(tmp_path: Path) -
     written = save_gains(paper_gains(), path)
     assert load_gains(path) == written
     content = yaml.safe_load(path.read_text())
-    assert content["schema"] == "mrba-tune/gains/1"
+    assert content["schema"] == "mrba-tune/gains/2"
     assert content["controller"] == "proposed"
     assert content["sample_rate_hz"] == 200.0
     assert content["setpoint"] == {"x_m": 0.5, "y_m": 0.0}
     assert content["lqr"] == {"Q": [200.0, 200.0], "R": [1.0, 1.0], "K": [math.sqrt(200)] * 2}
-    assert content["observer"] == {"form": "discrete", "beta": [1.0, 200 / 3, 1.0, 200 / 3]}
+    assert content["observer"] == {
+        "form": "discrete",
+        "beta": [1.0, 200 / 3, 1.0, 200 / 3],
+        "input": "command",
+    }
     assert "pid" not in content
+    assert content["actuator"] == {"delay_samples": 0, "drive": None, "wheels": None}
     assert content["safety"]["passed"] is True and content["safety"]["forced"] is False
-    assert content["safety"]["max_stable_delay"] == max_stable_delay(paper_gains())
+    # The paper's gains (discrete, computed v, ideal actuator): 0.9293, the issue's check value
+    assert content["safety"]["spectral_radius"] == pytest.approx(_paper_loop_radius(0), abs=1e-12)
+    # ... and 0.9798 at 2 samples of delay: stable at 2, so the largest stable delay is >= 2.
+    assert content["safety"]["max_stable_delay"] >= 2
+    assert content["safety"]["actuator_included"] is False
     assert content["provenance"]["toolkit_version"] == "0.1.0"
     assert content["checksum"].startswith("sha256:") and len(content["checksum"]) == 71
 
@@ -136,6 +164,11 @@ def test_any_valid_gain_set_round_trips_through_the_file(
     # Everything but the safety record and the added provenance entries is what was given.
     assert replace(written, safety=gains.safety, provenance=gains.provenance) == gains
     assert {k: written.provenance[k] for k in gains.provenance} == gains.provenance
+    assert (loaded.observer_input, loaded.delay_samples) == (
+        gains.observer_input,
+        gains.delay_samples,
+    )
+    assert (loaded.drive, loaded.wheels) == (gains.drive, gains.wheels)
 
 
 def test_checksum_is_the_sha256_of_the_canonical_json(saved: tuple[Path, dict[str, Any]]) -> None:
@@ -242,8 +275,40 @@ def test_make_provenance_hashes_the_inputs(tmp_path: Path) -> None:
         ),
         (lambda c: c.update(controller="mpc"), r"controller 'mpc' is unknown"),
         (
-            lambda c: c.update(schema="mrba-tune/gains/2"),
-            r"schema is 'mrba-tune/gains/2'; this toolkit reads 'mrba-tune/gains/1'",
+            lambda c: c.update(schema="mrba-tune/gains/3"),
+            r"schema is 'mrba-tune/gains/3'; this toolkit reads 'mrba-tune/gains/2'",
+        ),
+        (
+            lambda c: c["observer"].update(input="applyed"),
+            r"observer.input 'applyed' is unknown \(did you mean 'applied'\?\)",
+        ),
+        (lambda c: c["observer"].pop("input"), r"observer: required key 'input' missing"),
+        (lambda c: c.pop("actuator"), r"required key 'actuator' missing"),
+        (
+            lambda c: c["actuator"].update(delay_samples=-1),
+            r"actuator.delay_samples: must be >= 0",
+        ),
+        (
+            lambda c: c["actuator"].update(drive={"kind": "ideal"}),
+            r"actuator.drive: required key 'rate_hz' missing",
+        ),
+        (
+            lambda c: c["actuator"].update(
+                drive={**DRIVE_PRESETS["default"].to_dict(), "rate_hz": 300.0}
+            ),
+            r"actuator.drive: drive rate_hz = 300.0 must be a whole multiple",
+        ),
+        (
+            lambda c: c["actuator"].update(wheels={**WHEELS.to_dict(), "inertia": [0.5, 0.0]}),
+            r"actuator.wheels.inertia\[1\]: must be > 0",
+        ),
+        (
+            lambda c: c["limits"].update(max_linear_speed_m_s=2.5),
+            r"limits.max_linear_speed_m_s = 2.5 is above the hard ceiling 2.0",
+        ),
+        (
+            lambda c: c["limits"].update(max_angular_speed_rad_s=3.01),
+            r"limits.max_angular_speed_rad_s = 3.01 is above the hard ceiling 3.0",
         ),
         (
             lambda c: c["lqr"].update(K=[15.0, 14.142135623730951]),
@@ -312,14 +377,14 @@ def test_a_hand_edited_file_fails_its_checksum_and_says_how_to_fix_it(
     saved: tuple[Path, dict[str, Any]],
 ) -> None:
     path, _ = saved
-    text = path.read_text().replace("max_linear_speed_m_s: 2.0", "max_linear_speed_m_s: 2.5")
+    text = path.read_text().replace("max_linear_speed_m_s: 2.0", "max_linear_speed_m_s: 1.5")
     path.write_text(text)
-    with pytest.raises(ConfigError, match="checksum mismatch") as caught:
+    with pytest.raises(GainFileChecksumError, match="checksum mismatch") as caught:
         load_gains(path)
     assert "mrba-tune tune" in str(caught.value)
     assert "--accept-edits" in str(caught.value)
     # Re-reading without the checksum shows the edit is otherwise valid.
-    assert load_gains(path, verify_checksum=False).limits.max_linear_speed_m_s == 2.5
+    assert load_gains(path, verify_checksum=False).limits.max_linear_speed_m_s == 1.5
 
 
 def test_an_equal_value_written_differently_keeps_the_checksum(
@@ -337,8 +402,12 @@ def test_an_equal_value_written_differently_keeps_the_checksum(
             "sample_rate_hz: !!float 200",
             "YAML tags such as 'tag:yaml.org,2002:float' are not allowed",
         ),
-        ("sample_rate_hz: !!python/object/apply:os.system ['true']", "invalid YAML"),
-        ("sample_rate_hz: &rate 200.0", "YAML anchors are not allowed"),
+        (
+            "sample_rate_hz: !!python/object/apply:os.system ['true']",
+            "YAML tags such as 'tag:yaml.org,2002:python/object/apply:os.system' are not allowed",
+        ),
+        ("sample_rate_hz: [200.0", "invalid YAML at line 7"),
+        ("sample_rate_hz: &rate 200.0", "YAML anchors and aliases are not allowed"),
     ],
 )
 def test_yaml_tags_and_anchors_are_refused(
@@ -354,7 +423,7 @@ def test_yaml_aliases_are_refused(saved: tuple[Path, dict[str, Any]]) -> None:
     path, _ = saved
     text = path.read_text().replace("x_m: 0.5", "x_m: &x 0.5").replace("y_m: 0.0", "y_m: *x")
     path.write_text(text)
-    with pytest.raises(ConfigError, match="aliases/anchors are not allowed"):
+    with pytest.raises(ConfigError, match="anchors and aliases are not allowed"):
         load_gains(path)
 
 
@@ -415,7 +484,7 @@ def test_a_file_claiming_to_be_safe_but_failing_the_check_is_refused(tmp_path: P
         replace(paper_gains(), observer_form="continuous"), "x", force=True, reason="r"
     )
     write_gain_file(replace(unsafe, safety=SafetyRecord()), path)
-    with pytest.raises(UnsafeGainsError, match="says its gains passed.*fail it"):
+    with pytest.raises(UnsafeGainsError, match="says its gains passed.*fails"):
         load_gains(path)
 
 
@@ -425,3 +494,247 @@ def test_malformed_in_memory_gains_are_a_config_error_before_any_check(tmp_path:
     with pytest.raises(ConfigError, match="provenance.when: expected plain data"):
         save_gains(replace(paper_gains(), provenance={"when": {1, 2}}), tmp_path / "g.yaml")
     assert list(tmp_path.iterdir()) == []
+
+
+# --- version 2: the recorded actuator, the recomputed safety check, the v1 load rule ----------
+
+
+def _paper_loop_radius(delay_samples: int) -> float:
+    """Spectral radius of one axis of the paper's loop, written out here independently: error
+    e[k+1] = e[k] + h v[k - n], v = -k e - d_hat, discrete LESO fed the computed v
+    (x_hat += h (v + d_hat) - beta_1 (x_hat - e), d_hat -= beta_2 (x_hat - e)); n = 0 or 1."""
+    h, k, b1, b2 = 1 / 200, math.sqrt(200.0), 1.0, 200.0 / 3.0
+    # state (e, x_hat, d_hat[, v[k-1]])
+    rows = [
+        [1 - h * k, 0.0, -h],
+        [b1 - h * k, 1 - b1, 0.0],
+        [b2, -b2, 1.0],
+    ]
+    if delay_samples == 1:
+        rows = [[1.0, 0.0, 0.0, h], [*rows[1], 0.0], [*rows[2], 0.0], [-k, 0.0, -1.0, 0.0]]
+    radius = float(max(abs(np.linalg.eigvals(np.array(rows)))))
+    assert radius == pytest.approx((0.9293, 0.9305)[delay_samples], abs=5e-5)  # issue 10
+    return radius
+
+
+def _resign(path: Path, content: dict[str, Any]) -> Path:
+    """Write ``content`` with a checksum computed here, independently of the toolkit: SHA-256
+    of the key-sorted compact JSON of everything but the checksum."""
+    body = {key: value for key, value in content.items() if key != "checksum"}
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+    content["checksum"] = "sha256:" + hashlib.sha256(text.encode("utf-8")).hexdigest()
+    path.write_text(yaml.safe_dump(content, sort_keys=False))
+    return path
+
+
+def test_the_actuator_section_round_trips_and_the_check_uses_it(tmp_path: Path) -> None:
+    path = tmp_path / "gains.yaml"
+    gains = replace(
+        paper_gains(observer_input="applied"), drive=DRIVE_PRESETS["paper"], wheels=WHEELS
+    )
+    written = save_gains(gains, path)
+    content = yaml.safe_load(path.read_text())
+    assert content["observer"]["input"] == "applied"
+    assert content["actuator"] == {
+        "delay_samples": 0,
+        "drive": DRIVE_PRESETS["paper"].to_dict(),
+        "wheels": {
+            "inertia": [0.5, 0.55],
+            "input_gain": [0.925, 0.925],
+            "viscous_friction": [2.0, 2.1],
+        },
+    }
+    safety = content["safety"]
+    assert safety["delay_samples"] == 0 and safety["actuator_included"] is True
+    assert safety["spectral_radius"] == pytest.approx(_paper_loop_radius(0), abs=1e-12)
+    assert isinstance(safety["actuator_spectral_radius"], float)
+    loaded = load_gains(path)
+    assert loaded == written
+    assert (loaded.drive, loaded.wheels, loaded.delay_samples) == (
+        DRIVE_PRESETS["paper"],
+        WHEELS,
+        0,
+    )
+    # The same gains at one sample of delay fail with this loop (2 samples: radius > 1) ...
+    with pytest.raises(UnsafeGainsError, match="with 2 samples of delay"):
+        save_gains(replace(gains, delay_samples=1), tmp_path / "late.yaml")
+
+
+def test_a_slow_recorded_drive_makes_the_same_gains_unsafe(tmp_path: Path) -> None:
+    # The 30 rad/s loop of the first release leaves the paper's gains no delay margin (issue 10:
+    # a first-order lag needs about 80 rad/s at one sample): refused, while the ideal passes.
+    slow = replace(paper_gains(), drive=DRIVE_PRESETS["pi-200hz"], wheels=WHEELS)
+    with pytest.raises(UnsafeGainsError, match="wheel-speed loop"):
+        save_gains(slow, tmp_path / "slow.yaml")
+    save_gains(replace(slow, wheels=None), tmp_path / "no_wheels.yaml")  # ideal: no loop to check
+    save_gains(replace(slow, drive=DRIVE_PRESETS["ideal"]), tmp_path / "ideal.yaml")
+
+
+def test_the_margin_floor_cannot_be_lowered(tmp_path: Path) -> None:
+    path = tmp_path / "gains.yaml"
+    with pytest.raises(ConfigError, match="margin = 0.001 is below the floor 0.005"):
+        save_gains(paper_gains(), path, margin=0.001)
+    save_gains(paper_gains(), path)
+    content = yaml.safe_load(path.read_text())
+    assert content["safety"]["margin"] == SAFETY_MARGIN_FLOOR == 0.005
+    content["safety"]["margin"] = 0.0001
+    with pytest.raises(ConfigError, match=r"safety.margin = 0.0001 is below the floor 0.005"):
+        load_gains(_resign(path, content))
+    # A file may raise it: at 0.08 the paper's radius 0.9293 > 0.92 fails, so the file is unsafe.
+    content["safety"]["margin"] = 0.08
+    with pytest.raises(UnsafeGainsError, match=r"0.9293 > 0.9200"):
+        load_gains(_resign(path, content))
+
+
+@pytest.mark.parametrize(
+    ("edit", "error", "message"),
+    [
+        (
+            lambda c: c["safety"].update(spectral_radius=0.5),
+            ConfigError,
+            r"safety.spectral_radius = 0.5 differs from the recomputed 0.929289",
+        ),
+        (
+            lambda c: c["safety"].update(spectral_radius=c["safety"]["spectral_radius"] + 2e-6),
+            ConfigError,
+            r"safety.spectral_radius = .* \(tolerance 1e-06\)",
+        ),
+        (
+            lambda c: c["safety"].update(max_stable_delay=40),
+            ConfigError,
+            r"safety.max_stable_delay = 40 differs from the recomputed",
+        ),
+        (
+            lambda c: c["safety"].update(actuator_included=True),
+            ConfigError,
+            r"safety.actuator_included = True differs from the recomputed False",
+        ),
+        (
+            lambda c: c["safety"].update(actuator_spectral_radius=0.9),
+            ConfigError,
+            r"safety.actuator_spectral_radius = 0.9 differs from the recomputed None",
+        ),
+        (
+            lambda c: c["safety"].update(delay_samples=1),
+            ConfigError,
+            r"safety.delay_samples = 1 differs from actuator.delay_samples = 0",
+        ),
+        # The delay the controller accounts for moves past the largest stable delay: the
+        # recomputed check fails although the file still says passed.
+        (
+            lambda c: (
+                c["actuator"].update(delay_samples=c["safety"]["max_stable_delay"] + 1),
+                c["safety"].update(delay_samples=c["safety"]["max_stable_delay"] + 1),
+            ),
+            UnsafeGainsError,
+            r"safety.passed: the file says its gains passed the safety check, but the check "
+            r"recomputed from its gains and actuator fails",
+        ),
+    ],
+)
+def test_edited_and_re_signed_safety_claims_are_refused(
+    saved: tuple[Path, dict[str, Any]], edit: Any, error: type[Exception], message: str
+) -> None:
+    path, content = saved
+    edit(content)
+    _resign(path, content)
+    with pytest.raises(error, match=message) as caught:
+        load_gains(path)
+    assert not isinstance(caught.value, GainFileChecksumError)
+    assert str(path) in str(caught.value) and "\n" not in str(caught.value)
+
+
+def test_a_forced_file_re_signed_as_passed_is_refused_as_unsafe(tmp_path: Path) -> None:
+    path = tmp_path / "gains.yaml"
+    save_gains(replace(paper_gains(), observer_form="continuous"), path, force=True, reason="r")
+    content = yaml.safe_load(path.read_text())
+    content["safety"].update(passed=True, forced=False)
+    del content["safety"]["reason"]
+    with pytest.raises(UnsafeGainsError, match=r"safety.passed: .*observer \(continuous form\)"):
+        load_gains(_resign(path, content))
+    # ... and a file whose gains pass cannot claim to have failed either.
+    save_gains(paper_gains(), path)
+    content = yaml.safe_load(path.read_text())
+    content["safety"].update(passed=False, forced=True, reason="r")
+    with pytest.raises(ConfigError, match=r"says its gains failed .* recomputed check passes"):
+        load_gains(_resign(path, content))
+
+
+def test_an_edited_recorded_drive_is_caught_by_the_recomputed_check(tmp_path: Path) -> None:
+    path = tmp_path / "gains.yaml"
+    save_gains(replace(paper_gains(), drive=DRIVE_PRESETS["paper"], wheels=WHEELS), path)
+    content = yaml.safe_load(path.read_text())
+    content["actuator"]["drive"]["bandwidth_rad_s"] = 30.0  # what the file was not checked for
+    with pytest.raises(UnsafeGainsError, match="wheel-speed loop"):
+        load_gains(_resign(path, content))
+    content["actuator"]["drive"]["bandwidth_rad_s"] = 100.0  # safe, but not what was claimed
+    with pytest.raises(ConfigError, match=r"safety.actuator_spectral_radius = .* differs"):
+        load_gains(_resign(path, content))
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "key"),
+    [
+        ("  y_m: 0.0\n", "  y_m: 0.0\n  x_m: 0.6\n", "x_m"),
+        ("controller: proposed\n", "controller: proposed\ncontroller: pid\n", "controller"),
+        ("  passed: true\n", "  passed: true\n  passed: true\n", "passed"),
+    ],
+)
+def test_a_duplicated_key_is_refused_naming_the_key(
+    saved: tuple[Path, dict[str, Any]], old: str, new: str, key: str
+) -> None:
+    path, _ = saved
+    text = path.read_text()
+    assert old in text
+    edited = text.replace(old, new, 1)
+    line = edited.splitlines().index(new.splitlines()[-1], text.splitlines().index(old[:-1]) + 1)
+    path.write_text(edited)
+    with pytest.raises(ConfigError, match=rf"duplicated key '{key}' at line {line + 1}:") as caught:
+        load_gains(path)
+    assert "\n" not in str(caught.value) and str(path) in str(caught.value)
+
+
+def _v1_content() -> dict[str, Any]:
+    """A version 1 gain file's content, laid out by hand as the first release wrote it."""
+    return {
+        "schema": "mrba-tune/gains/1",
+        "controller": "proposed",
+        "sample_rate_hz": 200.0,
+        "setpoint": {"x_m": 0.5, "y_m": 0.0},
+        "lqr": {"Q": [200.0, 200.0], "R": [1.0, 1.0], "K": [math.sqrt(200.0)] * 2},
+        "observer": {"form": "discrete", "beta": [1.0, 200.0 / 3.0, 1.0, 200.0 / 3.0]},
+        "limits": {"max_linear_speed_m_s": 2.0, "max_angular_speed_rad_s": 3.0, "min_x_m": 0.15},
+        "safety": {
+            "passed": True,
+            "forced": False,
+            "delay_samples": 1,
+            "margin": 0.005,
+            "extra_delay_samples": 1,
+            "actuator_included": True,
+            "spectral_radius": _paper_loop_radius(1),  # 0.9305, the issue's check value
+            "max_stable_delay": 2,
+        },
+        "provenance": {"toolkit_version": "0.1.0"},
+    }
+
+
+def test_a_version_1_file_loads_by_the_documented_rule(tmp_path: Path) -> None:
+    path = _resign(tmp_path / "v1.yaml", _v1_content())
+    with pytest.warns(LegacyGainFileWarning, match="observer.input = command.*ideal actuator"):
+        gains = load_gains(path)
+    assert gains.observer_input == "command"
+    assert (gains.delay_samples, gains.drive, gains.wheels) == (1, None, None)
+    assert gains.q == (200.0, 200.0) and gains.safety.spectral_radius == _paper_loop_radius(1)
+    # A v1 file is held to its claims too, and to its checksum.
+    content = _v1_content()
+    content["safety"]["spectral_radius"] = 0.8
+    with pytest.raises(ConfigError, match="safety.spectral_radius = 0.8 differs"):
+        with pytest.warns(LegacyGainFileWarning):
+            load_gains(_resign(path, content))
+    path.write_text(path.read_text().replace("min_x_m: 0.15", "min_x_m: 0.2"))
+    with pytest.raises(GainFileChecksumError, match="checksum mismatch"):
+        load_gains(path)
+    content = _v1_content()
+    content["observer"]["input"] = "applied"  # v1 had no such key
+    with pytest.raises(ConfigError, match="observer: unknown key 'input'"):
+        load_gains(_resign(path, content))

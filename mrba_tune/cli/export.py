@@ -1,16 +1,21 @@
 """Export a gain file for the robot: a ROS 2 parameter file, or a re-signed gain file.
 
     mrba-tune export GAINS.yaml --format ros2 [--node NAME] [--layout nested|flat] --out FILE
-    mrba-tune export GAINS.yaml --format gains --accept-edits --out GAINS.yaml
+    mrba-tune export GAINS.yaml --format gains [--accept-edits] --out GAINS.yaml
 
-The gain file is validated (schema, keys, types, ranges, checksum), then the gains must pass the
-stability and margin checks (linearised loop at the file's recorded computation delay, or
---delay-samples; with --model, also with that motor model's wheel-speed loops). Gains that fail
-are refused with exit code 4 unless --force is given with --reason TEXT, which is recorded in
-the output. Every real-valued ROS 2 parameter is written as a double (50.0, never 50).
+The gain file is validated (schema, keys, types, ranges, speed limits under the hard ceilings,
+no duplicated keys, checksum), then its safety check is recomputed from its gains and the
+actuator it records (computation delay, drive, wheels), with a margin floor the file cannot
+lower: a file whose safety claims (spectral radius, largest stable delay, passed) differ from
+the recomputation is refused with exit code 3, one that claims to pass but fails with exit
+code 4. The exported actuator (the recorded one, or --model / --drive-bandwidth /
+--delay-samples) must pass the check too; gains that fail are refused with exit code 4 unless
+--force is given with --reason TEXT, which is recorded in the output. Every real-valued ROS 2
+parameter is written as a double (50.0, never 50).
 
---format gains --accept-edits re-signs a hand-edited gain file: every check runs again and a
-new checksum is written; use it only for an edit you intend.
+--format gains writes the gain file again (a mrba-tune/gains/1 file as mrba-tune/gains/2);
+with --accept-edits it re-signs a hand-edited gain file: every check runs again and a new
+checksum is written; use it only for an edit you intend.
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ HELP = "export a gain file as a ROS 2 parameter file (or re-sign a gain file)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("gains", metavar="GAINS.yaml", help="gain file (mrba-tune/gains/1)")
+    parser.add_argument("gains", metavar="GAINS.yaml", help="gain file (mrba-tune/gains/2, or /1)")
     parser.add_argument("--format", required=True, choices=("ros2", "gains"), help="output format")
     parser.add_argument("--out", required=True, metavar="FILE", help="file to write")
     parser.add_argument(
@@ -41,13 +46,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="ROS 2 parameter names nested or dotted (default %(default)s)",
     )
     parser.add_argument(
-        "--model", metavar="MODEL.yaml", help="include this motor model's wheel-speed loops"
+        "--model",
+        metavar="MODEL.yaml",
+        help="check and export with this motor model's wheels (drive: the file's speed loop, "
+        "else the default preset)",
     )
     parser.add_argument(
         "--drive-bandwidth",
         type=float,
         metavar="RAD_S",
-        help="drive PI bandwidth for --model [rad/s] (default: the robot configuration's)",
+        help="drive speed-loop bandwidth to check and export [rad/s] (default: the file's)",
     )
     parser.add_argument(
         "--delay-samples",
