@@ -417,6 +417,9 @@ def controller_step(
 
 #: A sample later than this many sample periods after the previous one is a stalled stream.
 STALL_GAP_SAMPLES = 3.0
+# Timestamps in seconds since the epoch carry float rounding of ~0.2 us: a gap of exactly three
+# periods must not trip the check by it.
+_TIMESTAMP_JITTER_S = 1e-6
 #: The arm reading may stay bit-identical this long [s] while the base is commanded to move;
 #: one sample more is a frozen sensor (N = ceil(0.1 s x rate) = 20 samples at 200 Hz). Why 0.1 s:
 #: a live arm reading is never bit-identical that long while the base moves relative to the
@@ -742,7 +745,7 @@ class Controller:
                         "stalled",
                         f"timestamp t_s = {now!r} s does not increase (previous {previous!r} s)",
                     )
-                if step > STALL_GAP_SAMPLES * self.sample_period_s:
+                if step > STALL_GAP_SAMPLES * self.sample_period_s + _TIMESTAMP_JITTER_S:
                     return (
                         "sample_gap",
                         f"{step:.4f} s since the previous sample, more than "

@@ -3,25 +3,48 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import math
+import re
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
+import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mrba_tune.arm import ArmGeometry, inverse_kinematics
+from mrba_tune.arm import (
+    ArmGeometry,
+    clip_to_travel,
+    forward_kinematics,
+    in_workspace,
+    inverse_kinematics,
+    quantise,
+)
 from mrba_tune.controller import (
     Controller,
     ControllerParameters,
+    StopReason,
     controller_step,
     design_lqr_gain,
     initial_state,
     linearising_command,
     observer_step_gains,
 )
-from mrba_tune.errors import BadInputError, ConfigError
-from mrba_tune.gains import ControllerLimits, GainSet, PidGains, lqr_gain, paper_gains
+from mrba_tune.errors import BadInputError, ConfigError, UnsafeGainsError
+from mrba_tune.gains import (
+    ControllerLimits,
+    ForcedGainsWarning,
+    GainFileChecksumError,
+    GainSet,
+    PidGains,
+    lqr_gain,
+    paper_gains,
+    save_gains,
+)
 
 H = 1.0 / 200.0
 
@@ -199,21 +222,6 @@ def test_runtime_controller_enforces_limits() -> None:
     assert w_r == pytest.approx(scale * raw_w) and w_r == pytest.approx(1.652892561983471)
 
 
-def test_runtime_controller_refusals() -> None:
-    controller = Controller.from_gains(paper_gains())
-    with pytest.raises(BadInputError, match="below min_x_m"):
-        controller.step((0.149, 0.0))
-    controller.step((0.15, 0.0))  # exactly at the limit is allowed
-    with pytest.raises(BadInputError, match="not finite"):
-        controller.step((float("nan"), 0.0))
-    with pytest.raises(BadInputError, match="4 arm encoders or"):
-        controller.step((0.5, 0.0, 0.0))
-    encoders = inverse_kinematics(np.array([0.5, 0.0, 0.0]), controller.arm)
-    encoders[2] += 0.08
-    with pytest.raises(BadInputError, match="faulty sensor"):
-        controller.step(encoders)
-
-
 @pytest.mark.parametrize(
     ("gains", "message"),
     [
@@ -245,8 +253,9 @@ def test_runtime_controller_from_gain_file_steps_like_the_gain_set(tmp_path) -> 
     direct = Controller.from_gains(written)
     for reading in [(0.52, 0.01), (0.5, 0.03), (0.49, -0.02)]:
         assert from_file.step(reading) == direct.step(reading)
-    path.write_text(path.read_text().replace("200.0", "201.0", 1))
-    with pytest.raises(ConfigError):
+    # A hand edit (a valid value, so only the checksum can catch it) is the checksum error.
+    path.write_text(path.read_text().replace("sample_rate_hz: 200.0", "sample_rate_hz: 201.0"))
+    with pytest.raises(GainFileChecksumError, match=r"checksum mismatch \(stored sha256:"):
         Controller.from_gain_file(path)
 
 
@@ -262,7 +271,361 @@ def test_observer_fed_the_measured_base_velocity() -> None:
     expected_x_hat = np.array([0.5, 0.02]) + H * (v_observed + [0.1, -0.05]) - 1.0 * error
     np.testing.assert_allclose(state.x_hat[0], expected_x_hat, rtol=1e-12)
     np.testing.assert_allclose(state.d_hat[0], np.array([0.1, -0.05]) - (200 / 3) * error)
-    with pytest.raises(BadInputError, match="not finite"):
-        controller.step_pose(0.5, 0.0, base_velocity=(math.inf, 0.0))
     with pytest.raises(BadInputError, match="8 finite numbers"):
         controller.initialise(0.5, math.nan)
+    # a non-finite base velocity is a runtime fault: the stop command, not an exception
+    assert controller.step_pose(0.5, 0.0, base_velocity=(math.inf, 0.0)) == (0.0, 0.0)
+    assert _reason(controller).kind == "non_finite"
+
+
+# --- the runtime controller fails safe ---------------------------------------------------------
+
+
+def _reason(controller: Controller) -> StopReason:
+    reason = controller.last_stop_reason
+    assert reason is not None, "the controller did not stop"
+    return reason
+
+
+def _walk(samples: int, seed: int = 0) -> list[tuple[float, float]]:
+    """A few pose readings near the set-point, different every sample (open loop: short)."""
+    rng = np.random.default_rng(seed)
+    steps = 0.0003 * rng.standard_normal((samples, 2))
+    return [(0.5 + x, 0.01 + y) for x, y in np.cumsum(steps, axis=0)]
+
+
+def _follow(controller: Controller, samples: int, timed: bool = True) -> list[tuple[float, float]]:
+    """Close the loop on a kinematic base (the paper's eq. 2, written out here): the person
+    walks at 0.3 m/s with a 1 Hz surge and a 0.5 Hz sway in the robot frame, the relative pose
+    moves by x' = d_x - v_r + y w_r, y' = d_y - x w_r. Returns the readings fed."""
+    x, y = 0.5, 0.0
+    readings = []
+    for k in range(samples):
+        t = k * H
+        readings.append((x, y))
+        v_r, w_r = controller.step_pose(x, y, t_s=t if timed else None)
+        d_x = 0.3 + 0.05 * math.sin(2 * math.pi * t)
+        d_y = 0.03 * math.sin(math.pi * t)
+        x, y = x + H * (d_x - v_r + y * w_r), y + H * (d_y - x * w_r)
+    return readings
+
+
+@pytest.mark.parametrize(
+    ("gains", "delay"),
+    [(paper_gains(), 0), (paper_gains(observer_input="applied"), 2), (pid_gains(), 1)],
+)
+def test_normal_operation_matches_controller_step_exactly(gains: GainSet, delay: int) -> None:
+    runtime = Controller(gains, delay_samples=delay)
+    readings = _follow(runtime, 600)
+    assert not runtime.stopped and runtime.last_stop_reason is None
+    # The same readings through controller_step and through a fresh runtime controller.
+    controller = Controller(gains, delay_samples=delay)
+    parameters = ControllerParameters.from_gains([gains], delay_samples=delay)
+    state = initial_state(np.array([readings[0]]), parameters)
+    for k, (x, y) in enumerate(readings):
+        output = controller_step(state, np.array([[x, y]]), parameters)
+        state = output.state
+        assert controller.step_pose(x, y, t_s=1000.0 + k * H) == (
+            float(output.command[0, 0]),
+            float(output.command[0, 1]),
+        )
+    assert not controller.stopped
+    assert abs(state.d_hat[0, 0]) < 1.0 or gains.controller == "pid"  # follows, no wind-up
+    assert controller.state is not None
+    np.testing.assert_array_equal(controller.state.d_hat, state.d_hat)
+    np.testing.assert_array_equal(controller.state.command_history, state.command_history)
+
+
+def test_a_stalled_sample_stream_stops_the_base_until_reset() -> None:
+    controller = Controller.from_gains(paper_gains())
+    assert controller.step_pose(0.52, 0.0, t_s=10.0) != (0.0, 0.0)
+    assert controller.step_pose(0.52, 0.001, t_s=10.0) == (0.0, 0.0)  # the same timestamp
+    reason = _reason(controller)
+    assert (reason.kind, reason.sample, reason.t_s) == ("stalled", 1, 10.0)
+    assert "does not increase" in reason.message
+    output = controller.last_output
+    assert output is not None and bool(output.refused[0])
+    np.testing.assert_array_equal(output.command, [[0.0, 0.0]])
+    # Latched: good samples keep the base stopped, and the first reason is kept.
+    for k in range(1, 5):
+        assert controller.step_pose(0.53, 0.0, t_s=10.0 + k * H) == (0.0, 0.0)
+    assert _reason(controller) == reason
+    controller.reset()
+    fresh = Controller.from_gains(paper_gains())
+    assert controller.step_pose(0.53, 0.0, t_s=20.0) == fresh.step_pose(0.53, 0.0, t_s=20.0)
+    assert not controller.stopped
+
+
+@pytest.mark.parametrize(
+    ("times", "kind", "message"),
+    [
+        ([0.0, H, H / 2], "stalled", "does not increase"),
+        ([0.0, H, 2 * H, 5 * H + 1e-5], "sample_gap", "more than 3 sample periods"),
+        ([0.0, math.nan], "stalled", "t_s = nan is not finite"),
+        ([0.0, H, None], "timestamp_missing", "no timestamp"),
+    ],
+)
+def test_each_timestamp_fault_has_its_reason(
+    times: list[float | None], kind: str, message: str
+) -> None:
+    controller = Controller.from_gains(paper_gains())
+    commands = [controller.step_pose(x, y, t_s=t) for (x, y), t in zip(_walk(len(times)), times)]
+    assert all(command != (0.0, 0.0) for command in commands[:-1])
+    assert commands[-1] == (0.0, 0.0)
+    reason = _reason(controller)
+    assert (reason.kind, reason.sample) == (kind, len(times) - 1)
+    assert message in reason.message
+
+
+def test_a_gap_of_exactly_three_periods_and_no_timestamps_at_all_are_accepted() -> None:
+    controller = Controller.from_gains(paper_gains())
+    for k, (x, y) in zip([0, 1, 4, 7], _walk(4)):  # gaps of 1, 3 and 3 periods
+        controller.step_pose(x, y, t_s=k / 200.0)
+    untimed = Controller.from_gains(paper_gains())
+    _follow(untimed, 400, timed=False)
+    assert not controller.stopped and not untimed.stopped
+
+
+def test_a_repeated_reading_while_moving_stops_after_the_limit() -> None:
+    controller = Controller.from_gains(paper_gains(observer_input="applied"))
+    assert controller.repeated_reading_limit == 20  # ceil(0.1 s x 200 Hz)
+    # 2 cm behind the set-point, frozen: the law commands the base to move, and faster every
+    # sample, since the observer reads the unchanged position as a person walking away.
+    commands = [controller.step_pose(0.52, 0.0, t_s=k * H) for k in range(21)]
+    assert commands[0][0] == pytest.approx(math.sqrt(200.0) * 0.02)  # k e by hand
+    assert all(b[0] > a[0] >= 0.01 for a, b in zip(commands[1:19], commands[2:20]))
+    assert commands[20] == (0.0, 0.0)
+    reason = _reason(controller)
+    assert (reason.kind, reason.sample) == ("repeated_reading", 20)
+    assert "has not changed for 21 samples" in reason.message
+    # A still person at the set-point reads the same counts while the command is zero: no stop.
+    still = Controller.from_gains(paper_gains())
+    assert {still.step_pose(0.5, 0.0, t_s=k * H) for k in range(200)} == {(0.0, 0.0)}
+    assert not still.stopped
+    # The same for encoder readings.
+    encoders = inverse_kinematics(np.array([0.52, 0.0, 0.0]), ArmGeometry())
+    frozen = Controller.from_gains(paper_gains(observer_input="applied"))
+    for k in range(21):
+        frozen.step_encoders(encoders, t_s=k * H)
+    assert _reason(frozen).kind == "repeated_reading"
+
+
+def test_out_of_travel_and_inconsistent_arm_readings_stop_the_base() -> None:
+    arm = ArmGeometry()
+    count = arm.slider_resolution_m
+    good = inverse_kinematics(np.array([0.5, 0.0, 0.0]), arm)
+    beyond = good.copy()
+    beyond[0] = arm.max_slider_m + 1.5 * count
+    controller = Controller.from_gains(paper_gains(), arm)
+    assert controller.step_encoders(beyond) == (0.0, 0.0)
+    reason = _reason(controller)
+    assert reason.kind == "out_of_travel" and "d_L = 0.8500" in reason.message
+    angle = good.copy()
+    angle[3] = arm.max_angle_rad + 0.01
+    assert Controller.from_gains(paper_gains(), arm).step_encoders(angle) == (0.0, 0.0)
+    faulty = good.copy()
+    faulty[2] += 0.08  # one arm angle off by 80 mrad: the sliders no longer span the belt
+    broken = Controller.from_gains(paper_gains(), arm)
+    assert broken.step(faulty) == (0.0, 0.0)
+    assert _reason(broken).kind == "arm_fault" and "faulty sensor" in _reason(broken).message
+
+
+def test_a_pose_outside_the_arm_workspace_stops_the_base() -> None:
+    arm = ArmGeometry()
+    # 1.2 m ahead: the sliders (0.25-0.85 m) cannot reach it at any heading.
+    far = Controller.from_gains(paper_gains(), arm)
+    assert far.step_pose(1.2, 0.0) == (0.0, 0.0)
+    assert _reason(far).kind == "out_of_workspace"
+    # 0.8 m to the side at x = 0.3 m: beyond the arm at any heading.
+    aside = Controller.from_gains(paper_gains(), arm)
+    assert aside.step_pose(0.3, 0.8) == (0.0, 0.0)
+    assert _reason(aside).kind == "out_of_workspace"
+    # 30 cm ahead, 50 cm to the left: reachable only turned towards the arm (heading about
+    # 0.09-0.9 rad), so with the heading given the pose itself is tested.
+    assert not bool(in_workspace(np.array([0.3, 0.5, 0.0]), arm))
+    assert bool(in_workspace(np.array([0.3, 0.5, 0.5]), arm))
+    for heading, stops in [(None, False), (0.5, False), (0.0, True)]:
+        controller = Controller.from_gains(paper_gains(), arm)
+        controller.step_pose(0.3, 0.5, heading_rad=heading)
+        assert controller.stopped == stops
+    assert _reason(controller).kind == "out_of_workspace"
+    assert "heading 0.000 rad" in _reason(controller).message
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    x=st.floats(0.2, 1.1),
+    y=st.floats(-0.6, 0.6),
+    heading=st.floats(-1.0, 1.0),
+    quantised=st.booleans(),
+)
+def test_what_the_arm_reports_at_its_stops_is_never_out_of_travel(
+    x: float, y: float, heading: float, quantised: bool
+) -> None:
+    # A person beyond the arm's travel: the arm reports its encoders held at the stops (rounded
+    # to whole counts), as mrba_tune.arm.measure models it. Those encoders are within travel;
+    # if they are inconsistent (the sliders no longer span the belt) that is an arm fault. The
+    # pose check never refuses a reading that the encoder checks accept.
+    arm = ArmGeometry()
+    held = clip_to_travel(inverse_kinematics(np.array([x, y, heading]), arm), arm)
+    if quantised:
+        held = quantise(held, arm)
+    reading = forward_kinematics(held, arm)
+    by_encoders = Controller.from_gains(paper_gains(), arm)
+    by_encoders.step_encoders(held)
+    by_pose = Controller.from_gains(paper_gains(), arm)
+    by_pose.step_pose(float(reading.pose[0]), float(reading.pose[1]))
+    reason = by_encoders.last_stop_reason
+    assert reason is None or reason.kind in ("arm_fault", "below_min_x"), reason
+    assert (reason is None) == (not bool(reading.faulty) and reading.pose[0] >= 0.15)
+    if reason is None:
+        assert by_pose.last_stop_reason is None, by_pose.last_stop_reason
+
+
+def test_a_non_finite_reading_stops_the_base() -> None:
+    for reading in [(math.nan, 0.0), (0.5, math.inf), (0.5, 0.3, math.nan, -0.2)]:
+        controller = Controller.from_gains(paper_gains())
+        assert controller.step(reading) == (0.0, 0.0)
+        assert _reason(controller).kind == "non_finite"
+
+
+def test_d_hat_at_its_clamp_stops_the_base() -> None:
+    controller = Controller.from_gains(paper_gains())
+    controller.initialise(0.5, 0.0, (2.95, 0.0))
+    # By hand: e_obs = x_hat - x = 0.5 - 0.6 = -0.1, d_hat = 2.95 + (200 / 3) 0.1 = 9.62 > 3.
+    assert controller.step_pose(0.6, 0.0, t_s=0.0) == (0.0, 0.0)
+    reason = _reason(controller)
+    assert reason.kind == "d_hat_clamped" and "3.0 m/s" in reason.message
+    output = controller.last_output
+    assert output is not None and bool(output.d_hat_clamped[0])
+    # One step below the clamp runs: 2.95 + (200 / 3) 0.0006 = 2.99 < 3.
+    below = Controller.from_gains(paper_gains())
+    below.initialise(0.5, 0.0, (2.95, 0.0))
+    assert below.step_pose(0.5006, 0.0, t_s=0.0) != (0.0, 0.0) and not below.stopped
+
+
+def test_x_below_min_x_and_a_missing_base_velocity_stop_the_base() -> None:
+    # An arm with short sliders, so that x = 0.15 m is inside its workspace.
+    controller = Controller.from_gains(paper_gains(), ArmGeometry(min_slider_m=0.05))
+    assert controller.step((0.15, 0.0)) != (0.0, 0.0)  # exactly at the limit acts
+    assert controller.step((0.149, 0.0)) == (0.0, 0.0)
+    assert _reason(controller).kind == "below_min_x"
+    measured = Controller.from_gains(paper_gains(observer_input="measured"))
+    assert measured.step_pose(0.52, 0.0) == (0.0, 0.0)
+    assert _reason(measured).kind == "base_velocity_missing"
+
+
+def test_programming_errors_still_raise() -> None:
+    controller = Controller.from_gains(paper_gains())
+    with pytest.raises(BadInputError, match="4 arm encoders or"):
+        controller.step((0.5, 0.0, 0.0))
+    with pytest.raises(BadInputError, match="must be numbers"):
+        controller.step(("0.5", "x"))  # type: ignore[arg-type]
+    with pytest.raises(BadInputError, match="timestamp t_s must be a real number"):
+        controller.step_pose(0.5, 0.0, t_s="1.0")  # type: ignore[arg-type]
+    with pytest.raises(BadInputError, match=r"base velocity must be \(v"):
+        controller.step_pose(0.5, 0.0, (1.0,))
+    assert not controller.stopped
+
+
+finite_or_not = st.floats(allow_nan=True, allow_infinity=True, width=64)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    samples=st.lists(
+        st.tuples(finite_or_not, finite_or_not, st.one_of(st.none(), finite_or_not)),
+        min_size=1,
+        max_size=12,
+    ),
+    encoders=st.booleans(),
+)
+def test_the_runtime_controller_never_raises_on_any_numbers(
+    samples: list[tuple[float, float, float | None]], encoders: bool
+) -> None:
+    controller = Controller.from_gains(paper_gains())
+    for a, b, t_s in samples:
+        if encoders:
+            command = controller.step_encoders((0.51, 0.51, a, b), t_s=t_s)
+        else:
+            command = controller.step_pose(a, b, t_s=t_s)
+        v_r, w_r = command
+        assert math.isfinite(v_r) and math.isfinite(w_r)
+        assert abs(v_r) <= 2.0 + 1e-12 and abs(w_r) <= 3.0 + 1e-12
+        if controller.stopped:
+            assert command == (0.0, 0.0)
+
+
+def test_limits_above_the_ceilings_are_refused_in_memory() -> None:
+    with pytest.raises(ConfigError, match="max_linear_speed_m_s = 2.5 is above the hard ceiling"):
+        Controller.from_gains(GainSet(limits=ControllerLimits(max_linear_speed_m_s=2.5)))
+    with pytest.raises(ConfigError, match="max_angular_speed_rad_s = 3.5 is above"):
+        Controller.from_gains(GainSet(limits=ControllerLimits(max_angular_speed_rad_s=3.5)))
+
+
+# --- from_gain_file refuses a file whose claims, limits or keys are wrong ---------------------
+
+
+def _resign(path: Path, content: dict[str, Any]) -> Path:
+    """Re-sign ``content`` by hand: SHA-256 of its key-sorted compact JSON (no checksum key)."""
+    body = {key: value for key, value in content.items() if key != "checksum"}
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+    content["checksum"] = "sha256:" + hashlib.sha256(text.encode("utf-8")).hexdigest()
+    path.write_text(yaml.safe_dump(content, sort_keys=False))
+    return path
+
+
+@pytest.mark.parametrize(
+    ("edit", "error", "field"),
+    [
+        (lambda c: c["safety"].update(spectral_radius=0.5), ConfigError, "safety.spectral_radius"),
+        (lambda c: c["safety"].update(max_stable_delay=9), ConfigError, "safety.max_stable_delay"),
+        (
+            lambda c: c["limits"].update(max_linear_speed_m_s=2.2),
+            ConfigError,
+            "limits.max_linear_speed_m_s",
+        ),
+        (
+            lambda c: c["limits"].update(max_angular_speed_rad_s=4.0),
+            ConfigError,
+            "limits.max_angular_speed_rad_s",
+        ),
+        # claims passed at a delay the gains do not survive
+        (
+            lambda c: (
+                c["actuator"].update(delay_samples=3),
+                c["safety"].update(delay_samples=3),
+            ),
+            UnsafeGainsError,
+            "safety.passed",
+        ),
+    ],
+)
+def test_from_gain_file_refuses_re_signed_claims_and_limits(
+    tmp_path: Path, edit: Any, error: type[Exception], field: str
+) -> None:
+    path = tmp_path / "gains.yaml"
+    save_gains(paper_gains(), path)
+    content = yaml.safe_load(path.read_text())
+    edit(content)
+    with pytest.raises(error, match=re.escape(field)) as caught:
+        Controller.from_gain_file(_resign(path, content))
+    assert not isinstance(caught.value, GainFileChecksumError)
+    assert "\n" not in str(caught.value)
+
+
+def test_from_gain_file_refuses_a_duplicated_key_and_forced_gains(tmp_path: Path) -> None:
+    path = tmp_path / "gains.yaml"
+    save_gains(paper_gains(), path)
+    text = path.read_text()
+    path.write_text(text.replace("  min_x_m: 0.15\n", "  min_x_m: 0.15\n  min_x_m: 0.05\n"))
+    with pytest.raises(ConfigError, match="duplicated key 'min_x_m'"):
+        Controller.from_gain_file(path)
+    unsafe = dataclasses.replace(paper_gains(), observer_form="continuous")
+    save_gains(unsafe, path, force=True, reason="bench")
+    with pytest.raises(UnsafeGainsError, match="safety.forced: .*allow_forced=True"):
+        Controller.from_gain_file(path)
+    with pytest.warns(ForcedGainsWarning):
+        assert Controller.from_gain_file(path, allow_forced=True).gains.observer_form == (
+            "continuous"
+        )
