@@ -3,6 +3,8 @@ refused unless forced, and the CLI's exit codes."""
 
 from __future__ import annotations
 
+import hashlib
+import json
 import re
 import warnings
 from dataclasses import replace
@@ -25,11 +27,15 @@ from mrba_tune.export import (
     ros2_parameters,
     write_ros2_parameter_file,
 )
+from mrba_tune.drive import DRIVE_PRESETS
 from mrba_tune.gains import (
+    OBSERVER_INPUTS,
     ControllerLimits,
     ForcedGainsWarning,
     GainSet,
+    LegacyGainFileWarning,
     PidGains,
+    WheelParameters,
     load_gains,
     paper_gains,
     save_gains,
@@ -37,6 +43,7 @@ from mrba_tune.gains import (
 from mrba_tune.motor_model import ChannelModel, MotorModel, Parameter
 from mrba_tune.stability import max_stable_delay
 
+WHEELS = WheelParameters((0.5, 0.55), (0.925, 1.0), (2.0, 0.5))
 positive = st.floats(min_value=1e-6, max_value=1e6, allow_nan=False, allow_infinity=False)
 
 
@@ -67,6 +74,10 @@ def gain_sets(draw: st.DrawFn) -> GainSet:
             draw(positive), draw(positive), draw(st.floats(0.01, setpoint_x * 0.9))
         ),
         provenance={"study": draw(st.sampled_from(["2024", "yes", "studies/paper.yaml", "a: b"]))},
+        observer_input=draw(st.sampled_from(OBSERVER_INPUTS)),
+        delay_samples=draw(st.integers(0, 3)),
+        drive=draw(st.sampled_from([None, *DRIVE_PRESETS.values()])),
+        wheels=draw(st.sampled_from([None, WHEELS])),
     )
 
 
@@ -76,12 +87,19 @@ def _same_numbers(back: GainSet, gains: GainSet) -> None:
     assert (back.setpoint_x_m, back.setpoint_y_m) == (gains.setpoint_x_m, gains.setpoint_y_m)
     assert (back.q, back.r, back.k, back.beta) == (gains.q, gains.r, gains.k, gains.beta)
     assert back.observer_form == gains.observer_form
+    assert back.observer_input == gains.observer_input
+    assert (back.delay_samples, back.drive, back.wheels) == (
+        gains.delay_samples,
+        gains.drive,
+        gains.wheels,
+    )
     assert back.pid == gains.pid
     assert back.limits == gains.limits
     exported = ("toolkit_version", "created_utc", "study")
     assert back.provenance == {k: gains.provenance[k] for k in exported if k in gains.provenance}
+    # The export's safety record is of the check it ran: at the delay it exports.
     assert (back.safety.delay_samples, back.safety.margin) == (
-        gains.safety.delay_samples,
+        gains.delay_samples,
         gains.safety.margin,
     )
 
@@ -115,6 +133,12 @@ def test_every_real_valued_parameter_is_written_as_a_double(gains: GainSet, layo
     text = format_ros2_parameter_file(parameters, "follower", layout)
     floats = _float_typed_scalars(parameters)
     assert {"sample_rate_hz", "lqr.Q", "observer.beta", "safety.margin"} <= floats
+    if gains.drive is not None:
+        drive_reals = ("rate_hz", "bandwidth_rad_s", "speed_filter_hz")
+        assert {f"actuator.drive.{name}" for name in drive_reals} <= floats
+    if gains.wheels is not None:
+        assert {"actuator.wheels.inertia", "actuator.wheels.viscous_friction"} <= floats
+    assert isinstance(flatten_parameters(parameters)["actuator.delay_samples"], int)
     seen = set()
     prefix: list[str] = []
     for line in text.splitlines()[3:]:
@@ -340,3 +364,138 @@ def test_cli_usage_errors_exit_2(gain_file: Path, tmp_path: Path) -> None:
         main(["export", str(gain_file), "--format", "ros2", "--out", out, "--delay-samples", "-1"])
         == 2
     )
+
+
+# --- the export recomputes the safety check and carries the actuator --------------------------
+
+
+def test_the_ros2_file_carries_the_observer_input_and_the_actuator(tmp_path: Path) -> None:
+    gains_path = tmp_path / "gains.yaml"
+    gains = replace(
+        paper_gains(observer_input="applied"), drive=DRIVE_PRESETS["paper"], wheels=WHEELS
+    )
+    save_gains(gains, gains_path)
+    out = tmp_path / "params.yaml"
+    assert main(["export", str(gains_path), "--format", "ros2", "--out", str(out)]) == 0
+    text = out.read_text()
+    parameters = yaml.safe_load(text)["mrba_user_following"]["ros__parameters"]
+    assert parameters["observer"]["input"] == "applied"
+    assert parameters["actuator"] == {
+        "delay_samples": 0,
+        "drive": {
+            "kind": "speed-loop",
+            "rate_hz": 1000.0,
+            "bandwidth_rad_s": 200.0,
+            "speed_estimate": "exact",
+            "speed_filter_hz": 0.0,
+            "feedforward": True,
+            "saturation": False,
+            "preset": "paper",
+        },
+        "wheels": {
+            "inertia": [0.5, 0.55],
+            "input_gain": [0.925, 1.0],
+            "viscous_friction": [2.0, 0.5],
+        },
+    }
+    assert "rate_hz: 1000.0" in text and "viscous_friction: [2.0, 0.5]" in text
+    assert "delay_samples: 0" in text  # a count stays an integer
+    _same_numbers(gains_from_ros2(out), load_gains(gains_path))
+    # Without a recorded drive or wheels, those parameters are absent (ROS 2 has no null).
+    save_gains(paper_gains(), gains_path)
+    assert main(["export", str(gains_path), "--format", "ros2", "--out", str(out)]) == 0
+    plain = yaml.safe_load(out.read_text())["mrba_user_following"]["ros__parameters"]
+    assert plain["actuator"] == {"delay_samples": 0}
+    assert gains_from_ros2(out).drive is None and gains_from_ros2(out).wheels is None
+
+
+def _resign(path: Path, content: dict[str, Any]) -> Path:
+    """Re-sign ``content`` by hand: SHA-256 of its key-sorted compact JSON (no checksum key)."""
+    body = {key: value for key, value in content.items() if key != "checksum"}
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+    content["checksum"] = "sha256:" + hashlib.sha256(text.encode("utf-8")).hexdigest()
+    path.write_text(yaml.safe_dump(content, sort_keys=False))
+    return path
+
+
+@pytest.mark.parametrize(
+    ("edit", "code", "field"),
+    [
+        (lambda c: c["safety"].update(spectral_radius=0.95), 3, "safety.spectral_radius"),
+        (lambda c: c["safety"].update(max_stable_delay=0), 3, "safety.max_stable_delay"),
+        (lambda c: c["limits"].update(max_linear_speed_m_s=2.01), 3, "max_linear_speed_m_s"),
+        (lambda c: c["limits"].update(max_angular_speed_rad_s=9.0), 3, "max_angular_speed_rad_s"),
+        (
+            lambda c: (
+                c["actuator"].update(delay_samples=3),
+                c["safety"].update(delay_samples=3),
+            ),
+            4,
+            "safety.passed",
+        ),
+        (
+            lambda c: c["actuator"].update(
+                drive=DRIVE_PRESETS["pi-200hz"].to_dict(), wheels=WHEELS.to_dict()
+            ),
+            4,
+            "safety.passed",
+        ),
+    ],
+)
+def test_cli_refuses_re_signed_claims_and_limits_above_the_ceilings(
+    gain_file: Path,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    edit: Any,
+    code: int,
+    field: str,
+) -> None:
+    content = yaml.safe_load(gain_file.read_text())
+    edit(content)
+    _resign(gain_file, content)
+    for out_format in ("ros2", "gains"):
+        out = tmp_path / f"out_{out_format}.yaml"
+        assert main(["export", str(gain_file), "--format", out_format, "--out", str(out)]) == code
+        error = capsys.readouterr().err
+        assert field in error and str(gain_file) in error and "checksum" not in error
+        assert error.count("\n") == 1 and "Traceback" not in error
+        assert not out.exists()
+
+
+def test_cli_refuses_a_duplicated_key(
+    gain_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    text = gain_file.read_text()
+    gain_file.write_text(
+        text.replace("  form: discrete\n", "  form: discrete\n  form: continuous\n")
+    )
+    out = tmp_path / "params.yaml"
+    assert main(["export", str(gain_file), "--format", "ros2", "--out", str(out)]) == 3
+    error = capsys.readouterr().err
+    assert "duplicated key 'form' at line" in error and error.count("\n") == 1
+    assert not out.exists()
+
+
+def test_cli_writes_a_version_1_file_as_version_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    gains_path = tmp_path / "gains.yaml"
+    save_gains(paper_gains(), gains_path)
+    content = yaml.safe_load(gains_path.read_text())
+    # The same gains as the first release laid them out.
+    content["schema"] = "mrba-tune/gains/1"
+    del content["observer"]["input"], content["actuator"]
+    del (
+        content["safety"]["actuator_spectral_radius"],
+        content["safety"]["actuator_max_stable_delay"],
+    )
+    _resign(tmp_path / "v1.yaml", content)
+    out = tmp_path / "v2.yaml"
+    assert main(["export", str(tmp_path / "v1.yaml"), "--format", "gains", "--out", str(out)]) == 0
+    assert "mrba-tune/gains/1 gain file" in capsys.readouterr().err
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", LegacyGainFileWarning)  # v2 now: no warning
+        converted = load_gains(out)
+    assert yaml.safe_load(out.read_text())["schema"] == "mrba-tune/gains/2"
+    assert converted.observer_input == "command" and converted.drive is None
+    assert converted.safety.spectral_radius == content["safety"]["spectral_radius"]
