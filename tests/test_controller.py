@@ -369,7 +369,8 @@ def test_each_timestamp_fault_has_its_reason(
     times: list[float | None], kind: str, message: str
 ) -> None:
     controller = Controller.from_gains(paper_gains())
-    commands = [controller.step_pose(x, y, t_s=t) for (x, y), t in zip(_walk(len(times)), times)]
+    readings = zip(_walk(len(times)), times, strict=True)
+    commands = [controller.step_pose(x, y, t_s=t) for (x, y), t in readings]
     assert all(command != (0.0, 0.0) for command in commands[:-1])
     assert commands[-1] == (0.0, 0.0)
     reason = _reason(controller)
@@ -379,7 +380,7 @@ def test_each_timestamp_fault_has_its_reason(
 
 def test_a_gap_of_exactly_three_periods_and_no_timestamps_at_all_are_accepted() -> None:
     controller = Controller.from_gains(paper_gains())
-    for k, (x, y) in zip([0, 1, 4, 7], _walk(4)):  # gaps of 1, 3 and 3 periods
+    for k, (x, y) in zip([0, 1, 4, 7], _walk(4), strict=True):  # gaps of 1, 3 and 3 periods
         controller.step_pose(x, y, t_s=k / 200.0)
     untimed = Controller.from_gains(paper_gains())
     _follow(untimed, 400, timed=False)
@@ -393,7 +394,7 @@ def test_a_repeated_reading_while_moving_stops_after_the_limit() -> None:
     # sample, since the observer reads the unchanged position as a person walking away.
     commands = [controller.step_pose(0.52, 0.0, t_s=k * H) for k in range(21)]
     assert commands[0][0] == pytest.approx(math.sqrt(200.0) * 0.02)  # k e by hand
-    assert all(b[0] > a[0] >= 0.01 for a, b in zip(commands[1:19], commands[2:20]))
+    assert all(b[0] > a[0] >= 0.01 for a, b in zip(commands[1:19], commands[2:20], strict=True))
     assert commands[20] == (0.0, 0.0)
     reason = _reason(controller)
     assert (reason.kind, reason.sample) == ("repeated_reading", 20)

@@ -17,6 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mrba_tune.cli import main
+from mrba_tune.drive import DRIVE_PRESETS
 from mrba_tune.errors import ConfigError, UnsafeGainsError
 from mrba_tune.export import (
     flatten_parameters,
@@ -27,7 +28,6 @@ from mrba_tune.export import (
     ros2_parameters,
     write_ros2_parameter_file,
 )
-from mrba_tune.drive import DRIVE_PRESETS
 from mrba_tune.gains import (
     OBSERVER_INPUTS,
     ControllerLimits,

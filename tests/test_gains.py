@@ -728,9 +728,11 @@ def test_a_version_1_file_loads_by_the_documented_rule(tmp_path: Path) -> None:
     # A v1 file is held to its claims too, and to its checksum.
     content = _v1_content()
     content["safety"]["spectral_radius"] = 0.8
-    with pytest.raises(ConfigError, match="safety.spectral_radius = 0.8 differs"):
-        with pytest.warns(LegacyGainFileWarning):
-            load_gains(_resign(path, content))
+    with (
+        pytest.raises(ConfigError, match="safety.spectral_radius = 0.8 differs"),
+        pytest.warns(LegacyGainFileWarning),
+    ):
+        load_gains(_resign(path, content))
     path.write_text(path.read_text().replace("min_x_m: 0.15", "min_x_m: 0.2"))
     with pytest.raises(GainFileChecksumError, match="checksum mismatch"):
         load_gains(path)
