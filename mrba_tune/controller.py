@@ -535,6 +535,7 @@ class Controller:
         self._last_reading: tuple[float, ...] | None = None
         self._repeats = 0
         self._moving = False
+        self._heading_guess = 0.0
 
     @classmethod
     def from_gains(cls, gains: GainSet, arm: ArmGeometry | None = None) -> Controller:
@@ -786,13 +787,30 @@ class Controller:
         return None
 
     def _check_pose(self, x_m: float, y_m: float, heading: float | None) -> tuple[str, str] | None:
-        arm = self.arm
         if heading is not None:
-            headings = np.array([heading])
-            turn = 0.0
+            reachable = self._reachable(x_m, y_m, np.array([heading]), 0.0) is not None
         else:
-            headings = np.linspace(-math.pi, math.pi, _WORKSPACE_HEADINGS, endpoint=False)
-            turn = math.pi / _WORKSPACE_HEADINGS  # at most half a grid step from any heading
+            # The heading that last made a position reachable usually does again (one IK); else
+            # every heading on a 1-degree grid, with the limits widened by the grid's spacing.
+            reachable = self._reachable(x_m, y_m, np.array([self._heading_guess]), 0.0) is not None
+            if not reachable:
+                grid = np.linspace(-math.pi, math.pi, _WORKSPACE_HEADINGS, endpoint=False)
+                found = self._reachable(x_m, y_m, grid, math.pi / _WORKSPACE_HEADINGS)
+                reachable = found is not None
+                if found is not None:
+                    self._heading_guess = float(grid[found])
+        if reachable:
+            return None
+        shown = "" if heading is None else f", heading {heading:.3f} rad"
+        return (
+            "out_of_workspace",
+            f"pose reading ({x_m:.4f}, {y_m:.4f}) m{shown} is outside the arm's workspace",
+        )
+
+    def _reachable(self, x_m: float, y_m: float, headings: Array, turn: float) -> int | None:
+        """Index of a heading at which the arm reaches (x_m, y_m), within one count of its
+        travel and ``turn`` [rad] of the heading; None if there is none."""
+        arm = self.arm
         poses = np.column_stack(
             [np.full(headings.size, x_m), np.full(headings.size, y_m), headings]
         )
@@ -808,13 +826,8 @@ class Controller:
         within = np.all(
             (encoders >= arm.lower_limits - slack) & (encoders <= arm.upper_limits + slack), axis=-1
         )
-        if not np.any(ahead & within):
-            shown = "" if heading is None else f", heading {heading:.3f} rad"
-            return (
-                "out_of_workspace",
-                f"pose reading ({x_m:.4f}, {y_m:.4f}) m{shown} is outside the arm's workspace",
-            )
-        return None
+        hits = np.flatnonzero(ahead & within)
+        return int(hits[0]) if hits.size else None
 
     def _advance(
         self, x_m: float, y_m: float, velocity: Array | None, t_s: float | None
