@@ -620,7 +620,7 @@ def test_from_gain_file_refuses_a_duplicated_key_and_forced_gains(tmp_path: Path
     save_gains(paper_gains(), path)
     text = path.read_text()
     path.write_text(text.replace("  min_x_m: 0.15\n", "  min_x_m: 0.15\n  min_x_m: 0.05\n"))
-    with pytest.raises(ConfigError, match="duplicated key 'min_x_m'"):
+    with pytest.raises(ConfigError, match="duplicated key 'limits.min_x_m' at line"):
         Controller.from_gain_file(path)
     unsafe = dataclasses.replace(paper_gains(), observer_form="continuous")
     save_gains(unsafe, path, force=True, reason="bench")

@@ -472,7 +472,7 @@ def test_cli_refuses_a_duplicated_key(
     out = tmp_path / "params.yaml"
     assert main(["export", str(gain_file), "--format", "ros2", "--out", str(out)]) == 3
     error = capsys.readouterr().err
-    assert "duplicated key 'form' at line" in error and error.count("\n") == 1
+    assert "duplicated key 'observer.form' at line" in error and error.count("\n") == 1
     assert not out.exists()
 
 

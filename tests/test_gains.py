@@ -404,7 +404,7 @@ def test_an_equal_value_written_differently_keeps_the_checksum(
         ),
         (
             "sample_rate_hz: !!python/object/apply:os.system ['true']",
-            "YAML tags such as 'tag:yaml.org,2002:python/object/apply:os.system' are not allowed",
+            "could not determine a constructor for the tag 'tag:yaml.org,2002:python/object",
         ),
         ("sample_rate_hz: [200.0", "invalid YAML at line 7"),
         ("sample_rate_hz: &rate 200.0", "YAML anchors and aliases are not allowed"),
@@ -423,7 +423,7 @@ def test_yaml_aliases_are_refused(saved: tuple[Path, dict[str, Any]]) -> None:
     path, _ = saved
     text = path.read_text().replace("x_m: 0.5", "x_m: &x 0.5").replace("y_m: 0.0", "y_m: *x")
     path.write_text(text)
-    with pytest.raises(ConfigError, match="anchors and aliases are not allowed"):
+    with pytest.raises(ConfigError, match="aliases/anchors are not allowed"):
         load_gains(path)
 
 
@@ -689,9 +689,28 @@ def test_a_duplicated_key_is_refused_naming_the_key(
     edited = text.replace(old, new, 1)
     line = edited.splitlines().index(new.splitlines()[-1], text.splitlines().index(old[:-1]) + 1)
     path.write_text(edited)
-    with pytest.raises(ConfigError, match=rf"duplicated key '{key}' at line {line + 1}:") as caught:
+    pattern = rf"duplicated key '([a-z_]+\.)?{key}' at line {line + 1}"
+    with pytest.raises(ConfigError, match=pattern) as caught:
         load_gains(path)
     assert "\n" not in str(caught.value) and str(path) in str(caught.value)
+
+
+def test_the_gain_file_loader_refuses_duplicated_keys_on_its_own(
+    saved: tuple[Path, dict[str, Any]], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Were the shared YAML reader to accept duplicated keys, the gain file's own loader still
+    # refuses them.
+    import mrba_tune.fileio
+
+    monkeypatch.setattr(
+        mrba_tune.fileio, "read_yaml", lambda path: yaml.safe_load(Path(path).read_text())
+    )
+    path, _ = saved
+    text = path.read_text()
+    path.write_text(text.replace("  y_m: 0.0\n", "  y_m: 0.0\n  y_m: 0.3\n", 1))
+    line = path.read_text().splitlines().index("  y_m: 0.3") + 1
+    with pytest.raises(ConfigError, match=rf"duplicated key 'y_m' at line {line}: a gain file"):
+        load_gains(path)
 
 
 def _v1_content() -> dict[str, Any]:
