@@ -1009,19 +1009,23 @@ def _dump_gain_yaml(content: dict[str, Any]) -> str:
 
 
 def read_gain_yaml(path: str | os.PathLike[str]) -> Any:
-    """The YAML content of a gain file; refuses, with one line naming the file: an unreadable
-    file, invalid YAML, a duplicated key (with its line), tags and anchors.
+    """The YAML content of a gain file; refuses, with one line naming the file: an unreadable,
+    oversized or non-UTF-8 file, invalid YAML, a duplicated key (with its line), tags and
+    anchors.
 
-    Duplicated keys are checked here by this module's own loader (PyYAML would silently keep
-    the last value), independently of :func:`mrba_tune.fileio.read_yaml`.
+    :func:`mrba_tune.fileio.read_yaml` reads it first; then, independently of it, this module's
+    own loader (a ``yaml.SafeLoader`` subclass that checks the keys of every mapping it
+    constructs) reads it again, so a duplicated key is refused even if the shared reader
+    stopped checking (PyYAML alone silently keeps the last value).
     """
     import yaml
 
+    from mrba_tune import fileio
+
     target = Path(path)
+    fileio.read_yaml(target)
     try:
         text = target.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"{target}: file not found") from None
     except (OSError, UnicodeDecodeError) as error:
         raise ConfigError(f"{target}: cannot read ({error})") from None
     try:
