@@ -808,16 +808,18 @@ class Controller:
         )
 
     def _reachable(self, x_m: float, y_m: float, headings: Array, turn: float) -> int | None:
-        """Index of a heading at which the arm reaches (x_m, y_m), within one count of its
-        travel and ``turn`` [rad] of the heading; None if there is none."""
+        """Index of a heading at which the arm reaches (x_m, y_m), within one count and the
+        residual threshold of its travel and ``turn`` [rad] of the heading; None if none."""
         arm = self.arm
         poses = np.column_stack(
             [np.full(headings.size, x_m), np.full(headings.size, y_m), headings]
         )
         encoders = inverse_kinematics(poses, arm)
-        # A heading within `turn` of a reachable one moves a slider point by <= (W / 2) turn, so
-        # the limits widened by that (and one count) never reject a reachable position.
-        slider_slack = 0.5 * arm.belt_width_m * turn
+        # A heading within `turn` of a reachable one moves a slider point by <= (W / 2) turn, and
+        # a pose from encoders the consistency check accepts (belt residual up to its threshold)
+        # puts the sliders up to that threshold off; the limits widened by both (and one count)
+        # never reject a position the arm can report.
+        slider_slack = 0.5 * arm.belt_width_m * turn + arm.residual_threshold_m
         angle_slack = slider_slack / max(arm.min_slider_m - slider_slack, 1e-3)
         slack = TRAVEL_TOLERANCE_COUNTS * arm.encoder_resolution + np.array(
             [slider_slack, slider_slack, angle_slack, angle_slack]

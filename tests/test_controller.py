@@ -443,14 +443,14 @@ def test_a_pose_outside_the_arm_workspace_stops_the_base() -> None:
     assert _reason(aside).kind == "out_of_workspace"
     # 30 cm ahead, 50 cm to the left: reachable only turned towards the arm (heading about
     # 0.09-0.9 rad), so with the heading given the pose itself is tested.
-    assert not bool(in_workspace(np.array([0.3, 0.5, 0.0]), arm))
+    assert not bool(in_workspace(np.array([0.3, 0.5, -0.3]), arm))
     assert bool(in_workspace(np.array([0.3, 0.5, 0.5]), arm))
-    for heading, stops in [(None, False), (0.5, False), (0.0, True)]:
+    for heading, stops in [(None, False), (0.5, False), (-0.3, True)]:
         controller = Controller.from_gains(paper_gains(), arm)
         controller.step_pose(0.3, 0.5, heading_rad=heading)
         assert controller.stopped == stops
     assert _reason(controller).kind == "out_of_workspace"
-    assert "heading 0.000 rad" in _reason(controller).message
+    assert "heading -0.300 rad" in _reason(controller).message
 
 
 @settings(max_examples=200, deadline=None)
