@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from mrba_tune.arm import (
@@ -460,6 +460,8 @@ def test_a_pose_outside_the_arm_workspace_stops_the_base() -> None:
     heading=st.floats(-1.0, 1.0),
     quantised=st.booleans(),
 )
+# held at the far stop with a 4 mm belt residual (accepted): its pose is 0.3 mm out of reach
+@example(x=1.0625, y=0.0, heading=0.5625, quantised=False)
 def test_what_the_arm_reports_at_its_stops_is_never_out_of_travel(
     x: float, y: float, heading: float, quantised: bool
 ) -> None:
