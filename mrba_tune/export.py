@@ -49,7 +49,7 @@ from mrba_tune.gains import (
 )
 
 if TYPE_CHECKING:
-    from mrba_tune.stability import ActuatorModel
+    from mrba_tune.plant import Plant
 
 DEFAULT_NODE_NAME = "mrba_user_following"
 EXPORT_FORMATS = ("ros2", "gains")
@@ -144,7 +144,7 @@ def write_ros2_parameter_file(
     force: bool = False,
     reason: str | None = None,
     delay_samples: int | None = None,
-    actuator: ActuatorModel | Sequence[ActuatorModel] | None = None,
+    actuator: Plant | Sequence[Plant] | None = None,
     source: str | None = None,
     gain_file_checksum: str | None = None,
 ) -> ExportResult:

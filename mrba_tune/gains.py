@@ -80,7 +80,8 @@ from mrba_tune.errors import ConfigError, UnsafeGainsError, reject_unknown_keys
 if TYPE_CHECKING:
     from collections.abc import Iterable, Mapping, Sequence
 
-    from mrba_tune.stability import ActuatorModel, SafetyReport
+    from mrba_tune.plant import Plant
+    from mrba_tune.stability import SafetyReport
 
 SCHEMA = "mrba-tune/gains/2"
 #: The first gain-file version, still read (module docstring: the load rule).
@@ -694,29 +695,39 @@ def make_provenance(
 # --------------------------------------------------------------------------------------------
 
 
-def actuator_models(gains: GainSet) -> tuple[ActuatorModel, ActuatorModel] | None:
-    """The wheel-speed loops (left, right) the gain set records, for the safety check.
+def actuator_plant(gains: GainSet) -> Plant | None:
+    """The plant the gain set records, for the safety check: its wheels (Coulomb friction and
+    torque offset 0: they drop out of the linear loop), its drive and its delay.
 
     None (the ideal actuator) when the drive is not recorded, is ``ideal``, or no wheels are
-    recorded (the drive's loop cannot be built without them). Each loop is the wheel with the
-    drive PI of :func:`mrba_tune.drive.drive_pi_gains` at the drive's bandwidth.
+    recorded (the drive's loop cannot be built without them).
     """
-    from mrba_tune.stability import ActuatorModel
+    from mrba_tune.motor_model import ChannelModel, MotorModel, Parameter
+    from mrba_tune.plant import Plant
+    from mrba_tune.robot import RobotConfig
 
     drive, wheels = gains.drive, gains.wheels
     if drive is None or drive.ideal or wheels is None:
         return None
-    left, right = (
-        ActuatorModel.from_wheel(
-            wheels.inertia[i],
-            wheels.input_gain[i],
-            wheels.viscous_friction[i],
-            drive.bandwidth_rad_s,
-            drive.feedforward,
+    channels = {
+        name: ChannelModel(
+            {
+                "inertia": Parameter(wheels.inertia[i]),
+                "input_gain": Parameter(wheels.input_gain[i]),
+                "viscous_friction": Parameter(wheels.viscous_friction[i]),
+                "coulomb_friction": Parameter(0.0),
+                "torque_offset": Parameter(0.0),
+            }
         )
-        for i in range(2)
+        for i, name in enumerate(("left", "right"))
+    }
+    model = MotorModel("first-order", float(gains.sample_rate_hz), channels)
+    robot = RobotConfig(
+        controller_rate_hz=float(gains.sample_rate_hz),
+        delay_samples=int(gains.delay_samples),
+        drive=drive,
     )
-    return (left, right)
+    return Plant.build(model, robot)
 
 
 def recheck_safety(
@@ -725,8 +736,9 @@ def recheck_safety(
     """The safety check of a gain set, from its gains and the actuator it records.
 
     This is the one place the gain file, the runtime loader and the export call the stability
-    analysis: the delay is ``gains.delay_samples``, the wheel-speed loops
-    :func:`actuator_models`; ``margin`` (default: the gain set's ``safety.margin``) and
+    analysis (:func:`mrba_tune.stability.check_gains` on the one Plant): the delay is
+    ``gains.delay_samples``, the observer input ``gains.observer_input``, the drive the plant of
+    :func:`actuator_plant`; ``margin`` (default: the gain set's ``safety.margin``) and
     ``extra_delay_samples`` (default: its ``safety.extra_delay_samples``) are raised to
     :data:`SAFETY_MARGIN_FLOOR` and :data:`EXTRA_DELAY_FLOOR` if below.
     """
@@ -737,7 +749,7 @@ def recheck_safety(
     return check_gains(
         gains,
         delay_samples=int(gains.delay_samples),
-        actuator=actuator_models(gains),
+        plant=actuator_plant(gains),
         margin=max(chosen, SAFETY_MARGIN_FLOOR),
         extra_delay_samples=max(int(extra), EXTRA_DELAY_FLOOR),
     )
@@ -816,20 +828,18 @@ def with_actuator(
     gains: GainSet,
     *,
     delay_samples: int | None = None,
-    actuator: ActuatorModel | Sequence[ActuatorModel] | None = None,
+    actuator: Plant | Sequence[Plant] | None = None,
     drive: DriveModel | None = None,
     wheels: WheelParameters | None = None,
     where: str = "gain set",
 ) -> GainSet:
     """The gain set with its recorded actuator replaced where given.
 
-    ``actuator`` (one :class:`~mrba_tune.stability.ActuatorModel` for both wheels, or one a
-    wheel) is the older way to say it: its wheels are recorded, and its drive PI must be the one
-    the drive designs (if the gain set records no drive, a speed loop of the default preset at
-    the PI's bandwidth kp k_u / J and feed-forward is recorded, preset ``custom``).
+    ``actuator`` (a :class:`~mrba_tune.plant.Plant`, or the per-wheel plants of
+    :func:`mrba_tune.stability.single_wheel_plants`: the first gives the left wheel, the last the
+    right) is the older way to say it: its wheels and its drive are recorded.
     """
-    from mrba_tune.drive import DEFAULT_DRIVE, drive_pi_gains
-    from mrba_tune.stability import ActuatorModel
+    from mrba_tune.plant import Plant
 
     changes: dict[str, Any] = {}
     if delay_samples is not None:
@@ -840,38 +850,16 @@ def with_actuator(
         changes["delay_samples"] = int(delay_samples)
     chosen_drive = drive if drive is not None else gains.drive
     if actuator is not None:
-        units = (actuator,) * 2 if isinstance(actuator, ActuatorModel) else tuple(actuator)
-        if len(units) == 1:
-            units = units * 2
-        if len(units) != 2:
-            raise ConfigError(f"{where}: expected one wheel-speed loop a wheel, found {len(units)}")
+        units = (actuator,) if isinstance(actuator, Plant) else tuple(actuator)
+        if not units:
+            raise ConfigError(f"{where}: no plant given for the actuator")
+        left, right = units[0], units[-1]
         wheels = WheelParameters(
-            (units[0].inertia, units[1].inertia),
-            (units[0].input_gain, units[1].input_gain),
-            (units[0].viscous_friction, units[1].viscous_friction),
+            (float(left.inertia[0]), float(right.inertia[-1])),
+            (float(left.input_gain[0]), float(right.input_gain[-1])),
+            (float(left.viscous_friction[0]), float(right.viscous_friction[-1])),
         )
-        bandwidth = units[0].drive_kp_V_s_rad * units[0].input_gain / units[0].inertia
-        if chosen_drive is None or chosen_drive.ideal:
-            chosen_drive = replace(
-                DEFAULT_DRIVE,
-                bandwidth_rad_s=bandwidth,
-                feedforward=units[0].feedforward,
-                preset="custom",
-            )
-        for unit in units:
-            kp, ki = drive_pi_gains(
-                unit.inertia, unit.input_gain, unit.viscous_friction, chosen_drive.bandwidth_rad_s
-            )
-            if (
-                not math.isclose(float(kp), unit.drive_kp_V_s_rad, rel_tol=1e-9)
-                or not math.isclose(float(ki), unit.drive_ki_V_rad, rel_tol=1e-9, abs_tol=1e-12)
-                or unit.feedforward != chosen_drive.feedforward
-            ):
-                raise ConfigError(
-                    f"{where}: the wheel-speed loop given (kp {unit.drive_kp_V_s_rad}, ki "
-                    f"{unit.drive_ki_V_rad}) is not the PI of the drive "
-                    f"{chosen_drive.label()}; record the drive and the wheels instead"
-                )
+        chosen_drive = left.drive
     if chosen_drive is not gains.drive:
         changes["drive"] = chosen_drive
     if wheels is not None:
@@ -886,7 +874,7 @@ def save_gains(
     force: bool = False,
     reason: str | None = None,
     delay_samples: int | None = None,
-    actuator: ActuatorModel | Sequence[ActuatorModel] | None = None,
+    actuator: Plant | Sequence[Plant] | None = None,
     margin: float | None = None,
 ) -> GainSet:
     """Check a gain set, then write the gain file atomically; return the gain set as written.
@@ -908,8 +896,8 @@ def save_gains(
         Why the safety check is overridden.
     delay_samples : int, optional
         Computation delay [samples] of the robot (replaces ``gains.delay_samples``).
-    actuator : ActuatorModel or sequence, optional
-        Wheel-speed loops (see :func:`with_actuator`): their wheels are recorded.
+    actuator : Plant or sequence of Plants, optional
+        The plant(s) whose wheels and drive to record (see :func:`with_actuator`).
     margin : float, optional
         Stability margin (default and minimum :data:`SAFETY_MARGIN_FLOOR`).
 
@@ -941,7 +929,7 @@ def prepare_gains(
     force: bool = False,
     reason: str | None = None,
     delay_samples: int | None = None,
-    actuator: ActuatorModel | Sequence[ActuatorModel] | None = None,
+    actuator: Plant | Sequence[Plant] | None = None,
     margin: float | None = None,
     report_out: list[Any] | None = None,
 ) -> GainSet:

@@ -555,9 +555,10 @@ def test_the_actuator_section_round_trips_and_the_check_uses_it(tmp_path: Path) 
         WHEELS,
         0,
     )
-    # The same gains at one sample of delay fail with this loop (2 samples: radius > 1) ...
+    # Fed the computed v (the paper read literally), the same gains at one sample of delay fail
+    # with this loop: they are stable with it up to 1 sample, not the 2 the check asks for.
     with pytest.raises(UnsafeGainsError, match="with 2 samples of delay"):
-        save_gains(replace(gains, delay_samples=1), tmp_path / "late.yaml")
+        save_gains(replace(gains, observer_input="command", delay_samples=1), tmp_path / "l.yaml")
 
 
 def test_a_slow_recorded_drive_makes_the_same_gains_unsafe(tmp_path: Path) -> None:
