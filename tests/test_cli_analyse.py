@@ -153,7 +153,7 @@ def test_analyse_a_gain_file_with_a_model_and_a_report(
     from mrba_tune.robot import nominal_motor_model
 
     gains = tmp_path / "gains.yaml"
-    save_gains(paper_gains(), gains)
+    save_gains(paper_gains(observer_input="applied"), gains)
     model = tmp_path / "model.yaml"
     nominal_motor_model().save(model)
     report = tmp_path / "report"
@@ -172,7 +172,7 @@ def test_analyse_a_gain_file_with_a_model_and_a_report(
     printed = capsys.readouterr().out
     assert f"gains: gain file {gains}" in printed and f"wheels: motor model {model}" in printed
     content = json.loads(out.read_text())
-    # A gain file without an observer input field is read with the toolkit's default, applied.
+    # The gain file's own observer input (mrba-tune/gains/2 records it).
     assert content["observer_input"] == "applied"
     assert content["spectral_radius_ideal"] == pytest.approx(applied_radius(0), abs=1e-9)
     assert content["provenance"]["gains_sha256"]
