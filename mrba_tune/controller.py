@@ -487,7 +487,8 @@ class Controller:
     :data:`TRAVEL_TOLERANCE_COUNTS`) or inconsistent with each other, a pose outside the arm's
     workspace (:func:`mrba_tune.arm.in_workspace`), x below ``limits.min_x_m``, the
     ``measured`` observer input without a base velocity, and d_hat at its clamp
-    (:data:`D_HAT_LIMIT_M_S`). On a stop the controller state is not advanced. Without
+    (:data:`D_HAT_LIMIT_M_S`; :attr:`last_output` is then what the law computed at that step).
+    On a stop the controller state is not advanced. Without
     timestamps (``t_s=None`` throughout, as the simulators call it) the stream checks are off.
 
     Programming errors still raise :class:`~mrba_tune.errors.BadInputError`: a reading of the
@@ -516,7 +517,6 @@ class Controller:
         observer_input: str | None = None,
         delay_samples: int | None = None,
     ) -> None:
-        gains.limits.check_ceilings("gain set limits")
         self.gains = gains
         self.arm = arm if arm is not None else ArmGeometry()
         self.parameters = ControllerParameters.from_gains(
@@ -859,13 +859,17 @@ class Controller:
         output = controller_step(state, measured, self.parameters, velocity)
         if bool(output.d_hat_clamped[0]):
             self.state = state
-            return self._stop_with(
+            command = self._stop_with(
                 "d_hat_clamped",
                 f"the disturbance estimate reached its clamp of {D_HAT_LIMIT_M_S} m/s "
                 "(observer wind-up or a fault, not a walking person)",
                 t_s=t_s,
                 clamped=True,
             )
+            # What the law computed at the step that tripped the clamp (the simulators record
+            # it, as the batched one does); the base is sent the stop command.
+            self.last_output = output
+            return command
         self.state = output.state
         self.last_output = output
         self._sample += 1

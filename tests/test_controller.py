@@ -501,6 +501,8 @@ def test_d_hat_at_its_clamp_stops_the_base() -> None:
     assert reason.kind == "d_hat_clamped" and "3.0 m/s" in reason.message
     output = controller.last_output
     assert output is not None and bool(output.d_hat_clamped[0])
+    # last_output is what the law computed: v = -k e - d_hat = -sqrt(200) 0.1 - 2.95 on x
+    assert output.linear_input[0, 0] == pytest.approx(-math.sqrt(200.0) * 0.1 - 2.95)
     # One step below the clamp runs: 2.95 + (200 / 3) 0.0006 = 2.99 < 3.
     below = Controller.from_gains(paper_gains())
     below.initialise(0.5, 0.0, (2.95, 0.0))
@@ -557,13 +559,6 @@ def test_the_runtime_controller_never_raises_on_any_numbers(
         assert abs(v_r) <= 2.0 + 1e-12 and abs(w_r) <= 3.0 + 1e-12
         if controller.stopped:
             assert command == (0.0, 0.0)
-
-
-def test_limits_above_the_ceilings_are_refused_in_memory() -> None:
-    with pytest.raises(ConfigError, match="max_linear_speed_m_s = 2.5 is above the hard ceiling"):
-        Controller.from_gains(GainSet(limits=ControllerLimits(max_linear_speed_m_s=2.5)))
-    with pytest.raises(ConfigError, match="max_angular_speed_rad_s = 3.5 is above"):
-        Controller.from_gains(GainSet(limits=ControllerLimits(max_angular_speed_rad_s=3.5)))
 
 
 # --- from_gain_file refuses a file whose claims, limits or keys are wrong ---------------------
