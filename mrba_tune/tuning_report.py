@@ -159,7 +159,7 @@ def robustness_maps(
     as an attribute of the result or a key of its JSON (``extra``).
     """
     found = getattr(result, "robustness_map", None)
-    if found is None and extra:
+    if not found and extra:
         found = extra.get("robustness_map")
     if not found:
         return {}

@@ -78,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
 
     from mrba_tune.errors import NumericalError
     from mrba_tune.fileio import write_json_atomic
-    from mrba_tune.gains import prepare_gains, save_gains
+    from mrba_tune.gains import WheelParameters, prepare_gains, save_gains
     from mrba_tune.settings import load_settings_file
     from mrba_tune.tuning import STATUS_FAILED, run_tuning
 
@@ -107,9 +107,21 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     json_path = out.with_name(out.stem + ".tuning.json")
     pid_path = out.with_name(out.stem + "_pid" + out.suffix)
-    safety = job.linear_analysis().safety_arguments()
-    tuned = dataclasses.replace(job.tuned, provenance=job.provenance("proposed", json_path.name))
-    tuned_pid = dataclasses.replace(job.tuned_pid, provenance=job.provenance("pid", json_path.name))
+    analysis = job.linear_analysis()
+    safety = analysis.safety_arguments()
+    # The gain files record the actuator they were checked against (drive, delay, wheels), so
+    # loading and export recompute the same check from the file alone.
+    context = {
+        "wheels": WheelParameters.from_plant(analysis.plant),
+        "drive": job.robot.drive,
+        "delay_samples": job.robot.delay_samples,
+    }
+    tuned = dataclasses.replace(
+        job.tuned, provenance=job.provenance("proposed", json_path.name), **context
+    )
+    tuned_pid = dataclasses.replace(
+        job.tuned_pid, provenance=job.provenance("pid", json_path.name), **context
+    )
     # Check both before writing either, so no half set of outputs is left behind.
     prepare_gains(tuned, str(out), **safety)
     prepare_gains(tuned_pid, str(pid_path), **safety)
