@@ -13,10 +13,10 @@ import time
 
 import numpy as np
 
-from mrba_tune.closed_loop import simulate, simulate_batch
-from mrba_tune.gains import paper_gains
-from mrba_tune.robot import nominal_motor_model
-from mrba_tune.trajectories import HumanTrajectory
+from mrba_tune.control.gains import paper_gains
+from mrba_tune.data.trajectories import HumanTrajectory
+from mrba_tune.plant.robot import nominal_motor_model
+from mrba_tune.sim.closed_loop import simulate, simulate_batch
 
 RATE_HZ = 200.0
 DURATION_S = 2.0

@@ -7,8 +7,8 @@ import time
 
 import numpy as np
 
-from mrba_tune.drive_synthetic import REFERENCE_WHEELS, make_log, reference_model, to_drive_log
-from mrba_tune.identification import identify
+from mrba_tune.ident.fit import identify
+from mrba_tune.ident.synthetic import REFERENCE_WHEELS, make_log, reference_model, to_drive_log
 
 GAINS = {"left.input_gain": 1.42, "right.input_gain": 1.38}
 KINDS = (("steps", "ramps"), ("prbs", "chirp"), ("mixed", "steps"))

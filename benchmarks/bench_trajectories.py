@@ -10,8 +10,8 @@ import statistics
 import time
 from pathlib import Path
 
-from mrba_tune.gait import generate_scenario
-from mrba_tune.trajectories import load_trajectory
+from mrba_tune.data.gait import generate_scenario
+from mrba_tune.data.trajectories import load_trajectory
 
 DATA = Path(__file__).resolve().parents[1] / "datasets" / "walking"
 FILES = (

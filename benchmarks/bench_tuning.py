@@ -24,8 +24,8 @@ NELDER_MEAD_EVALUATIONS = 120
 
 
 def _data() -> tuple[Any, list[Any]]:
-    from mrba_tune.gait import generate_scenario
-    from mrba_tune.motor_model import MotorModel
+    from mrba_tune.data.gait import generate_scenario
+    from mrba_tune.ident.motor_model import MotorModel
 
     model = MotorModel.load("datasets/drive/synthetic/reference_wheels.yaml")
     trajectories = []
@@ -38,12 +38,12 @@ def _data() -> tuple[Any, list[Any]]:
 def run() -> list[dict[str, str]]:
     from scipy.optimize import minimize
 
-    from mrba_tune.closed_loop import simulate
-    from mrba_tune.differentiable_loop import pad_trajectories
-    from mrba_tune.gains import paper_gains
-    from mrba_tune.plant import Plant
-    from mrba_tune.robot import RobotConfig
-    from mrba_tune.tuning import (
+    from mrba_tune.control.gains import paper_gains
+    from mrba_tune.plant.model import Plant
+    from mrba_tune.plant.robot import RobotConfig
+    from mrba_tune.sim.casadi_loop import pad_trajectories
+    from mrba_tune.sim.closed_loop import simulate
+    from mrba_tune.tune.tuning import (
         EvaluationSetup,
         TuningConfig,
         aggregate,

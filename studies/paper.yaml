@@ -40,7 +40,7 @@ walking:
 robot:
   controller_rate_hz: 200.0
   delay_samples: 0
-  # The motor driver's speed loop (mrba_tune.drive): our plausible commercial wheelchair drive,
+  # The motor driver's speed loop (mrba_tune.plant.drive): our plausible commercial wheelchair drive,
   # 1 kHz, 60 rad/s, encoder speed, 24 V. studies/settings/paper.yaml holds the paper's.
   drive: default
 

@@ -9,7 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mrba_tune.arm import (
+from mrba_tune.errors import ConfigError
+from mrba_tune.plant.arm import (
     ArmGeometry,
     clip_to_travel,
     forward_kinematics,
@@ -20,7 +21,6 @@ from mrba_tune.arm import (
     slider_points,
     travel_limit_violation,
 )
-from mrba_tune.errors import ConfigError
 
 ARM = ArmGeometry()
 

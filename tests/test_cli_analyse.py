@@ -21,8 +21,8 @@ import numpy as np
 import pytest
 
 from mrba_tune.cli import main
-from mrba_tune.gains import paper_gains, save_gains
-from mrba_tune.stability import MAP_KEYS
+from mrba_tune.control.gains import paper_gains, save_gains
+from mrba_tune.control.stability import MAP_KEYS
 
 H = 1.0 / 200.0
 HK = H * math.sqrt(200.0)
@@ -150,7 +150,7 @@ def test_the_paper_settings_preset(tmp_path: Path) -> None:
 def test_analyse_a_gain_file_with_a_model_and_a_report(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from mrba_tune.robot import nominal_motor_model
+    from mrba_tune.plant.robot import nominal_motor_model
 
     gains = tmp_path / "gains.yaml"
     save_gains(paper_gains(observer_input="applied"), gains)

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from mrba_tune.cli import main
-from mrba_tune.drive_synthetic import REFERENCE_AXIS, make_log, reference_model
-from mrba_tune.logs import write_drive_log
-from mrba_tune.motor_model import MotorModel
+from mrba_tune.data.logs import write_drive_log
+from mrba_tune.ident.motor_model import MotorModel
+from mrba_tune.ident.synthetic import REFERENCE_AXIS, make_log, reference_model
 
 
 @pytest.fixture(scope="module")
@@ -186,8 +186,8 @@ def test_validate_bad_model_file_exits_3(
 
 def test_linear_axis_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """identify --axis linear on a 1 kHz carriage log in metres, then validate it."""
-    from mrba_tune.drive_synthetic import excitation, simulate_truth
-    from mrba_tune.motor_model import LINEAR_PARAMETERS, ChannelModel, Parameter
+    from mrba_tune.ident.motor_model import LINEAR_PARAMETERS, ChannelModel, Parameter
+    from mrba_tune.ident.synthetic import excitation, simulate_truth
 
     truth = {"inertia": 2.0, "input_gain": 5.0, "viscous_friction": 10.0}
     truth |= {"coulomb_friction": 1.5, "torque_offset": 0.2}

@@ -21,7 +21,7 @@ import pytest
 from mrba_tune.cli import main
 from mrba_tune.errors import ConfigError
 from mrba_tune.fileio import read_json, sha256_file, write_json_atomic
-from mrba_tune.report import network_references
+from mrba_tune.report.document import network_references
 
 DATA = Path(__file__).resolve().parents[1] / "datasets" / "drive" / "synthetic"
 RATE_HZ = 200.0
@@ -72,7 +72,7 @@ def _parse(path: Path) -> _Tables:
 
 
 def _walk(duration_s: float) -> Any:
-    from mrba_tune.trajectories import HumanTrajectory
+    from mrba_tune.data.trajectories import HumanTrajectory
 
     t = np.arange(0.0, duration_s, 1.0 / RATE_HZ)
     ramp = np.clip((t - 0.5) / 0.8, 0.0, 1.0)
@@ -86,12 +86,12 @@ def results(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     """Result files written by the stages themselves."""
     import dataclasses
 
-    from mrba_tune.closed_loop import SimulationStudy, simulate
-    from mrba_tune.gains import GainSet, PidGains, make_provenance, paper_gains, save_gains
-    from mrba_tune.metrics import metrics_report
-    from mrba_tune.motor_model import MotorModel
-    from mrba_tune.study_report import write_simulation_series
-    from mrba_tune.validation import validate_logs
+    from mrba_tune.control.gains import GainSet, PidGains, make_provenance, paper_gains, save_gains
+    from mrba_tune.ident.motor_model import MotorModel
+    from mrba_tune.ident.validation import validate_logs
+    from mrba_tune.report.study import write_simulation_series
+    from mrba_tune.sim.closed_loop import SimulationStudy, simulate
+    from mrba_tune.sim.metrics import metrics_report
 
     folder = tmp_path_factory.mktemp("results")
     model_path = folder / "model.yaml"
@@ -200,7 +200,7 @@ def test_study_report_has_every_expected_figure_and_table(
 def test_every_number_in_table_1_equals_the_metrics_json(
     results: dict[str, Any], tmp_path: Path
 ) -> None:
-    from mrba_tune.simulation_report import PAPER_TABLE_1
+    from mrba_tune.report.simulation import PAPER_TABLE_1
 
     assert _run(results["model"], results["metrics"], "--out", tmp_path) == 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["simulation.html", "simulation.pdf"]
@@ -237,9 +237,9 @@ def test_table_1_from_the_metrics_file_equals_the_simulation_report_s(
     results: dict[str, Any],
 ) -> None:
     """The rebuilt Table 1 shows exactly what ``simulate --report`` showed for the same runs."""
-    from mrba_tune.metrics import MetricsReport
-    from mrba_tune.simulation_report import table_1_rows as simulation_table_1
-    from mrba_tune.study_report import table_1_rows
+    from mrba_tune.report.simulation import table_1_rows as simulation_table_1
+    from mrba_tune.report.study import table_1_rows
+    from mrba_tune.sim.metrics import MetricsReport
 
     metrics = MetricsReport.from_dict(read_json(results["metrics"]))
     assert table_1_rows(metrics.summary) == simulation_table_1(results["study"])
@@ -297,7 +297,7 @@ def test_gain_file_tuned_on_another_model_is_refused(
 ) -> None:
     import dataclasses
 
-    from mrba_tune.gains import make_provenance, paper_gains, save_gains
+    from mrba_tune.control.gains import make_provenance, paper_gains, save_gains
 
     other_model = tmp_path / "axis.yaml"
     shutil.copy(DATA / "reference_axis.yaml", other_model)
@@ -389,7 +389,7 @@ def test_help_explains_the_command(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_library_study_report_and_its_missing_inputs(results: dict[str, Any]) -> None:
-    from mrba_tune.study_report import build_study_report
+    from mrba_tune.report.study import build_study_report
 
     report = build_study_report(
         model=results["model"],
@@ -405,7 +405,7 @@ def test_library_study_report_and_its_missing_inputs(results: dict[str, Any]) ->
 
 
 def test_metrics_file_round_trips_through_the_report_loader(results: dict[str, Any]) -> None:
-    from mrba_tune.study_report import classify_result_files, load_results
+    from mrba_tune.report.study import classify_result_files, load_results
 
     loaded = load_results(classify_result_files([results["model"], results["metrics"]]))
     original = json.loads(results["metrics"].read_text(encoding="utf-8"))
@@ -413,7 +413,7 @@ def test_metrics_file_round_trips_through_the_report_loader(results: dict[str, A
 
 
 def _tuning_result(tuned: dict[str, float]) -> Any:
-    from mrba_tune.tuning import TuningResult
+    from mrba_tune.tune.tuning import TuningResult
 
     empty: dict[str, Any] = {}
     return TuningResult(
@@ -436,8 +436,8 @@ def _tuning_result(tuned: dict[str, float]) -> Any:
 def test_gain_file_that_is_not_the_tuning_result_is_refused() -> None:
     import dataclasses
 
-    from mrba_tune.gains import gains_checksum, paper_gains
-    from mrba_tune.study_report import LoadedResults, ResultFiles, check_consistency
+    from mrba_tune.control.gains import gains_checksum, paper_gains
+    from mrba_tune.report.study import LoadedResults, ResultFiles, check_consistency
 
     gains = dataclasses.replace(paper_gains(), q=(100.0, 400.0))  # K = (10, 20)
     files = ResultFiles(tuning="tuning.json", gains=("gains.yaml",))
@@ -488,7 +488,7 @@ def test_model_report_shows_intervals_and_correlations(
 
 
 def test_series_file_round_trips(results: dict[str, Any]) -> None:
-    from mrba_tune.study_report import read_simulation_series
+    from mrba_tune.report.study import read_simulation_series
 
     study = results["study"]
     back = read_simulation_series(results["series"])
@@ -530,7 +530,7 @@ def test_metrics_that_are_not_from_the_series_runs_are_refused(
 
 
 def _turning_walk(duration_s: float) -> Any:
-    from mrba_tune.trajectories import HumanTrajectory
+    from mrba_tune.data.trajectories import HumanTrajectory
 
     t = np.arange(0.0, duration_s, 1.0 / RATE_HZ)
     ramp = np.clip((t - 0.4) / 0.8, 0.0, 1.0)
@@ -594,8 +594,8 @@ def test_validate_without_traces_writes_none(results: dict[str, Any], tmp_path: 
 def test_simulate_series_is_a_figure_series_of_the_same_runs(cli_results: dict[str, Any]) -> None:
     import gzip
 
-    from mrba_tune.closed_loop import SERIES
-    from mrba_tune.study_report import FIGURE_SERIES, is_figure_series, read_simulation_series
+    from mrba_tune.report.study import FIGURE_SERIES, is_figure_series, read_simulation_series
+    from mrba_tune.sim.closed_loop import SERIES
 
     raw = cli_results["series"].read_bytes()
     assert raw[:2] == b"\x1f\x8b" and is_figure_series(cli_results["series"])
@@ -619,7 +619,7 @@ def test_simulate_series_is_a_figure_series_of_the_same_runs(cli_results: dict[s
 
 
 def _study_page(results: dict[str, Any], cli_results: dict[str, Any], out: Path) -> Path:
-    from mrba_tune.study_report import write_study_report
+    from mrba_tune.report.study import write_study_report
 
     html, _ = write_study_report(
         out,
@@ -675,7 +675,7 @@ def test_study_report_bytes_are_reproducible(
 ) -> None:
     """The same files give the same page (the PDF's determinism is tested in test_report and
     by test_same_files_give_byte_identical_reports)."""
-    from mrba_tune.study_report import build_study_report
+    from mrba_tune.report.study import build_study_report
 
     again = build_study_report(
         model=results["model"],
@@ -692,7 +692,7 @@ def test_study_report_bytes_are_reproducible(
 
 
 def test_tuning_report_draws_the_robustness_map_and_names_missing_pareto_keys() -> None:
-    from mrba_tune.tuning_report import robustness_maps, tuning_report
+    from mrba_tune.report.tuning import robustness_maps, tuning_report
 
     entries = [
         {

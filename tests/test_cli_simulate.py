@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from mrba_tune.cli import main
-from mrba_tune.gains import paper_gains, save_gains
-from mrba_tune.robot import nominal_motor_model
-from mrba_tune.trajectories import HumanTrajectory
+from mrba_tune.control.gains import paper_gains, save_gains
+from mrba_tune.data.trajectories import HumanTrajectory
+from mrba_tune.plant.robot import nominal_motor_model
 
 RATE_HZ = 200.0
 
@@ -162,10 +162,10 @@ def test_unknown_controller_in_a_gain_file_exits_3(files: dict[str, Path]) -> No
 
 
 def test_table_1_rows_follow_the_papers_layout() -> None:
-    from mrba_tune.baseline import pid_gain_set
-    from mrba_tune.closed_loop import SimulationStudy, simulate
-    from mrba_tune.metrics import summarise
-    from mrba_tune.simulation_report import table_1_rows
+    from mrba_tune.report.simulation import table_1_rows
+    from mrba_tune.sim.closed_loop import SimulationStudy, simulate
+    from mrba_tune.sim.metrics import summarise
+    from mrba_tune.tune.pid_baseline import pid_gain_set
 
     t = np.arange(0.0, 1.2, 1 / RATE_HZ)
     walk = HumanTrajectory("w", t, np.clip(t - 0.2, 0, None) * 0.6, 0 * t, 0 * t, RATE_HZ, 0.2)

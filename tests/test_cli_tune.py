@@ -12,8 +12,8 @@ import yaml
 from test_differentiable_loop import gentle_walk, reference_model
 
 from mrba_tune.cli import main
+from mrba_tune.control.gains import load_gains
 from mrba_tune.fileio import sha256_file
-from mrba_tune.gains import load_gains
 
 SMALL = {
     "variables": {
@@ -212,12 +212,12 @@ def test_settings_arm_and_drive_change_what_tune_computes(
     """The exact evaluation inside ``tune`` of a fixed gain set (the paper's) follows the
     settings' ``arm`` and ``robot.drive``, and equals closed_loop.simulate_batch run with the
     same settings and the tuner's cost."""
-    from mrba_tune.closed_loop import simulate_batch
-    from mrba_tune.gains import paper_gains
-    from mrba_tune.plant import Plant
-    from mrba_tune.settings import load_settings_file
-    from mrba_tune.trajectories import load_trajectory
-    from mrba_tune.tuning import TuningConfig, exact_cost_terms, loop_plant
+    from mrba_tune.control.gains import paper_gains
+    from mrba_tune.data.trajectories import load_trajectory
+    from mrba_tune.plant.model import Plant
+    from mrba_tune.plant.settings import load_settings_file
+    from mrba_tune.sim.closed_loop import simulate_batch
+    from mrba_tune.tune.tuning import TuningConfig, exact_cost_terms, loop_plant
 
     tiny = {**SMALL, "sweep": {"sweep_points": 1, "workers": 1}}
     tiny["optimiser"] = {"starts": 1, "max_iterations": 1}

@@ -8,19 +8,19 @@ import math
 import numpy as np
 import pytest
 
-from mrba_tune.closed_loop import (
+from mrba_tune.control.controller import D_HAT_LIMIT_M_S
+from mrba_tune.control.gains import GainSet, PidGains, paper_gains
+from mrba_tune.data.trajectories import HumanTrajectory
+from mrba_tune.errors import BadInputError, ConfigError
+from mrba_tune.plant.drive import DRIVE_PRESETS
+from mrba_tune.plant.robot import RobotConfig, nominal_motor_model
+from mrba_tune.sim.closed_loop import (
     SERIES,
     SimulationResult,
     relative_pose,
     simulate,
     simulate_batch,
 )
-from mrba_tune.controller import D_HAT_LIMIT_M_S
-from mrba_tune.drive import DRIVE_PRESETS
-from mrba_tune.errors import BadInputError, ConfigError
-from mrba_tune.gains import GainSet, PidGains, paper_gains
-from mrba_tune.robot import RobotConfig, nominal_motor_model
-from mrba_tune.trajectories import HumanTrajectory
 
 RATE_HZ = 200.0
 MODEL = nominal_motor_model()
@@ -210,7 +210,7 @@ def test_linear_analysis_and_simulation_agree_on_stability() -> None:
     # Without Coulomb friction and with ideal sensors the loop is linear until it saturates, so
     # stability.py's spectral radius must predict the nonlinear simulation: bounded, unsaturated
     # and settling below 1, leaving the arm's reach above 1.
-    from mrba_tune.stability import actuators_from_model, bandwidth_to_beta, spectral_radius
+    from mrba_tune.control.stability import actuators_from_model, bandwidth_to_beta, spectral_radius
 
     model = nominal_motor_model(coulomb_friction=0.0)
     robot = SLOW_DRIVE
@@ -312,8 +312,8 @@ def test_walking_start_is_steady_following(gains: GainSet) -> None:
 
 
 def test_pid_baseline_procedure_picks_the_best_admissible_grid_point() -> None:
-    from mrba_tune.baseline import pid_gain_set, tune_pid_baseline
-    from mrba_tune.metrics import run_metrics
+    from mrba_tune.sim.metrics import run_metrics
+    from mrba_tune.tune.pid_baseline import pid_gain_set, tune_pid_baseline
 
     trajectories = [walk("a", 1.2), walk("b", 1.0, speed_m_s=0.4, turn_rad_s=0.4, onset_s=0.2)]
     result = tune_pid_baseline(trajectories, MODEL, kp_grid=(2.0, 6.0), ki_grid=(0.0, 5.0))
@@ -336,8 +336,8 @@ def test_pid_baseline_procedure_picks_the_best_admissible_grid_point() -> None:
 
 
 def test_pid_baseline_refuses_a_grid_without_a_stable_point() -> None:
-    from mrba_tune.baseline import tune_pid_baseline
     from mrba_tune.errors import NumericalError
+    from mrba_tune.tune.pid_baseline import tune_pid_baseline
 
     with pytest.raises(NumericalError, match="no grid point is stable"):
         # negative proportional gain: positive feedback, the person leaves the arm's reach
@@ -345,7 +345,7 @@ def test_pid_baseline_refuses_a_grid_without_a_stable_point() -> None:
 
 
 def test_simulation_study_round_trip() -> None:
-    from mrba_tune.closed_loop import SimulationStudy
+    from mrba_tune.sim.closed_loop import SimulationStudy
 
     trajectory = walk("w", 1.0)
     study = SimulationStudy(
@@ -412,7 +412,7 @@ def test_applied_observer_input_does_not_wind_up_on_the_controller_limit() -> No
 
 
 def test_pid_baseline_saturation_budget_boundary() -> None:
-    from mrba_tune.baseline import BaselineCandidate
+    from mrba_tune.tune.pid_baseline import BaselineCandidate
 
     at_budget = BaselineCandidate(4.0, 2.0, 1.0, True, saturation_s=1.0, clipped_s=0.0)
     assert at_budget.admissible(simulated_s=10.0, max_saturation_fraction=0.1)

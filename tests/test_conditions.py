@@ -6,12 +6,12 @@ import dataclasses
 
 import numpy as np
 
-from mrba_tune.closed_loop import simulate_batch
-from mrba_tune.conditions import CONDITIONS, Condition, condition_markdown, condition_table
-from mrba_tune.drive import DRIVE_PRESETS
-from mrba_tune.gains import paper_gains
-from mrba_tune.robot import RobotConfig, nominal_motor_model
-from mrba_tune.trajectories import HumanTrajectory
+from mrba_tune.control.gains import paper_gains
+from mrba_tune.data.trajectories import HumanTrajectory
+from mrba_tune.plant.drive import DRIVE_PRESETS
+from mrba_tune.plant.robot import RobotConfig, nominal_motor_model
+from mrba_tune.sim.closed_loop import simulate_batch
+from mrba_tune.sim.conditions import CONDITIONS, Condition, condition_markdown, condition_table
 
 RATE_HZ = 200.0
 
@@ -64,7 +64,7 @@ def test_condition_rows_are_the_simulations_they_name() -> None:
 
 
 def test_a_given_pid_is_used_in_every_row_and_rows_are_batched() -> None:
-    from mrba_tune.gains import GainSet, PidGains
+    from mrba_tune.control.gains import GainSet, PidGains
 
     pid = GainSet(controller="pid", pid=PidGains((6.0, 6.0), (3.0, 3.0), (0.02, 0.02), 20.0))
     model = nominal_motor_model()

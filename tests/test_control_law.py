@@ -9,14 +9,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mrba_tune.controller import (
+from mrba_tune.control.controller import (
     D_HAT_LIMIT_M_S,
     ControllerParameters,
     controller_step,
     initial_state,
     limit_command,
 )
-from mrba_tune.gains import ControllerLimits, paper_gains
+from mrba_tune.control.gains import ControllerLimits, paper_gains
 
 H = 1.0 / 200.0
 

@@ -16,15 +16,7 @@ import yaml
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from mrba_tune.arm import (
-    ArmGeometry,
-    clip_to_travel,
-    forward_kinematics,
-    in_workspace,
-    inverse_kinematics,
-    quantise,
-)
-from mrba_tune.controller import (
+from mrba_tune.control.controller import (
     Controller,
     ControllerParameters,
     StopReason,
@@ -34,8 +26,7 @@ from mrba_tune.controller import (
     linearising_command,
     observer_step_gains,
 )
-from mrba_tune.errors import BadInputError, ConfigError, UnsafeGainsError
-from mrba_tune.gains import (
+from mrba_tune.control.gains import (
     ControllerLimits,
     ForcedGainsWarning,
     GainFileChecksumError,
@@ -44,6 +35,15 @@ from mrba_tune.gains import (
     lqr_gain,
     paper_gains,
     save_gains,
+)
+from mrba_tune.errors import BadInputError, ConfigError, UnsafeGainsError
+from mrba_tune.plant.arm import (
+    ArmGeometry,
+    clip_to_travel,
+    forward_kinematics,
+    in_workspace,
+    inverse_kinematics,
+    quantise,
 )
 
 H = 1.0 / 200.0
@@ -245,7 +245,7 @@ def test_mixed_sample_rates_are_refused() -> None:
 
 
 def test_runtime_controller_from_gain_file_steps_like_the_gain_set(tmp_path) -> None:  # type: ignore[no-untyped-def]
-    from mrba_tune.gains import save_gains
+    from mrba_tune.control.gains import save_gains
 
     path = tmp_path / "gains.yaml"
     written = save_gains(paper_gains(), path)
@@ -466,7 +466,7 @@ def test_what_the_arm_reports_at_its_stops_is_never_out_of_travel(
     x: float, y: float, heading: float, quantised: bool
 ) -> None:
     # A person beyond the arm's travel: the arm reports its encoders held at the stops (rounded
-    # to whole counts), as mrba_tune.arm.measure models it. Those encoders are within travel;
+    # to whole counts), as mrba_tune.plant.arm.measure models it. Those encoders are within travel;
     # if they are inconsistent (the sliders no longer span the belt) that is an arm fault. The
     # pose check never refuses a reading that the encoder checks accept.
     arm = ArmGeometry()

@@ -8,14 +8,14 @@ from pathlib import Path
 
 import pytest
 
-from mrba_tune.closed_loop import simulate
-from mrba_tune.controller import Controller
-from mrba_tune.export import export_gains, gains_from_ros2
-from mrba_tune.gains import GainSet, PidGains, load_gains, save_gains
-from mrba_tune.gait import generate_scenario
-from mrba_tune.metrics import run_metrics
-from mrba_tune.robot import nominal_motor_model
-from mrba_tune.stability import bandwidth_to_beta
+from mrba_tune.control.controller import Controller
+from mrba_tune.control.gains import GainSet, PidGains, load_gains, save_gains
+from mrba_tune.control.stability import bandwidth_to_beta
+from mrba_tune.data.gait import generate_scenario
+from mrba_tune.export.ros2 import export_gains, gains_from_ros2
+from mrba_tune.plant.robot import nominal_motor_model
+from mrba_tune.sim.closed_loop import simulate
+from mrba_tune.sim.metrics import run_metrics
 
 
 def _tuned_like(controller: str) -> GainSet:

@@ -10,10 +10,22 @@ import math
 import numpy as np
 import pytest
 
-from mrba_tune.arm import ArmGeometry
-from mrba_tune.closed_loop import simulate, simulate_batch
-from mrba_tune.controller import D_HAT_LIMIT_M_S
-from mrba_tune.differentiable_loop import (
+from mrba_tune.control.controller import D_HAT_LIMIT_M_S
+from mrba_tune.control.gains import (
+    OBSERVER_INPUTS,
+    ControllerLimits,
+    GainSet,
+    PidGains,
+    paper_gains,
+)
+from mrba_tune.data.trajectories import HumanTrajectory
+from mrba_tune.errors import ConfigError
+from mrba_tune.ident.motor_model import ChannelModel, MotorModel, Parameter
+from mrba_tune.plant.arm import ArmGeometry
+from mrba_tune.plant.drive import DRIVE_PRESETS
+from mrba_tune.plant.model import Plant
+from mrba_tune.plant.robot import RobotConfig
+from mrba_tune.sim.casadi_loop import (
     OUTPUT_INDEX,
     LoopPlant,
     Smoothing,
@@ -23,14 +35,8 @@ from mrba_tune.differentiable_loop import (
     rollout_numeric,
     smooth_clip,
 )
-from mrba_tune.drive import DRIVE_PRESETS
-from mrba_tune.errors import ConfigError
-from mrba_tune.gains import OBSERVER_INPUTS, ControllerLimits, GainSet, PidGains, paper_gains
-from mrba_tune.motor_model import ChannelModel, MotorModel, Parameter
-from mrba_tune.plant import Plant
-from mrba_tune.robot import RobotConfig
-from mrba_tune.trajectories import HumanTrajectory
-from mrba_tune.tuning import (
+from mrba_tune.sim.closed_loop import simulate, simulate_batch
+from mrba_tune.tune.tuning import (
     TuningConfig,
     build_objective,
     exact_cost_terms,

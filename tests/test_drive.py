@@ -10,17 +10,17 @@ import numpy as np
 import pytest
 
 from mrba_tune.cli import main
-from mrba_tune.drive import (
+from mrba_tune.errors import ConfigError
+from mrba_tune.plant.drive import (
     DRIVE_PRESETS,
     DriveModel,
     drive_from_setting,
     fit_speed_step,
     step_response,
 )
-from mrba_tune.errors import ConfigError
-from mrba_tune.plant import Plant, advance_sample, initial_drive_state
-from mrba_tune.robot import RobotConfig, nominal_motor_model
-from mrba_tune.settings import load_settings_file
+from mrba_tune.plant.model import Plant, advance_sample, initial_drive_state
+from mrba_tune.plant.robot import RobotConfig, nominal_motor_model
+from mrba_tune.plant.settings import load_settings_file
 
 
 def test_presets_and_settings() -> None:

@@ -17,18 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mrba_tune.cli import main
-from mrba_tune.drive import DRIVE_PRESETS
-from mrba_tune.errors import ConfigError, UnsafeGainsError
-from mrba_tune.export import (
-    flatten_parameters,
-    format_double,
-    format_ros2_parameter_file,
-    gains_from_ros2,
-    read_ros2_parameter_file,
-    ros2_parameters,
-    write_ros2_parameter_file,
-)
-from mrba_tune.gains import (
+from mrba_tune.control.gains import (
     OBSERVER_INPUTS,
     ControllerLimits,
     ForcedGainsWarning,
@@ -40,8 +29,19 @@ from mrba_tune.gains import (
     paper_gains,
     save_gains,
 )
-from mrba_tune.motor_model import ChannelModel, MotorModel, Parameter
-from mrba_tune.stability import max_stable_delay
+from mrba_tune.control.stability import max_stable_delay
+from mrba_tune.errors import ConfigError, UnsafeGainsError
+from mrba_tune.export.ros2 import (
+    flatten_parameters,
+    format_double,
+    format_ros2_parameter_file,
+    gains_from_ros2,
+    read_ros2_parameter_file,
+    ros2_parameters,
+    write_ros2_parameter_file,
+)
+from mrba_tune.ident.motor_model import ChannelModel, MotorModel, Parameter
+from mrba_tune.plant.drive import DRIVE_PRESETS
 
 WHEELS = WheelParameters((0.5, 0.55), (0.925, 1.0), (2.0, 0.5))
 positive = st.floats(min_value=1e-6, max_value=1e6, allow_nan=False, allow_infinity=False)

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from mrba_tune.figures import (
+from mrba_tune.report.figures import (
     RunTrace,
     bode_step_figure,
     envelope,
@@ -38,7 +38,7 @@ def test_envelope_keeps_every_peak_and_leaves_short_series_alone() -> None:
 
 def test_bode_and_step_of_the_linearised_wheel_match_the_first_order_formula() -> None:
     """k_u / (J s + b): |G(jw)| = k_u / sqrt(b^2 + J^2 w^2), step (k_u / b)(1 - exp(-b t / J))."""
-    from mrba_tune.motor_model import MotorModel
+    from mrba_tune.ident.motor_model import MotorModel
 
     model = MotorModel.load(MODEL)
     wheels = linear_wheels(model)
@@ -201,8 +201,8 @@ def test_fig6_keeps_the_stable_runs_readable_and_says_what_it_clipped() -> None:
 
 
 def test_pole_map_draws_every_pole_and_its_radius() -> None:
-    from mrba_tune.gains import paper_gains
-    from mrba_tune.stability import closed_loop_poles
+    from mrba_tune.control.gains import paper_gains
+    from mrba_tune.control.stability import closed_loop_poles
 
     poles = closed_loop_poles(paper_gains())
     fig = pole_map_figure([("paper gains", poles)])
@@ -214,7 +214,7 @@ def test_pole_map_draws_every_pole_and_its_radius() -> None:
 
 
 def test_pareto_figure_draws_the_front_of_the_stable_sweep_points() -> None:
-    from mrba_tune.figures import pareto_figure
+    from mrba_tune.report.figures import pareto_figure
 
     sweep = {
         "tracking_cm2": [5.0, 3.0, 4.0, 1.0, 0.5, None],

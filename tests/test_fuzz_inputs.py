@@ -87,7 +87,7 @@ def model(workspace: Path) -> Path:
 
 @pytest.fixture(scope="module")
 def gain_text(workspace: Path) -> str:
-    from mrba_tune.gains import paper_gains, save_gains
+    from mrba_tune.control.gains import paper_gains, save_gains
 
     path = workspace / "gains.yaml"
     save_gains(paper_gains(), path)
@@ -322,7 +322,7 @@ def broken_gain_files(draw: st.DrawFn, text: str) -> str:
 
 def _parses_to(text: str, folder: Path) -> Any:
     """What the file means: the canonical gain content and the checksum, or the raw data."""
-    from mrba_tune.gains import GainSet
+    from mrba_tune.control.gains import GainSet
 
     probe = folder / "probe.yaml"
     probe.write_text(text, encoding="utf-8")
@@ -460,7 +460,7 @@ def test_fuzzed_study_files_are_refused_at_load_writing_nothing(
     monkeypatch: pytest.MonkeyPatch,
     mutation: tuple[str, Any],
 ) -> None:
-    import mrba_tune.study as study_module
+    import mrba_tune.study.pipeline as study_module
 
     def never(*args: Any, **kwargs: Any) -> Any:
         raise AssertionError(f"a study with mutation {mutation} was accepted and started")
@@ -478,7 +478,7 @@ def test_the_unmutated_fuzz_study_is_valid(
     workspace: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """The base of the study mutations passes every load check, so each mutation is the cause."""
-    import mrba_tune.study as study_module
+    import mrba_tune.study.pipeline as study_module
 
     started: list[Any] = []
     monkeypatch.setattr(study_module, "_run_stages", lambda *args: started.append(args) or 1 / 0)

@@ -16,9 +16,7 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mrba_tune.drive import DRIVE_PRESETS
-from mrba_tune.errors import ConfigError, UnsafeGainsError
-from mrba_tune.gains import (
+from mrba_tune.control.gains import (
     OBSERVER_INPUTS,
     SAFETY_MARGIN_FLOOR,
     ControllerLimits,
@@ -39,7 +37,9 @@ from mrba_tune.gains import (
     save_gains,
     write_gain_file,
 )
-from mrba_tune.stability import max_stable_delay
+from mrba_tune.control.stability import max_stable_delay
+from mrba_tune.errors import ConfigError, UnsafeGainsError
+from mrba_tune.plant.drive import DRIVE_PRESETS
 
 #: Two slightly different wheels (the nominal 24 V wheelchair wheel and a 10 % heavier one).
 WHEELS = WheelParameters((0.5, 0.55), (0.925, 0.925), (2.0, 2.1))

@@ -1,4 +1,4 @@
-"""Tests of mrba_tune.gait: the seeded gait generator and its agreement with real trials."""
+"""Tests of mrba_tune.data.gait: the seeded gait generator and its agreement with real trials."""
 
 from __future__ import annotations
 
@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 
 from mrba_tune.cli import main
-from mrba_tune.errors import ConfigError
-from mrba_tune.gait import (
+from mrba_tune.data.gait import (
     LEAD_IN_S,
     MODES,
     GaitParameters,
@@ -17,7 +16,8 @@ from mrba_tune.gait import (
     generate_scenario,
     render_segments,
 )
-from mrba_tune.trajectories import gait_features, load_trajectory, path_length_m
+from mrba_tune.data.trajectories import gait_features, load_trajectory, path_length_m
+from mrba_tune.errors import ConfigError
 
 DATA = Path(__file__).resolve().parents[1] / "datasets" / "walking"
 REAL_TRIALS = {

@@ -7,22 +7,22 @@ import dataclasses
 import numpy as np
 import pytest
 
-from mrba_tune.drive_synthetic import (
-    REFERENCE_WHEELS,
-    make_log,
-    reference_model,
-    to_drive_log,
-)
+from mrba_tune.data.logs import DriveLog
 from mrba_tune.errors import ConfigError
-from mrba_tune.identification import (
+from mrba_tune.ident.fit import (
     FitResult,
     _build_rollout,
     equation_error_estimate,
     identify,
     parse_fixes,
 )
-from mrba_tune.logs import DriveLog
-from mrba_tune.motor_model import MotorModel, Parameter
+from mrba_tune.ident.motor_model import MotorModel, Parameter
+from mrba_tune.ident.synthetic import (
+    REFERENCE_WHEELS,
+    make_log,
+    reference_model,
+    to_drive_log,
+)
 
 
 def _logs(seed: int, model: MotorModel | None = None, duration: float = 30.0) -> list[DriveLog]:
@@ -139,7 +139,7 @@ def test_unexcited_log_warns_about_identifiability() -> None:
     t = np.arange(2000) / 200.0
     model = reference_model()
     volts = np.full((2000, 2), 12.0)
-    from mrba_tune.drive_synthetic import simulate_truth
+    from mrba_tune.ident.synthetic import simulate_truth
 
     speed, _ = simulate_truth(t, volts, model, substeps=1)
     speed += 0.05 * np.random.default_rng(0).standard_normal(speed.shape)
@@ -207,7 +207,7 @@ def test_counts_log_is_fitted_on_position_to_truth() -> None:
     ],
 )
 def test_declared_axis_from_column_units(column_map, axis):
-    from mrba_tune.identification import declared_axis
+    from mrba_tune.ident.fit import declared_axis
 
     found, note = declared_axis(column_map)
     assert found == axis
@@ -216,7 +216,7 @@ def test_declared_axis_from_column_units(column_map, axis):
 
 def test_declared_axis_conflict_is_refused():
     from mrba_tune.errors import ConfigError
-    from mrba_tune.identification import declared_axis
+    from mrba_tune.ident.fit import declared_axis
 
     with pytest.raises(ConfigError, match="declare both kinds of axis"):
         declared_axis({"position_left": "x_m", "position_right": "q_rad"})

@@ -7,14 +7,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mrba_tune.errors import LogFormatError
-from mrba_tune.logs import (
+from mrba_tune.data.logs import (
     MIN_SAMPLES,
     read_drive_log,
     read_drive_logs,
     write_drive_log,
     zero_phase_derivative,
 )
+from mrba_tune.errors import LogFormatError
 
 
 def _columns(n: int = 200) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -251,7 +251,7 @@ def test_a_declared_unit_that_does_not_fit_is_refused_too(tmp_path: Path) -> Non
 
 
 def test_boundaries_of_the_plausible_rate(tmp_path: Path) -> None:
-    from mrba_tune.logs import MIN_RATE_HZ
+    from mrba_tune.data.logs import MIN_RATE_HZ
 
     t, cols = _columns(100)
     at_floor = tmp_path / "floor.csv"
@@ -355,7 +355,7 @@ def test_a_log_object_passes_through_the_readers(tmp_path: Path) -> None:
 def test_a_log_over_the_size_cap_is_refused_before_parsing(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import mrba_tune.logs as logs
+    import mrba_tune.data.logs as logs
 
     path = tmp_path / "big.csv"
     path.write_text("\n".join(_csv_text()) + "\n")

@@ -11,9 +11,11 @@ import pytest
 from hypothesis import Phase, given, settings
 from hypothesis import strategies as st
 
-from mrba_tune.closed_loop import SERIES, SimulationResult, simulate_batch
-from mrba_tune.gains import paper_gains
-from mrba_tune.metrics import (
+from mrba_tune.control.gains import paper_gains
+from mrba_tune.data.trajectories import HumanTrajectory
+from mrba_tune.plant.robot import nominal_motor_model
+from mrba_tune.sim.closed_loop import SERIES, SimulationResult, simulate_batch
+from mrba_tune.sim.metrics import (
     SCHEMA,
     MetricsReport,
     metrics_report,
@@ -21,8 +23,6 @@ from mrba_tune.metrics import (
     run_metrics,
     summarise,
 )
-from mrba_tune.robot import nominal_motor_model
-from mrba_tune.trajectories import HumanTrajectory
 
 RATE_HZ = 200.0
 

@@ -10,9 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mrba_tune.drive_synthetic import reference_model
 from mrba_tune.errors import ConfigError
-from mrba_tune.motor_model import (
+from mrba_tune.ident.motor_model import (
     ChannelModel,
     MotorModel,
     Parameter,
@@ -22,6 +21,7 @@ from mrba_tune.motor_model import (
     first_order_step,
     first_order_step_symbolic,
 )
+from mrba_tune.ident.synthetic import reference_model
 
 PARAMS = {
     "inertia": 0.78,
@@ -249,7 +249,7 @@ def test_coupled_wheel_parameters_give_the_straight_line_inertia() -> None:
 
 
 def _linear_axis():
-    from mrba_tune.motor_model import LINEAR_PARAMETERS, ChannelModel, MotorModel, Parameter
+    from mrba_tune.ident.motor_model import LINEAR_PARAMETERS, ChannelModel, MotorModel, Parameter
 
     values = {"inertia": 2.0, "input_gain": 5.0, "viscous_friction": 10.0}
     values |= {"coulomb_friction": 1.5, "torque_offset": 0.2}
@@ -258,7 +258,7 @@ def _linear_axis():
 
 
 def test_linear_axis_round_trips_and_names_its_units(tmp_path):
-    from mrba_tune.motor_model import MotorModel
+    from mrba_tune.ident.motor_model import MotorModel
 
     model = _linear_axis()
     path = tmp_path / "axis.yaml"
@@ -278,8 +278,8 @@ def test_linear_axis_round_trips_and_names_its_units(tmp_path):
 
 
 def test_rotary_is_the_default_and_named_in_the_file(tmp_path):
-    from mrba_tune.motor_model import MotorModel
-    from mrba_tune.robot import nominal_motor_model
+    from mrba_tune.ident.motor_model import MotorModel
+    from mrba_tune.plant.robot import nominal_motor_model
 
     model = nominal_motor_model()
     assert model.axis == "rotary"
@@ -292,7 +292,7 @@ def test_rotary_is_the_default_and_named_in_the_file(tmp_path):
 
 
 def test_bad_axis_kinds_are_refused():
-    from mrba_tune.motor_model import MotorModel
+    from mrba_tune.ident.motor_model import MotorModel
 
     data = _linear_axis().to_dict()
     with pytest.raises(ConfigError, match=r"axis: unknown axis kind 'prismatic'"):

@@ -13,7 +13,7 @@ import json
 from pathlib import Path
 
 from mrba_tune.cli import main
-from mrba_tune.drive_synthetic import reference_model
+from mrba_tune.ident.synthetic import reference_model
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_TABLE_1_PROPOSED_CM = {"mean": (0.28, 0.50), "max": (1.39, 1.73)}

@@ -10,14 +10,14 @@ import pytest
 
 from mrba_tune import __version__
 from mrba_tune.errors import ConfigError
-from mrba_tune.provenance import (
+from mrba_tune.report.document import Report
+from mrba_tune.report.provenance import (
     Provenance,
     add_provenance,
     collect_provenance,
     command_line,
     input_record,
 )
-from mrba_tune.report import Report
 
 # SHA-256 of b"abc" (FIPS 180-2, appendix B.1).
 ABC_SHA256 = "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
@@ -59,7 +59,7 @@ def test_roles_with_several_files_keep_their_order(tmp_path: Path) -> None:
 
 
 def test_gain_file_facts_are_repeated(tmp_path: Path) -> None:
-    from mrba_tune.gains import paper_gains, save_gains
+    from mrba_tune.control.gains import paper_gains, save_gains
 
     path = tmp_path / "gains.yaml"
     written = save_gains(paper_gains(), path)
@@ -120,8 +120,8 @@ def test_paths_are_relative_to_the_report_folder_and_sha256sum_checks_them(
     import shutil
     import subprocess
 
-    from mrba_tune.provenance import display_name, display_path
-    from mrba_tune.report import Preformatted
+    from mrba_tune.report.document import Preformatted
+    from mrba_tune.report.provenance import display_name, display_path
 
     data = tmp_path / "data"
     data.mkdir()

@@ -8,7 +8,7 @@ from html.parser import HTMLParser
 import pytest
 from matplotlib.figure import Figure as MplFigure
 
-from mrba_tune.report import (
+from mrba_tune.report.document import (
     _MARGIN_PT,
     _MONO_EM,
     Report,
@@ -179,7 +179,7 @@ def test_wide_table_wraps_inside_the_page_and_long_table_repeats_its_header() ->
 
 
 def test_long_paragraph_stays_inside_the_margins() -> None:
-    from mrba_tune.report import _text_width_pt
+    from mrba_tune.report.document import _text_width_pt
 
     report = Report("Prose")
     report.paragraph("Measured wheel speed against the free-run estimate. " * 30)
@@ -265,7 +265,7 @@ def test_the_page_check_sees_a_page_that_is_not_a4() -> None:
 def test_html_comes_from_the_shipped_templates() -> None:
     from importlib.resources import files
 
-    from mrba_tune.report import template_text
+    from mrba_tune.report.document import template_text
 
     folder = files("mrba_tune").joinpath("templates")
     names = sorted(p.name for p in folder.iterdir())
@@ -277,7 +277,7 @@ def test_html_comes_from_the_shipped_templates() -> None:
 
 
 def test_missing_template_is_a_clear_error(monkeypatch: pytest.MonkeyPatch) -> None:
-    import mrba_tune.report as report_module
+    import mrba_tune.report.document as report_module
 
     monkeypatch.setattr(report_module, "TEMPLATE_FOLDER", "no-such-folder")
     with pytest.raises(FileNotFoundError, match="no-such-folder/report.html.j2 is missing"):
@@ -310,7 +310,8 @@ def test_an_installed_package_finds_its_templates(tmp_path: object) -> None:
             if path.is_file() and (path.suffix == ".py" or declared):
                 bundle.write(path, f"mrba_tune/{relative}")
     script = (
-        "import mrba_tune, sys; from mrba_tune.report import Report; r = Report('Zipped'); "
+        "import mrba_tune, sys; from mrba_tune.report.document import Report; "
+        "r = Report('Zipped'); "
         "r.heading('A'); r.paragraph('b'); sys.stdout.write(mrba_tune.__file__ + '\\n' + "
         "r.to_html())"
     )
@@ -329,7 +330,7 @@ def test_an_installed_package_finds_its_templates(tmp_path: object) -> None:
 
 
 def test_cell_tooltip_and_class_reach_the_html() -> None:
-    from mrba_tune.report import Cell
+    from mrba_tune.report.document import Cell
 
     report = Report("Cells")
     cell = Cell("0123\u2026", title="0123456789", css_class="hash")

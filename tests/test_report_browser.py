@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 from matplotlib.figure import Figure as MplFigure
 
-from mrba_tune.report import Report
+from mrba_tune.report.document import Report
 
 CHROMIUM = shutil.which("chromium")
 TIMEOUT_S = 120
@@ -107,8 +107,8 @@ def test_the_check_sees_a_page_error(tmp_path: Path) -> None:
 def test_rebuilt_validation_report_renders_without_errors(tmp_path: Path) -> None:
     """The real thing: a report rebuilt from a model, a drive log and its validation JSON."""
     from mrba_tune.fileio import write_json_atomic
-    from mrba_tune.study_report import rebuild_report
-    from mrba_tune.validation import validate_logs
+    from mrba_tune.ident.validation import validate_logs
+    from mrba_tune.report.study import rebuild_report
 
     data = Path(__file__).resolve().parents[1] / "datasets" / "drive" / "synthetic"
     log = tmp_path / "log.csv"

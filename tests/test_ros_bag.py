@@ -14,10 +14,10 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from mrba_tune.cli import main
-from mrba_tune.drive_synthetic import make_log, reference_model
+from mrba_tune.data.ros_bag import read_bag_frame, read_bag_log
 from mrba_tune.errors import LogFormatError, MrbaTuneError
-from mrba_tune.motor_model import MotorModel
-from mrba_tune.ros_bag import read_bag_frame, read_bag_log
+from mrba_tune.ident.motor_model import MotorModel
+from mrba_tune.ident.synthetic import make_log, reference_model
 
 TYPES = get_typestore(Stores.ROS2_HUMBLE)
 JOINT_STATE = "sensor_msgs/msg/JointState"

@@ -6,7 +6,8 @@ simulation, the robustness map and check_gains.
 
 Where the expected values come from: ``_paper_matrix`` (the paper's eqs. in a few lines of numpy),
 ``HandLoop`` (the loop of one axis as a scalar per-sample recursion written from the docstrings of
-mrba_tune.drive and mrba_tune.controller, turned into a matrix by stepping unit vectors), the
+mrba_tune.plant.drive and mrba_tune.control.controller, turned into a matrix by stepping unit
+vectors), the
 Jury bound ``a < 2 sin(pi / (2 (2 n + 1)))`` of ``z^(n+1) - z^n + a``, and the nonlinear
 simulator. None of them calls the builders under test.
 """
@@ -21,13 +22,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mrba_tune.drive import DRIVE_PRESETS, DriveModel
-from mrba_tune.errors import ConfigError
-from mrba_tune.gains import ControllerLimits, GainSet, PidGains, paper_gains
-from mrba_tune.motor_model import first_order_step
-from mrba_tune.plant import Plant, advance_sample, initial_drive_state
-from mrba_tune.robot import RobotConfig, nominal_motor_model
-from mrba_tune.stability import (
+from mrba_tune.control.gains import ControllerLimits, GainSet, PidGains, paper_gains
+from mrba_tune.control.stability import (
     MAP_KEYS,
     LinearDrive,
     ObserverAnalysis,
@@ -52,6 +48,11 @@ from mrba_tune.stability import (
     spectral_radius,
     zoh_coefficients,
 )
+from mrba_tune.errors import ConfigError
+from mrba_tune.ident.motor_model import first_order_step
+from mrba_tune.plant.drive import DRIVE_PRESETS, DriveModel
+from mrba_tune.plant.model import Plant, advance_sample, initial_drive_state
+from mrba_tune.plant.robot import RobotConfig, nominal_motor_model
 
 H = 1.0 / 200.0
 K_PAPER = math.sqrt(200.0)
@@ -530,7 +531,7 @@ def test_casadi_pid_matrix_equals_the_numpy_matrix() -> None:
 
 
 def test_different_wheels_are_each_analysed_on_both_sides() -> None:
-    from mrba_tune.motor_model import MotorModel
+    from mrba_tune.ident.motor_model import MotorModel
 
     # The right wheel alone (J = 0.25) makes the 200 Hz loop unstable; the left (J = 0.5) not.
     left, right = nominal_motor_model(inertia=0.5), nominal_motor_model(inertia=0.25)
@@ -581,8 +582,8 @@ def test_linear_verdict_and_nonlinear_simulation_agree_on_stability() -> None:
     # A 5 mm nudge of a standing person; no voltage limit, limits far away, no Coulomb friction,
     # exact sensors: the simulated loop is linear until the error is large, so an unstable
     # linear loop grows the error well past the nudge and a stable one decays it to nothing.
-    from mrba_tune.closed_loop import simulate_batch
-    from mrba_tune.trajectories import HumanTrajectory
+    from mrba_tune.data.trajectories import HumanTrajectory
+    from mrba_tune.sim.closed_loop import simulate_batch
 
     t = np.arange(0.0, 2.0, H)
     nudge = 0.005 * np.clip((t - 0.1) / 0.2, 0.0, 1.0)

@@ -6,7 +6,7 @@ import pytest
 
 from mrba_tune.errors import ConfigError
 from mrba_tune.fileio import write_text_atomic
-from mrba_tune.stages import StageOutcome, StageRunner
+from mrba_tune.study.stages import StageOutcome, StageRunner
 
 
 def _pipeline(tmp: Path, weight: float, calls: list[str]) -> list[StageOutcome]:

@@ -19,7 +19,7 @@ import pytest
 
 from mrba_tune.cli import main
 from mrba_tune.fileio import dump_yaml
-from mrba_tune.study import load_study, run_study
+from mrba_tune.study.pipeline import load_study, run_study
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "datasets"
@@ -36,7 +36,7 @@ TINY_TUNING: dict[str, Any] = {
 def _study_text(folder: Path, name: str, drive_log: Path, tuning: dict[str, Any]) -> Path:
     walk = folder / "walk_12s.csv"
     if not walk.exists():
-        from mrba_tune.gait import generate_scenario
+        from mrba_tune.data.gait import generate_scenario
 
         generate_scenario(
             ("stepping_in_place", "straight", "turning"), duration_s=12.0, seed=3
@@ -87,7 +87,7 @@ def _variant(base: tuple[Path, Path], name: str, log: Path, tuning: dict[str, An
 
 
 def test_study_writes_every_stage_output(base: tuple[Path, Path]) -> None:
-    from mrba_tune.gains import load_gains
+    from mrba_tune.control.gains import load_gains
 
     _, out = base
     for name in ("model.yaml", "validation.json", "metrics_paper.json", "gains.yaml"):
@@ -273,7 +273,7 @@ def test_stage_records_bind_each_output_to_the_run_that_wrote_it(base: tuple[Pat
 def test_a_second_run_into_a_locked_folder_exits_3_naming_the_lock(
     base: tuple[Path, Path], capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from mrba_tune.study import output_lock
+    from mrba_tune.study.pipeline import output_lock
 
     folder, _ = base
     path = _variant(base, "locked", folder / "drive.csv", TINY_TUNING)
@@ -407,7 +407,7 @@ def test_output_lock_records_its_owner_and_refuses_a_second_holder(tmp_path: Pat
     import socket
 
     from mrba_tune.errors import ConfigError
-    from mrba_tune.study import output_lock
+    from mrba_tune.study.pipeline import output_lock
 
     path = tmp_path / ".mrba-tune.lock"
     with output_lock(tmp_path, "s.yaml") as lock:
@@ -432,14 +432,14 @@ def test_a_lock_held_by_another_process_is_refused_then_taken_over_after_sigkill
     tmp_path: Path,
 ) -> None:
     from mrba_tune.errors import ConfigError
-    from mrba_tune.study import output_lock
+    from mrba_tune.study.pipeline import output_lock
 
     holder = subprocess.Popen(
         [
             sys.executable,
             "-c",
             "import sys, time, pathlib\n"
-            "from mrba_tune.study import output_lock\n"
+            "from mrba_tune.study.pipeline import output_lock\n"
             "with output_lock(pathlib.Path(sys.argv[1])):\n"
             "    print('HELD', flush=True)\n"
             "    time.sleep(120)\n",

@@ -1,4 +1,4 @@
-"""Tests of mrba_tune.trajectories: readers, resampling, gaps, onset, validation, heading."""
+"""Tests of mrba_tune.data.trajectories: readers, resampling, gaps, onset, validation, heading."""
 
 from __future__ import annotations
 
@@ -10,8 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mrba_tune.errors import TrajectoryFormatError
-from mrba_tune.trajectories import (
+from mrba_tune.data.trajectories import (
     CMU_UNIT_M,
     MIN_DURATION_S,
     ONSET_MIN_DURATION_S,
@@ -24,6 +23,7 @@ from mrba_tune.trajectories import (
     load_trajectory,
     path_length_m,
 )
+from mrba_tune.errors import TrajectoryFormatError
 
 DATA = Path(__file__).resolve().parents[1] / "datasets" / "walking"
 QUALISYS = DATA / "qualisys_c3d" / "Qualisys.c3d"
@@ -524,7 +524,7 @@ def test_path_length_ignores_sway():
 def test_gait_features_round_trip_and_short_walk_refused():
     features = GaitFeatures(1.0, 1.8, 0.1, 0.9, 0.02, 0.9, 0.07, 3.0)
     assert GaitFeatures.from_dict(features.to_dict()) == features
-    from mrba_tune.trajectories import gait_features
+    from mrba_tune.data.trajectories import gait_features
 
     time_s = np.arange(400) / 200.0
     standing = HumanTrajectory("s", time_s, 0 * time_s, 0 * time_s, 0 * time_s, 200.0, 0.0)

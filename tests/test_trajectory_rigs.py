@@ -16,13 +16,13 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from mrba_tune.errors import TrajectoryFormatError
-from mrba_tune.trajectories import (
+from mrba_tune.data.trajectories import (
     MAX_PELVIS_SPEED_M_S,
     load_trajectory,
     parse_length_unit,
     trajectory_from_samples,
 )
+from mrba_tune.errors import TrajectoryFormatError
 
 # File frame of a Y-up file from the Z-up world: file X = x, file Y = z (up), file Z = -y.
 Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
@@ -271,7 +271,7 @@ def test_speed_limit_boundary():
 
 
 def _nominal_model(tmp_path: Path) -> Path:
-    from mrba_tune.robot import nominal_motor_model
+    from mrba_tune.plant.robot import nominal_motor_model
 
     model = tmp_path / "model.yaml"
     nominal_motor_model().save(model)
@@ -332,7 +332,7 @@ def test_cli_simulates_a_bvh_walk_end_to_end(tmp_path, capsys):
 def test_study_walking_keys_become_flags(tmp_path):
     from mrba_tune.errors import ConfigError
     from mrba_tune.fileio import dump_yaml
-    from mrba_tune.study import load_study
+    from mrba_tune.study.pipeline import load_study
 
     (tmp_path / "log.csv").write_text("time,voltage,velocity\n")
     (tmp_path / "walk.bvh").write_text("")

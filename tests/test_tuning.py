@@ -15,14 +15,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from test_differentiable_loop import gentle_walk, loop_for, reference_model
 
-from mrba_tune.drive import DRIVE_PRESETS
+from mrba_tune.control.gains import GainSet, PidGains, paper_gains
+from mrba_tune.control.stability import bandwidth_to_beta, spectral_radius
+from mrba_tune.data.trajectories import HumanTrajectory
 from mrba_tune.errors import ConfigError
-from mrba_tune.gains import GainSet, PidGains, paper_gains
-from mrba_tune.plant import Plant
-from mrba_tune.robot import RobotConfig
-from mrba_tune.stability import bandwidth_to_beta, spectral_radius
-from mrba_tune.trajectories import HumanTrajectory
-from mrba_tune.tuning import (
+from mrba_tune.plant.drive import DRIVE_PRESETS
+from mrba_tune.plant.model import Plant
+from mrba_tune.plant.robot import RobotConfig
+from mrba_tune.tune.tuning import (
     STATUS_CONVERGED,
     EvaluationSetup,
     TuningConfig,
@@ -440,7 +440,7 @@ def test_constraints_follow_the_plant_drive_delay_and_observer_input(observer_in
     within their radii."""
     import casadi as ca
 
-    from mrba_tune.stability import single_wheel_plants
+    from mrba_tune.control.stability import single_wheel_plants
 
     model = reference_model()
     robot = RobotConfig(delay_samples=1)

@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mrba_tune.drive_synthetic import make_log, reference_model, to_drive_log
-from mrba_tune.identification import fit_percent, identify
-from mrba_tune.validation import (
+from mrba_tune.ident.fit import fit_percent, identify
+from mrba_tune.ident.synthetic import make_log, reference_model, to_drive_log
+from mrba_tune.ident.validation import (
     ValidationResult,
     allowed_outside,
     cross_correlation,
@@ -96,7 +96,7 @@ def test_validation_result_round_trip(data: tuple[list, list]) -> None:
 def test_constant_speed_log_gives_null_fit_percent_in_json() -> None:
     import json
 
-    from mrba_tune.logs import DriveLog
+    from mrba_tune.data.logs import DriveLog
 
     t = np.arange(400) / 200.0
     log = DriveLog(
@@ -122,7 +122,7 @@ LINEAR = {
 
 
 def _linear_model(values: dict[str, float] | None = None):
-    from mrba_tune.motor_model import LINEAR_PARAMETERS, ChannelModel, MotorModel, Parameter
+    from mrba_tune.ident.motor_model import LINEAR_PARAMETERS, ChannelModel, MotorModel, Parameter
 
     values = values or LINEAR
     parameters = {k: Parameter(v, 0.0, LINEAR_PARAMETERS[k], True) for k, v in values.items()}
@@ -131,8 +131,8 @@ def _linear_model(values: dict[str, float] | None = None):
 
 def _position_log(seed: int, noise_m: float, duration_s: float = 20.0):
     """A linear-axis position log [m] with white Gaussian position noise (known truth)."""
-    from mrba_tune.drive_synthetic import excitation, simulate_truth
-    from mrba_tune.logs import DriveLog
+    from mrba_tune.data.logs import DriveLog
+    from mrba_tune.ident.synthetic import excitation, simulate_truth
 
     rng = np.random.default_rng(seed)
     time_s = np.arange(int(duration_s * 500)) / 500.0
@@ -143,8 +143,8 @@ def _position_log(seed: int, noise_m: float, duration_s: float = 20.0):
 
 
 def test_position_residual_is_the_differenced_position_error() -> None:
-    from mrba_tune.logs import DriveLog
-    from mrba_tune.validation import _position_residual
+    from mrba_tune.data.logs import DriveLog
+    from mrba_tune.ident.validation import _position_residual
 
     time_s = np.array([0.0, 0.5, 1.0, 2.0])
     log = DriveLog("h.csv", time_s, np.ones((4, 1)), np.zeros((4, 1)), "position", ("axis",), "")
@@ -174,8 +174,8 @@ def test_axis_quantised_position_log_true_model_passes_the_cross_correlation() -
     voltage (it fails whiteness: quantisation at steady speed is periodic, not white)."""
     from pathlib import Path
 
-    from mrba_tune.logs import read_drive_log
-    from mrba_tune.motor_model import MotorModel
+    from mrba_tune.data.logs import read_drive_log
+    from mrba_tune.ident.motor_model import MotorModel
 
     data = Path(__file__).resolve().parents[1] / "datasets" / "drive" / "synthetic"
     model = MotorModel.load(data / "reference_axis.yaml")

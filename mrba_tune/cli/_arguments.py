@@ -67,7 +67,7 @@ def non_negative_int(text: str) -> int:
 
 def length_unit(text: str) -> float:
     """argparse type for ``--length-unit``: m, cm, mm, in, cmu, or metres per file unit."""
-    from mrba_tune.trajectories import parse_length_unit
+    from mrba_tune.data.trajectories import parse_length_unit
 
     try:
         return parse_length_unit(text)

@@ -7,7 +7,7 @@ spectral radius, largest stable computation delay, and a robustness map.
 GAINS.yaml is a gain file (validated and checksum-checked as on the robot); 'paper' takes the
 paper's gains (Q = diag(200, 200), R = I, beta = 1, 200/3, 1, 200/3 at 200 Hz, discrete form,
 LESO fed the computed v). Without --model the wheels are the reference wheels of the synthetic
-drive logs (mrba_tune.drive_synthetic.reference_model). The drive, the computation delay, the
+drive logs (mrba_tune.ident.synthetic.reference_model). The drive, the computation delay, the
 arm and the rate come from --settings (robot.drive, robot.delay_samples; default: the built-in
 robot with the 'default' drive); the settings' simulation.observer_input overrides the gains'
 observer input.
@@ -62,18 +62,18 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from mrba_tune import __version__
-    from mrba_tune.analysis_report import analysis_report, analysis_text
+    from mrba_tune.control.gains import load_gains, paper_gains
+    from mrba_tune.control.stability import analyse_gains
     from mrba_tune.fileio import (
         sha256_file,
         write_bytes_atomic,
         write_json_atomic,
         write_text_atomic,
     )
-    from mrba_tune.gains import load_gains, paper_gains
-    from mrba_tune.plant import Plant
-    from mrba_tune.provenance import command_line
-    from mrba_tune.settings import load_settings_file
-    from mrba_tune.stability import analyse_gains
+    from mrba_tune.plant.model import Plant
+    from mrba_tune.plant.settings import load_settings_file
+    from mrba_tune.report.analysis import analysis_report, analysis_text
+    from mrba_tune.report.provenance import command_line
 
     settings = load_settings_file(args.settings)
     robot, arm = settings.robot, settings.arm
@@ -84,17 +84,17 @@ def run(args: argparse.Namespace) -> int:
         gains = load_gains(args.gains)
         gains_source = f"gain file {args.gains}"
     if args.model:
-        from mrba_tune.motor_model import MotorModel
+        from mrba_tune.ident.motor_model import MotorModel
 
         model = MotorModel.load(args.model)
         model_source = f"motor model {args.model}"
     else:
-        from mrba_tune.drive_synthetic import reference_model
+        from mrba_tune.ident.synthetic import reference_model
 
         model = reference_model()
         model_source = (
             "the reference wheels of the synthetic drive logs "
-            "(mrba_tune.drive_synthetic.reference_model; no --model given)"
+            "(mrba_tune.ident.synthetic.reference_model; no --model given)"
         )
     if gains.sample_rate_hz != robot.controller_rate_hz:
         # The gains define the controller rate; the robot's other settings are kept.

@@ -48,12 +48,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from mrba_tune.conditions import condition_markdown, condition_table
+    from mrba_tune.control.gains import load_gains
+    from mrba_tune.data.trajectories import load_trajectory
     from mrba_tune.fileio import write_json_atomic
-    from mrba_tune.gains import load_gains
-    from mrba_tune.motor_model import MotorModel
-    from mrba_tune.settings import load_settings_file
-    from mrba_tune.trajectories import load_trajectory
+    from mrba_tune.ident.motor_model import MotorModel
+    from mrba_tune.plant.settings import load_settings_file
+    from mrba_tune.sim.conditions import condition_markdown, condition_table
 
     model = MotorModel.load(args.model)
     settings = load_settings_file(args.settings)

@@ -75,7 +75,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mrba_tune.export import export_gains
+    from mrba_tune.export.ros2 import export_gains
 
     if args.force and not (args.reason and args.reason.strip()):
         return usage_error("export: --force needs --reason TEXT (it is recorded in the file)")

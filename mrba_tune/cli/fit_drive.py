@@ -27,9 +27,9 @@ def run(args: argparse.Namespace) -> int:
 
     import pandas as pd
 
-    from mrba_tune.drive import fit_speed_step
     from mrba_tune.errors import BadInputError
     from mrba_tune.fileio import write_json_atomic
+    from mrba_tune.plant.drive import fit_speed_step
 
     path = Path(args.log)
     if not path.is_file():

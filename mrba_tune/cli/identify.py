@@ -94,9 +94,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    from mrba_tune.data.ros_bag import read_drive_sources
     from mrba_tune.fileio import dump_yaml
-    from mrba_tune.identification import describe_fit, identify_logs
-    from mrba_tune.ros_bag import read_drive_sources
+    from mrba_tune.ident.fit import describe_fit, identify_logs
 
     # Read (and check) the logs here so --time-unit applies; identify_logs takes them as read.
     logs = read_drive_sources(
@@ -126,8 +126,8 @@ def run(args: argparse.Namespace) -> int:
     model = fit.to_motor_model()
     report = None
     if args.report:
-        from mrba_tune.identification_report import identification_report
-        from mrba_tune.validation import validate
+        from mrba_tune.ident.validation import validate
+        from mrba_tune.report.identification import identification_report
 
         report = identification_report(fit, validate(model, logs))
     print(describe_fit(fit), file=sys.stderr)
@@ -144,6 +144,6 @@ def run(args: argparse.Namespace) -> int:
 
 def _topics(pairs: list[tuple[str, str]]) -> dict[str, str] | None:
     """The checked ``--topic`` roles, or None without any."""
-    from mrba_tune.ros_bag import parse_topics
+    from mrba_tune.data.ros_bag import parse_topics
 
     return parse_topics(pairs) if pairs else None

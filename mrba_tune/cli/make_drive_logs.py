@@ -1,7 +1,7 @@
 """Regenerate the synthetic MRBA-like drive logs (known truth) from a seed.
 
 Writes the estimation and validation logs, the reference model files and PROVENANCE.md
-(see mrba_tune.drive_synthetic for the reference parameters, excitation and sensor noise).
+(see mrba_tune.ident.synthetic for the reference parameters, excitation and sensor noise).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mrba_tune.drive_synthetic import write_dataset
+    from mrba_tune.ident.synthetic import write_dataset
 
     for path in write_dataset(args.out, seed=args.seed):
         print(path, file=sys.stderr)

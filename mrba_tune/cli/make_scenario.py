@@ -48,8 +48,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Parse, generate, write."""
+    from mrba_tune.data.gait import generate_scenario
     from mrba_tune.errors import ConfigError
-    from mrba_tune.gait import generate_scenario
 
     overrides: dict[str, float] = {}
     for item in args.gait:

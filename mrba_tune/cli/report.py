@@ -82,7 +82,7 @@ def check_gain_files(paths: list[str]) -> list[str]:
     """
     import warnings
 
-    from mrba_tune.gains import load_gains
+    from mrba_tune.control.gains import load_gains
 
     messages = []
     for path in paths:
@@ -95,7 +95,7 @@ def check_gain_files(paths: list[str]) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     """Parse -> check the gain files -> rebuild_report -> print where the report went."""
-    from mrba_tune.study_report import classify_result_files, rebuild_report
+    from mrba_tune.report.study import classify_result_files, rebuild_report
 
     files = classify_result_files(args.files, args.study)
     for message in check_gain_files(list(files.gains)):

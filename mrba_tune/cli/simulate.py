@@ -2,7 +2,7 @@
 
 Without --gains the paper's gains are used (Q = diag(200, 200), R = I, beta = 1, 200/3 at
 200 Hz, discrete observer form). With --controller pid and no --gains, the PID baseline is tuned
-on the given trajectories by the documented grid search of mrba_tune.baseline. Unless
+on the given trajectories by the documented grid search of mrba_tune.tune.pid_baseline. Unless
 --no-compare is given, the other controller is simulated too (the PID baseline next to the
 proposed controller, the paper's gains next to a PID) for Table 1 and Fig. 6; its runs are in
 the metrics file under "comparison_runs". Without --out the metrics JSON goes to stdout.
@@ -107,15 +107,15 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from mrba_tune import __version__
-    from mrba_tune.closed_loop import run_simulation_study
-    from mrba_tune.drive import drive_from_setting
+    from mrba_tune.control.gains import load_gains
+    from mrba_tune.data.trajectories import load_trajectory
     from mrba_tune.fileio import sha256_file, write_json_atomic
-    from mrba_tune.gains import load_gains
-    from mrba_tune.metrics import metrics_report
-    from mrba_tune.motor_model import MotorModel
-    from mrba_tune.provenance import command_line
-    from mrba_tune.settings import load_settings_file
-    from mrba_tune.trajectories import load_trajectory
+    from mrba_tune.ident.motor_model import MotorModel
+    from mrba_tune.plant.drive import drive_from_setting
+    from mrba_tune.plant.settings import load_settings_file
+    from mrba_tune.report.provenance import command_line
+    from mrba_tune.sim.closed_loop import run_simulation_study
+    from mrba_tune.sim.metrics import metrics_report
 
     model = MotorModel.load(args.model)
     gains = load_gains(args.gains) if args.gains else None
@@ -186,7 +186,7 @@ def run(args: argparse.Namespace) -> int:
     metrics = metrics_report(study.results, study.comparison, provenance)
     report = None
     if args.report:
-        from mrba_tune.simulation_report import simulation_report
+        from mrba_tune.report.simulation import simulation_report
 
         inputs: dict[str, object] = {"motor model": args.model, "trajectory": list(args.trajectory)}
         if args.gains:
@@ -213,7 +213,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         sys.stdout.write(json.dumps(payload, indent=2, allow_nan=False) + "\n")
     if args.series:
-        from mrba_tune.study_report import write_simulation_series
+        from mrba_tune.report.study import write_simulation_series
 
         references: dict[str, object] = {
             k: provenance[k] for k in ("model_sha256", "gains_sha256") if k in provenance

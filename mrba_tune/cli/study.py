@@ -21,8 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from mrba_tune.errors import EXIT_NUMERICAL
-    from mrba_tune.provenance import command_line
-    from mrba_tune.study import load_study, run_study, table_1_summary
+    from mrba_tune.report.provenance import command_line
+    from mrba_tune.study.pipeline import load_study, run_study, table_1_summary
 
     study = load_study(args.study, output=args.out)
     result = run_study(study, report_command=command_line())

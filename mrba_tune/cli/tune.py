@@ -76,11 +76,11 @@ def run(args: argparse.Namespace) -> int:
     import dataclasses
     from pathlib import Path
 
+    from mrba_tune.control.gains import WheelParameters, prepare_gains, save_gains
     from mrba_tune.errors import NumericalError
     from mrba_tune.fileio import write_json_atomic
-    from mrba_tune.gains import WheelParameters, prepare_gains, save_gains
-    from mrba_tune.settings import load_settings_file
-    from mrba_tune.tuning import STATUS_FAILED, run_tuning
+    from mrba_tune.plant.settings import load_settings_file
+    from mrba_tune.tune.tuning import STATUS_FAILED, run_tuning
 
     settings = load_settings_file(args.settings)
     if settings.simulation.start not in (None, "rest"):
@@ -129,8 +129,8 @@ def run(args: argparse.Namespace) -> int:
     save_gains(tuned, out, **safety)
     save_gains(tuned_pid, pid_path, **safety)
     if args.report:
-        from mrba_tune.provenance import add_provenance, command_line
-        from mrba_tune.tuning_report import tuning_report
+        from mrba_tune.report.provenance import add_provenance, command_line
+        from mrba_tune.report.tuning import tuning_report
 
         report = tuning_report(job.result)
         inputs: dict[str, Any] = {"motor model": args.model, "training": list(args.trajectory)}
@@ -185,7 +185,7 @@ def summary_lines(summary: dict[str, dict[str, Any]]) -> list[str]:
 
 def status_line(status: str, message: str) -> str:
     """The outcome in words."""
-    from mrba_tune.tuning import STATUS_BUDGET, STATUS_CONVERGED
+    from mrba_tune.tune.tuning import STATUS_BUDGET, STATUS_CONVERGED
 
     if status == STATUS_CONVERGED:
         return f"status: {status} ({message})"

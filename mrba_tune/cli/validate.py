@@ -55,10 +55,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from mrba_tune.data.ros_bag import read_drive_sources
     from mrba_tune.fileio import write_json_atomic
-    from mrba_tune.motor_model import MotorModel
-    from mrba_tune.ros_bag import read_drive_sources
-    from mrba_tune.validation import describe_validation, validate_logs
+    from mrba_tune.ident.motor_model import MotorModel
+    from mrba_tune.ident.validation import describe_validation, validate_logs
 
     logs = read_drive_sources(
         args.logs,
@@ -79,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
     )
     report = None
     if args.report:
-        from mrba_tune.identification_report import validation_report
+        from mrba_tune.report.identification import validation_report
 
         report = validation_report(result, model, args.model)
     print(describe_validation(result), file=sys.stderr)
@@ -97,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _topics(pairs: list[tuple[str, str]]) -> dict[str, str] | None:
     """The checked ``--topic`` roles, or None without any."""
-    from mrba_tune.ros_bag import parse_topics
+    from mrba_tune.data.ros_bag import parse_topics
 
     return parse_topics(pairs) if pairs else None
 

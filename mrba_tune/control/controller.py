@@ -1,0 +1,923 @@
+"""The user-following controller: feedback linearisation, the two LESOs, the LQR law with
+disturbance feed-forward, and the PID baseline; and the runtime class :class:`Controller`.
+
+Symbols keep the paper's meaning (section 3): e = (x - x_d, y - y_d) the tracking error, v the
+input of the linearised axes (x' = v_x + d_x, y' = v_y + d_y), d_hat the LESO estimate of the
+human velocity terms d, K = diag(k_x, k_y), beta_1..beta_4 the observer gains.
+
+One controller step, at sample k, on the measured relative pose (x_m, y_m)::
+
+    e     = (x_m - x_d, y_m - y_d)
+    v     = -K e - d_hat                              (proposed)
+    v     = -(kp e + ki integral(e) + kd de/dt_f)     (PID baseline, no feed-forward)
+    u     = (v_r, w_r) = (-v_x - (y_m / x_m) v_y, -v_y / x_m)      (u = M(x)^-1 v)
+    u     scaled by s = min(1, v_max / |v_r|, w_max / |w_r|)       (the limits, direction kept)
+    LESO  x_hat += h (v_o + d_hat) - l_1 e_obs,  d_hat -= l_2 e_obs,  e_obs = x_hat - x_m,
+          then |d_hat| clamped to D_HAT_LIMIT_M_S per axis
+
+with per-step observer gains (l_1, l_2) = (beta_1, beta_2) in the discrete form and
+(h beta_1, h beta_2) in the continuous form (forward Euler of the paper's equations read
+literally; see :mod:`mrba_tune.control.gains`). What the observer is fed as v_o is the gain set's
+``observer_input``:
+
+- ``applied`` (default): v_o = M(x_m) u[k - n_d], the command after the limits, delayed by the
+  computation delay n_d the controller knows (the base is executing u[k - n_d] now). Under
+  saturation the LESO then sees what the base was given and cannot wind up;
+- ``command``: v_o = v, the unclipped v computed at this step (the paper's eq. 14 read
+  literally; it winds up when a limit binds and ignores the delay);
+- ``measured``: v_o = M(x_m) (v, w) of the base as measured by the wheel encoders.
+
+Why the limits scale u instead of clipping v_r and w_r separately: M(x) (s u) = s v, so the
+linearised axes keep the direction the law asked for; clipping one component alone can reverse
+x' (at (0.3, 0.3) m it makes the base drive towards a person already inside the set-point).
+The PID derivative is the first-order low-pass (pole exp(-2 pi f_c h), f_c =
+derivative_filter_hz) of the backward difference of e; its integrator integrates h e only in
+steps where the command was not limited (anti-windup by conditional integration).
+
+Everything here is plain numpy on arrays with a leading batch axis B, so the per-step
+simulator, the batched simulator and the robot run the same arithmetic: what is simulated is
+what runs. Nothing here imports more than numpy (``design_lqr_gain`` imports python-control
+inside the function, for design only).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mrba_tune.control.gains import OBSERVER_FORMS, OBSERVER_INPUTS, GainSet
+from mrba_tune.errors import BadInputError, ConfigError
+from mrba_tune.plant.arm import ArmGeometry, forward_kinematics, inverse_kinematics
+
+Array = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+CONTROLLERS = ("proposed", "pid")
+#: |d_hat| per axis is clamped to this [m/s]: a walking person's pelvis moves well below it, so
+#: a larger estimate is wind-up or a fault, never a human velocity to chase.
+D_HAT_LIMIT_M_S = 3.0
+
+
+def design_lqr_gain(q: Sequence[float], r: Sequence[float]) -> Array:
+    """K = R^-1 B^T P of the decoupled error dynamics e' = v (A = 0, B = I), via ``control.lqr``.
+
+    Parameters
+    ----------
+    q, r : length-2 sequences
+        Diagonals of Q and R (positive).
+
+    Returns
+    -------
+    (2, 2) array
+        The LQR gain; diagonal with entries sqrt(q_i / r_i).
+    """
+    import control
+
+    gain, _, _ = control.lqr(np.zeros((2, 2)), np.eye(2), np.diag(q), np.diag(r))
+    return np.asarray(gain, dtype=float)
+
+
+def observer_step_gains(
+    beta: Sequence[float], form: str, sample_period_s: float
+) -> tuple[Array, Array]:
+    """Per-step LESO gains (l_1 per axis, l_2 per axis), each of shape (2,).
+
+    ``beta`` is (beta_1, beta_2, beta_3, beta_4): beta_1, beta_2 on x and beta_3, beta_4 on y.
+    """
+    if form not in OBSERVER_FORMS:
+        raise ConfigError(f"observer form {form!r} unknown; expected one of {OBSERVER_FORMS}")
+    scale = 1.0 if form == "discrete" else sample_period_s
+    b = np.asarray(beta, dtype=float)
+    return scale * np.array([b[0], b[2]]), scale * np.array([b[1], b[3]])
+
+
+@dataclass(frozen=True)
+class ControllerParameters:
+    """Gains of B controllers stacked along a leading batch axis (arrays of shape (B, ...)).
+
+    Built from gain sets with :meth:`from_gains`. Proposed and PID controllers may be mixed in one
+    batch; ``is_pid`` selects the law row by row.
+    """
+
+    sample_period_s: float
+    is_pid: BoolArray  # (B,)
+    setpoint_m: Array  # (B, 2) (x_d, y_d)
+    k: Array  # (B, 2) (k_x, k_y)
+    observer_position_gain: Array  # (B, 2) per-step l_1 (x, y)
+    observer_disturbance_gain: Array  # (B, 2) per-step l_2 (x, y)
+    kp: Array  # (B, 2)
+    ki: Array  # (B, 2)
+    kd: Array  # (B, 2)
+    derivative_memory: Array  # (B, 1) exp(-2 pi f_c h) of the derivative filter
+    max_linear_speed_m_s: Array  # (B,)
+    max_angular_speed_rad_s: Array  # (B,)
+    min_x_m: Array  # (B,)
+    observer_input: NDArray[np.int64]  # (B,) index into OBSERVER_INPUTS
+    delay_samples: int = 0  # n_d the 'applied' observer input is delayed by
+
+    @property
+    def batch_size(self) -> int:
+        return int(self.is_pid.shape[0])
+
+    @classmethod
+    def from_gains(
+        cls,
+        gain_sets: Sequence[GainSet],
+        *,
+        observer_input: str | None = None,
+        delay_samples: int | None = None,
+    ) -> ControllerParameters:
+        """Stack gain sets (all at the same sample rate and delay) into batch parameters.
+
+        ``observer_input`` and ``delay_samples`` override the gain sets' own (a study of the
+        variants, or a simulation with another delay than the one the gains were made for).
+        """
+        if not gain_sets:
+            raise ConfigError("no gain sets given")
+        rates = {float(g.sample_rate_hz) for g in gain_sets}
+        if len(rates) != 1:
+            raise ConfigError(f"gain sets have different sample rates {sorted(rates)}; use one")
+        rate = rates.pop()
+        if not (math.isfinite(rate) and rate > 0):
+            raise ConfigError(f"gain set sample_rate_hz must be > 0, found {rate}")
+        if observer_input is not None and observer_input not in OBSERVER_INPUTS:
+            raise ConfigError(
+                f"observer input {observer_input!r} unknown; expected one of "
+                f"{list(OBSERVER_INPUTS)}"
+            )
+        delays = {int(g.delay_samples) for g in gain_sets} if delay_samples is None else set()
+        if len(delays) > 1:
+            raise ConfigError(f"gain sets are for different delays {sorted(delays)}; use one")
+        n_d = int(delay_samples) if delay_samples is not None else delays.pop()
+        if n_d < 0:
+            raise ConfigError(f"delay_samples must be >= 0, found {n_d}")
+        inputs = []
+        for g in gain_sets:
+            chosen = observer_input or g.observer_input
+            if chosen not in OBSERVER_INPUTS:
+                raise ConfigError(
+                    f"observer input {chosen!r} unknown; expected one of {list(OBSERVER_INPUTS)}"
+                )
+            inputs.append(OBSERVER_INPUTS.index(chosen))
+        h = 1.0 / rate
+        rows = [_parameter_row(g, h) for g in gain_sets]
+
+        def stack(i: int) -> Array:
+            return np.array([row[i] for row in rows], dtype=float)
+
+        return cls(
+            sample_period_s=h,
+            is_pid=np.array([g.controller == "pid" for g in gain_sets]),
+            setpoint_m=stack(0),
+            k=stack(1),
+            observer_position_gain=stack(2),
+            observer_disturbance_gain=stack(3),
+            kp=stack(4),
+            ki=stack(5),
+            kd=stack(6),
+            derivative_memory=stack(7)[:, None],
+            max_linear_speed_m_s=stack(8),
+            max_angular_speed_rad_s=stack(9),
+            min_x_m=stack(10),
+            observer_input=np.array(inputs, dtype=np.int64),
+            delay_samples=n_d,
+        )
+
+
+def _parameter_row(gains: GainSet, h: float) -> tuple[object, ...]:
+    if gains.controller not in CONTROLLERS:
+        raise ConfigError(
+            f"controller {gains.controller!r} unknown; expected one of {list(CONTROLLERS)}"
+        )
+    l1, l2 = observer_step_gains(gains.beta, gains.observer_form, h)
+    if gains.controller == "pid":
+        if gains.pid is None:
+            raise ConfigError("controller 'pid' needs PID gains (section 'pid')")
+        kp, ki, kd = gains.pid.kp, gains.pid.ki, gains.pid.kd
+        cutoff = gains.pid.derivative_filter_hz
+        if not (math.isfinite(cutoff) and cutoff > 0):
+            raise ConfigError(f"pid.derivative_filter_hz must be > 0, found {cutoff}")
+        memory = math.exp(-2.0 * math.pi * cutoff * h)
+    else:
+        kp = ki = kd = (0.0, 0.0)
+        memory = 0.0
+    limits = gains.limits
+    values: list[Any] = [
+        (gains.setpoint_x_m, gains.setpoint_y_m),
+        gains.k,
+        tuple(l1),
+        tuple(l2),
+        kp,
+        ki,
+        kd,
+        memory,
+        limits.max_linear_speed_m_s,
+        limits.max_angular_speed_rad_s,
+        limits.min_x_m,
+    ]
+    if not np.all(np.isfinite(np.hstack([np.ravel(np.asarray(v, dtype=float)) for v in values]))):
+        raise ConfigError("gain set has a non-finite value")
+    if limits.min_x_m <= 0 or limits.max_linear_speed_m_s <= 0:
+        raise ConfigError("gain set limits: min_x_m and max_linear_speed_m_s must be > 0")
+    if limits.max_angular_speed_rad_s <= 0:
+        raise ConfigError("gain set limits: max_angular_speed_rad_s must be > 0")
+    return tuple(values)
+
+
+@dataclass(frozen=True)
+class ControllerState:
+    """Internal state of B controllers, arrays of shape (B, 2) (x, y axes)."""
+
+    x_hat: Array  # LESO estimate of the relative position [m]
+    d_hat: Array  # LESO estimate of the human velocity terms [m/s]
+    integral: Array  # PID integral of e [m s]
+    derivative: Array  # PID filtered de/dt [m/s]
+    previous_error: Array  # e of the previous step [m]
+    # (B, n_d, 2) the last n_d commands (v_r, w_r) sent, oldest first: what the base executes
+    # now is the oldest (the 'applied' observer input).
+    command_history: Array
+
+
+@dataclass(frozen=True)
+class ControllerOutput:
+    """One step of B controllers.
+
+    ``command`` (B, 2) is (v_r [m/s], w_r [rad/s]) after the limits; ``linear_input`` (B, 2) the
+    v of the linearised axes; ``clipped`` (B,) true where a limit was active; ``refused`` (B,)
+    true where x_m < min_x_m (the command is then zero).
+    """
+
+    state: ControllerState
+    command: Array
+    linear_input: Array
+    clipped: BoolArray
+    refused: BoolArray
+    observer_input: Array  # (B, 2) the v_o the LESO was fed
+    d_hat_clamped: BoolArray  # (B,) the d_hat clamp was active
+
+
+def initial_state(
+    measured_m: Array,
+    parameters: ControllerParameters,
+    d_hat: Array | None = None,
+    integral: Array | None = None,
+    command: Array | None = None,
+) -> ControllerState:
+    """Observer at the measured position (B, 2); d_hat and the PID integral at 0 unless given
+    (B, 2 each, e.g. to start while the user already walks); the PID derivative at 0; the
+    command history full of ``command`` (B, 2; default zero: the base at rest)."""
+    position = np.asarray(measured_m, dtype=float)
+    zeros = np.zeros_like(position)
+    held = zeros if command is None else np.asarray(command, dtype=float)
+    return ControllerState(
+        x_hat=position.copy(),
+        d_hat=zeros.copy() if d_hat is None else np.asarray(d_hat, dtype=float).copy(),
+        integral=zeros.copy() if integral is None else np.asarray(integral, dtype=float).copy(),
+        derivative=zeros.copy(),
+        previous_error=position - parameters.setpoint_m,
+        command_history=np.repeat(held[:, None, :], parameters.delay_samples, axis=1),
+    )
+
+
+def linearising_command(linear_input: Array, x_m: Array, y_m: Array) -> Array:
+    """u = M(x)^-1 v: (v_r, w_r) = (-v_x - (y/x) v_y, -v_y / x), shapes (B, 2), (B,), (B,)."""
+    v_x, v_y = linear_input[:, 0], linear_input[:, 1]
+    return np.stack([-v_x - (y_m / x_m) * v_y, -v_y / x_m], axis=-1)
+
+
+def observer_update(
+    x_hat: Array,
+    d_hat: Array,
+    measured_m: Array,
+    linear_input: Array,
+    position_gain: Array,
+    disturbance_gain: Array,
+    sample_period_s: float,
+) -> tuple[Array, Array]:
+    """One LESO step on both axes: returns (x_hat, d_hat) at the next sample, shapes (B, 2)."""
+    error = x_hat - measured_m
+    return (
+        x_hat + sample_period_s * (linear_input + d_hat) - position_gain * error,
+        d_hat - disturbance_gain * error,
+    )
+
+
+def limit_command(
+    command: Array, max_linear_speed_m_s: Array, max_angular_speed_rad_s: Array
+) -> tuple[Array, BoolArray]:
+    """Scale (v_r, w_r) of shape (B, 2) into the limits, both by one factor
+    s = min(1, v_max / |v_r|, w_max / |w_r|), so M(x) u keeps its direction (module docstring).
+    Also return where a limit was active (B,)."""
+    limit = np.stack([max_linear_speed_m_s, max_angular_speed_rad_s], axis=-1)
+    magnitude = np.abs(command)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        ratios = np.where(magnitude > limit, limit / magnitude, 1.0)
+    scale = np.min(ratios, axis=-1)
+    return command * scale[:, None], np.asarray(scale < 1.0)
+
+
+def observer_input_from_base_velocity(base_velocity: Array, x_m: Array, y_m: Array) -> Array:
+    """v = M(x) u of a measured base velocity u = (v [m/s], w [rad/s]) (B, 2): the linearised
+    input the base actually applied, v = (-v + y w, -x w)."""
+    v, w = base_velocity[:, 0], base_velocity[:, 1]
+    return np.stack([-v + y_m * w, -x_m * w], axis=-1)
+
+
+def controller_step(
+    state: ControllerState,
+    measured_m: Array,
+    parameters: ControllerParameters,
+    base_velocity: Array | None = None,
+) -> ControllerOutput:
+    """One sample of B controllers on the measured relative position ``measured_m`` (B, 2).
+
+    ``base_velocity`` (B, 2), the base's (v [m/s], w [rad/s]) from its wheel encoders, is
+    needed by rows whose observer input is ``measured``. Rows whose x_m is below ``min_x_m``
+    (or not finite) are refused: zero command, state kept (the zero command enters the
+    history: it is what the base is given).
+    """
+    h = parameters.sample_period_s
+    x_m, y_m = measured_m[:, 0], measured_m[:, 1]
+    refused = ~(x_m >= parameters.min_x_m) | ~np.isfinite(y_m)
+    safe = np.where(refused[:, None], parameters.setpoint_m, measured_m)
+    error = safe - parameters.setpoint_m
+    derivative = (
+        parameters.derivative_memory * state.derivative
+        + (1.0 - parameters.derivative_memory) * (error - state.previous_error) / h
+    )
+    proposed = -parameters.k * error - state.d_hat
+    pid = -(parameters.kp * error + parameters.ki * state.integral + parameters.kd * derivative)
+    linear_input = np.where(parameters.is_pid[:, None], pid, proposed)
+    raw = linearising_command(linear_input, safe[:, 0], safe[:, 1])
+    command, clipped = limit_command(
+        raw, parameters.max_linear_speed_m_s, parameters.max_angular_speed_rad_s
+    )
+    command = np.where(refused[:, None], 0.0, command)
+    mode = parameters.observer_input
+    executing = state.command_history[:, 0] if parameters.delay_samples > 0 else command
+    observer_input = np.where(
+        (mode == 1)[:, None],
+        linear_input,
+        observer_input_from_base_velocity(executing, safe[:, 0], safe[:, 1]),
+    )
+    if np.any(mode == 2):
+        if base_velocity is None:
+            raise ConfigError("observer input 'measured' needs the measured base velocity")
+        observer_input = np.where(
+            (mode == 2)[:, None],
+            observer_input_from_base_velocity(base_velocity, safe[:, 0], safe[:, 1]),
+            observer_input,
+        )
+    x_hat, d_hat = observer_update(
+        state.x_hat,
+        state.d_hat,
+        safe,
+        observer_input,
+        parameters.observer_position_gain,
+        parameters.observer_disturbance_gain,
+        h,
+    )
+    bounded = np.clip(d_hat, -D_HAT_LIMIT_M_S, D_HAT_LIMIT_M_S)
+    d_hat_clamped = np.any(bounded != d_hat, axis=-1)
+    integral = np.where(clipped[:, None], state.integral, state.integral + h * error)
+    keep = refused[:, None]
+    history = (
+        np.concatenate([state.command_history[:, 1:], command[:, None, :]], axis=1)
+        if parameters.delay_samples > 0
+        else state.command_history
+    )
+    next_state = ControllerState(
+        x_hat=np.where(keep, state.x_hat, x_hat),
+        d_hat=np.where(keep, state.d_hat, bounded),
+        integral=np.where(keep, state.integral, integral),
+        derivative=np.where(keep, state.derivative, derivative),
+        previous_error=np.where(keep, state.previous_error, error),
+        command_history=history,
+    )
+    return ControllerOutput(
+        next_state,
+        command,
+        linear_input,
+        clipped & ~refused,
+        refused,
+        observer_input,
+        d_hat_clamped & ~refused,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# The runtime controller: one gain set on the robot, with the fault monitor that stops the base
+# --------------------------------------------------------------------------------------------
+
+#: A sample later than this many sample periods after the previous one is a stalled stream.
+STALL_GAP_SAMPLES = 3.0
+# Timestamps in seconds since the epoch carry float rounding of ~0.2 us: a gap of exactly three
+# periods must not trip the check by it.
+_TIMESTAMP_JITTER_S = 1e-6
+#: The arm reading may stay bit-identical this long [s] while the base is commanded to move;
+#: one sample more is a frozen sensor (N = ceil(0.1 s x rate) = 20 samples at 200 Hz). Why 0.1 s:
+#: a live arm reading is never bit-identical that long while the base moves relative to the
+#: person. The sliders read 15.3 um a count and the angles 1.5 mrad, a walking pelvis moves
+#: centimetres relative to the base within a stride, and a commanded 0.01 m/s moves a still
+#: person by 1 mm (65 slider counts) in 0.1 s. Blind for 0.1 s at the 2 m/s ceiling the base
+#: travels 0.2 m, within the 0.26 m of slider travel left at the set-point.
+REPEATED_READING_LIMIT_S = 0.1
+#: The command counts as moving (for the repeated-reading check) above these [m/s, rad/s];
+#: below them a still person and a still base legitimately read the same counts.
+MOVING_SPEED_M_S = 0.01
+MOVING_ANGULAR_SPEED_RAD_S = 0.02
+#: Encoder readings may lie this many counts outside the arm's travel (rounding to whole counts
+#: at a mechanical stop) before the reading counts as out of travel.
+TRAVEL_TOLERANCE_COUNTS = 1.0
+#: Headings tried when a pose reading comes without one (the workspace test of a position).
+_WORKSPACE_HEADINGS = 360
+
+#: Why the runtime controller stopped (:attr:`StopReason.kind`).
+STOP_KINDS = (
+    "stalled",  # t_s not increasing, or not finite
+    "sample_gap",  # more than STALL_GAP_SAMPLES sample periods since the previous sample
+    "timestamp_missing",  # no t_s after earlier samples had one
+    "repeated_reading",  # the identical arm reading for too long while moving
+    "non_finite",  # a reading or base velocity with NaN or infinity
+    "out_of_travel",  # an arm encoder outside its travel
+    "out_of_workspace",  # a pose the arm cannot reach
+    "arm_fault",  # the four arm encoders disagree (faulty sensor)
+    "below_min_x",  # x below limits.min_x_m: feedback linearisation divides by x
+    "base_velocity_missing",  # observer input 'measured' without the base velocity
+    "d_hat_clamped",  # the disturbance estimate reached D_HAT_LIMIT_M_S
+)
+
+
+@dataclass(frozen=True)
+class StopReason:
+    """Why :class:`Controller` stopped: ``kind`` (one of :data:`STOP_KINDS`), a sentence for
+    the log, the index of the sample that tripped it (0 = the first since construction or
+    :meth:`Controller.reset`) and its timestamp (None when the sample had none)."""
+
+    kind: str
+    message: str
+    sample: int
+    t_s: float | None = None
+
+    def __str__(self) -> str:
+        return f"{self.kind}: {self.message}"
+
+
+class Controller:
+    """The runtime controller the robot runs: one gain set, stepped once a sample.
+
+    The robot-side entry points are :meth:`from_gain_file` and :meth:`step_pose` (or
+    :meth:`step_encoders` with the four arm encoders), called once a sample with the sample's
+    timestamp ``t_s`` [s].
+
+    Fail-safe behaviour: a runtime fault never raises (a robot loop must not crash on a bad
+    sample). It returns the stop command ``(0.0, 0.0)``, latches the stop, and every later
+    sample returns ``(0.0, 0.0)`` until :meth:`reset`; :attr:`last_stop_reason` says why
+    (:class:`StopReason`). The faults (:data:`STOP_KINDS`): a stalled sample stream (``t_s``
+    not increasing or not finite, or more than :data:`STALL_GAP_SAMPLES` sample periods after
+    the previous sample, or missing after earlier samples had one), the identical arm reading
+    for more than ``ceil(REPEATED_READING_LIMIT_S x rate)`` samples while the command moves the
+    base, a non-finite reading, arm encoders outside their travel (by more than
+    :data:`TRAVEL_TOLERANCE_COUNTS`) or inconsistent with each other, a pose outside the arm's
+    workspace (:func:`mrba_tune.plant.arm.in_workspace`), x below ``limits.min_x_m``, the
+    ``measured`` observer input without a base velocity, and d_hat at its clamp
+    (:data:`D_HAT_LIMIT_M_S`; :attr:`last_output` is then what the law computed at that step).
+    On a stop the controller state is not advanced. Without
+    timestamps (``t_s=None`` throughout, as the simulators call it) the stream checks are off.
+
+    Programming errors still raise :class:`~mrba_tune.errors.BadInputError`: a reading of the
+    wrong length, values that are not numbers, a timestamp that is not a real number, a bad
+    :meth:`initialise`. They are deterministic, so they show on the first sample of a bench
+    test, where an exception is the clearest report.
+
+    Examples
+    --------
+    >>> from mrba_tune.control.gains import paper_gains
+    >>> controller = Controller.from_gains(paper_gains())
+    >>> v_r, w_r = controller.step_pose(0.52, 0.0, t_s=0.0)
+    >>> round(v_r, 4), round(w_r, 4)
+    (0.2828, 0.0)
+    >>> controller.step_pose(0.52, 0.0, t_s=0.0)  # the same timestamp again: stalled
+    (0.0, 0.0)
+    >>> controller.last_stop_reason.kind
+    'stalled'
+    """
+
+    def __init__(
+        self,
+        gains: GainSet,
+        arm: ArmGeometry | None = None,
+        *,
+        observer_input: str | None = None,
+        delay_samples: int | None = None,
+    ) -> None:
+        self.gains = gains
+        self.arm = arm if arm is not None else ArmGeometry()
+        self.parameters = ControllerParameters.from_gains(
+            [gains], observer_input=observer_input, delay_samples=delay_samples
+        )
+        #: Samples of an unchanged arm reading tolerated while moving (see the class docstring).
+        self.repeated_reading_limit = max(
+            1, math.ceil(REPEATED_READING_LIMIT_S / self.parameters.sample_period_s - 1e-9)
+        )
+        self.state: ControllerState | None = None
+        self.last_output: ControllerOutput | None = None
+        self._stop: StopReason | None = None
+        self._sample = 0
+        self._timed = False
+        self._last_t_s: float | None = None
+        self._last_reading: tuple[float, ...] | None = None
+        self._repeats = 0
+        self._moving = False
+        self._heading_guess = 0.0
+
+    @classmethod
+    def from_gains(cls, gains: GainSet, arm: ArmGeometry | None = None) -> Controller:
+        """A controller for ``gains`` (validated); the observer starts at the first reading."""
+        return cls(gains, arm)
+
+    @classmethod
+    def from_gain_file(
+        cls,
+        path: str | os.PathLike[str],
+        arm: ArmGeometry | None = None,
+        *,
+        allow_forced: bool = False,
+    ) -> Controller:
+        """Load a gain file, recompute its safety check, then build the controller.
+
+        :func:`mrba_tune.control.gains.load_gains` validates the file (schema, keys, ranges, the
+        speed
+        ceilings, duplicated keys, the checksum) and recomputes the safety check from the gains
+        and the actuator the file records, with the margin floor: a file whose safety claims
+        differ from the recomputation is refused (``ConfigError``, exit code 3), one that
+        claims to pass but fails (``UnsafeGainsError``, exit code 4). Gains that were forced
+        past the check are refused too (``UnsafeGainsError``) unless ``allow_forced``.
+        """
+        import warnings
+
+        from mrba_tune.control.gains import ForcedGainsWarning, load_gains
+        from mrba_tune.errors import UnsafeGainsError
+
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            gains = load_gains(path)
+        if gains.safety.forced and not allow_forced:
+            raise UnsafeGainsError(
+                f"{path}: safety.forced: these gains failed the safety check and were written "
+                f"with --force (reason: {gains.safety.reason!r}); the runtime controller refuses "
+                "them unless from_gain_file(..., allow_forced=True)"
+            )
+        for item in caught:
+            if not issubclass(item.category, ForcedGainsWarning) or allow_forced:
+                warnings.warn_explicit(item.message, item.category, item.filename, item.lineno)
+        return cls(gains, arm)
+
+    @property
+    def sample_period_s(self) -> float:
+        return self.parameters.sample_period_s
+
+    @property
+    def stopped(self) -> bool:
+        """True while a stop is latched (until :meth:`reset`)."""
+        return self._stop is not None
+
+    @property
+    def last_stop_reason(self) -> StopReason | None:
+        """Why the controller stopped (None while it runs)."""
+        return self._stop
+
+    def reset(self) -> None:
+        """Clear a latched stop and forget the observer and PID state, the timestamps and the
+        repeated-reading count; the next reading re-initialises them."""
+        self.state = None
+        self.last_output = None
+        self._stop = None
+        self._sample = 0
+        self._timed = False
+        self._last_t_s = None
+        self._last_reading = None
+        self._repeats = 0
+        self._moving = False
+
+    def initialise(
+        self,
+        x_m: float,
+        y_m: float,
+        d_hat_m_s: Sequence[float] = (0.0, 0.0),
+        integral_m_s: Sequence[float] = (0.0, 0.0),
+        command: Sequence[float] = (0.0, 0.0),
+    ) -> None:
+        """Start the observer at (x_m, y_m) with the given d_hat and PID integral, and the
+        command history full of ``command`` (v_r, w_r).
+
+        Without this call the first :meth:`step` starts with d_hat = 0 and the integral at 0.
+        A set-up call, not a sample: bad values raise :class:`BadInputError`, and a latched
+        stop stays latched.
+        """
+        try:
+            values = np.array([x_m, y_m, *d_hat_m_s, *integral_m_s, *command], dtype=float)
+        except (TypeError, ValueError):
+            raise BadInputError("controller initial state must be 8 finite numbers") from None
+        if values.shape != (8,) or not np.all(np.isfinite(values)):
+            raise BadInputError(f"controller initial state must be 8 finite numbers: {values}")
+        self.state = initial_state(
+            values[None, :2],
+            self.parameters,
+            values[None, 2:4],
+            values[None, 4:6],
+            values[None, 6:8],
+        )
+        self.last_output = None
+
+    def step(
+        self, reading: Sequence[float] | Array, *, t_s: float | None = None
+    ) -> tuple[float, float]:
+        """One sample: four arm encoders (d_L, d_R, theta_L, theta_R) or a pose (x_m, y_m) in,
+        (v_r [m/s], w_r [rad/s]) out; see :meth:`step_encoders` and :meth:`step_pose`.
+
+        Raises
+        ------
+        BadInputError
+            Only for programming errors: the reading is not 4 or 2 numbers.
+        """
+        values = _numbers(reading, "controller reading")
+        if values.shape == (4,):
+            return self.step_encoders(values, t_s=t_s)
+        if values.shape == (2,):
+            return self.step_pose(float(values[0]), float(values[1]), t_s=t_s)
+        raise BadInputError(
+            f"controller reading must be 4 arm encoders or (x_m, y_m); found {values.shape[0]} "
+            "values"
+        )
+
+    def step_encoders(
+        self,
+        encoders: Sequence[float] | Array,
+        base_velocity: Sequence[float] | None = None,
+        *,
+        t_s: float | None = None,
+    ) -> tuple[float, float]:
+        """One sample from the four arm encoders (d_L, d_R, theta_L, theta_R) [m, m, rad, rad].
+
+        Checks the encoders against the arm's travel (:class:`~mrba_tune.plant.arm.ArmGeometry`
+        slider and angle ranges) and against each other (the belt-width residual), then steps
+        on the pose they give. ``base_velocity`` and ``t_s`` as in :meth:`step_pose`.
+        """
+        values = _numbers(encoders, "arm encoder reading")
+        if values.shape != (4,):
+            raise BadInputError(f"arm encoder reading must be 4 numbers, found {values.size}")
+        velocity = _optional_pair(base_velocity)
+        stop = self._check_stream(t_s, values)
+        if stop is None:
+            stop = self._check_encoders(values)
+        if stop is not None:
+            return self._stop_with(*stop, t_s=t_s)
+        reading = forward_kinematics(values, self.arm)
+        x_m, y_m = float(reading.pose[0]), float(reading.pose[1])
+        return self._advance(x_m, y_m, velocity, t_s)
+
+    def step_pose(
+        self,
+        x_m: float,
+        y_m: float,
+        base_velocity: Sequence[float] | None = None,
+        *,
+        t_s: float | None = None,
+        heading_rad: float | None = None,
+    ) -> tuple[float, float]:
+        """One sample from the measured relative position (x_m, y_m) [m] of the person.
+
+        Parameters
+        ----------
+        x_m, y_m : float
+            The measured position of the HRI centre in the robot frame [m].
+        base_velocity : (v [m/s], w [rad/s]), optional
+            The base velocity measured by the wheel encoders over the last sample: what the
+            ``measured`` observer input is fed (required for it; ignored by the others).
+        t_s : float, optional
+            The sample's timestamp [s], strictly increasing from sample to sample. Give it on
+            the robot: without it the stalled-stream checks cannot run.
+        heading_rad : float, optional
+            The measured heading of the HRI centre [rad], if known: the workspace check then
+            tests the pose; without it, whether any heading makes the position reachable.
+
+        Returns
+        -------
+        (v_r [m/s], w_r [rad/s])
+            The command, or ``(0.0, 0.0)`` on a stop (class docstring).
+        """
+        position = _numbers((x_m, y_m), "measured position")
+        heading = None if heading_rad is None else float(_numbers((heading_rad,), "heading")[0])
+        velocity = _optional_pair(base_velocity)
+        key = (*position.tolist(), *(() if heading is None else (heading,)))
+        stop = self._check_stream(t_s, np.array(key))
+        if stop is None:
+            stop = self._check_pose(float(position[0]), float(position[1]), heading)
+        if stop is not None:
+            return self._stop_with(*stop, t_s=t_s)
+        return self._advance(float(position[0]), float(position[1]), velocity, t_s)
+
+    # -- the fault monitor ----------------------------------------------------------------------
+
+    def _check_stream(self, t_s: float | None, reading: Array) -> tuple[str, str] | None:
+        """Timestamp and repeated-reading checks (and the latched stop)."""
+        if self._stop is not None:
+            return self._stop.kind, f"stopped since sample {self._stop.sample}: {self._stop}"
+        if t_s is None:
+            if self._timed:
+                return "timestamp_missing", "no timestamp t_s after earlier samples had one"
+        else:
+            if isinstance(t_s, bool) or not isinstance(t_s, (int, float, np.integer, np.floating)):
+                raise BadInputError(f"timestamp t_s must be a real number [s], found {t_s!r}")
+            now, previous = float(t_s), self._last_t_s
+            self._timed, self._last_t_s = True, now
+            if not math.isfinite(now):
+                return "stalled", f"timestamp t_s = {now} is not finite"
+            if previous is not None:
+                step = now - previous
+                if not step > 0:
+                    return (
+                        "stalled",
+                        f"timestamp t_s = {now!r} s does not increase (previous {previous!r} s)",
+                    )
+                if step > STALL_GAP_SAMPLES * self.sample_period_s + _TIMESTAMP_JITTER_S:
+                    return (
+                        "sample_gap",
+                        f"{step:.4f} s since the previous sample, more than "
+                        f"{STALL_GAP_SAMPLES:g} sample periods ({self.sample_period_s:g} s)",
+                    )
+        if not np.all(np.isfinite(reading)):
+            return "non_finite", f"reading {reading.tolist()} is not finite"
+        key = tuple(reading.tolist())
+        self._repeats = self._repeats + 1 if key == self._last_reading and self._moving else 0
+        self._last_reading = key
+        if self._repeats >= self.repeated_reading_limit:
+            return (
+                "repeated_reading",
+                f"the arm reading {list(key)} has not changed for {self._repeats + 1} samples "
+                "while the base was commanded to move (frozen sensor?)",
+            )
+        return None
+
+    def _check_encoders(self, encoders: Array) -> tuple[str, str] | None:
+        arm = self.arm
+        slack = TRAVEL_TOLERANCE_COUNTS * arm.encoder_resolution
+        outside = (encoders < arm.lower_limits - slack) | (encoders > arm.upper_limits + slack)
+        if np.any(outside):
+            names = ("d_L", "d_R", "theta_L", "theta_R")
+            index = int(np.flatnonzero(outside)[0])
+            return (
+                "out_of_travel",
+                f"arm encoder {names[index]} = {encoders[index]:.4f} is outside its travel "
+                f"[{arm.lower_limits[index]:g}, {arm.upper_limits[index]:g}]",
+            )
+        reading = forward_kinematics(encoders, arm)
+        if bool(reading.faulty):
+            return (
+                "arm_fault",
+                f"arm encoders inconsistent: residual {float(reading.residual_m):.4f} m exceeds "
+                f"{arm.residual_threshold_m} m (faulty sensor?)",
+            )
+        return None
+
+    def _check_pose(self, x_m: float, y_m: float, heading: float | None) -> tuple[str, str] | None:
+        if heading is not None:
+            reachable = self._reachable(x_m, y_m, np.array([heading]), 0.0) is not None
+        else:
+            # The heading that last made a position reachable usually does again (one IK); else
+            # every heading on a 1-degree grid, with the limits widened by the grid's spacing.
+            reachable = self._reachable(x_m, y_m, np.array([self._heading_guess]), 0.0) is not None
+            if not reachable:
+                grid = np.linspace(-math.pi, math.pi, _WORKSPACE_HEADINGS, endpoint=False)
+                found = self._reachable(x_m, y_m, grid, math.pi / _WORKSPACE_HEADINGS)
+                reachable = found is not None
+                if found is not None:
+                    self._heading_guess = float(grid[found])
+        if reachable:
+            return None
+        shown = "" if heading is None else f", heading {heading:.3f} rad"
+        return (
+            "out_of_workspace",
+            f"pose reading ({x_m:.4f}, {y_m:.4f}) m{shown} is outside the arm's workspace",
+        )
+
+    def _reachable(self, x_m: float, y_m: float, headings: Array, turn: float) -> int | None:
+        """Index of a heading at which the arm reaches (x_m, y_m), within one count and the
+        residual threshold of its travel and ``turn`` [rad] of the heading; None if none."""
+        arm = self.arm
+        poses = np.column_stack(
+            [np.full(headings.size, x_m), np.full(headings.size, y_m), headings]
+        )
+        encoders = inverse_kinematics(poses, arm)
+        # A heading within `turn` of a reachable one moves a slider point by <= (W / 2) turn, and
+        # a pose from encoders the consistency check accepts (belt residual up to its threshold)
+        # puts the sliders up to that threshold off; the limits widened by both (and one count)
+        # never reject a position the arm can report.
+        slider_slack = 0.5 * arm.belt_width_m * turn + arm.residual_threshold_m
+        angle_slack = slider_slack / max(arm.min_slider_m - slider_slack, 1e-3)
+        slack = TRAVEL_TOLERANCE_COUNTS * arm.encoder_resolution + np.array(
+            [slider_slack, slider_slack, angle_slack, angle_slack]
+        )
+        ahead = np.all(np.abs(encoders[:, 2:]) < math.pi / 2, axis=-1)
+        within = np.all(
+            (encoders >= arm.lower_limits - slack) & (encoders <= arm.upper_limits + slack), axis=-1
+        )
+        hits = np.flatnonzero(ahead & within)
+        return int(hits[0]) if hits.size else None
+
+    def _advance(
+        self, x_m: float, y_m: float, velocity: Array | None, t_s: float | None
+    ) -> tuple[float, float]:
+        """Checks that need the position, then one :func:`controller_step`."""
+        min_x = self.gains.limits.min_x_m
+        if not x_m >= min_x:
+            return self._stop_with(
+                "below_min_x",
+                f"measured x = {x_m:.3f} m is below min_x_m = {min_x} m: feedback "
+                "linearisation is not safe this close",
+                t_s=t_s,
+            )
+        if velocity is not None and not np.all(np.isfinite(velocity)):
+            return self._stop_with(
+                "non_finite", f"base velocity {velocity[0].tolist()} is not finite", t_s=t_s
+            )
+        measured_input = OBSERVER_INPUTS[int(self.parameters.observer_input[0])] == "measured"
+        if velocity is None and measured_input:
+            return self._stop_with(
+                "base_velocity_missing",
+                "observer input 'measured' needs the base velocity (base_velocity=(v, w))",
+                t_s=t_s,
+            )
+        measured = np.array([[x_m, y_m]])
+        state = self.state if self.state is not None else initial_state(measured, self.parameters)
+        output = controller_step(state, measured, self.parameters, velocity)
+        if bool(output.d_hat_clamped[0]):
+            self.state = state
+            command = self._stop_with(
+                "d_hat_clamped",
+                f"the disturbance estimate reached its clamp of {D_HAT_LIMIT_M_S} m/s "
+                "(observer wind-up or a fault, not a walking person)",
+                t_s=t_s,
+                clamped=True,
+            )
+            # What the law computed at the step that tripped the clamp (the simulators record
+            # it, as the batched one does); the base is sent the stop command.
+            self.last_output = output
+            return command
+        self.state = output.state
+        self.last_output = output
+        self._sample += 1
+        v_r, w_r = float(output.command[0, 0]), float(output.command[0, 1])
+        self._moving = abs(v_r) >= MOVING_SPEED_M_S or abs(w_r) >= MOVING_ANGULAR_SPEED_RAD_S
+        return v_r, w_r
+
+    def _stop_with(
+        self, kind: str, message: str, *, t_s: float | None, clamped: bool = False
+    ) -> tuple[float, float]:
+        """Latch the stop (the first reason is kept), publish a zero output, return (0, 0)."""
+        if self._stop is None:
+            stamp = None if t_s is None or isinstance(t_s, bool) else float(t_s)
+            self._stop = StopReason(kind, message, self._sample, stamp)
+        state = self.state
+        if state is None:
+            state = initial_state(self.parameters.setpoint_m.copy(), self.parameters)
+        zeros = np.zeros((1, 2))
+        no = np.zeros(1, dtype=bool)
+        self.last_output = ControllerOutput(
+            state,
+            zeros,
+            zeros.copy(),
+            no,
+            np.ones(1, dtype=bool),
+            zeros.copy(),
+            np.array([clamped]),
+        )
+        self._sample += 1
+        self._moving = False
+        return 0.0, 0.0
+
+
+def _numbers(values: Any, what: str) -> Array:
+    """``values`` as a flat float array; anything that is not numbers is a programming error."""
+    if isinstance(values, (str, bytes)):
+        raise BadInputError(f"{what} must be numbers, found {values!r}")
+    try:
+        return np.asarray(values, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise BadInputError(f"{what} must be numbers, found {values!r}") from None
+
+
+def _optional_pair(values: Sequence[float] | None) -> Array | None:
+    if values is None:
+        return None
+    pair = _numbers(values, "base velocity")
+    if pair.shape != (2,):
+        raise BadInputError(f"base velocity must be (v [m/s], w [rad/s]), found {pair.size} values")
+    return pair.reshape(1, 2)

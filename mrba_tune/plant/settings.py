@@ -1,0 +1,148 @@
+"""Robot, arm and simulation settings as a file: the ``robot``, ``arm`` and ``simulation``
+sections of a study.
+
+``--settings FILE`` on ``simulate``, ``tune`` and ``analyse`` reads a YAML file with three
+optional sections::
+
+    robot: {wheel_radius_m: 0.17, delay_samples: 0, drive: default, ...}   # RobotConfig
+    arm:   {joint_spacing_m: 0.60, belt_width_m: 0.36, ...}                # ArmGeometry
+    simulation: {observer_input: applied, start: rest}                     # SimulationSettings
+
+Every key is a field of :class:`mrba_tune.plant.robot.RobotConfig`,
+:class:`mrba_tune.plant.arm.ArmGeometry`
+or :class:`SimulationSettings`; ``robot.drive`` is a preset name (``ideal``, ``paper``,
+``default``, ``pi-200hz``) or a mapping of :class:`mrba_tune.plant.drive.DriveModel` fields. Unknown
+keys, wrong types and non-finite numbers are errors.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from dataclasses import dataclass
+from typing import Any
+
+from mrba_tune.errors import ConfigError, reject_unknown_keys
+
+
+def dataclass_from_dict(cls: type, data: Any, where: str) -> Any:
+    """Build the frozen dataclass ``cls`` from a mapping of some of its fields, type-checked."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a mapping, found {type(data).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    reject_unknown_keys(data, fields, where)
+    defaults = cls()
+    values: dict[str, Any] = {}
+    for name, value in data.items():
+        expected = type(getattr(defaults, name))
+        if name == "drive":
+            from mrba_tune.plant.drive import drive_from_setting
+
+            values[name] = drive_from_setting(value, f"{where}.drive")
+            continue
+        if expected is type(None):
+            ok = value is None or isinstance(value, str)
+        elif expected is bool:
+            ok = isinstance(value, bool)
+        elif expected is int:
+            ok = isinstance(value, int) and not isinstance(value, bool)
+        elif expected is float:
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+            value = float(value) if ok else value
+            if ok and not math.isfinite(value):
+                raise ConfigError(f"{where}.{name}: must be a finite number, found {value!r}")
+        else:
+            ok = isinstance(value, expected)
+        if not ok:
+            raise ConfigError(f"{where}.{name}: expected {expected.__name__}, found {value!r}")
+        values[name] = value
+    try:
+        return cls(**values)
+    except (ConfigError, ValueError) as error:
+        raise ConfigError(f"{where}: {error}") from None
+
+
+OBSERVER_INPUTS = ("applied", "command", "measured")
+START_MODES = ("rest", "walking")
+
+
+@dataclass(frozen=True)
+class SimulationSettings:
+    """Loop options of a settings file; None keeps the command's own default.
+
+    ``observer_input`` overrides the gain set's ``observer.input`` (what the LESO is fed) for a
+    study of the variants; ``start`` is ``rest`` or ``walking``.
+    """
+
+    observer_input: str | None = None
+    start: str | None = None
+
+    def __post_init__(self) -> None:
+        from mrba_tune.errors import closest_match
+
+        for name, allowed in (("observer_input", OBSERVER_INPUTS), ("start", START_MODES)):
+            value = getattr(self, name)
+            if value is not None and value not in allowed:
+                raise ConfigError(
+                    f"{name} {value!r} unknown{closest_match(str(value), allowed)}; expected one "
+                    f"of {list(allowed)}"
+                )
+
+
+@dataclass(frozen=True)
+class Settings:
+    """The content of a settings file."""
+
+    robot: Any
+    arm: Any
+    simulation: SimulationSettings
+
+
+def read_settings(data: Any, where: str) -> Settings:
+    """:class:`Settings` from ``{robot: {...}, arm: {...}, simulation: {...}}``."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a mapping with 'robot', 'arm', 'simulation' sections")
+    reject_unknown_keys(data, ("robot", "arm", "simulation"), where)
+    robot, arm = settings_from_dict({k: data[k] for k in ("robot", "arm") if k in data}, where)
+    simulation = dataclass_from_dict(
+        SimulationSettings, data.get("simulation"), f"{where}: simulation"
+    )
+    return Settings(robot, arm, simulation)
+
+
+def load_settings_file(path: str | os.PathLike[str] | None) -> Settings:
+    """:class:`Settings` from a file, or the defaults when ``path`` is None."""
+    from mrba_tune.fileio import read_yaml
+
+    if path is None:
+        return read_settings({}, "defaults")
+    return read_settings(read_yaml(path), str(path))
+
+
+def settings_from_dict(data: Any, where: str) -> tuple[Any, Any]:
+    """(RobotConfig, ArmGeometry) from ``{robot: {...}, arm: {...}}``."""
+    from mrba_tune.plant.arm import ArmGeometry
+    from mrba_tune.plant.robot import RobotConfig
+
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a mapping with 'robot' and 'arm' sections")
+    reject_unknown_keys(data, ("robot", "arm"), where)
+    robot = dataclass_from_dict(RobotConfig, data.get("robot"), f"{where}: robot")
+    arm = dataclass_from_dict(ArmGeometry, data.get("arm"), f"{where}: arm")
+    return robot, arm
+
+
+def load_settings(path: str | os.PathLike[str] | None) -> tuple[Any, Any]:
+    """(RobotConfig, ArmGeometry) from a settings file, or the defaults when ``path`` is None."""
+    from mrba_tune.fileio import read_yaml
+
+    if path is None:
+        return settings_from_dict({}, "defaults")
+    return settings_from_dict(read_yaml(path), str(path))

@@ -1,0 +1,1 @@
+"""Reports: the HTML/PDF document, figures, provenance and one section per stage."""

@@ -1,0 +1,252 @@
+"""Metrics of closed-loop runs, per run and aggregated (INTERFACES.md, ``mrba-tune/metrics/1``).
+
+Tracking errors use the TRUE relative pose, e = (x - x_d, y - y_d), over the samples at or after
+the walking onset, in centimetres, as in the paper's Table 1. Everything else (control effort,
+voltage saturation, acceleration and jerk, observer error, arm travel-limit events) is over the
+whole run, because a saturating drive or a jerk while the user stands still matters as much as
+one while walking.
+
+- control effort: RMS of the applied voltages (both wheels) and of the commanded (v_r, w_r);
+- acceleration and jerk of the base ("graceful"): backward first and second differences of the
+  base speed (v, w) at t_k computed from the wheel speeds, starting from rest;
+- observer error: RMS of d_hat - d, with d the true human velocity in the robot frame.
+
+A value that cannot be computed (no sample after the onset, in a run that stopped early) is
+``None`` (JSON null), never NaN.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mrba_tune.errors import ConfigError
+from mrba_tune.sim.closed_loop import SimulationResult
+
+SCHEMA = "mrba-tune/metrics/1"
+CM_PER_M = 100.0
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class RunMetrics:
+    """Metrics of one run (one trajectory, one controller). Units in the names."""
+
+    trajectory: str
+    controller: str
+    stable: bool
+    stop_reason: str
+    duration_s: float  # simulated time
+    human_path_m: float
+    samples_after_onset: int
+    mean_abs_ex_cm: float | None
+    mean_abs_ey_cm: float | None
+    max_abs_ex_cm: float | None
+    max_abs_ey_cm: float | None
+    rms_ex_cm: float | None
+    rms_ey_cm: float | None
+    p95_abs_ex_cm: float | None
+    p95_abs_ey_cm: float | None
+    rms_error_cm: float | None  # sqrt(mean(e_x^2 + e_y^2))
+    rms_voltage_V: float | None
+    rms_linear_command_m_s: float | None
+    rms_angular_command_rad_s: float | None
+    voltage_saturation_s: float
+    voltage_saturation_fraction: float | None
+    rms_linear_acceleration_m_s2: float | None
+    max_abs_linear_acceleration_m_s2: float | None
+    rms_linear_jerk_m_s3: float | None
+    max_abs_linear_jerk_m_s3: float | None
+    rms_angular_acceleration_rad_s2: float | None
+    rms_angular_jerk_rad_s3: float | None
+    rms_observer_error_x_m_s: float | None
+    rms_observer_error_y_m_s: float | None
+    travel_limit_events: int  # times an arm encoder reached a travel limit
+    travel_limit_s: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> RunMetrics:
+        names = [f.name for f in fields(cls)]
+        missing = [n for n in names if n not in data]
+        if missing:
+            raise ConfigError(f"metrics run: keys {missing} missing")
+        return cls(**{n: data[n] for n in names})
+
+
+@dataclass(frozen=True)
+class MetricsReport:
+    """The metrics file: one entry a run and a summary per controller."""
+
+    runs: tuple[RunMetrics, ...]
+    summary: dict[str, dict[str, Any]] = field(default_factory=dict)
+    comparison_runs: tuple[RunMetrics, ...] = ()
+    provenance: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "schema": SCHEMA,
+            "runs": [run.to_dict() for run in self.runs],
+            "summary": self.summary,
+        }
+        if self.comparison_runs:
+            out["comparison_runs"] = [run.to_dict() for run in self.comparison_runs]
+        if self.provenance:
+            out["provenance"] = self.provenance
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Any) -> MetricsReport:
+        if not isinstance(data, dict) or data.get("schema") != SCHEMA:
+            raise ConfigError(f"metrics: expected schema {SCHEMA!r}")
+        return cls(
+            tuple(RunMetrics.from_dict(r) for r in data.get("runs", [])),
+            dict(data.get("summary", {})),
+            tuple(RunMetrics.from_dict(r) for r in data.get("comparison_runs", [])),
+            dict(data.get("provenance", {})),
+        )
+
+
+def _finite(value: float) -> float | None:
+    return float(value) if math.isfinite(value) else None
+
+
+def _rms(values: Array) -> float | None:
+    return _finite(float(np.sqrt(np.mean(np.square(values))))) if values.size else None
+
+
+def _mean(values: Array) -> float | None:
+    return _finite(float(np.mean(values))) if values.size else None
+
+
+def _max(values: Array) -> float | None:
+    return _finite(float(np.max(values))) if values.size else None
+
+
+def _p95(values: Array) -> float | None:
+    return _finite(float(np.percentile(values, 95.0))) if values.size else None
+
+
+def _onset_errors_cm(result: SimulationResult) -> Array:
+    after = result.time_s >= result.walking_onset_s - 1e-12
+    return np.asarray(result.error_m[after] * CM_PER_M)
+
+
+def _differences(values: Array, h: float) -> tuple[Array, Array]:
+    """Backward first and second differences of (N, 2) values from rest."""
+    speed = np.vstack([np.zeros((1, values.shape[1])), values])
+    acceleration = np.diff(speed, axis=0) / h
+    padded = np.vstack([np.zeros((1, values.shape[1])), acceleration])
+    return acceleration, np.diff(padded, axis=0) / h
+
+
+def run_metrics(result: SimulationResult) -> RunMetrics:
+    """All metrics of one run (see the module docstring for definitions)."""
+    h = 1.0 / result.sample_rate_hz
+    error = _onset_errors_cm(result)
+    abs_error = np.abs(error)
+    samples = result.samples
+    acceleration, jerk = _differences(result.robot_velocity, h)
+    observer_error = result.d_hat_m_s - result.disturbance_m_s
+    saturated = np.any(result.voltage_saturated, axis=-1)
+    limit = result.travel_limit.astype(bool)
+    events = int(np.count_nonzero(limit[1:] & ~limit[:-1]) + (1 if limit[:1].any() else 0))
+    return RunMetrics(
+        trajectory=result.trajectory,
+        controller=result.controller,
+        stable=bool(result.stable),
+        stop_reason=result.stop_reason,
+        duration_s=samples * h,
+        human_path_m=float(result.human_path_m),
+        samples_after_onset=int(error.shape[0]),
+        mean_abs_ex_cm=_mean(abs_error[:, 0]),
+        mean_abs_ey_cm=_mean(abs_error[:, 1]),
+        max_abs_ex_cm=_max(abs_error[:, 0]),
+        max_abs_ey_cm=_max(abs_error[:, 1]),
+        rms_ex_cm=_rms(error[:, 0]),
+        rms_ey_cm=_rms(error[:, 1]),
+        p95_abs_ex_cm=_p95(abs_error[:, 0]),
+        p95_abs_ey_cm=_p95(abs_error[:, 1]),
+        rms_error_cm=_finite(float(np.sqrt(np.mean(np.sum(error**2, axis=1)))))
+        if error.size
+        else None,
+        rms_voltage_V=_rms(result.voltage_V),
+        rms_linear_command_m_s=_rms(result.command[:, 0]),
+        rms_angular_command_rad_s=_rms(result.command[:, 1]),
+        voltage_saturation_s=float(np.count_nonzero(saturated) * h),
+        voltage_saturation_fraction=_mean(saturated.astype(float)),
+        rms_linear_acceleration_m_s2=_rms(acceleration[:, 0]),
+        max_abs_linear_acceleration_m_s2=_max(np.abs(acceleration[:, 0])),
+        rms_linear_jerk_m_s3=_rms(jerk[:, 0]),
+        max_abs_linear_jerk_m_s3=_max(np.abs(jerk[:, 0])),
+        rms_angular_acceleration_rad_s2=_rms(acceleration[:, 1]),
+        rms_angular_jerk_rad_s3=_rms(jerk[:, 1]),
+        rms_observer_error_x_m_s=_rms(observer_error[:, 0]),
+        rms_observer_error_y_m_s=_rms(observer_error[:, 1]),
+        travel_limit_events=events,
+        travel_limit_s=float(np.count_nonzero(limit) * h),
+    )
+
+
+def summarise(results: Sequence[SimulationResult]) -> dict[str, dict[str, Any]]:
+    """Aggregate metrics per controller over all its runs.
+
+    Errors are pooled over every sample after onset of every run (so a long trial weighs more,
+    as when the paper pools its recording); maxima are over all runs.
+    """
+    summary: dict[str, dict[str, Any]] = {}
+    for controller in sorted({r.controller for r in results}):
+        runs = [r for r in results if r.controller == controller]
+        errors = np.vstack([_onset_errors_cm(r) for r in runs] + [np.zeros((0, 2))])
+        abs_error = np.abs(errors)
+        per_run = [run_metrics(r) for r in runs]
+        summary[controller] = {
+            "runs": len(runs),
+            "stable_runs": sum(1 for r in runs if r.stable),
+            "all_stable": all(r.stable for r in runs),
+            "mean_abs_ex_cm": _mean(abs_error[:, 0]),
+            "mean_abs_ey_cm": _mean(abs_error[:, 1]),
+            "max_abs_ex_cm": _max(abs_error[:, 0]),
+            "max_abs_ey_cm": _max(abs_error[:, 1]),
+            "rms_ex_cm": _rms(errors[:, 0]),
+            "rms_ey_cm": _rms(errors[:, 1]),
+            "p95_abs_ex_cm": _p95(abs_error[:, 0]),
+            "p95_abs_ey_cm": _p95(abs_error[:, 1]),
+            "rms_error_cm": _finite(float(np.sqrt(np.mean(np.sum(errors**2, axis=1)))))
+            if errors.size
+            else None,
+            "duration_s": float(sum(m.duration_s for m in per_run)),
+            "human_path_m": float(sum(m.human_path_m for m in per_run)),
+            "voltage_saturation_s": float(sum(m.voltage_saturation_s for m in per_run)),
+            "travel_limit_events": int(sum(m.travel_limit_events for m in per_run)),
+        }
+    return summary
+
+
+def metrics_report(
+    results: Sequence[SimulationResult],
+    comparison: Sequence[SimulationResult] = (),
+    provenance: dict[str, Any] | None = None,
+) -> MetricsReport:
+    """The metrics file content for ``results`` (and optional comparison runs)."""
+    return MetricsReport(
+        tuple(run_metrics(r) for r in results),
+        summarise(list(results) + list(comparison)),
+        tuple(run_metrics(r) for r in comparison),
+        dict(provenance or {}),
+    )
+
+
+def reduction_percent(baseline: float | None, improved: float | None) -> float | None:
+    """100 (baseline - improved) / baseline as in the paper's Table 1; None if undefined."""
+    if baseline is None or improved is None or baseline <= 0:
+        return None
+    return 100.0 * (baseline - improved) / baseline
