@@ -48,18 +48,17 @@ from numpy.typing import NDArray
 from mrba_tune.data.logs import DriveLog, zero_phase_derivative
 from mrba_tune.errors import ConfigError, NumericalError, closest_match
 from mrba_tune.ident.motor_model import (
-    COUPLING_PARAMETERS,
-    SCALE_PARAMETERS,
     ChannelModel,
     MotorModel,
     Parameter,
     channel_parameter_units,
 )
+from mrba_tune.ident.structures import get_structure
+from mrba_tune.ident.structures.base import SHARED_SECTION
 
 JACOBIANS = ("sensitivity", "finite-difference")
 LOSSES = ("linear", "soft_l1", "huber")
 CORRELATION_WARNING = 0.99
-DEFAULT_SCALE = ("input_gain", 1.0)
 
 _LOWER_BOUND = {
     "inertia": 1e-9,
@@ -230,13 +229,13 @@ class FitResult:
                 "warnings": list(self.warnings),
             }
         }
-        if self.structure == "coupled":
-            extra["coupling"] = {
+        if get_structure(self.structure).shared_parameters:
+            extra[SHARED_SECTION] = {
                 "wheel_radius_m": self.coupling_geometry["wheel_radius_m"],
                 "track_width_m": self.coupling_geometry["track_width_m"],
                 "parameters": {
                     p: Parameter(e.value, 0.0 if e.fixed else e.stderr, e.unit, e.fixed).to_dict()
-                    for p, e in self.parameters["coupling"].items()
+                    for p, e in self.parameters[SHARED_SECTION].items()
                 },
                 "covariance": {
                     "names": list(self.covariance_names),
@@ -254,16 +253,14 @@ def qualified_units(
     """``owner.parameter`` -> unit for every parameter of ``structure`` on these channels."""
     units = channel_parameter_units(structure, axis)
     out = {f"{c}.{p}": u for c in channel_names for p, u in units.items()}
-    if structure == "coupled":
-        out.update({f"coupling.{p}": u for p, u in COUPLING_PARAMETERS.items()})
+    shared = get_structure(structure).shared_parameters
+    out.update({f"{SHARED_SECTION}.{p}": u for p, u in shared.items()})
     return out
 
 
 def _groups(structure: str, channel_names: Sequence[str]) -> list[tuple[str, ...]]:
     """Channels fitted together: first-order wheels are independent, coupled wheels are not."""
-    if structure == "coupled":
-        return [tuple(channel_names)]
-    return [(c,) for c in channel_names]
+    return get_structure(structure).fit_groups(channel_names)
 
 
 def _step_expression(
@@ -275,23 +272,13 @@ def _step_expression(
     values: Mapping[str, Any],
     geometry: Mapping[str, float],
 ) -> Any:
-    import casadi as ca
-
-    from mrba_tune.ident.motor_model import coupled_step_symbolic, first_order_step_symbolic
-
     def of(owner: str) -> dict[str, Any]:
         prefix = f"{owner}."
         return {k[len(prefix) :]: v for k, v in values.items() if k.startswith(prefix)}
 
-    if structure == "coupled":
-        coupling = {**of("coupling"), **geometry}
-        return coupled_step_symbolic(speed, voltage, dt, of(channels[0]), of(channels[1]), coupling)
-    return ca.vertcat(
-        *[
-            first_order_step_symbolic(speed[k], voltage[k], dt, of(c))
-            for k, c in enumerate(channels)
-        ]
-    )
+    shared = {**of(SHARED_SECTION), **geometry}
+    spec = get_structure(structure)
+    return spec.step_symbolic(speed, voltage, dt, [of(c) for c in channels], shared)
 
 
 @dataclass(frozen=True)
@@ -474,58 +461,7 @@ def _scale_decision(
     structure: str, channel_names: Sequence[str], fixed: dict[str, float], axis: str = "rotary"
 ) -> dict[str, Any]:
     """Make the scale explicit: which fixed parameter sets the units (adds the default fix)."""
-    if structure == "coupled":
-        torque_scale = [
-            q
-            for q, v in fixed.items()
-            if not q.startswith("coupling.") and q.split(".")[1] in SCALE_PARAMETERS and v != 0.0
-        ]
-        if fixed.get("coupling.base_mass", 0.0) <= 0 or not torque_scale:
-            raise ConfigError(
-                "the coupled structure needs the base mass and one torque scale, e.g. "
-                "--fix base_mass=KG --fix input_gain=NM_PER_V: voltage and speed identify the "
-                "wheels' mass matrix only up to a common factor, and the base mass alone does "
-                "not fix that factor (wheel and yaw inertia can absorb it)"
-            )
-        return {
-            "fixed_parameter": ", ".join(["coupling.base_mass", *torque_scale]),
-            "default": False,
-            "note": f"the fixed base mass and {', '.join(torque_scale)} set the scale; all "
-            "parameters are in physical units",
-        }
-    gain_unit, forces, length = (
-        ("N/V", "forces", "m") if axis == "linear" else ("N m/V", "torques", "rad")
-    )
-    decisions: dict[str, str | None] = {}
-    for channel in channel_names:
-        setters = [
-            q
-            for q, v in fixed.items()
-            if q.startswith(f"{channel}.") and q.split(".")[1] in SCALE_PARAMETERS and v != 0.0
-        ]
-        if setters:
-            decisions[channel] = setters[0]
-        else:
-            name, value = DEFAULT_SCALE
-            fixed[f"{channel}.{name}"] = value
-            decisions[channel] = None
-    if all(v is None for v in decisions.values()):
-        return {
-            "fixed_parameter": DEFAULT_SCALE[0],
-            "value": DEFAULT_SCALE[1],
-            "default": True,
-            "note": f"no scale-setting parameter was fixed, so input_gain = 1 {gain_unit} was "
-            f"fixed by default: a voltage-normalised model whose {forces} read as "
-            f"volt-equivalents and inertia as V s^2/{length}. Only ratios are identifiable from "
-            "voltage and speed; give --fix input_gain=VALUE (or another known parameter) for "
-            "physical units",
-        }
-    set_by = sorted({v for v in decisions.values() if v is not None})
-    defaulted = [c for c, v in decisions.items() if v is None]
-    note = f"scale set by the fixed {', '.join(set_by)}"
-    if defaulted:
-        note += f"; channels {defaulted} had none and use input_gain = 1 (normalised)"
-    return {"fixed_parameter": ", ".join(set_by), "default": bool(defaulted), "note": note}
+    return get_structure(structure).scale_decision(channel_names, fixed, axis)
 
 
 def _student_t(dof: int) -> float:
@@ -562,7 +498,9 @@ def identify(
     ----------
     logs : sequence of DriveLog
         Experiments with the same channels; all velocity or all position measurements.
-    structure : {"first-order", "first-order-dead-zone", "coupled"}
+    structure : str
+        A registered structure (:mod:`mrba_tune.ident.structures`): ``first-order`` (default),
+        ``first-order-dead-zone`` or ``coupled``.
     fixes : mapping
         ``NAME`` (every channel) or ``CHANNEL.NAME`` -> value in SI units; fixed parameters are
         not estimated. See the module docstring for the default scale fix.
@@ -611,9 +549,9 @@ def identify(
                 f"{counted[0]}: encoder counts are converted with counts per revolution, which "
                 "a linear axis does not have; log the position in metres (position column)"
             )
-    if structure == "coupled" and set(channel_names) != {"left", "right"}:
+    if get_structure(structure).couples_channels and set(channel_names) != {"left", "right"}:
         raise ConfigError(
-            f"{logs[0].path}: the coupled structure needs left and right channels, "
+            f"{logs[0].path}: the {structure} structure needs left and right channels, "
             f"found {list(channel_names)}"
         )
     measured = {log.measured for log in logs}
@@ -641,7 +579,7 @@ def identify(
     start_costs: list[float] = []
     fits: dict[str, dict[str, float]] = {}
     for group in _groups(structure, channel_names):
-        names = tuple(q for q in units if q.split(".")[0] in (*group, "coupling"))
+        names = tuple(q for q in units if q.split(".")[0] in (*group, SHARED_SECTION))
         rollout = _build_rollout(structure, group, names, position, geometry)
         start = _initial_values(logs, structure, group, names, fixed, geometry)
         result = _fit_group(
@@ -715,7 +653,7 @@ def identify(
         measured="position" if position else "velocity",
         scale=scale,
         logs=tuple(log.summary() for log in logs),
-        coupling_geometry=geometry if structure == "coupled" else {},
+        coupling_geometry=geometry if get_structure(structure).needs_geometry else {},
         warnings=tuple(dict.fromkeys(warnings)),
         axis=axis,
     )
@@ -729,35 +667,12 @@ def _initial_values(
     fixed: Mapping[str, float],
     geometry: Mapping[str, float],
 ) -> dict[str, float]:
-    first_order_units = channel_parameter_units(
-        "first-order" if structure == "coupled" else structure
-    )
-    start: dict[str, float] = {}
-    for channel in group:
-        local_fixed = {
-            q.split(".", 1)[1]: v for q, v in fixed.items() if q.startswith(f"{channel}.")
-        }
-        if structure == "coupled":
-            # Normalised start (input gain 1), rescaled below by the fixed base mass.
-            local_fixed = {"input_gain": 1.0}
-        estimate = equation_error_estimate(logs, channel, local_fixed, first_order_units)
-        start.update({f"{channel}.{k}": v for k, v in estimate.items()})
-    if structure == "coupled":
-        # Start decoupled (m = i) with wheel inertia 10% of m, scaled so that the diagonal of the
-        # mass matrix matches each wheel's normalised equivalent inertia.
-        mass = fixed["coupling.base_mass"]
-        r, track = geometry["wheel_radius_m"], geometry["track_width_m"]
-        m = mass * r**2 / 4.0
-        yaw = fixed.get("coupling.yaw_inertia", m * track**2 / r**2)
-        i = yaw * r**2 / track**2
-        start["coupling.base_mass"] = mass
-        start["coupling.yaw_inertia"] = yaw
-        for channel in group:
-            diagonal = 0.1 * m + m + i
-            factor = diagonal / max(start[f"{channel}.inertia"], 1e-9)
-            for p in ("input_gain", "viscous_friction", "coulomb_friction", "torque_offset"):
-                start[f"{channel}.{p}"] *= factor
-            start[f"{channel}.inertia"] = 0.1 * m
+    def estimate(
+        channel: str, local_fixed: Mapping[str, float], units: Mapping[str, str]
+    ) -> dict[str, float]:
+        return equation_error_estimate(logs, channel, local_fixed, units)
+
+    start = get_structure(structure).initial_values(group, fixed, geometry, estimate)
     start.update({q: v for q, v in fixed.items() if q in names})
     return {q: start[q] for q in names}
 

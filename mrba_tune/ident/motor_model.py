@@ -12,22 +12,9 @@ exact solution of the piecewise-linear ODE over that sample, including a zero cr
 sticking at zero speed when the drive torque cannot overcome Coulomb friction. It is exact at any
 sample rate, so there is no integration error to discuss at 200 Hz.
 
-Optional dead-zone (structure ``first-order-dead-zone``): the drive passes no voltage below
-``dead_zone`` [V] and ``sgn(V) (|V| - dead_zone)`` above it; the step stays exact.
-
-Coupled structure (``coupled``): the two wheels are coupled through the base's mass ``base_mass``
-[kg] and yaw inertia ``yaw_inertia`` [kg m^2] (wheel radius r, track width T)::
-
-    M_w [w_L', w_R']^T = tau_L, tau_R    (each tau as the first-order right-hand side)
-    M_w = [[J_L + m + i, m - i], [m - i, J_R + m + i]],  m = base_mass r^2 / 4,
-                                                            i = yaw_inertia r^2 / T^2
-
-where ``inertia`` is each wheel's own (wheel, rotor and gearbox) inertia. Scheme: trapezoidal
-(Crank-Nicolson, second order, A-stable) for the inertia and viscous terms with the voltage held,
-Coulomb friction held at the sign of the speed at the start of the sample; a wheel whose speed
-would cross zero inside the sample stops at zero, and a wheel at rest stays at rest while its
-drive torque does not exceed its Coulomb friction. At 200 Hz with a 0.25 s time constant the
-trapezoidal error is about (h/tau)^2 / 12 = 5e-5 relative.
+The structures (``first-order``, ``first-order-dead-zone``, ``coupled``) and their steps live in
+:mod:`mrba_tune.ident.structures`, one module each; this module holds the model file and asks the
+model's structure (:attr:`MotorModel.structure_spec`) for everything that differs between them.
 
 Identifiability: from voltage and speed alone only ratios are identifiable (every torque and
 inertia can be scaled by one factor). Fix one scale-carrying parameter to get physical units:
@@ -47,26 +34,48 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mrba_tune.errors import ConfigError, reject_unknown_keys
+from mrba_tune.ident.structures import STRUCTURES as _REGISTRY
+from mrba_tune.ident.structures import ModelStructure, get_structure
+from mrba_tune.ident.structures.base import (
+    AXIS_KINDS,
+    FIRST_ORDER_PARAMETERS,
+    LINEAR_PARAMETERS,
+    SHARED_SECTION,
+)
+from mrba_tune.ident.structures.coupled import (
+    COUPLING_PARAMETERS,
+    coupled_step,
+    coupled_step_symbolic,
+)
+from mrba_tune.ident.structures.first_order import (
+    dead_zone_voltage,
+    first_order_step,
+    first_order_step_symbolic,
+)
+
+# Re-exported: the step functions and unit tables live with their structure
+# (mrba_tune.ident.structures); these names stay importable from here.
+__all__ = [
+    "AXIS_KINDS",
+    "COUPLING_PARAMETERS",
+    "FIRST_ORDER_PARAMETERS",
+    "LINEAR_PARAMETERS",
+    "SCHEMA",
+    "STRUCTURES",
+    "ChannelModel",
+    "MotorModel",
+    "Parameter",
+    "channel_parameter_units",
+    "check_axis",
+    "coupled_step",
+    "coupled_step_symbolic",
+    "dead_zone_voltage",
+    "first_order_step",
+    "first_order_step_symbolic",
+]
 
 SCHEMA = "mrba-tune/motor-model/1"
 
-FIRST_ORDER_PARAMETERS: dict[str, str] = {
-    "inertia": "kg m^2",
-    "input_gain": "N m/V",
-    "viscous_friction": "N m s/rad",
-    "coulomb_friction": "N m",
-    "torque_offset": "N m",
-}
-#: The same parameters of a linear (prismatic) axis: mass, force constant, forces.
-LINEAR_PARAMETERS: dict[str, str] = {
-    "inertia": "kg",
-    "input_gain": "N/V",
-    "viscous_friction": "N s/m",
-    "coulomb_friction": "N",
-    "torque_offset": "N",
-}
-#: Kinds of axis a model describes (the model file's ``axis``; rotary when absent).
-AXIS_KINDS = ("rotary", "linear")
 #: Units and names of the signals of each axis kind, for labels and reports.
 SIGNAL_UNITS: dict[str, dict[str, str]] = {
     "rotary": {
@@ -87,10 +96,10 @@ SIGNAL_UNITS: dict[str, dict[str, str]] = {
     },
 }
 DEAD_ZONE_PARAMETER = ("dead_zone", "V")
-COUPLING_PARAMETERS: dict[str, str] = {"base_mass": "kg", "yaw_inertia": "kg m^2"}
 # Parameters whose value sets the common scale of all torques and inertias.
 SCALE_PARAMETERS = (*FIRST_ORDER_PARAMETERS, "base_mass", "yaw_inertia")
-STRUCTURES = ("first-order", "first-order-dead-zone", "coupled")
+#: Names of the registered model structures (mrba_tune.ident.structures), default first.
+STRUCTURES = tuple(_REGISTRY)
 
 
 def check_axis(axis: str, structure: str | None = None) -> str:
@@ -102,28 +111,21 @@ def check_axis(axis: str, structure: str | None = None) -> str:
             f"unknown axis kind '{axis}'{closest_match(axis, AXIS_KINDS)}; use one of "
             f"{list(AXIS_KINDS)}"
         )
-    if axis == "linear" and structure == "coupled":
+    spec = _REGISTRY.get(structure) if isinstance(structure, str) else None
+    if spec is not None and axis not in spec.axes:
+        others = [name for name, s in _REGISTRY.items() if axis in s.axes]
         raise ConfigError(
-            "the coupled structure couples two wheels through the base: it is rotary; use "
-            "first-order or first-order-dead-zone for a linear axis"
+            f"the {spec.name} structure {spec.axis_note}: it is {' or '.join(spec.axes)}; use "
+            f"{' or '.join(others)} for a {axis} axis"
         )
     return axis
 
 
 def channel_parameter_units(structure: str, axis: str = "rotary") -> dict[str, str]:
     """Per-channel parameter names and units of a structure (raises ConfigError if unknown)."""
-    if structure not in STRUCTURES:
-        from mrba_tune.errors import closest_match
-
-        raise ConfigError(
-            f"unknown model structure '{structure}'{closest_match(structure, STRUCTURES)}; "
-            f"known structures are {list(STRUCTURES)}"
-        )
+    spec = get_structure(structure)
     check_axis(axis, structure)
-    units = dict(LINEAR_PARAMETERS if axis == "linear" else FIRST_ORDER_PARAMETERS)
-    if structure == "first-order-dead-zone":
-        units[DEAD_ZONE_PARAMETER[0]] = DEAD_ZONE_PARAMETER[1]
-    return units
+    return spec.channel_parameter_units(axis)
 
 
 @dataclass(frozen=True)
@@ -192,6 +194,18 @@ class MotorModel:
         return tuple(self.channels)
 
     @property
+    def structure_spec(self) -> ModelStructure:
+        """The registered structure this model is (:mod:`mrba_tune.ident.structures`)."""
+        return get_structure(self.structure)
+
+    def shared_values(self) -> dict[str, float]:
+        """Shared parameters and geometry the structure's step needs (empty if none)."""
+        spec = self.structure_spec
+        if not (spec.shared_parameters or spec.needs_geometry):
+            return {}
+        return self.coupling_values()
+
+    @property
     def units(self) -> dict[str, str]:
         """Units of this model for labels and reports.
 
@@ -216,10 +230,9 @@ class MotorModel:
         :meth:`wheel_step` or pass ``dead_zone`` to :func:`first_order_step`.
         """
         own = self._own_wheel_parameters()
-        if self.structure == "coupled":
-            coupling = self.coupling_values()
-            half_base = coupling["base_mass"] * coupling["wheel_radius_m"] ** 2 / 2.0
-            own["inertia"] = own["inertia"] + half_base
+        own["inertia"] = self.structure_spec.straight_line_inertia(
+            own["inertia"], self.shared_values()
+        )
         return own
 
     def _own_wheel_parameters(self) -> dict[str, NDArray[np.float64]]:
@@ -249,34 +262,8 @@ class MotorModel:
         the coupled structure uses its trapezoidal step (module docstring).
         """
         p = self._own_wheel_parameters()
-        dead_zone = self._channel_array("dead_zone")
-        if self.structure == "coupled":
-            coupling = self.coupling_values()
-            return coupled_step(
-                speed_rad_s,
-                voltage_V,
-                dt_s,
-                p["inertia"],
-                p["input_gain"],
-                p["viscous_friction"],
-                p["coulomb_friction"],
-                p["torque_offset"],
-                coupling["base_mass"],
-                coupling["yaw_inertia"],
-                coupling["wheel_radius_m"],
-                coupling["track_width_m"],
-            )
-        return first_order_step(
-            speed_rad_s,
-            voltage_V,
-            dt_s,
-            p["inertia"],
-            p["input_gain"],
-            p["viscous_friction"],
-            p["coulomb_friction"],
-            p["torque_offset"],
-            dead_zone=dead_zone,
-        )
+        p["dead_zone"] = self._channel_array("dead_zone")
+        return self.structure_spec.step(speed_rad_s, voltage_V, dt_s, p, self.shared_values())
 
     def _channel_array(self, name: str) -> NDArray[np.float64]:
         """Parameter ``name`` of the (left, right) wheels, zero where a channel lacks it."""
@@ -317,7 +304,8 @@ class MotorModel:
         dead-zone < 0) is redrawn (up to 100 times, then the nominal model is an error).
         Channels without a stored covariance are returned unchanged.
         """
-        coupling = self.extra.get("coupling") if self.structure == "coupled" else None
+        shared = bool(self.structure_spec.shared_parameters)
+        coupling = self.extra.get(SHARED_SECTION) if shared else None
         joint = coupling.get("covariance") if isinstance(coupling, dict) else None
         if joint:
             return self._sample_joint(rng, joint)
@@ -369,13 +357,7 @@ class MotorModel:
     def _mass_matrix(self) -> NDArray[np.float64]:
         """The inertia (mass) matrix of the channels: diagonal, or the coupled wheels' M_w."""
         inertia = np.array([self.channels[c].value("inertia") for c in self.channel_names])
-        if self.structure != "coupled":
-            return np.diag(inertia)
-        coupling = self.coupling_values()
-        r, track = coupling["wheel_radius_m"], coupling["track_width_m"]
-        m = coupling["base_mass"] * r**2 / 4.0
-        i = coupling["yaw_inertia"] * r**2 / track**2
-        return np.array([[inertia[0] + m + i, m - i], [m - i, inertia[1] + m + i]])
+        return self.structure_spec.mass_matrix(inertia, self.shared_values())
 
     def _channel_values(self, name: str) -> NDArray[np.float64]:
         return np.array(
@@ -450,10 +432,10 @@ class MotorModel:
         if channel is not None:
             if channel not in names:
                 raise ConfigError(f"motor model has no channel '{channel}'; it has {list(names)}")
-            if self.structure == "coupled":
+            if self.structure_spec.couples_channels:
                 raise ConfigError(
-                    "the coupled structure's wheels share one mass matrix: linearise both "
-                    "(channel=None)"
+                    f"the {self.structure} structure's wheels share one mass matrix: linearise "
+                    "both (channel=None)"
                 )
             k = names.index(channel)
             a, b, names = a[k : k + 1, k : k + 1], b[k : k + 1, k : k + 1], (channel,)
@@ -577,169 +559,3 @@ def _with_values(channel: ChannelModel, values: dict[str, float]) -> ChannelMode
         for name, p in channel.parameters.items()
     }
     return dataclasses.replace(channel, parameters=parameters)
-
-
-def dead_zone_voltage(
-    voltage: NDArray[np.float64] | float, dead_zone: NDArray[np.float64] | float
-) -> NDArray[np.float64]:
-    """Voltage after a symmetric dead-zone: 0 for |V| <= d, else sgn(V) (|V| - d)."""
-    v = np.asarray(voltage, dtype=float)
-    return np.sign(v) * np.maximum(np.abs(v) - np.asarray(dead_zone), 0.0)
-
-
-def first_order_step(
-    speed: NDArray[np.float64] | float,
-    voltage: NDArray[np.float64] | float,
-    dt: float,
-    inertia: NDArray[np.float64] | float,
-    input_gain: NDArray[np.float64] | float,
-    viscous_friction: NDArray[np.float64] | float,
-    coulomb_friction: NDArray[np.float64] | float,
-    torque_offset: NDArray[np.float64] | float,
-    dead_zone: NDArray[np.float64] | float = 0.0,
-) -> NDArray[np.float64]:
-    """Exact one-sample solution of the first-order wheel under a held voltage (broadcasts).
-
-    Requires ``viscous_friction > 0``. The speed decays exponentially towards the equilibrium of
-    its current direction of motion; if that equilibrium lies across zero, the speed reaches zero
-    within the sample, then either sticks (|drive torque| <= Coulomb friction) or moves off in the
-    other direction for the rest of the sample. ``dead_zone`` [V] (default 0) is applied to the
-    voltage first (:func:`dead_zone_voltage`).
-    """
-    w = np.asarray(speed, dtype=float)
-    voltage = dead_zone_voltage(voltage, dead_zone)
-    drive = (np.asarray(input_gain) * np.asarray(voltage) - np.asarray(torque_offset)) / inertia
-    coulomb = np.asarray(coulomb_friction) / inertia
-    rate = np.asarray(viscous_friction) / inertia
-    moving_sign = np.where(
-        w != 0.0, np.sign(w), np.where(np.abs(drive) > coulomb, np.sign(drive), 0.0)
-    )
-    target = (drive - coulomb * moving_sign) / rate
-    decay = np.exp(-rate * dt)
-    free = target + (w - target) * decay
-    # Reaches zero inside the sample if the target lies across zero from the current speed.
-    crosses = (moving_sign != 0.0) & (moving_sign * target < 0.0) & (moving_sign * free < 0.0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(crosses, (w - target) / np.where(crosses, -target, 1.0), 1.0)
-        time_to_zero = np.log(np.maximum(ratio, 1.0)) / rate
-    remaining = np.clip(dt - time_to_zero, 0.0, dt)
-    restart_sign = np.where(np.abs(drive) > coulomb, np.sign(drive), 0.0)
-    restart_target = (drive - coulomb * restart_sign) / rate
-    restarted = restart_target * (1.0 - np.exp(-rate * remaining))
-    result = np.where(crosses, np.where(restart_sign != 0.0, restarted, 0.0), free)
-    return np.where(moving_sign == 0.0, 0.0, result).astype(float)
-
-
-def coupled_step(
-    speed: NDArray[np.float64],
-    voltage: NDArray[np.float64],
-    dt: float,
-    inertia: NDArray[np.float64],
-    input_gain: NDArray[np.float64],
-    viscous_friction: NDArray[np.float64],
-    coulomb_friction: NDArray[np.float64],
-    torque_offset: NDArray[np.float64],
-    base_mass: float,
-    yaw_inertia: float,
-    wheel_radius_m: float,
-    track_width_m: float,
-) -> NDArray[np.float64]:
-    """One sample of the coupled two-wheel structure (module docstring); speeds (..., 2).
-
-    Per-wheel parameters have shape (2,) [left, right].
-    """
-    w = np.asarray(speed, dtype=float)
-    v = np.asarray(voltage, dtype=float)
-    m = base_mass * wheel_radius_m**2 / 4.0
-    i = yaw_inertia * wheel_radius_m**2 / track_width_m**2
-    inertia = np.asarray(inertia, dtype=float)
-    b = np.asarray(viscous_friction, dtype=float)
-    tau_c = np.asarray(coulomb_friction, dtype=float)
-    drive = np.asarray(input_gain) * v - np.asarray(torque_offset)
-    sign = np.where(w != 0.0, np.sign(w), np.where(np.abs(drive) > tau_c, np.sign(drive), 0.0))
-    rhs_torque = drive - tau_c * sign
-    # (M + h/2 B) w+ = (M - h/2 B) w + h tau, solved in closed form for the 2x2 system.
-    a11 = inertia[0] + m + i + 0.5 * dt * b[0]
-    a22 = inertia[1] + m + i + 0.5 * dt * b[1]
-    a12 = m - i
-    r1 = (inertia[0] + m + i - 0.5 * dt * b[0]) * w[..., 0] + a12 * w[..., 1]
-    r1 = r1 + dt * rhs_torque[..., 0]
-    r2 = a12 * w[..., 0] + (inertia[1] + m + i - 0.5 * dt * b[1]) * w[..., 1]
-    r2 = r2 + dt * rhs_torque[..., 1]
-    det = a11 * a22 - a12 * a12
-    nxt = np.stack([(a22 * r1 - a12 * r2) / det, (a11 * r2 - a12 * r1) / det], axis=-1)
-    # Stop at zero instead of crossing it; a stuck wheel stays at rest.
-    nxt = np.where((sign == 0.0) | (sign * nxt < 0.0), 0.0, nxt)
-    return np.asarray(nxt, dtype=float)
-
-
-def first_order_step_symbolic(w: Any, voltage: Any, dt: Any, parameters: dict[str, Any]) -> Any:
-    """The exact first-order step as a CasADi expression (same branches as the numpy version).
-
-    ``parameters`` maps the names of :data:`FIRST_ORDER_PARAMETERS` (and optionally
-    ``dead_zone``) to CasADi expressions; the result is differentiable almost everywhere and is
-    used for the exact Jacobian of the identification.
-    """
-    import casadi as ca
-
-    if_else = ca.if_else
-    inertia = parameters["inertia"]
-    if "dead_zone" in parameters:
-        voltage = ca.sign(voltage) * ca.fmax(ca.fabs(voltage) - parameters["dead_zone"], 0.0)
-    drive = (parameters["input_gain"] * voltage - parameters["torque_offset"]) / inertia
-    coulomb = parameters["coulomb_friction"] / inertia
-    rate = parameters["viscous_friction"] / inertia
-    restart_sign = if_else(ca.fabs(drive) > coulomb, ca.sign(drive), 0.0)
-    moving_sign = if_else(w != 0.0, ca.sign(w), restart_sign)
-    target = (drive - coulomb * moving_sign) / rate
-    decay = ca.exp(-rate * dt)
-    free = target + (w - target) * decay
-    crosses = ca.logic_and(
-        ca.logic_and(moving_sign != 0.0, moving_sign * target < 0.0), moving_sign * free < 0.0
-    )
-    safe_target = if_else(crosses, -target, 1.0)
-    ratio = if_else(crosses, (w - target) / safe_target, 1.0)
-    time_to_zero = ca.log(ca.fmax(ratio, 1.0)) / rate
-    remaining = ca.fmin(ca.fmax(dt - time_to_zero, 0.0), dt)
-    restart_target = (drive - coulomb * restart_sign) / rate
-    restarted = restart_target * (1.0 - ca.exp(-rate * remaining))
-    result = if_else(crosses, if_else(restart_sign != 0.0, restarted, 0.0), free)
-    return if_else(moving_sign == 0.0, 0.0, result)
-
-
-def coupled_step_symbolic(
-    w: Any,
-    voltage: Any,
-    dt: Any,
-    left: dict[str, Any],
-    right: dict[str, Any],
-    coupling: dict[str, Any],
-) -> Any:
-    """The coupled step (:func:`coupled_step`) as a CasADi expression; ``w``, ``voltage`` 2x1."""
-    import casadi as ca
-
-    if_else = ca.if_else
-    r, track = coupling["wheel_radius_m"], coupling["track_width_m"]
-    m = coupling["base_mass"] * r**2 / 4.0
-    i = coupling["yaw_inertia"] * r**2 / track**2
-    signs, torques = [], []
-    for k, p in enumerate((left, right)):
-        drive = p["input_gain"] * voltage[k] - p["torque_offset"]
-        restart = if_else(ca.fabs(drive) > p["coulomb_friction"], ca.sign(drive), 0.0)
-        sign = if_else(w[k] != 0.0, ca.sign(w[k]), restart)
-        signs.append(sign)
-        torques.append(drive - p["coulomb_friction"] * sign)
-    a11 = left["inertia"] + m + i + 0.5 * dt * left["viscous_friction"]
-    a22 = right["inertia"] + m + i + 0.5 * dt * right["viscous_friction"]
-    a12 = m - i
-    r1 = (left["inertia"] + m + i - 0.5 * dt * left["viscous_friction"]) * w[0] + a12 * w[1]
-    r1 = r1 + dt * torques[0]
-    r2 = a12 * w[0] + (right["inertia"] + m + i - 0.5 * dt * right["viscous_friction"]) * w[1]
-    r2 = r2 + dt * torques[1]
-    det = a11 * a22 - a12 * a12
-    nxt = [(a22 * r1 - a12 * r2) / det, (a11 * r2 - a12 * r1) / det]
-    out = [
-        if_else(ca.logic_or(signs[k] == 0.0, signs[k] * nxt[k] < 0.0), 0.0, nxt[k])
-        for k in range(2)
-    ]
-    return ca.vertcat(*out)

@@ -41,8 +41,6 @@ from mrba_tune.ident.motor_model import (
     ChannelModel,
     MotorModel,
     Parameter,
-    coupled_step,
-    first_order_step,
 )
 
 REFERENCE_WHEELS: dict[str, dict[str, float]] = {
@@ -222,37 +220,12 @@ def simulate_truth(
     angle = np.zeros((n, nc))
     w = np.zeros(nc)
     theta = np.zeros(nc)
-    coupling = model.coupling_values() if model.structure == "coupled" else None
+    spec, shared = model.structure_spec, model.shared_values()
+    channel_values = {**p, "dead_zone": dead}
     for k in range(n - 1):
         h = dt[k] / substeps
         for _ in range(substeps):
-            if coupling is None:
-                w_next = first_order_step(
-                    w,
-                    voltage_V[k],
-                    h,
-                    p["inertia"],
-                    p["input_gain"],
-                    p["viscous_friction"],
-                    p["coulomb_friction"],
-                    p["torque_offset"],
-                    dead_zone=dead,
-                )
-            else:
-                w_next = coupled_step(
-                    w,
-                    voltage_V[k],
-                    h,
-                    p["inertia"],
-                    p["input_gain"],
-                    p["viscous_friction"],
-                    p["coulomb_friction"],
-                    p["torque_offset"],
-                    coupling["base_mass"],
-                    coupling["yaw_inertia"],
-                    coupling["wheel_radius_m"],
-                    coupling["track_width_m"],
-                )
+            w_next = spec.step(w, voltage_V[k], h, channel_values, shared)
             theta = theta + h * (w + w_next) / 2
             w = w_next
         speed[k + 1] = w

@@ -320,7 +320,7 @@ def validate(
     if horizon_samples < 1:
         raise ConfigError(f"horizon must be >= 1 sample, got {horizon_samples}")
     geometry = {}
-    if model.structure == "coupled":
+    if model.structure_spec.needs_geometry:
         values = model.coupling_values()
         geometry = {k: values[k] for k in ("wheel_radius_m", "track_width_m")}
     results: list[ChannelValidation] = []

@@ -240,7 +240,9 @@ def linear_wheels(model: Any) -> list[LinearWheel]:
     ValueError
         The structure has no per-channel first-order wheel (``coupled``).
     """
-    if model.structure not in ("first-order", "first-order-dead-zone"):
+    from mrba_tune.ident.structures import get_structure
+
+    if not get_structure(model.structure).single_wheel_linearisation:
         raise ValueError(
             f"structure '{model.structure}' has no single-wheel linearisation k_u / (J s + b)"
         )
