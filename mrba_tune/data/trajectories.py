@@ -51,9 +51,10 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -326,11 +327,11 @@ def load_trajectory(
             f"{target}: max_gap_s = {max_gap_s} must be >= 0 s; pass e.g. 0.1"
         )
     suffix = target.suffix.lower()
-    readers = {".csv": _read_csv, ".c3d": _read_c3d, ".trc": _read_trc, ".bvh": _read_bvh}
-    if suffix not in readers:
+    reader = TRAJECTORY_READERS.get(suffix)
+    if reader is None:
         raise TrajectoryFormatError(
             f"{target}: unknown trajectory file extension '{target.suffix}'; "
-            f"use one of {sorted(readers)}"
+            f"use one of {sorted(TRAJECTORY_READERS)}"
         )
     if not target.is_file():
         raise TrajectoryFormatError(f"{target}: file not found; check the path")
@@ -339,24 +340,11 @@ def load_trajectory(
             f"{target}: length unit {length_unit_m} m is not positive; pass e.g. 0.01 for cm"
         )
     notes: list[str] = []
-    if pelvis_joint is not None and suffix != ".bvh":
+    if pelvis_joint is not None and not reader.takes_pelvis_joint:
         notes.append(f"pelvis joint '{pelvis_joint}' ignored: it names a BVH joint")
-    if suffix == ".csv":
-        time_s, x_m, y_m, heading_rad = _read_csv(target)
-        default_smoothing: float | None = None
-        if length_unit_m is not None:
-            notes.append("length unit ignored: a trajectory CSV is in metres")
-    elif suffix == ".bvh":
-        time_s, x_m, y_m, heading_rad = _read_bvh(target, length_unit_m, notes, pelvis_joint)
-        default_smoothing = MARKER_SMOOTHING_HZ
-    else:
-        reader = _read_c3d if suffix == ".c3d" else _read_trc
-        labels, time_s, points_m = reader(target, length_unit_m, notes)
-        time_s, x_m, y_m, heading_rad = _pelvis_from_markers(
-            target, labels, time_s, points_m, markers, max_gap_s, notes
-        )
-        default_smoothing = MARKER_SMOOTHING_HZ
-    cutoff_hz = default_smoothing if smoothing_hz is None else smoothing_hz
+    options = TrajectoryReadOptions(markers, max_gap_s, length_unit_m, pelvis_joint)
+    time_s, x_m, y_m, heading_rad = reader.read(target, options, notes)
+    cutoff_hz = reader.smoothing_hz if smoothing_hz is None else smoothing_hz
     return trajectory_from_samples(
         target.stem,
         time_s,
@@ -367,7 +355,7 @@ def load_trajectory(
         smoothing_hz=cutoff_hz,
         source=str(target),
         notes=notes,
-        check_heading=suffix != ".csv",
+        check_heading=reader.check_heading,
     )
 
 
@@ -1399,3 +1387,85 @@ def gait_features(trajectory: HumanTrajectory) -> GaitFeatures:
         yaw_amplitude_rad=yaw,
         analysed_duration_s=duration,
     )
+
+
+# ---------------------------------------------------------------------------------------------
+# The reader registry: one entry per file format, chosen by extension
+PelvisSamples = tuple[
+    NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]
+]
+
+
+@dataclass(frozen=True)
+class TrajectoryReadOptions:
+    """What :func:`load_trajectory` passes every reader (each uses what its format needs)."""
+
+    markers: Sequence[str] | None = None
+    max_gap_s: float = 0.1
+    length_unit_m: float | None = None
+    pelvis_joint: str | None = None
+
+
+@dataclass(frozen=True)
+class TrajectoryReader:
+    """One trajectory file format.
+
+    ``read(path, options, notes)`` returns the pelvis samples at the recording's own times:
+    ``time_s`` [s], ``x_m`` [m], ``y_m`` [m], ``heading_rad`` [rad], each of shape (N,), and
+    appends anything the user should know to ``notes``.
+    """
+
+    name: str
+    extensions: tuple[str, ...]
+    read: Callable[[Path, TrajectoryReadOptions, list[str]], PelvisSamples]
+    description: str
+    #: Default zero-phase smoothing before resampling [Hz] (None: none).
+    smoothing_hz: float | None = MARKER_SMOOTHING_HZ
+    #: Check the heading against the direction of travel (a derived heading can be reversed).
+    check_heading: bool = True
+    takes_pelvis_joint: bool = False
+
+
+def _csv_reader(path: Path, options: TrajectoryReadOptions, notes: list[str]) -> PelvisSamples:
+    if options.length_unit_m is not None:
+        notes.append("length unit ignored: a trajectory CSV is in metres")
+    return _read_csv(path)
+
+
+def _marker_reader(
+    read: Callable[..., tuple[list[str], NDArray[np.float64], NDArray[np.float64]]],
+) -> Callable[[Path, TrajectoryReadOptions, list[str]], PelvisSamples]:
+    def reader(path: Path, options: TrajectoryReadOptions, notes: list[str]) -> PelvisSamples:
+        labels, time_s, points_m = read(path, options.length_unit_m, notes)
+        return _pelvis_from_markers(
+            path, labels, time_s, points_m, options.markers, options.max_gap_s, notes
+        )
+
+    return reader
+
+
+def _bvh_reader(path: Path, options: TrajectoryReadOptions, notes: list[str]) -> PelvisSamples:
+    return _read_bvh(path, options.length_unit_m, notes, options.pelvis_joint)
+
+
+_READERS = (
+    TrajectoryReader(
+        "csv",
+        (".csv",),
+        _csv_reader,
+        "time [s], x [m], y [m], heading [rad] of the pelvis",
+        smoothing_hz=None,
+        check_heading=False,
+    ),
+    TrajectoryReader("c3d", (".c3d",), _marker_reader(_read_c3d), "C3D waist markers (ezc3d)"),
+    TrajectoryReader("trc", (".trc",), _marker_reader(_read_trc), "OpenSim TRC waist markers"),
+    TrajectoryReader(
+        "bvh", (".bvh",), _bvh_reader, "BVH skeleton, the hips' parent", takes_pelvis_joint=True
+    ),
+)
+#: File extension (lower case, with the dot) -> reader; :func:`load_trajectory` chooses by it.
+TRAJECTORY_READERS: Mapping[str, TrajectoryReader] = MappingProxyType(
+    {extension: reader for reader in _READERS for extension in reader.extensions}
+)
+#: The extensions a trajectory file may have.
+TRAJECTORY_EXTENSIONS: tuple[str, ...] = tuple(TRAJECTORY_READERS)

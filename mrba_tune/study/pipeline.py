@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mrba_tune.data.trajectories import TRAJECTORY_EXTENSIONS
 from mrba_tune.errors import BadInputError, ConfigError, closest_match, reject_unknown_keys
 from mrba_tune.study.stages import StageOutcome, StageRunner
 
@@ -75,7 +76,7 @@ _EXPORT_KEYS = ("node", "layout")
 # load so a
 # wrong file is refused before anything is written.
 _LOG_SUFFIXES = (".csv", ".txt", ".parquet", ".pq")
-_TRAJECTORY_SUFFIXES = (".csv", ".c3d", ".trc", ".bvh")
+_TRAJECTORY_SUFFIXES = TRAJECTORY_EXTENSIONS
 _ROS_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 # Files a study writes into its output folder; a study input there would be overwritten.
 OUTPUT_NAMES = (
