@@ -51,14 +51,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from mrba_tune.control.gains import OBSERVER_FORMS, OBSERVER_INPUTS, GainSet
+from mrba_tune.control.gains import OBSERVER_INPUTS, GainSet
+from mrba_tune.control.kinds import CONTROLLERS as CONTROLLERS
+from mrba_tune.control.kinds import OBSERVER_FORMS, controller_kind
 from mrba_tune.errors import BadInputError, ConfigError
 from mrba_tune.plant.arm import ArmGeometry, forward_kinematics, inverse_kinematics
 
 Array = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
-CONTROLLERS = ("proposed", "pid")
 #: |d_hat| per axis is clamped to this [m/s]: a walking person's pelvis moves well below it, so
 #: a larger estimate is wind-up or a fault, never a human velocity to chase.
 D_HAT_LIMIT_M_S = 3.0
@@ -173,7 +174,8 @@ class ControllerParameters:
 
         return cls(
             sample_period_s=h,
-            is_pid=np.array([g.controller == "pid" for g in gain_sets]),
+            # the PID law row by row: the kinds without the LESO (mrba_tune.control.kinds)
+            is_pid=np.array([not controller_kind(g.controller).uses_observer for g in gain_sets]),
             setpoint_m=stack(0),
             k=stack(1),
             observer_position_gain=stack(2),
@@ -191,12 +193,9 @@ class ControllerParameters:
 
 
 def _parameter_row(gains: GainSet, h: float) -> tuple[object, ...]:
-    if gains.controller not in CONTROLLERS:
-        raise ConfigError(
-            f"controller {gains.controller!r} unknown; expected one of {list(CONTROLLERS)}"
-        )
+    kind = controller_kind(gains.controller, "gain set")
     l1, l2 = observer_step_gains(gains.beta, gains.observer_form, h)
-    if gains.controller == "pid":
+    if not kind.uses_observer:
         if gains.pid is None:
             raise ConfigError("controller 'pid' needs PID gains (section 'pid')")
         kp, ki, kd = gains.pid.kp, gains.pid.ki, gains.pid.kd

@@ -74,6 +74,9 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from mrba_tune.control.kinds import CONTROLLER_KINDS
+from mrba_tune.control.kinds import CONTROLLERS as CONTROLLERS
+from mrba_tune.control.kinds import OBSERVER_FORMS as OBSERVER_FORMS
 from mrba_tune.errors import ConfigError, UnsafeGainsError, reject_unknown_keys
 from mrba_tune.plant.drive import DriveModel
 
@@ -86,8 +89,6 @@ if TYPE_CHECKING:
 SCHEMA = "mrba-tune/gains/2"
 #: The first gain-file version, still read (module docstring: the load rule).
 SCHEMA_V1 = "mrba-tune/gains/1"
-CONTROLLERS = ("proposed", "pid")
-OBSERVER_FORMS = ("discrete", "continuous")
 #: What the LESO is fed as v (``observer.input``): ``applied``, M(x) times the command after the
 #: limits, delayed by the computation delay (what the base was given; the default);
 #: ``command``, the unclipped v the law computed (the paper's eq. 14 read literally);
@@ -514,11 +515,12 @@ class GainSet:
             required = (*required, "actuator")
         _require_keys(mapping, (*required, "safety", "provenance"), where)
         controller = mapping["controller"]
-        if controller not in CONTROLLERS:
+        if controller not in CONTROLLER_KINDS:
             raise ConfigError(
-                f"{where}: controller {controller!r} is unknown; expected one of "
-                f"{list(CONTROLLERS)}"
+                f"{where}: controller {controller!r} is unknown"
+                f"{_suggest(controller, CONTROLLERS)}; expected one of {list(CONTROLLERS)}"
             )
+        kind = CONTROLLER_KINDS[controller]
         rate = _number(mapping["sample_rate_hz"], f"{where}.sample_rate_hz", 0.0, strict=True)
 
         setpoint = _mapping(mapping["setpoint"], f"{where}.setpoint")
@@ -558,16 +560,25 @@ class GainSet:
             )
         beta = _number_list(observer["beta"], 4, f"{where}.observer.beta", 0.0, strict=True)
 
-        pid: PidGains | None = None
-        if controller == "pid":
-            if "pid" not in mapping:
-                raise ConfigError(f"{where}: controller is 'pid' but the 'pid' section is missing")
-            pid = PidGains.from_dict(mapping["pid"], f"{where}.pid", rate)
-        elif "pid" in mapping:
-            raise ConfigError(
-                f"{where}: a 'pid' section is present but controller is {controller!r}; "
-                "remove it or set controller: pid"
-            )
+        # Each kind's own section (the registry's gain_section): required for that kind only.
+        sections: dict[str, Any] = {}
+        for other in CONTROLLER_KINDS.values():
+            section = other.gain_section
+            if section is None or other.read_section is None:
+                continue
+            if other is kind:
+                if section not in mapping:
+                    raise ConfigError(
+                        f"{where}: controller is {kind.name!r} but the {section!r} section is "
+                        "missing"
+                    )
+                sections[section] = other.read_section(mapping[section], f"{where}.{section}", rate)
+            elif section in mapping:
+                raise ConfigError(
+                    f"{where}: a {section!r} section is present but controller is "
+                    f"{controller!r}; remove it or set controller: {other.name}"
+                )
+        pid: PidGains | None = sections.get("pid")
         limits = ControllerLimits.from_dict(mapping["limits"], f"{where}.limits")
         if limits.min_x_m >= x_m:
             raise ConfigError(

@@ -91,6 +91,8 @@ from typing import TYPE_CHECKING, Any, TypeAlias
 import numpy as np
 from numpy.typing import NDArray
 
+from mrba_tune.control.kinds import OBSERVER_FORMS, controller_kind
+
 if TYPE_CHECKING:
     from mrba_tune.control.gains import GainSet
     from mrba_tune.ident.motor_model import MotorModel
@@ -99,7 +101,6 @@ if TYPE_CHECKING:
     from mrba_tune.plant.model import Plant
     from mrba_tune.plant.robot import RobotConfig
 
-OBSERVER_FORMS = ("discrete", "continuous")
 #: What the LESO is fed (as :data:`mrba_tune.control.gains.OBSERVER_INPUTS`).
 OBSERVER_INPUTS = ("applied", "command", "measured")
 AXES = ("x", "y")
@@ -1112,7 +1113,7 @@ def analyse_gains(
         observer_input=chosen,
         delay_samples=delay,
         drive=plant.drive,
-        observer=observer_poles(gains) if gains.controller == "proposed" else None,
+        observer=observer_poles(gains) if controller_kind(gains.controller).uses_observer else None,
         spectral_radius=spectral_radius(gains, delay, plant, observer_input=chosen),
         max_stable_delay=max_stable_delay(gains, plant, delay_limit, observer_input=chosen),
         spectral_radius_ideal=spectral_radius(gains, delay, ideal, observer_input=chosen),
@@ -1332,7 +1333,7 @@ def check_gains(
         )
     )
     structure_ok = rate_ok
-    if gains.controller == "proposed":
+    if controller_kind(gains.controller).uses_observer:
         try:
             k_values = gains.k
             k_ok = all(_finite_positive(value) for value in k_values)
@@ -1411,7 +1412,7 @@ def check_gains(
         def radius_at(delay: int, one: Plant | None) -> float:
             return spectral_radius(gains, delay, one, observer_input=chosen_input)
 
-        if gains.controller == "proposed":
+        if controller_kind(gains.controller).uses_observer:
             analysis = observer_poles(gains)
             observer_radius = analysis.spectral_radius
             observer_ok = observer_radius <= bound

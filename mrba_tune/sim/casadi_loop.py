@@ -67,11 +67,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mrba_tune.control.gains import OBSERVER_INPUTS, GainSet
+from mrba_tune.control.kinds import PID_GAIN_NAMES as PID_GAIN_NAMES
+from mrba_tune.control.kinds import PROPOSED_GAIN_NAMES as PROPOSED_GAIN_NAMES
+from mrba_tune.control.kinds import check_observer_form, controller_kind
 from mrba_tune.errors import ConfigError
 from mrba_tune.plant.model import Plant
 
-PROPOSED_GAIN_NAMES = ("k_x", "k_y", "beta_1", "beta_2", "beta_3", "beta_4")
-PID_GAIN_NAMES = ("kp_x", "kp_y", "ki_x", "ki_y", "kd_x", "kd_y")
 #: Derivative filter cut-off of a PID gain set that does not give one [Hz].
 DEFAULT_DERIVATIVE_FILTER_HZ = 20.0
 
@@ -133,12 +134,8 @@ class LoopPlant:
     smoothing: Smoothing = Smoothing()
 
     def __post_init__(self) -> None:
-        if self.controller not in ("proposed", "pid"):
-            raise ConfigError(f"controller must be 'proposed' or 'pid', found {self.controller!r}")
-        if self.observer_form not in ("discrete", "continuous"):
-            raise ConfigError(
-                f"observer form must be 'discrete' or 'continuous', found {self.observer_form!r}"
-            )
+        controller_kind(self.controller, "loop")
+        check_observer_form(self.observer_form, "loop: observer form")
         if self.observer_input not in OBSERVER_INPUTS:
             raise ConfigError(
                 f"observer input must be one of {list(OBSERVER_INPUTS)}, found "
@@ -204,7 +201,7 @@ class LoopPlant:
 
     @property
     def gain_names(self) -> tuple[str, ...]:
-        return PROPOSED_GAIN_NAMES if self.controller == "proposed" else PID_GAIN_NAMES
+        return controller_kind(self.controller).gain_names
 
     @property
     def state_size(self) -> int:
