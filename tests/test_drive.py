@@ -35,7 +35,7 @@ def test_presets_and_settings() -> None:
         drive_from_setting({"bandwith_rad_s": 80.0})
     with pytest.raises(ConfigError, match="finite"):
         drive_from_setting({"bandwidth_rad_s": math.nan})
-    with pytest.raises(ConfigError, match="expected a finite bool"):
+    with pytest.raises(ConfigError, match="feedforward: expected true or false, found int 1"):
         drive_from_setting({"feedforward": 1})
     with pytest.raises(ConfigError, match="whole multiple"):
         DriveModel(rate_hz=1100.0).periods_per_sample(200.0)

@@ -163,7 +163,10 @@ def test_killed_run_resumes_at_the_stage_it_was_in(base: tuple[Path, Path]) -> N
     [
         ({"tunning": {}}, "unknown key 'tunning' (did you mean 'tuning'?)"),
         ({"drive": {"estimation": ["missing.csv"]}}, "data file 'missing.csv' not found"),
-        ({"robot": {"delay_samples": "one"}}, "robot.delay_samples: expected int"),
+        (
+            {"robot": {"delay_samples": "one"}},
+            "robot.delay_samples: expected an integer, found str 'one'",
+        ),
         ({"tuning": {"objective": {"effort_weigth": 1.0}}}, "did you mean 'effort_weight'"),
         (
             {"robot": {"controller_rate_hz": float("nan")}},
@@ -178,14 +181,17 @@ def test_killed_run_resumes_at_the_stage_it_was_in(base: tuple[Path, Path]) -> N
             {"drive": {"validation": ["../../etc/hosts"]}},
             "'../../etc/hosts' has extension '', not a drive log",
         ),
-        ({"drive": {"structure": "second-order"}}, "unknown structure 'second-order'"),
+        ({"drive": {"structure": "second-order"}}, "drive.structure 'second-order' is unknown"),
         (
             {"drive": {"fix": {"left.inertia_gain": 1.0}}},
             "drive.fix: --fix: unknown parameter 'left.inertia_gain'",
         ),
         ({"drive": {"validation": ["walk_12s.csv"]}}, "walk_12s.csv: no drive channel found"),
-        ({"drive": {"time_unit": "minutes"}}, "drive.time_unit: expected one of"),
-        ({"simulation": {"substeps": 0}}, "simulation.substeps: expected a positive integer"),
+        (
+            {"drive": {"time_unit": "minutes"}},
+            "drive.time_unit 'minutes' is unknown; expected one of",
+        ),
+        ({"simulation": {"substeps": 0}}, "simulation.substeps: must be >= 1, found 0"),
         ({"export": {"node": "my node"}}, "export.node: expected a ROS 2 node name"),
         ({"output": "bad.yaml"}, "bad.yaml: output folder is a file"),
     ],

@@ -74,6 +74,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from mrba_tune import checks
 from mrba_tune.control.kinds import CONTROLLER_KINDS
 from mrba_tune.control.kinds import CONTROLLERS as CONTROLLERS
 from mrba_tune.control.kinds import OBSERVER_FORMS as OBSERVER_FORMS
@@ -160,13 +161,13 @@ class PidGains:
 
     @classmethod
     def from_dict(cls, data: Any, where: str, sample_rate_hz: float) -> PidGains:
-        mapping = _mapping(data, where)
-        _exact_keys(mapping, ("kp", "ki", "kd", "derivative_filter_hz"), where)
-        kp = _number_list(mapping["kp"], 2, f"{where}.kp", minimum=0.0, strict=True)
-        ki = _number_list(mapping["ki"], 2, f"{where}.ki", minimum=0.0)
-        kd = _number_list(mapping["kd"], 2, f"{where}.kd", minimum=0.0)
-        cutoff = _number(
-            mapping["derivative_filter_hz"], f"{where}.derivative_filter_hz", 0.0, strict=True
+        mapping = checks.mapping(data, where)
+        checks.exact_keys(mapping, ("kp", "ki", "kd", "derivative_filter_hz"), where)
+        kp = checks.number_list(mapping["kp"], 2, f"{where}.kp", above=0.0)
+        ki = checks.number_list(mapping["ki"], 2, f"{where}.ki", minimum=0.0)
+        kd = checks.number_list(mapping["kd"], 2, f"{where}.kd", minimum=0.0)
+        cutoff = checks.number(
+            mapping["derivative_filter_hz"], f"{where}.derivative_filter_hz", above=0.0
         )
         if cutoff >= sample_rate_hz / 2.0:
             raise ConfigError(
@@ -193,10 +194,10 @@ class ControllerLimits:
 
     @classmethod
     def from_dict(cls, data: Any, where: str) -> ControllerLimits:
-        mapping = _mapping(data, where)
+        mapping = checks.mapping(data, where)
         names = ("max_linear_speed_m_s", "max_angular_speed_rad_s", "min_x_m")
-        _exact_keys(mapping, names, where)
-        values = [_number(mapping[name], f"{where}.{name}", 0.0, strict=True) for name in names]
+        checks.exact_keys(mapping, names, where)
+        values = [checks.number(mapping[name], f"{where}.{name}", above=0.0) for name in names]
         limits = cls(*values)
         limits.check_ceilings(where)
         return limits
@@ -270,7 +271,7 @@ class SafetyRecord:
     @classmethod
     def from_dict(cls, data: Any, where: str, schema: str = SCHEMA) -> SafetyRecord:
         """Validate a safety section (``schema`` v1 has no ``actuator_*`` figures)."""
-        mapping = _mapping(data, where)
+        mapping = checks.mapping(data, where)
         required: tuple[str, ...] = (
             "passed",
             "forced",
@@ -284,9 +285,9 @@ class SafetyRecord:
         if schema != SCHEMA_V1:
             required = (*required, "actuator_spectral_radius", "actuator_max_stable_delay")
         reject_unknown_keys(mapping, (*required, "reason"), where)
-        _require_keys(mapping, required, where)
-        passed = _boolean(mapping["passed"], f"{where}.passed")
-        forced = _boolean(mapping["forced"], f"{where}.forced")
+        checks.require_keys(mapping, required, where)
+        passed = checks.boolean(mapping["passed"], f"{where}.passed")
+        forced = checks.boolean(mapping["forced"], f"{where}.forced")
         reason = mapping.get("reason", "")
         if forced:
             if not isinstance(reason, str) or not reason.strip():
@@ -308,24 +309,28 @@ class SafetyRecord:
             passed=passed,
             forced=forced,
             reason=str(reason) if forced else "",
-            delay_samples=_integer(mapping["delay_samples"], f"{where}.delay_samples", 0),
-            margin=_margin(mapping["margin"], f"{where}.margin"),
-            extra_delay_samples=_integer(
-                mapping["extra_delay_samples"], f"{where}.extra_delay_samples", 0
+            delay_samples=checks.integer(
+                mapping["delay_samples"], f"{where}.delay_samples", minimum=0
             ),
-            actuator_included=_boolean(mapping["actuator_included"], f"{where}.actuator_included"),
+            margin=_margin(mapping["margin"], f"{where}.margin"),
+            extra_delay_samples=checks.integer(
+                mapping["extra_delay_samples"], f"{where}.extra_delay_samples", minimum=0
+            ),
+            actuator_included=checks.boolean(
+                mapping["actuator_included"], f"{where}.actuator_included"
+            ),
             spectral_radius=None
             if radius is None
-            else _number(radius, f"{where}.spectral_radius", 0.0),
+            else checks.number(radius, f"{where}.spectral_radius", minimum=0.0),
             max_stable_delay=None
             if delay is None
-            else _integer(delay, f"{where}.max_stable_delay", -1),
+            else checks.integer(delay, f"{where}.max_stable_delay", minimum=-1),
             actuator_spectral_radius=None
             if actuator_radius is None
-            else _number(actuator_radius, f"{where}.actuator_spectral_radius", 0.0),
+            else checks.number(actuator_radius, f"{where}.actuator_spectral_radius", minimum=0.0),
             actuator_max_stable_delay=None
             if actuator_delay is None
-            else _integer(actuator_delay, f"{where}.actuator_max_stable_delay", -1),
+            else checks.integer(actuator_delay, f"{where}.actuator_max_stable_delay", minimum=-1),
         )
 
     @classmethod
@@ -383,11 +388,13 @@ class WheelParameters:
 
     @classmethod
     def from_dict(cls, data: Any, where: str) -> WheelParameters:
-        mapping = _mapping(data, where)
-        _exact_keys(mapping, _WHEEL_NAMES, where)
-        inertia = _number_list(mapping["inertia"], 2, f"{where}.inertia", 0.0, strict=True)
-        gain = _number_list(mapping["input_gain"], 2, f"{where}.input_gain", 0.0, strict=True)
-        friction = _number_list(mapping["viscous_friction"], 2, f"{where}.viscous_friction", 0.0)
+        mapping = checks.mapping(data, where)
+        checks.exact_keys(mapping, _WHEEL_NAMES, where)
+        inertia = checks.number_list(mapping["inertia"], 2, f"{where}.inertia", above=0.0)
+        gain = checks.number_list(mapping["input_gain"], 2, f"{where}.input_gain", above=0.0)
+        friction = checks.number_list(
+            mapping["viscous_friction"], 2, f"{where}.viscous_friction", minimum=0.0
+        )
         return cls((inertia[0], inertia[1]), (gain[0], gain[1]), (friction[0], friction[1]))
 
     @classmethod
@@ -482,7 +489,7 @@ class GainSet:
             "wheels": None if self.wheels is None else self.wheels.to_dict(),
         }
         out["safety"] = self.safety.to_dict()
-        out["provenance"] = _plain(self.provenance, "provenance")
+        out["provenance"] = checks.plain(self.provenance, "provenance")
         return out
 
     @classmethod
@@ -494,14 +501,14 @@ class GainSet:
         read by the rule of the module docstring (observer input ``command``, no actuator,
         the safety record's delay).
         """
-        mapping = _mapping(data, where)
-        schema = mapping.get("schema")
-        if schema not in (SCHEMA, SCHEMA_V1):
+        mapping = checks.mapping(data, where)
+        version = mapping.get("schema")
+        if version not in (SCHEMA, SCHEMA_V1):
             raise ConfigError(
-                f"{where}: schema is {schema!r}; this toolkit reads {SCHEMA!r} (and "
+                f"{where}: schema is {version!r}; this toolkit reads {SCHEMA!r} (and "
                 f"{SCHEMA_V1!r}) gain files"
             )
-        legacy = schema == SCHEMA_V1
+        legacy = version == SCHEMA_V1
         reject_unknown_keys(mapping, _TOP_LEVEL_KEYS_V1 if legacy else _TOP_LEVEL_KEYS, where)
         required: tuple[str, ...] = (
             "controller",
@@ -513,26 +520,21 @@ class GainSet:
         )
         if not legacy:
             required = (*required, "actuator")
-        _require_keys(mapping, (*required, "safety", "provenance"), where)
-        controller = mapping["controller"]
-        if controller not in CONTROLLER_KINDS:
-            raise ConfigError(
-                f"{where}: controller {controller!r} is unknown"
-                f"{_suggest(controller, CONTROLLERS)}; expected one of {list(CONTROLLERS)}"
-            )
+        checks.require_keys(mapping, (*required, "safety", "provenance"), where)
+        controller = checks.choice(mapping["controller"], CONTROLLERS, f"{where}: controller")
         kind = CONTROLLER_KINDS[controller]
-        rate = _number(mapping["sample_rate_hz"], f"{where}.sample_rate_hz", 0.0, strict=True)
+        rate = checks.number(mapping["sample_rate_hz"], f"{where}.sample_rate_hz", above=0.0)
 
-        setpoint = _mapping(mapping["setpoint"], f"{where}.setpoint")
-        _exact_keys(setpoint, ("x_m", "y_m"), f"{where}.setpoint")
-        x_m = _number(setpoint["x_m"], f"{where}.setpoint.x_m", 0.0, strict=True)
-        y_m = _number(setpoint["y_m"], f"{where}.setpoint.y_m")
+        setpoint = checks.mapping(mapping["setpoint"], f"{where}.setpoint")
+        checks.exact_keys(setpoint, ("x_m", "y_m"), f"{where}.setpoint")
+        x_m = checks.number(setpoint["x_m"], f"{where}.setpoint.x_m", above=0.0)
+        y_m = checks.number(setpoint["y_m"], f"{where}.setpoint.y_m")
 
-        lqr = _mapping(mapping["lqr"], f"{where}.lqr")
-        _exact_keys(lqr, ("Q", "R", "K"), f"{where}.lqr")
-        q = _number_list(lqr["Q"], 2, f"{where}.lqr.Q", 0.0, strict=True)
-        r = _number_list(lqr["R"], 2, f"{where}.lqr.R", 0.0, strict=True)
-        k = _number_list(lqr["K"], 2, f"{where}.lqr.K", 0.0, strict=True)
+        lqr = checks.mapping(mapping["lqr"], f"{where}.lqr")
+        checks.exact_keys(lqr, ("Q", "R", "K"), f"{where}.lqr")
+        q = checks.number_list(lqr["Q"], 2, f"{where}.lqr.Q", above=0.0)
+        r = checks.number_list(lqr["R"], 2, f"{where}.lqr.R", above=0.0)
+        k = checks.number_list(lqr["K"], 2, f"{where}.lqr.K", above=0.0)
         expected_k = [lqr_gain(q[i], r[i]) for i in range(2)]
         for i in range(2):
             if abs(k[i] - expected_k[i]) > K_RELATIVE_TOLERANCE * expected_k[i]:
@@ -542,23 +544,15 @@ class GainSet:
                     "change Q or R instead and re-export"
                 )
 
-        observer = _mapping(mapping["observer"], f"{where}.observer")
-        _exact_keys(observer, ("form", "beta") if legacy else OBSERVER_KEYS, f"{where}.observer")
+        observer = checks.mapping(mapping["observer"], f"{where}.observer")
+        checks.exact_keys(
+            observer, ("form", "beta") if legacy else OBSERVER_KEYS, f"{where}.observer"
+        )
         # v1 controllers fed the LESO the v the law computed: the 'command' input.
         observer_input = "command" if legacy else observer["input"]
-        if observer_input not in OBSERVER_INPUTS:
-            raise ConfigError(
-                f"{where}.observer.input {observer_input!r} is unknown"
-                f"{_suggest(observer_input, OBSERVER_INPUTS)}; expected one of "
-                f"{list(OBSERVER_INPUTS)}"
-            )
-        form = observer["form"]
-        if form not in OBSERVER_FORMS:
-            raise ConfigError(
-                f"{where}.observer.form {form!r} is unknown{_suggest(form, OBSERVER_FORMS)}; "
-                f"expected one of {list(OBSERVER_FORMS)}"
-            )
-        beta = _number_list(observer["beta"], 4, f"{where}.observer.beta", 0.0, strict=True)
+        checks.choice(observer_input, OBSERVER_INPUTS, f"{where}.observer.input")
+        form = checks.choice(observer["form"], OBSERVER_FORMS, f"{where}.observer.form")
+        beta = checks.number_list(observer["beta"], 4, f"{where}.observer.beta", above=0.0)
 
         # Each kind's own section (the registry's gain_section): required for that kind only.
         sections: dict[str, Any] = {}
@@ -584,23 +578,23 @@ class GainSet:
             raise ConfigError(
                 f"{where}.limits.min_x_m = {limits.min_x_m} must be below setpoint.x_m = {x_m}"
             )
-        safety = SafetyRecord.from_dict(mapping["safety"], f"{where}.safety", str(schema))
+        safety = SafetyRecord.from_dict(mapping["safety"], f"{where}.safety", str(version))
         drive: DriveModel | None = None
         wheels: WheelParameters | None = None
         if legacy:
             delay_samples = safety.delay_samples  # the delay v1 gains were checked at
         else:
-            actuator = _mapping(mapping["actuator"], f"{where}.actuator")
-            _exact_keys(actuator, ("delay_samples", "drive", "wheels"), f"{where}.actuator")
-            delay_samples = _integer(
-                actuator["delay_samples"], f"{where}.actuator.delay_samples", 0
+            actuator = checks.mapping(mapping["actuator"], f"{where}.actuator")
+            checks.exact_keys(actuator, ("delay_samples", "drive", "wheels"), f"{where}.actuator")
+            delay_samples = checks.integer(
+                actuator["delay_samples"], f"{where}.actuator.delay_samples", minimum=0
             )
             if actuator["drive"] is not None:
                 drive = _drive(actuator["drive"], f"{where}.actuator.drive", rate)
             if actuator["wheels"] is not None:
                 wheels = WheelParameters.from_dict(actuator["wheels"], f"{where}.actuator.wheels")
-        provenance = _mapping(mapping["provenance"], f"{where}.provenance")
-        _plain(provenance, f"{where}.provenance")
+        provenance = checks.mapping(mapping["provenance"], f"{where}.provenance")
+        checks.plain(provenance, f"{where}.provenance")
         if "checksum" in mapping:
             _checksum_format(mapping["checksum"], where)
         return cls(
@@ -701,7 +695,7 @@ def make_provenance(
         out["holdout_metrics"] = dict(holdout_metrics)
     if extra:
         out.update(extra)
-    return _plain(out, "provenance")
+    return checks.plain(out, "provenance")
 
 
 # --------------------------------------------------------------------------------------------
@@ -1181,46 +1175,8 @@ def _suggest(name: Any, candidates: Iterable[str]) -> str:
     return closest_match(str(name), candidates)
 
 
-def _type_name(value: Any) -> str:
-    return "a boolean" if isinstance(value, bool) else f"{type(value).__name__} {value!r}"
-
-
-def _mapping(value: Any, where: str) -> dict[str, Any]:
-    if not isinstance(value, dict):
-        raise ConfigError(f"{where}: expected a mapping, found {_type_name(value)}")
-    for key in value:
-        if not isinstance(key, str):
-            raise ConfigError(f"{where}: keys must be strings, found {_type_name(key)}")
-    return value
-
-
-def _exact_keys(mapping: Mapping[str, Any], names: Sequence[str], where: str) -> None:
-    """Unknown keys (with the closest match) and missing keys are errors."""
-    reject_unknown_keys(mapping, names, where)
-    _require_keys(mapping, names, where)
-
-
-def _require_keys(mapping: Mapping[str, Any], names: Sequence[str], where: str) -> None:
-    for name in names:
-        if name not in mapping:
-            raise ConfigError(f"{where}: required key '{name}' missing")
-
-
-def _number(value: Any, where: str, minimum: float | None = None, strict: bool = False) -> float:
-    """A finite real number (int or float, never bool), >= or (strict) > ``minimum``."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{where}: expected a number, found {_type_name(value)}")
-    number = float(value)
-    if not math.isfinite(number):
-        raise ConfigError(f"{where}: must be finite, found {number}")
-    if minimum is not None and (number <= minimum if strict else number < minimum):
-        relation = ">" if strict else ">="
-        raise ConfigError(f"{where}: must be {relation} {minimum:g}, found {number:g}")
-    return number
-
-
 def _margin(value: Any, where: str) -> float:
-    margin = _number(value, where, 0.0)
+    margin = checks.number(value, where, minimum=0.0)
     if margin >= 1.0:
         raise ConfigError(
             f"{where}: must be below 1 (spectral radius <= 1 - margin), found {margin}"
@@ -1228,50 +1184,19 @@ def _margin(value: Any, where: str) -> float:
     return margin
 
 
-def _integer(value: Any, where: str, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ConfigError(f"{where}: expected an integer, found {_type_name(value)}")
-    if value < minimum:
-        raise ConfigError(f"{where}: must be >= {minimum}, found {value}")
-    return int(value)
-
-
-def _boolean(value: Any, where: str) -> bool:
-    if not isinstance(value, bool):
-        raise ConfigError(f"{where}: expected true or false, found {_type_name(value)}")
-    return value
-
-
-def _number_list(
-    value: Any, length: int, where: str, minimum: float | None = None, strict: bool = False
-) -> list[float]:
-    if not isinstance(value, list) or len(value) != length:
-        raise ConfigError(
-            f"{where}: expected a list of {length} numbers, found {_type_name(value)}"
-        )
-    return [_number(item, f"{where}[{i}]", minimum, strict) for i, item in enumerate(value)]
-
-
 def _drive(value: Any, where: str, controller_rate_hz: float) -> DriveModel:
     """A recorded drive: every :class:`~mrba_tune.plant.drive.DriveModel` field, exactly as written
     (``preset`` is a label here, nothing is filled in from it)."""
     from dataclasses import fields
 
-    mapping = _mapping(value, where)
+    mapping = checks.mapping(value, where)
     names = [item.name for item in fields(DriveModel)]
-    _exact_keys(mapping, names, where)
-    values: dict[str, Any] = {}
-    for name in names:
-        item = mapping[name]
-        kind = type(getattr(DriveModel(), name))
-        if kind is float:
-            values[name] = _number(item, f"{where}.{name}")
-        elif kind is bool:
-            values[name] = _boolean(item, f"{where}.{name}")
-        elif not isinstance(item, str):
-            raise ConfigError(f"{where}.{name}: expected text, found {_type_name(item)}")
-        else:
-            values[name] = item
+    checks.exact_keys(mapping, names, where)
+    default = DriveModel()
+    values = {
+        name: checks.like_default(mapping[name], getattr(default, name), f"{where}.{name}")
+        for name in names
+    }
     try:
         drive = DriveModel(**values)
         drive.periods_per_sample(controller_rate_hz)
@@ -1290,29 +1215,5 @@ def _checksum_format(value: Any, where: str) -> None:
     ):
         raise ConfigError(
             f"{where}.checksum: expected 'sha256:' and 64 lower-case hex digits, found "
-            f"{_type_name(value)}"
+            f"{checks.type_name(value)}"
         )
-
-
-def _plain(value: Any, where: str) -> Any:
-    """A deep copy of ``value`` as plain JSON data (dict with str keys, list, str, int, finite
-    float, bool, None); anything else is a :class:`ConfigError`."""
-    if value is None or isinstance(value, (bool, str, int)):
-        return value
-    if isinstance(value, float):
-        if not math.isfinite(value):
-            raise ConfigError(f"{where}: must be finite, found {value}")
-        return value
-    if isinstance(value, dict):
-        out: dict[str, Any] = {}
-        for key, item in value.items():
-            if not isinstance(key, str):
-                raise ConfigError(f"{where}: keys must be strings, found {_type_name(key)}")
-            out[key] = _plain(item, f"{where}.{key}")
-        return out
-    if isinstance(value, (list, tuple)):
-        return [_plain(item, f"{where}[{i}]") for i, item in enumerate(value)]
-    raise ConfigError(
-        f"{where}: expected plain data (text, numbers, true/false, lists, mappings), found "
-        f"{type(value).__name__} {value!r}"
-    )

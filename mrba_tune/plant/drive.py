@@ -54,6 +54,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from mrba_tune import checks
 from mrba_tune.errors import ConfigError, closest_match, reject_unknown_keys
 
 Array = NDArray[np.float64]
@@ -204,19 +205,7 @@ def drive_from_setting(value: Any, where: str = "drive") -> DriveModel:
     for name, item in value.items():
         if name == "preset":
             continue
-        expected = type(getattr(base, name))
-        if expected is bool:
-            ok = isinstance(item, bool)
-        elif expected is float:
-            ok = isinstance(item, (int, float)) and not isinstance(item, bool)
-            item = float(item) if ok else item
-            ok = ok and math.isfinite(item)
-        else:
-            ok = isinstance(item, expected)
-        if not ok:
-            raise ConfigError(
-                f"{where}.{name}: expected a finite {expected.__name__}, found {item!r}"
-            )
+        item = checks.like_default(item, getattr(base, name), f"{where}.{name}")
         changes[name] = item
     if changes:
         changes.setdefault("preset", preset_name if not changes else f"{preset_name} (modified)")

@@ -18,47 +18,40 @@ keys, wrong types and non-finite numbers are errors.
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
 from dataclasses import dataclass
 from typing import Any
 
-from mrba_tune.errors import ConfigError, reject_unknown_keys
+from mrba_tune import checks
+from mrba_tune.errors import ConfigError
 
 
 def dataclass_from_dict(cls: type, data: Any, where: str) -> Any:
-    """Build the frozen dataclass ``cls`` from a mapping of some of its fields, type-checked."""
-    if data is None:
-        data = {}
-    if not isinstance(data, dict):
-        raise ConfigError(f"{where}: expected a mapping, found {type(data).__name__}")
+    """Build the frozen dataclass ``cls`` from a mapping of some of its fields, type-checked.
+
+    Each value must be of the kind of the field's default (:func:`mrba_tune.checks.like_default`:
+    numbers for floats, never booleans or text; integers for ints; true/false for booleans).
+    """
+    data = checks.mapping(data, where, none_is_empty=True)
     fields = {f.name: f for f in dataclasses.fields(cls)}
-    reject_unknown_keys(data, fields, where)
+    checks.check_keys(data, fields, where)
     defaults = cls()
     values: dict[str, Any] = {}
     for name, value in data.items():
-        expected = type(getattr(defaults, name))
+        default = getattr(defaults, name)
+        here = f"{where}.{name}"
         if name == "drive":
             from mrba_tune.plant.drive import drive_from_setting
 
-            values[name] = drive_from_setting(value, f"{where}.drive")
-            continue
-        if expected is type(None):
-            ok = value is None or isinstance(value, str)
-        elif expected is bool:
-            ok = isinstance(value, bool)
-        elif expected is int:
-            ok = isinstance(value, int) and not isinstance(value, bool)
-        elif expected is float:
-            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-            value = float(value) if ok else value
-            if ok and not math.isfinite(value):
-                raise ConfigError(f"{where}.{name}: must be a finite number, found {value!r}")
+            values[name] = drive_from_setting(value, here)
+        elif default is None or isinstance(default, (bool, int, float, str)):
+            values[name] = checks.like_default(value, default, here)
+        elif isinstance(value, type(default)):
+            values[name] = value
         else:
-            ok = isinstance(value, expected)
-        if not ok:
-            raise ConfigError(f"{where}.{name}: expected {expected.__name__}, found {value!r}")
-        values[name] = value
+            raise ConfigError(
+                f"{here}: expected {type(default).__name__}, found {checks.type_name(value)}"
+            )
     try:
         return cls(**values)
     except (ConfigError, ValueError) as error:
@@ -81,15 +74,10 @@ class SimulationSettings:
     start: str | None = None
 
     def __post_init__(self) -> None:
-        from mrba_tune.errors import closest_match
-
         for name, allowed in (("observer_input", OBSERVER_INPUTS), ("start", START_MODES)):
             value = getattr(self, name)
-            if value is not None and value not in allowed:
-                raise ConfigError(
-                    f"{name} {value!r} unknown{closest_match(str(value), allowed)}; expected one "
-                    f"of {list(allowed)}"
-                )
+            if value is not None:
+                checks.choice(value, allowed, name)
 
 
 @dataclass(frozen=True)
@@ -103,11 +91,8 @@ class Settings:
 
 def read_settings(data: Any, where: str) -> Settings:
     """:class:`Settings` from ``{robot: {...}, arm: {...}, simulation: {...}}``."""
-    if data is None:
-        data = {}
-    if not isinstance(data, dict):
-        raise ConfigError(f"{where}: expected a mapping with 'robot', 'arm', 'simulation' sections")
-    reject_unknown_keys(data, ("robot", "arm", "simulation"), where)
+    data = checks.mapping(data, where, none_is_empty=True)
+    checks.check_keys(data, ("robot", "arm", "simulation"), where)
     robot, arm = settings_from_dict({k: data[k] for k in ("robot", "arm") if k in data}, where)
     simulation = dataclass_from_dict(
         SimulationSettings, data.get("simulation"), f"{where}: simulation"
@@ -129,11 +114,8 @@ def settings_from_dict(data: Any, where: str) -> tuple[Any, Any]:
     from mrba_tune.plant.arm import ArmGeometry
     from mrba_tune.plant.robot import RobotConfig
 
-    if data is None:
-        data = {}
-    if not isinstance(data, dict):
-        raise ConfigError(f"{where}: expected a mapping with 'robot' and 'arm' sections")
-    reject_unknown_keys(data, ("robot", "arm"), where)
+    data = checks.mapping(data, where, none_is_empty=True)
+    checks.check_keys(data, ("robot", "arm"), where)
     robot = dataclass_from_dict(RobotConfig, data.get("robot"), f"{where}: robot")
     arm = dataclass_from_dict(ArmGeometry, data.get("arm"), f"{where}: arm")
     return robot, arm

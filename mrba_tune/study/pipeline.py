@@ -36,8 +36,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mrba_tune import checks
 from mrba_tune.data.trajectories import TRAJECTORY_EXTENSIONS
-from mrba_tune.errors import BadInputError, ConfigError, closest_match, reject_unknown_keys
+from mrba_tune.errors import BadInputError, ConfigError
 from mrba_tune.study.stages import StageOutcome, StageRunner
 
 _TOP_KEYS = (
@@ -163,11 +164,7 @@ def _trajectory_flags(walking: dict[str, Any], where: str) -> tuple[str, ...]:
 
 
 def _mapping(value: Any, where: str) -> dict[str, Any]:
-    if value is None:
-        return {}
-    if not isinstance(value, dict):
-        raise ConfigError(f"{where}: expected a mapping, found {type(value).__name__}")
-    return value
+    return checks.mapping(value, where, none_is_empty=True)
 
 
 def _paths(
@@ -206,35 +203,25 @@ def _refuse_non_finite(value: Any, where: str) -> None:
 
 
 def _check_simulation(section: dict[str, Any], where: str) -> None:
-    reject_unknown_keys(section, _SIMULATION_KEYS, where)
-    substeps = section.get("substeps", 1)
-    if not isinstance(substeps, int) or isinstance(substeps, bool) or substeps <= 0:
-        raise ConfigError(f"{where}.substeps: expected a positive integer, found {substeps!r}")
-    if not isinstance(section.get("ideal_sensors", False), bool):
-        raise ConfigError(
-            f"{where}.ideal_sensors: expected true or false, found {section['ideal_sensors']!r}"
-        )
-    if section.get("start", "rest") not in ("rest", "walking"):
-        raise ConfigError(f"{where}.start: expected rest or walking, found {section['start']!r}")
     from mrba_tune.control.gains import OBSERVER_INPUTS
 
-    observer_input = section.get("observer_input", "applied")
-    if observer_input not in OBSERVER_INPUTS:
-        raise ConfigError(
-            f"{where}.observer_input: expected one of {list(OBSERVER_INPUTS)}, found "
-            f"{observer_input!r}"
-        )
+    checks.check_keys(section, _SIMULATION_KEYS, where)
+    checks.integer(section.get("substeps", 1), f"{where}.substeps", minimum=1)
+    checks.boolean(section.get("ideal_sensors", False), f"{where}.ideal_sensors")
+    checks.choice(section.get("start", "rest"), ("rest", "walking"), f"{where}.start")
+    checks.choice(
+        section.get("observer_input", "applied"), OBSERVER_INPUTS, f"{where}.observer_input"
+    )
 
 
 def _check_export(section: dict[str, Any], where: str) -> None:
-    reject_unknown_keys(section, _EXPORT_KEYS, where)
+    checks.check_keys(section, _EXPORT_KEYS, where)
     node = section.get("node", "mrba_user_following")
     if not isinstance(node, str) or not _ROS_NAME.match(node):
         raise ConfigError(
             f"{where}.node: expected a ROS 2 node name (letters, digits, _), found {node!r}"
         )
-    if section.get("layout", "nested") not in ("nested", "flat"):
-        raise ConfigError(f"{where}.layout: expected nested or flat, found {section['layout']!r}")
+    checks.choice(section.get("layout", "nested"), ("nested", "flat"), f"{where}.layout")
 
 
 def load_study(path: str | os.PathLike[str], output: str | os.PathLike[str] | None = None) -> Study:
@@ -253,44 +240,34 @@ def load_study(path: str | os.PathLike[str], output: str | os.PathLike[str] | No
     study_path = Path(path).resolve()
     where = str(path)
     data = _mapping(read_yaml(path), where)
-    reject_unknown_keys(data, _TOP_KEYS, where)
+    checks.check_keys(data, _TOP_KEYS, where)
     for key, value in data.items():
         _refuse_non_finite(value, f"{where}: {key}")
     base = study_path.parent
     name = data.get("name", study_path.stem)
     if not isinstance(name, str) or not name or "/" in name or name in (".", ".."):
         raise ConfigError(f"{where}: name: expected a folder-safe string, found {name!r}")
-    description = data.get("description", "")
-    if not isinstance(description, str):
-        raise ConfigError(f"{where}: description: expected text, found {description!r}")
+    description = checks.text(data.get("description", ""), f"{where}: description", empty=True)
 
     drive = _mapping(data.get("drive"), f"{where}: drive")
-    reject_unknown_keys(drive, _DRIVE_KEYS, f"{where}: drive")
+    checks.check_keys(drive, _DRIVE_KEYS, f"{where}: drive")
     fix = _mapping(drive.get("fix"), f"{where}: drive.fix")
     for key, value in fix.items():
-        if not isinstance(value, (int, float)) or isinstance(value, bool):
-            raise ConfigError(f"{where}: drive.fix.{key}: expected a number, found {value!r}")
+        checks.number(value, f"{where}: drive.fix.{key}")
     column_map = _mapping(drive.get("map"), f"{where}: drive.map")
     for key, value in column_map.items():
         if not isinstance(key, str) or not isinstance(value, str) or not value:
             raise ConfigError(f"{where}: drive.map.{key}: expected a column name, found {value!r}")
-    structure = drive.get("structure", "first-order")
-    if structure not in STRUCTURES:
-        raise ConfigError(
-            f"{where}: drive.structure: unknown structure {structure!r}"
-            f"{closest_match(str(structure), STRUCTURES)}; use one of {list(STRUCTURES)}"
-        )
-    counts = drive.get("counts_per_rev", 4096)
-    if not isinstance(counts, int) or isinstance(counts, bool) or counts <= 0:
-        raise ConfigError(f"{where}: drive.counts_per_rev: expected a positive integer")
-    time_unit = drive.get("time_unit", "s")
-    if time_unit not in TIME_UNITS:
-        raise ConfigError(
-            f"{where}: drive.time_unit: expected one of {list(TIME_UNITS)}, found {time_unit!r}"
-        )
+    structure = checks.choice(
+        drive.get("structure", "first-order"), STRUCTURES, f"{where}: drive.structure"
+    )
+    counts = checks.integer(
+        drive.get("counts_per_rev", 4096), f"{where}: drive.counts_per_rev", minimum=1
+    )
+    time_unit = checks.choice(drive.get("time_unit", "s"), TIME_UNITS, f"{where}: drive.time_unit")
 
     walking = _mapping(data.get("walking"), f"{where}: walking")
-    reject_unknown_keys(walking, _WALKING_KEYS, f"{where}: walking")
+    checks.check_keys(walking, _WALKING_KEYS, f"{where}: walking")
     robot = _mapping(data.get("robot"), f"{where}: robot")
     arm = _mapping(data.get("arm"), f"{where}: arm")
     settings_from_dict({"robot": robot, "arm": arm}, where)
@@ -310,7 +287,7 @@ def load_study(path: str | os.PathLike[str], output: str | os.PathLike[str] | No
     if set(training) & set(holdout):
         raise ConfigError(f"{where}: walking: a trajectory is both in training and holdout")
     conditions = _mapping(data.get("conditions"), f"{where}: conditions")
-    reject_unknown_keys(conditions, ("stepping", "mid_stride"), f"{where}: conditions")
+    checks.check_keys(conditions, ("stepping", "mid_stride"), f"{where}: conditions")
     stepping = _paths(
         conditions.get("stepping"), base, f"{where}: conditions.stepping", False, *walks
     )

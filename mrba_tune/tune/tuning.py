@@ -55,6 +55,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from mrba_tune import checks
 from mrba_tune.control.gains import OBSERVER_INPUTS, GainSet, PidGains, paper_gains
 from mrba_tune.errors import ConfigError, closest_match, reject_unknown_keys
 from mrba_tune.plant.model import Plant
@@ -118,29 +119,19 @@ _BUDGET_STATUSES = ("Maximum_Iterations_Exceeded", "Maximum_CpuTime_Exceeded")
 # --------------------------------------------------------------------------------------------
 
 
-def _positive(value: Any, where: str, allow_zero: bool = False) -> float:
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{where}: expected a number, found {value!r}") from None
-    if not math.isfinite(number) or number < 0 or (number == 0 and not allow_zero):
-        relation = ">= 0" if allow_zero else "> 0"
-        raise ConfigError(f"{where}: must be a finite number {relation}, found {value!r}")
-    return number
-
-
-def _flag(value: Any, where: str) -> bool:
-    if not isinstance(value, bool):
-        raise ConfigError(f"{where}: expected true or false, found {value!r}")
-    return value
-
-
 def _count(value: Any, where: str, minimum: int = 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or value != int(value):
-        raise ConfigError(f"{where}: expected a whole number, found {value!r}")
-    if int(value) < minimum:
-        raise ConfigError(f"{where}: must be >= {minimum}, found {value!r}")
-    return int(value)
+    return checks.integer(value, where, minimum=minimum)
+
+
+def _names(value: Any, allowed: Sequence[str], where: str) -> tuple[str, ...]:
+    """A non-empty list of variable names, each one of ``allowed`` (closest match suggested)."""
+    if isinstance(value, str) or not isinstance(value, (list, tuple)):
+        raise ConfigError(f"{where}: expected a list of names, found {checks.type_name(value)}")
+    for name in value:
+        reject_unknown_keys({name: 0}, allowed, where)
+    if not value:
+        raise ConfigError(f"{where}: at least one variable must be free")
+    return tuple(str(name) for name in value)
 
 
 @dataclass(frozen=True)
@@ -228,165 +219,116 @@ class TuningConfig:
         sensitivity_step, ideal_sensors}``, ``loop: {substeps, smoothing: {...}, observer_input:
         applied|command|measured}``, ``seed``.
         """
-        if data is None:
-            data = {}
-        if not isinstance(data, dict):
-            raise ConfigError(f"{where}: expected a mapping, found {type(data).__name__}")
-        reject_unknown_keys(data, (*cls._SECTIONS, "seed"), where)
+        data = checks.mapping(data, where, none_is_empty=True)
+        checks.check_keys(data, (*cls._SECTIONS, "seed"), where)
         values: dict[str, Any] = {}
+        # Where each key lives, for messages: "study.yaml: tuning.objective.effort_weight".
+        path: dict[str, str] = {"seed": f"{where}.seed"}
         for section, keys in cls._SECTIONS.items():
-            content = data.get(section) or {}
-            if not isinstance(content, dict):
-                raise ConfigError(f"{where}.{section}: expected a mapping")
-            reject_unknown_keys(content, keys, f"{where}.{section}")
+            content = checks.mapping(data.get(section), f"{where}.{section}", none_is_empty=True)
+            checks.check_keys(content, keys, f"{where}.{section}")
             values.update(content)
+            path.update({key: f"{where}.{section}.{key}" for key in keys})
         if "seed" in data:
-            values["seed"] = _count(data["seed"], f"{where}.seed", minimum=0)
+            values["seed"] = data["seed"]
         defaults = cls()
-        form = str(values.get("observer_parameterisation", defaults.observer_parameterisation))
-        if form not in ("bandwidth", "betas"):
-            raise ConfigError(
-                f"{where}.variables.observer_parameterisation: expected 'bandwidth' or 'betas', "
-                f"found {form!r}"
-            )
+
+        def given(name: str) -> Any:
+            return values.get(name, getattr(defaults, name))
+
+        def positive(name: str) -> float:
+            return checks.number(given(name), path[name], above=0.0)
+
+        def count(name: str, minimum: int = 1) -> int:
+            return checks.integer(given(name), path[name], minimum=minimum)
+
+        form = checks.choice(
+            given("observer_parameterisation"),
+            ("bandwidth", "betas"),
+            path["observer_parameterisation"],
+        )
         allowed = PROPOSED_VARIABLES_BANDWIDTH if form == "bandwidth" else PROPOSED_VARIABLES_BETAS
-        free = tuple(values.get("free", allowed))
-        pid_free = tuple(values.get("pid_free", PID_VARIABLES))
-        for name in free:
-            reject_unknown_keys({name: 0}, allowed, f"{where}.variables.free")
-        for name in pid_free:
-            reject_unknown_keys({name: 0}, PID_VARIABLES, f"{where}.variables.pid_free")
-        if not free:
-            raise ConfigError(f"{where}.variables.free: at least one variable must be free")
-        if not pid_free:
-            raise ConfigError(f"{where}.variables.pid_free: at least one variable must be free")
+        free = _names(values.get("free", allowed), allowed, path["free"])
+        pid_free = _names(given("pid_free"), PID_VARIABLES, path["pid_free"])
         bounds = dict(DEFAULT_BOUNDS)
-        bounds_in = values.get("bounds") or {}
-        if not isinstance(bounds_in, dict):
-            raise ConfigError(f"{where}.variables.bounds: expected a mapping name: [lower, upper]")
-        reject_unknown_keys(bounds_in, DEFAULT_BOUNDS, f"{where}.variables.bounds")
+        bounds_in = checks.mapping(given("bounds"), path["bounds"], none_is_empty=True)
+        checks.check_keys(bounds_in, DEFAULT_BOUNDS, path["bounds"])
         for name, pair in bounds_in.items():
-            here = f"{where}.variables.bounds.{name}"
+            here = f"{path['bounds']}.{name}"
             if not isinstance(pair, (list, tuple)) or len(pair) != 2:
                 raise ConfigError(f"{here}: expected [lower, upper], found {pair!r}")
-            lower, upper = _positive(pair[0], here), _positive(pair[1], here)
+            lower = checks.number(pair[0], f"{here}[0]", above=0.0)
+            upper = checks.number(pair[1], f"{here}[1]", above=0.0)
             if lower >= upper:
                 raise ConfigError(
                     f"{here}: lower bound {lower} is not below upper bound {upper}; swap them"
                 )
             bounds[name] = (lower, upper)
-        aggregation = str(values.get("aggregation", defaults.aggregation))
-        if aggregation not in AGGREGATIONS:
-            raise ConfigError(
-                f"{where}.objective.aggregation: expected one of {list(AGGREGATIONS)}, "
-                f"found {aggregation!r}"
-            )
-        method = str(values.get("sweep_method", defaults.sweep_method))
-        if method not in SWEEP_METHODS:
-            raise ConfigError(
-                f"{where}.sweep.sweep_method: expected one of {list(SWEEP_METHODS)}, "
-                f"found {method!r}"
-            )
-        margin_in = values.get("stability_margin", defaults.stability_margin)
+        margin_in = given("stability_margin")
         margin: float | str
         if margin_in == "paper":
             margin = "paper"
         else:
-            margin = _positive(margin_in, f"{where}.constraints.stability_margin")
+            margin = checks.number(margin_in, path["stability_margin"], above=0.0)
             if margin >= 1:
-                raise ConfigError(f"{where}.constraints.stability_margin: must be below 1")
-        level = _positive(values.get("cvar_level", defaults.cvar_level), f"{where}.cvar_level")
-        if not level < 1:
-            raise ConfigError(f"{where}.objective.cvar_level: must lie in (0, 1), found {level}")
-        delays_in = values.get("delays", defaults.delays)
+                raise ConfigError(
+                    f"{path['stability_margin']}: must be below 1 (or 'paper'), found {margin:g}"
+                )
+        level = checks.number(given("cvar_level"), path["cvar_level"], above=0.0, below=1.0)
+        delays_in = given("delays")
         if not isinstance(delays_in, (list, tuple)) or not delays_in:
-            raise ConfigError(f"{where}.evaluation.delays: expected a list of whole numbers")
-        delays = tuple(_count(d, f"{where}.evaluation.delays", minimum=0) for d in delays_in)
-        smoothing_in = values.get("smoothing") or {}
-        if not isinstance(smoothing_in, dict):
-            raise ConfigError(f"{where}.loop.smoothing: expected a mapping")
-        smoothing_keys = [f.name for f in dataclasses.fields(Smoothing)]
-        reject_unknown_keys(smoothing_in, smoothing_keys, f"{where}.loop.smoothing")
-        smoothing = Smoothing(
-            **{k: _positive(v, f"{where}.loop.smoothing.{k}") for k, v in smoothing_in.items()}
-        )
-        observer_input = values.get("observer_input", defaults.observer_input)
-        if observer_input is not None and observer_input not in OBSERVER_INPUTS:
             raise ConfigError(
-                f"{where}.loop.observer_input: {observer_input!r} unknown"
-                f"{closest_match(str(observer_input), OBSERVER_INPUTS)}; expected one of "
-                f"{list(OBSERVER_INPUTS)}"
+                f"{path['delays']}: expected a list of whole numbers, found "
+                f"{checks.type_name(delays_in)}"
             )
-        s = f"{where}.objective"
+        delays = tuple(
+            checks.integer(d, f"{path['delays']}[{i}]", minimum=0) for i, d in enumerate(delays_in)
+        )
+        smoothing_in = checks.mapping(
+            values.get("smoothing"), path["smoothing"], none_is_empty=True
+        )
+        smoothing_keys = [f.name for f in dataclasses.fields(Smoothing)]
+        checks.check_keys(smoothing_in, smoothing_keys, path["smoothing"])
+        smoothing = Smoothing(
+            **{
+                k: checks.number(v, f"{path['smoothing']}.{k}", above=0.0)
+                for k, v in smoothing_in.items()
+            }
+        )
+        observer_input = given("observer_input")
+        if observer_input is not None:
+            checks.choice(observer_input, OBSERVER_INPUTS, path["observer_input"])
         return cls(
             observer_parameterisation=form,
             free=free,
             pid_free=pid_free,
             bounds=bounds,
-            tracking_weight=_positive(
-                values.get("tracking_weight", defaults.tracking_weight), f"{s}.tracking_weight"
-            ),
-            effort_weight=_positive(
-                values.get("effort_weight", defaults.effort_weight), f"{s}.effort_weight"
-            ),
-            jerk_weight=_positive(
-                values.get("jerk_weight", defaults.jerk_weight), f"{s}.jerk_weight"
-            ),
-            aggregation=aggregation,
+            tracking_weight=positive("tracking_weight"),
+            effort_weight=positive("effort_weight"),
+            jerk_weight=positive("jerk_weight"),
+            aggregation=checks.choice(given("aggregation"), AGGREGATIONS, path["aggregation"]),
             cvar_level=level,
             stability_margin=margin,
-            actuator_margin=_positive(
-                values.get("actuator_margin", defaults.actuator_margin),
-                f"{where}.constraints.actuator_margin",
-            ),
-            voltage_limit_fraction=_positive(
-                values.get("voltage_limit_fraction", defaults.voltage_limit_fraction),
-                f"{where}.constraints.voltage_limit_fraction",
-            ),
-            voltage_excess_tolerance_V2=_positive(
-                values.get("voltage_excess_tolerance_V2", defaults.voltage_excess_tolerance_V2),
-                f"{where}.constraints.voltage_excess_tolerance_V2",
-            ),
-            reach_constraint=_flag(
-                values.get("reach_constraint", defaults.reach_constraint),
-                f"{where}.constraints.reach_constraint",
-            ),
-            ideal_sensors=_flag(
-                values.get("ideal_sensors", defaults.ideal_sensors),
-                f"{where}.evaluation.ideal_sensors",
-            ),
-            reach_excess_tolerance=_positive(
-                values.get("reach_excess_tolerance", defaults.reach_excess_tolerance),
-                f"{where}.constraints.reach_excess_tolerance",
-            ),
-            sweep_method=method,
-            sweep_points=_count(
-                values.get("sweep_points", defaults.sweep_points), f"{where}.sweep.sweep_points"
-            ),
-            starts=_count(values.get("starts", defaults.starts), f"{where}.optimiser.starts"),
-            max_iterations=_count(
-                values.get("max_iterations", defaults.max_iterations),
-                f"{where}.optimiser.max_iterations",
-            ),
-            tolerance=_positive(
-                values.get("tolerance", defaults.tolerance), f"{where}.optimiser.tolerance"
-            ),
-            folds=_count(values.get("folds", defaults.folds), f"{where}.evaluation.folds", 0),
-            robustness_samples=_count(
-                values.get("robustness_samples", defaults.robustness_samples),
-                f"{where}.evaluation.robustness_samples",
-                0,
-            ),
+            actuator_margin=positive("actuator_margin"),
+            voltage_limit_fraction=positive("voltage_limit_fraction"),
+            voltage_excess_tolerance_V2=positive("voltage_excess_tolerance_V2"),
+            reach_constraint=checks.boolean(given("reach_constraint"), path["reach_constraint"]),
+            ideal_sensors=checks.boolean(given("ideal_sensors"), path["ideal_sensors"]),
+            reach_excess_tolerance=positive("reach_excess_tolerance"),
+            sweep_method=checks.choice(given("sweep_method"), SWEEP_METHODS, path["sweep_method"]),
+            sweep_points=count("sweep_points"),
+            starts=count("starts"),
+            max_iterations=count("max_iterations"),
+            tolerance=positive("tolerance"),
+            folds=count("folds", 0),
+            robustness_samples=count("robustness_samples", 0),
             delays=delays,
-            sensitivity_step=_positive(
-                values.get("sensitivity_step", defaults.sensitivity_step),
-                f"{where}.evaluation.sensitivity_step",
-            ),
-            substeps=_count(values.get("substeps", defaults.substeps), f"{where}.loop.substeps"),
+            sensitivity_step=positive("sensitivity_step"),
+            substeps=count("substeps"),
             smoothing=smoothing,
             observer_input=observer_input,
-            seed=int(values.get("seed", defaults.seed)),
-            workers=_count(values.get("workers", defaults.workers), f"{where}.sweep.workers", 0),
+            seed=count("seed", 0),
+            workers=count("workers", 0),
         )
 
     def to_dict(self) -> dict[str, Any]:
