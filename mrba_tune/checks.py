@@ -20,7 +20,7 @@ strings, and unknown keys are errors.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Collection, Iterable, Mapping, Sequence
 from typing import Any
 
 from mrba_tune.errors import ConfigError, closest_match, reject_unknown_keys
@@ -149,7 +149,7 @@ def text(value: Any, where: str, *, empty: bool = False) -> str:
     return value
 
 
-def choice(value: Any, allowed: Sequence[str], where: str) -> str:
+def choice(value: Any, allowed: Collection[str], where: str) -> str:
     """``value`` if it is one of ``allowed``; otherwise name the closest one."""
     if not isinstance(value, str) or value not in allowed:
         raise ConfigError(
