@@ -159,3 +159,16 @@ def test_a_model_of_each_structure_steps_with_its_structure(name: str) -> None:
     p["dead_zone"] = model._channel_array("dead_zone")
     expected = spec.step(speed, voltage, 0.005, p, model.shared_values())
     np.testing.assert_array_equal(model.wheel_step(speed, voltage, 0.005), expected)
+
+
+def test_a_model_file_of_an_unknown_structure_is_refused_at_load() -> None:
+    from mrba_tune.ident.synthetic import reference_model
+
+    data = reference_model().to_dict()
+    with pytest.raises(
+        ConfigError, match=r"m.yaml: structure 'first-ordre' is unknown .*'first-order'"
+    ):
+        MotorModel.from_dict({**data, "structure": "first-ordre"}, "m.yaml")
+    del data["structure"]
+    with pytest.raises(ConfigError, match=r"m.yaml: structure None is unknown"):
+        MotorModel.from_dict(data, "m.yaml")

@@ -505,7 +505,14 @@ class MotorModel:
             rate = float(data["sample_rate_hz"])
         except (KeyError, TypeError, ValueError):
             raise ConfigError(f"{where}: 'sample_rate_hz' missing or not a number") from None
-        structure = str(data.get("structure", ""))
+        structure = data.get("structure")
+        if not isinstance(structure, str) or structure not in _REGISTRY:
+            from mrba_tune.errors import closest_match
+
+            raise ConfigError(
+                f"{where}: structure {structure!r} is unknown"
+                f"{closest_match(str(structure), _REGISTRY)}; expected one of {list(_REGISTRY)}"
+            )
         try:
             axis = check_axis(str(data.get("axis", "rotary")), structure)
         except ConfigError as error:
