@@ -417,7 +417,9 @@ def check_consistency(
         _check_series(path, series, files, loaded, model_sha256, gain_ids)
     if loaded.tuning is not None:
         for path, gains in zip(files.gains, loaded.gains, strict=True):
-            label = "tuned" if gains.controller == "proposed" else "tuned_pid"
+            from mrba_tune.control.kinds import controller_kind
+
+            label = controller_kind(gains.controller, str(path)).tuned_label
             _check_tuned_gains(files.tuning or "", path, loaded.tuning.gains.get(label), gains)
     return notes
 
