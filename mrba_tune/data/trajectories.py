@@ -4,7 +4,9 @@ A :class:`HumanTrajectory` is the pelvis of the user in the WORLD frame (x, y in
 radians, unwrapped), sampled uniformly at the controller rate from ``time_s = 0``. It drives the
 closed loop (the robot follows it) and is what the paper's Table 1 is measured on.
 
-Readers, chosen by file extension (:func:`load_trajectory`); every reader ends with the same
+Readers, chosen by file extension from one registry (:data:`TRAJECTORY_READERS`, used by
+:func:`load_trajectory` and the study's file check; a new format is one read function and one
+:class:`TrajectoryReader` entry in ``_READERS``); every reader ends with the same
 plausibility check (:func:`check_plausible_motion`: no coordinate beyond 10 km, no pelvis faster
 than 10 m/s, a warning above 3 m/s):
 
@@ -284,7 +286,8 @@ def load_trajectory(
     Parameters
     ----------
     path : str or Path
-        ``.csv``, ``.c3d``, ``.trc`` or ``.bvh`` file (chosen by extension).
+        ``.csv``, ``.c3d``, ``.trc`` or ``.bvh`` file (the reader is chosen by extension,
+        :data:`TRAJECTORY_READERS`).
     sample_rate_hz : float
         Output sample rate [Hz] (the controller rate).
     markers : sequence of str, optional
