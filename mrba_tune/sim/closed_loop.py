@@ -61,9 +61,11 @@ Assumptions that are the toolkit's, not the paper's (each an option, defaults in
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from dataclasses import replace as dataclasses_replace
+from functools import lru_cache
 from typing import Any, Protocol
 
 import numpy as np
@@ -400,6 +402,57 @@ def _clamp_reason(time_s: float) -> str:
     )
 
 
+ENGINES = ("compiled", "reference")
+
+
+@lru_cache(maxsize=1)
+def _compiled_loop() -> Any:
+    """The compiled loop module, or None (said once) when numba cannot be imported."""
+    try:
+        from mrba_tune.sim import compiled
+    except Exception as error:  # numba missing or broken: any import failure
+        warnings.warn(
+            f"the compiled closed loop is not available ({type(error).__name__}: {error}); "
+            "using the reference (numpy) loop, about 400x slower",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        return None
+    return compiled
+
+
+def _engine(engine: str) -> Any:
+    """The compiled loop module for ``engine="compiled"`` (None: use the reference loop)."""
+    if engine not in ENGINES:
+        raise ConfigError(
+            f"engine {engine!r} unknown{closest_match(engine, ENGINES)}; expected one of "
+            f"{list(ENGINES)}"
+        )
+    return _compiled_loop() if engine == "compiled" else None
+
+
+def _too_close_reason(x_m: float, min_x_m: float, time_s: float) -> str:
+    return (
+        f"person at x = {x_m:.3f} m, closer than min_x_m = {min_x_m} m at t = {time_s:.3f} s: "
+        "the controller refuses to act"
+    )
+
+
+def _compiled_reason(
+    code: int, quoted: float, done: int, h: float, min_x_m: float, divergence_error_m: float
+) -> str:
+    """The stop reason of a compiled run, worded as the reference loop words it."""
+    from mrba_tune.sim import compiled
+
+    if code == compiled.STOP_DIVERGED:
+        return _divergence_reason(quoted, divergence_error_m, done * h)
+    if code == compiled.STOP_TOO_CLOSE:
+        return _too_close_reason(quoted, min_x_m, done * h)
+    if code == compiled.STOP_CLAMP:
+        return _clamp_reason(quoted)
+    return ""
+
+
 @dataclass(frozen=True)
 class _Start:
     """Initial wheel, drive and controller state of B rows (arrays (B, 2))."""
@@ -480,6 +533,7 @@ def simulate(
     divergence_error_m: float = DEFAULT_DIVERGENCE_ERROR_M,
     start: str = "rest",
     observer_input: str | None = None,
+    engine: str = "compiled",
 ) -> SimulationResult:
     """Simulate one trajectory with one gain set, one controller sample at a time.
 
@@ -516,6 +570,11 @@ def simulate(
         computed at this step (the paper and the specification), or
         the v the base applied as measured by its wheel encoders (no observer wind-up when the
         drives saturate).
+    engine : {"compiled", "reference"}
+        ``compiled`` (default): the loop compiled with numba (:mod:`mrba_tune.sim.compiled`; the
+        reference loop when numba cannot be imported, said once); ``reference``: this module's
+        numpy loop around the runtime ``Controller``. Both give the same results (tested to
+        1e-12 m).
 
     Returns
     -------
@@ -546,6 +605,31 @@ def simulate(
 
     robot_pose = initial_robot_pose(human.pose[:1], setpoint)
     begin = _start_state(human.pose[:1], human.velocity[:1], controller.parameters, plant, start)
+    loop = _engine(engine)
+    if loop is not None:
+        series, outcome = loop.run_rows(
+            [(human.pose, human.velocity)],
+            [0],
+            loop.pack_plant(plant, divergence_error_m),
+            loop.pack_flags(
+                plant,
+                quantise_pose=quantise_pose,
+                quantise_wheels=quantise_wheels,
+                ideal_sensors=ideal_sensors,
+                monitor=True,
+                repeated_reading_limit=controller.repeated_reading_limit,
+            ),
+            loop.pack_gains(controller.parameters),
+            loop.pack_start(robot_pose, begin),
+            tuple(SERIES),
+            loop.monitor_arrays(arm),
+            parallel=False,
+        )
+        done, code, quoted = int(outcome[0, 0]), int(outcome[0, 1]), float(outcome[0, 2])
+        reason = _compiled_reason(code, quoted, done, h, gains.limits.min_x_m, divergence_error_m)
+        return _result(
+            human, gains.controller, robot.controller_rate_hz, n_d, ideal_sensors, reason, series[0]
+        )
     drive = begin.drive
     previous_angle = begin.previous_angle
     computed: list[Array] = []
@@ -566,14 +650,7 @@ def simulate(
             measured = reading.pose if not ideal_sensors else true_pose
             x_m, y_m = float(measured[0, 0]), float(measured[0, 1])
             if not x_m >= gains.limits.min_x_m:
-                stop_reason, done = (
-                    (
-                        f"person at x = {x_m:.3f} m, closer than min_x_m = "
-                        f"{gains.limits.min_x_m} m at t = {time_s:.3f} s: the controller "
-                        "refuses to act"
-                    ),
-                    k,
-                )
+                stop_reason, done = _too_close_reason(x_m, gains.limits.min_x_m, time_s), k
                 break
             # 6. measured wheel speeds from the wheel encoders (known at t_k, used in 3)
             measured_speed = _measured_wheel_speed(
@@ -705,6 +782,8 @@ def simulate_batch(
     start: str = "rest",
     observer_input: str | None = None,
     record: str | Sequence[str] = "metrics",
+    engine: str = "compiled",
+    parallel: bool = True,
 ) -> BatchSimulationResult:
     """Simulate every gain set on every trajectory at once (numpy, vectorised over the pairs).
 
@@ -718,6 +797,11 @@ def simulate_batch(
         "metrics" records only the series the metrics need (memory: 17 numbers a row-step);
         "full" records every series of :class:`SimulationResult`; a sequence records those
         series (names of :data:`SERIES`; ``time_s`` is always recorded).
+    engine : {"compiled", "reference"}
+        As in :func:`simulate`: the compiled loop (default) runs the rows one by one (across
+        cores with ``parallel``), the reference loop vectorises over them with numpy.
+    parallel : bool
+        Compiled engine only: spread the rows over numba's threads (``NUMBA_NUM_THREADS``).
 
     Returns
     -------
@@ -755,6 +839,59 @@ def simulate_batch(
         observer_input=observer_input,
         delay_samples=n_d,
     )
+    loop = _engine(engine)
+    if loop is not None:
+        first_pose = np.array([human.pose[0] for _ in range(n_gains) for human in humans])
+        first_velocity = np.array(
+            [human.velocity[0] for _ in range(n_gains) for human in humans]
+        )
+        robot_pose = initial_robot_pose(first_pose, parameters.setpoint_m)
+        begin = _start_state(first_pose, first_velocity, parameters, plant, start)
+        rows_series, outcome = loop.run_rows(
+            [(human.pose, human.velocity) for human in humans],
+            [t for _ in range(n_gains) for t in range(n_traj)],
+            loop.pack_plant(plant, divergence_error_m),
+            loop.pack_flags(
+                plant,
+                quantise_pose=quantise_pose,
+                quantise_wheels=quantise_wheels,
+                ideal_sensors=ideal_sensors,
+                monitor=False,
+                repeated_reading_limit=1,
+            ),
+            loop.pack_gains(parameters),
+            loop.pack_start(robot_pose, begin),
+            names,
+            loop.monitor_arrays(arm),
+            parallel=parallel,
+        )
+        compiled_runs = []
+        for g, gains in enumerate(gain_sets):
+            row_results = []
+            for t, human in enumerate(humans):
+                row = g * n_traj + t
+                done_row, code = int(outcome[row, 0]), int(outcome[row, 1])
+                reason = _compiled_reason(
+                    code,
+                    float(outcome[row, 2]),
+                    done_row,
+                    plant.sample_period_s,
+                    parameters.min_x_m[row],
+                    divergence_error_m,
+                )
+                row_results.append(
+                    _result(
+                        human,
+                        gains.controller,
+                        robot.controller_rate_hz,
+                        n_d,
+                        ideal_sensors,
+                        reason,
+                        rows_series[row],
+                    )
+                )
+            compiled_runs.append(tuple(row_results))
+        return BatchSimulationResult(tuple(compiled_runs))
     lengths = np.array([h.pose.shape[0] for h in humans] * n_gains)
     steps = int(lengths.max())
     human_pose = np.zeros((steps, batch, 3))
@@ -791,10 +928,8 @@ def simulate_batch(
             measured = reading.pose if not ideal_sensors else true_pose
             too_close = running & ~diverged & ~(measured[:, 0] >= parameters.min_x_m)
             for row in np.flatnonzero(too_close).tolist():
-                reasons[row] = (
-                    f"person at x = {measured[row, 0]:.3f} m, closer than min_x_m = "
-                    f"{parameters.min_x_m[row]} m at t = {time_s:.3f} s: the controller "
-                    "refuses to act"
+                reasons[row] = _too_close_reason(
+                    measured[row, 0], parameters.min_x_m[row], time_s
                 )
             stopped = diverged | too_close
             done[stopped] = k
