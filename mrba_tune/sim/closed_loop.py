@@ -320,12 +320,25 @@ def _check_trajectory(trajectory: TrajectoryLike, rate_hz: float) -> _Human:
 
 def _path_length(trajectory: TrajectoryLike, pose: Array) -> float:
     try:
-        from mrba_tune.data.trajectories import HumanTrajectory, path_length_m
+        from mrba_tune.data.trajectories import HumanTrajectory
     except ImportError:  # pragma: no cover - the trajectories module ships with the package
         return float(np.sum(np.hypot(np.diff(pose[:, 0]), np.diff(pose[:, 1]))))
     if isinstance(trajectory, HumanTrajectory):
-        return path_length_m(trajectory)
+        x, y = np.ascontiguousarray(pose[:, 0]), np.ascontiguousarray(pose[:, 1])
+        return _smoothed_path_length(x.tobytes(), y.tobytes(), float(trajectory.sample_rate_hz))
     return float(np.sum(np.hypot(np.diff(pose[:, 0]), np.diff(pose[:, 1]))))
+
+
+@lru_cache(maxsize=32)
+def _smoothed_path_length(x: bytes, y: bytes, sample_rate_hz: float) -> float:
+    """``path_length_m`` of a walk, remembered by content: a tuning run simulates the same walks
+    thousands of times and the smoothing filter costs more than a compiled run of them."""
+    from mrba_tune.data.trajectories import HumanTrajectory, path_length_m
+
+    x_m, y_m = np.frombuffer(x), np.frombuffer(y)
+    zeros = np.zeros_like(x_m)
+    walk = HumanTrajectory("walk", zeros, x_m, y_m, zeros, sample_rate_hz, 0.0)
+    return path_length_m(walk)
 
 
 def _check_setup(
@@ -842,9 +855,7 @@ def simulate_batch(
     loop = _engine(engine)
     if loop is not None:
         first_pose = np.array([human.pose[0] for _ in range(n_gains) for human in humans])
-        first_velocity = np.array(
-            [human.velocity[0] for _ in range(n_gains) for human in humans]
-        )
+        first_velocity = np.array([human.velocity[0] for _ in range(n_gains) for human in humans])
         robot_pose = initial_robot_pose(first_pose, parameters.setpoint_m)
         begin = _start_state(first_pose, first_velocity, parameters, plant, start)
         rows_series, outcome = loop.run_rows(
@@ -928,9 +939,7 @@ def simulate_batch(
             measured = reading.pose if not ideal_sensors else true_pose
             too_close = running & ~diverged & ~(measured[:, 0] >= parameters.min_x_m)
             for row in np.flatnonzero(too_close).tolist():
-                reasons[row] = _too_close_reason(
-                    measured[row, 0], parameters.min_x_m[row], time_s
-                )
+                reasons[row] = _too_close_reason(measured[row, 0], parameters.min_x_m[row], time_s)
             stopped = diverged | too_close
             done[stopped] = k
             running &= ~stopped

@@ -189,7 +189,7 @@ _MOVING_ANGULAR = float(MOVING_ANGULAR_SPEED_RAD_S)
 # --------------------------------------------------------------------------------------------
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def sign(x: float) -> float:  # np.sign: 0 at 0, NaN at NaN
     if x > 0.0:
         return 1.0
@@ -197,17 +197,20 @@ def sign(x: float) -> float:  # np.sign: 0 at 0, NaN at NaN
         return -1.0
     return x * 0.0 if x != x else 0.0
 
-@njit(cache=True, inline="always")
+
+@njit(cache=True)
 def maximum(a: float, b: float) -> float:  # np.maximum: NaN propagates
     if a != a or b != b:
         return a + b
     return a if a >= b else b
 
-@njit(cache=True, inline="always")
+
+@njit(cache=True)
 def clip(x: float, low: float, high: float) -> float:  # np.clip
     return min(max(x, low), high) if x == x else x
 
-@njit(cache=True, inline="always")
+
+@njit(cache=True)
 def fmod_python(a: float, b: float) -> float:  # np.mod (sign of the divisor)
     m = np.fmod(a, b)
     if m != 0.0:
@@ -217,10 +220,12 @@ def fmod_python(a: float, b: float) -> float:  # np.mod (sign of the divisor)
         m = math.copysign(0.0, b)
     return m
 
-@njit(cache=True, inline="always")
+
+@njit(cache=True)
 def sinc(x: float) -> float:  # np.sinc
     y = math.pi * (1.0e-20 if x == 0.0 else x)
     return math.sin(y) / y
+
 
 @njit(cache=True)
 def first_order_step(w, voltage, dt, inertia, input_gain, viscous, coulomb_friction, offset):
@@ -247,7 +252,8 @@ def first_order_step(w, voltage, dt, inertia, input_gain, viscous, coulomb_frict
     restart_target = (drive - coulomb * restart_sign) / rate
     return restart_target * (1.0 - math.exp(-rate * remaining))
 
-@njit(cache=True, inline="always")
+
+@njit(cache=True)
 def mean_speed(start, end, voltage, dt, inertia, input_gain, viscous, coulomb, offset):
     s = sign(start)
     fixed = (coulomb == 0.0) or ((s != 0.0) and (sign(end) == s))
@@ -256,12 +262,14 @@ def mean_speed(start, end, voltage, dt, inertia, input_gain, viscous, coulomb, o
     torque = (input_gain * voltage - offset - coulomb * s) * dt
     return (torque - inertia * (end - start)) / (viscous * dt)
 
-@njit(cache=True, inline="always")
+
+@njit(cache=True)
 def steady_voltage(speed, viscous, coulomb, offset, input_gain):
     s = sign(speed) if abs(speed) > _DEADBAND else 0.0
     return (viscous * speed + coulomb * s + offset) / input_gain
 
-@njit(cache=True, inline="always")
+
+@njit(cache=True)
 def inverse_kinematics(x, y, theta, joint_spacing, belt_width, out):
     half_belt = 0.5 * belt_width
     half_joint = 0.5 * joint_spacing
@@ -276,6 +284,7 @@ def inverse_kinematics(x, y, theta, joint_spacing, belt_width, out):
     out[2] = math.atan2(left_y, left_x)
     out[3] = math.atan2(right_y, right_x)
 
+
 @njit(cache=True)
 def reachable(x, y, heading, bounds, offset, joint_spacing, belt_width, encoders):
     inverse_kinematics(x, y, heading, joint_spacing, belt_width, encoders)
@@ -285,6 +294,7 @@ def reachable(x, y, heading, bounds, offset, joint_spacing, belt_width, encoders
         if not (encoders[i] >= bounds[offset + i] and encoders[i] <= bounds[offset + 4 + i]):
             return False
     return True
+
 
 @njit(cache=True)
 def move(pose, mean_l, mean_r, dt, wheel_radius, track_width):
@@ -296,6 +306,7 @@ def move(pose, mean_l, mean_r, dt, wheel_radius, track_width):
     pose[0] = pose[0] + chord * math.cos(midpoint)
     pose[1] = pose[1] + chord * math.sin(midpoint)
     pose[2] = pose[2] + turn
+
 
 @njit(cache=True)
 def run_walk(
@@ -772,32 +783,74 @@ def run_walk(
 
 @njit(cache=True)
 def run_batch_serial(
-    poses, velocities, offsets, lengths, walk_of_row, plant, flags, gains, starts, columns,
-    monitor_bounds, heading_grid, out, result,
+    poses,
+    velocities,
+    offsets,
+    lengths,
+    walk_of_row,
+    plant,
+    flags,
+    gains,
+    starts,
+    columns,
+    monitor_bounds,
+    heading_grid,
+    out,
+    result,
 ):
     """Rows (gain set, walk) one after the other; ``result[row]`` = (done, code, quoted)."""
     for row in range(gains.shape[0]):
         walk = walk_of_row[row]
         first, steps = offsets[walk], lengths[walk]
         done, code, quoted = run_walk(
-            poses[first : first + steps], velocities[first : first + steps], steps, plant,
-            flags, gains[row], starts[row], columns, monitor_bounds, heading_grid, out[row],
+            poses[first : first + steps],
+            velocities[first : first + steps],
+            steps,
+            plant,
+            flags,
+            gains[row],
+            starts[row],
+            columns,
+            monitor_bounds,
+            heading_grid,
+            out[row],
         )
         result[row, 0], result[row, 1], result[row, 2] = done, code, quoted
 
 
 @njit(cache=True, parallel=True)
 def run_batch_parallel(
-    poses, velocities, offsets, lengths, walk_of_row, plant, flags, gains, starts, columns,
-    monitor_bounds, heading_grid, out, result,
+    poses,
+    velocities,
+    offsets,
+    lengths,
+    walk_of_row,
+    plant,
+    flags,
+    gains,
+    starts,
+    columns,
+    monitor_bounds,
+    heading_grid,
+    out,
+    result,
 ):
     """As :func:`run_batch_serial`, rows spread over numba's threads."""
     for row in prange(gains.shape[0]):
         walk = walk_of_row[row]
         first, steps = offsets[walk], lengths[walk]
         done, code, quoted = run_walk(
-            poses[first : first + steps], velocities[first : first + steps], steps, plant,
-            flags, gains[row], starts[row], columns, monitor_bounds, heading_grid, out[row],
+            poses[first : first + steps],
+            velocities[first : first + steps],
+            steps,
+            plant,
+            flags,
+            gains[row],
+            starts[row],
+            columns,
+            monitor_bounds,
+            heading_grid,
+            out[row],
         )
         result[row, 0], result[row, 1], result[row, 2] = done, code, quoted
 

@@ -1,0 +1,266 @@
+"""The compiled closed loop (mrba_tune.sim.compiled) against the reference numpy loop.
+
+Known truth: the reference loop of mrba_tune.sim.closed_loop (itself checked against
+hand-computed cases in test_closed_loop.py). Every shipped walk (datasets/walking), cut to 1 s
+around its walking onset, runs with ideal and quantised sensors, the proposed controller and the
+PID, every observer input and delays 0-2, on a base whose battery voltage and speed limits bind;
+both loops must give the same positions to 1e-12 m, the same stop reason at the same sample,
+and the same metrics.
+
+Why speeds and voltages get a wider tolerance: numpy's exp and sin (SIMD) and LLVM's (libm)
+differ in the last bit now and then, and with ideal sensors the drive estimates the wheel speed
+from the wheel-angle increment over one 1 ms drive period, which divides a last-bit difference
+of a 10 rad angle (2e-15) by 1e-3 and multiplies it by the PI gain (30 V s/rad): 1e-10 V. The
+positions stay within 3e-14 m on these walks; with quantised sensors every series agrees to
+2e-15.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import mrba_tune.sim
+from mrba_tune.control.gains import OBSERVER_INPUTS, GainSet, PidGains, paper_gains
+from mrba_tune.data.trajectories import HumanTrajectory, load_trajectory
+from mrba_tune.errors import ConfigError
+from mrba_tune.plant.robot import RobotConfig, nominal_motor_model
+from mrba_tune.sim import closed_loop
+from mrba_tune.sim.closed_loop import SERIES, SimulationResult, simulate, simulate_batch
+from mrba_tune.sim.metrics import run_metrics
+
+ROOT = Path(__file__).resolve().parents[1]
+WALK_FILES = sorted(
+    path
+    for path in (ROOT / "datasets" / "walking").rglob("*")
+    if path.suffix.lower() in (".c3d", ".bvh", ".trc", ".csv")
+)
+RATE_HZ = 200.0
+WINDOW_S = 1.0
+PER_STEP_WINDOW_S = 0.75  # the reference per-step loop runs about 2,400 steps/s
+TOLERANCE = 1e-12  # [m]: the positions, and every series of a run with quantised sensors
+# Series in m/s, rad/s and V (see the module docstring) and the metrics built on them.
+RATE_TOLERANCE = 1e-9
+VOLTAGE_TOLERANCE = 1e-8
+METRES = (
+    "human_pose_world",
+    "robot_pose_world",
+    "relative_pose",
+    "measured_pose",
+    "arm_residual_m",
+    "error_m",
+    "x_hat_m",
+)
+MODEL = nominal_motor_model()
+# A 12 V battery: the wheels top out near 0.9 m/s, below the fastest walks (1.5-1.8 m/s), so the
+# drive's voltage saturates; the default drive and arm otherwise.
+WEAK_BATTERY = RobotConfig(battery_voltage_V=12.0)
+
+
+def gain_sets(observer_input: str = "applied") -> list[GainSet]:
+    """The paper's gains, a PID, and the paper's gains with a speed limit that binds."""
+    paper = paper_gains(observer_input=observer_input)
+    limited = dataclasses.replace(
+        paper, limits=dataclasses.replace(paper.limits, max_linear_speed_m_s=0.7)
+    )
+    pid = GainSet(
+        controller="pid",
+        pid=PidGains(kp=(4.0, 4.0), ki=(2.0, 2.0), kd=(0.05, 0.05), derivative_filter_hz=20.0),
+        observer_input=observer_input,
+    )
+    return [paper, pid, limited]
+
+
+def cut(walk: HumanTrajectory, start_s: float, duration_s: float) -> HumanTrajectory:
+    first = int(round(start_s * RATE_HZ))
+    part = slice(first, first + int(round(duration_s * RATE_HZ)))
+    time_s = walk.time_s[part] - walk.time_s[first]
+    onset = max(0.0, walk.walking_onset_s - start_s)
+    return HumanTrajectory(
+        walk.name,
+        time_s,
+        walk.x_m[part].copy(),
+        walk.y_m[part].copy(),
+        walk.heading_rad[part].copy(),
+        RATE_HZ,
+        onset,
+    )
+
+
+@cache
+def walks() -> tuple[HumanTrajectory, ...]:
+    """Every shipped walk, 1 s of it starting 0.5 s before its walking onset."""
+    out = []
+    for path in WALK_FILES:
+        walk = load_trajectory(path, sample_rate_hz=RATE_HZ)
+        start = max(0.0, walk.walking_onset_s - 0.5)
+        out.append(cut(walk, start, min(WINDOW_S, walk.duration_s - start)))
+    return tuple(out)
+
+
+def assert_same_run(compiled: SimulationResult, reference: SimulationResult) -> None:
+    where = f"{reference.trajectory}/{reference.controller}"
+    assert (compiled.stable, compiled.stop_reason, compiled.samples) == (
+        reference.stable,
+        reference.stop_reason,
+        reference.samples,
+    ), where
+    quantised = not reference.ideal_sensors
+    for name in SERIES:
+        a, b = getattr(compiled, name), getattr(reference, name)
+        assert a.shape == b.shape and a.dtype == b.dtype, (where, name)
+        if a.dtype == bool:
+            np.testing.assert_array_equal(a, b, err_msg=f"{where} {name}")
+            continue
+        tolerance = (
+            TOLERANCE
+            if name in METRES or quantised
+            else VOLTAGE_TOLERANCE
+            if name == "voltage_V"
+            else RATE_TOLERANCE
+        )
+        np.testing.assert_allclose(a, b, rtol=0, atol=tolerance, err_msg=f"{where} {name}")
+    for key, value in run_metrics(reference).__dict__.items():
+        other = run_metrics(compiled).__dict__[key]
+        if isinstance(value, float):
+            assert other == pytest.approx(value, rel=VOLTAGE_TOLERANCE, abs=VOLTAGE_TOLERANCE), (
+                where,
+                key,
+            )
+        else:
+            assert other == value, (where, key)
+
+
+def test_every_shipped_walk_is_tested() -> None:
+    assert len(WALK_FILES) >= 8
+    assert {p.suffix.lower() for p in WALK_FILES} == {".c3d", ".bvh", ".trc", ".csv"}
+
+
+@pytest.mark.parametrize("ideal_sensors", [False, True])
+@pytest.mark.parametrize("delay_samples", [0, 1, 2])
+def test_batched_loops_agree_on_every_walk(ideal_sensors: bool, delay_samples: int) -> None:
+    # Every gain set with every observer input (the gain set's own), on every walk, in one batch.
+    sets = [gains for source in OBSERVER_INPUTS for gains in gain_sets(source)]
+    options = {
+        "ideal_sensors": ideal_sensors,
+        "delay_samples": delay_samples,
+        "start": "walking",
+        "record": "full",
+    }
+    compiled = simulate_batch(walks(), MODEL, sets, WEAK_BATTERY, engine="compiled", **options)  # type: ignore[arg-type]
+    reference = simulate_batch(walks(), MODEL, sets, WEAK_BATTERY, engine="reference", **options)  # type: ignore[arg-type]
+    for row_compiled, row_reference in zip(compiled.runs, reference.runs, strict=True):
+        for a, b in zip(row_compiled, row_reference, strict=True):
+            assert_same_run(a, b)
+    runs = [run for row in reference.runs for run in row]
+    # The limits bind: the battery saturates and the speed limit scales the command somewhere.
+    assert any(run.voltage_saturated.any() for run in runs)
+    assert any(run.command_clipped.any() for run in runs)
+
+
+@pytest.mark.parametrize("ideal_sensors", [False, True])
+def test_per_step_loops_agree_on_every_walk(ideal_sensors: bool) -> None:
+    # One (controller, observer input, delay) per walk, rotating through the combinations.
+    sets = gain_sets()
+    for index, full_walk in enumerate(walks()):
+        walk = cut(full_walk, 0.0, PER_STEP_WINDOW_S)
+        gains = sets[index % 2]
+        options = {
+            "ideal_sensors": ideal_sensors,
+            "observer_input": OBSERVER_INPUTS[index % 3],
+            "delay_samples": (index + int(ideal_sensors)) % 3,
+            "start": "walking" if index % 2 else "rest",
+        }
+        compiled = simulate(walk, MODEL, gains, WEAK_BATTERY, engine="compiled", **options)  # type: ignore[arg-type]
+        reference = simulate(walk, MODEL, gains, WEAK_BATTERY, engine="reference", **options)  # type: ignore[arg-type]
+        assert_same_run(compiled, reference)
+
+
+def test_the_d_hat_clamp_stops_both_loops_at_the_same_sample() -> None:
+    # The 'command' observer input winds up when the speed limit binds behind a fast walker:
+    # d_hat runs into its clamp and the run stops there.
+    walk = next(w for w in walks() if w.name.lower().startswith("qualisys"))
+    paper = paper_gains(observer_input="command")
+    gains = dataclasses.replace(
+        paper, limits=dataclasses.replace(paper.limits, max_linear_speed_m_s=0.3)
+    )
+    runs = {
+        engine: simulate(walk, MODEL, gains, delay_samples=1, engine=engine)
+        for engine in ("compiled", "reference")
+    }
+    batches = {
+        engine: simulate_batch(
+            [walk], MODEL, [gains], delay_samples=1, record="full", engine=engine
+        )
+        for engine in ("compiled", "reference")
+    }
+    reference = runs["reference"]
+    assert not reference.stable and "d_hat reached its clamp" in reference.stop_reason
+    assert 1 < reference.samples < walk.time_s.size
+    assert_same_run(runs["compiled"], reference)
+    assert_same_run(batches["compiled"].runs[0][0], batches["reference"].runs[0][0])
+    assert batches["compiled"].runs[0][0].samples == reference.samples
+
+
+def test_the_runtime_monitor_latches_in_both_per_step_loops() -> None:
+    # The person steps 0.4 m forward, faster than a 0.05 m/s speed limit lets the base follow:
+    # ideal sensors then report a pose beyond the sliders' travel (0.85 m), the runtime
+    # controller (run by the per-step loop) latches its zero command, and the run goes on.
+    t = np.arange(0.0, 1.5, 1.0 / RATE_HZ)
+    x = 0.4 * np.clip((t - 0.2) / 0.4, 0.0, 1.0)
+    walk = HumanTrajectory("step", t, x, np.zeros_like(t), np.zeros_like(t), RATE_HZ, 0.2)
+    paper = paper_gains(observer_input="applied")
+    gains = dataclasses.replace(
+        paper, limits=dataclasses.replace(paper.limits, max_linear_speed_m_s=0.05)
+    )
+    runs = {
+        engine: simulate(walk, MODEL, gains, ideal_sensors=True, engine=engine)
+        for engine in ("compiled", "reference")
+    }
+    reference = runs["reference"]
+    latched = (reference.command == 0.0).all(axis=1) & (reference.time_s > 0.2)
+    assert reference.stable and latched[-1] and 10 < latched.sum() < t.size
+    assert_same_run(runs["compiled"], reference)
+
+
+def test_parallel_and_serial_batches_agree() -> None:
+    sets = gain_sets()
+    serial = simulate_batch(walks()[:3], MODEL, sets, parallel=False)
+    parallel = simulate_batch(walks()[:3], MODEL, sets, parallel=True)
+    for row_a, row_b in zip(serial.runs, parallel.runs, strict=True):
+        for a, b in zip(row_a, row_b, strict=True):
+            assert a.samples == b.samples
+            np.testing.assert_array_equal(a.error_m, b.error_m)
+
+
+def test_unknown_engine_is_refused_with_the_closest_match() -> None:
+    walk = walks()[0]
+    with pytest.raises(ConfigError, match="did you mean 'compiled'"):
+        simulate(walk, MODEL, paper_gains(), engine="compile")
+    with pytest.raises(ConfigError, match="engine 'numpy' unknown"):
+        simulate_batch([walk], MODEL, [paper_gains()], engine="numpy")
+
+
+def test_without_numba_the_reference_loop_runs_and_says_so_once(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    walk = walks()[0]
+    expected = simulate(walk, MODEL, paper_gains(), engine="reference")
+    monkeypatch.setitem(sys.modules, "numba", None)  # import numba raises ImportError
+    monkeypatch.delitem(sys.modules, "mrba_tune.sim.compiled", raising=False)
+    monkeypatch.delattr(mrba_tune.sim, "compiled", raising=False)
+    closed_loop._compiled_loop.cache_clear()
+    try:
+        with pytest.warns(RuntimeWarning, match="compiled closed loop is not available") as seen:
+            first = simulate(walk, MODEL, paper_gains())
+            second = simulate_batch([walk], MODEL, [paper_gains()], record="full")
+        assert len(seen) == 1
+    finally:
+        closed_loop._compiled_loop.cache_clear()
+    assert_same_run(first, expected)
+    assert_same_run(second.runs[0][0], expected)
