@@ -18,6 +18,7 @@ positions stay within 3e-14 m on these walks; with quantised sensors every serie
 from __future__ import annotations
 
 import dataclasses
+import json
 import sys
 from functools import cache
 from pathlib import Path
@@ -264,3 +265,38 @@ def test_without_numba_the_reference_loop_runs_and_says_so_once(
         closed_loop._compiled_loop.cache_clear()
     assert_same_run(first, expected)
     assert_same_run(second.runs[0][0], expected)
+
+
+def test_simulate_command_runs_either_engine_with_the_same_metrics(tmp_path: Path) -> None:
+    from mrba_tune.cli import main
+
+    model = tmp_path / "model.yaml"
+    MODEL.save(model)
+    walk_file = next(path for path in WALK_FILES if path.name == "Qualisys.c3d")
+    metrics = {}
+    for engine in ("compiled", "reference"):
+        out = tmp_path / f"{engine}.json"
+        code = main(
+            [
+                "simulate",
+                "--model",
+                str(model),
+                "--trajectory",
+                str(walk_file),
+                "--no-compare",
+                "--engine",
+                engine,
+                "--out",
+                str(out),
+            ]
+        )
+        assert code == 0
+        metrics[engine] = json.loads(out.read_text())
+        assert metrics[engine]["provenance"]["engine"] == engine
+    (compiled,), (reference,) = metrics["compiled"]["runs"], metrics["reference"]["runs"]
+    assert compiled.keys() == reference.keys()
+    for key, value in reference.items():
+        if isinstance(value, float):
+            assert compiled[key] == pytest.approx(value, rel=1e-12, abs=1e-12), key
+        else:
+            assert compiled[key] == value, key

@@ -101,6 +101,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "command = the computed v (the paper read literally; winds up under saturation); "
         "measured = the base velocity from the wheel encoders",
     )
+    parser.add_argument(
+        "--engine",
+        choices=("compiled", "reference"),
+        default="compiled",
+        help="closed-loop implementation: compiled (numba; default) or reference (the numpy "
+        "loop it is tested against; same results, a few hundred times slower)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -114,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
     from mrba_tune.plant.drive import drive_from_setting
     from mrba_tune.plant.settings import load_settings_file
     from mrba_tune.report.provenance import command_line
-    from mrba_tune.sim.closed_loop import run_simulation_study
+    from mrba_tune.sim.closed_loop import engine_used, run_simulation_study
     from mrba_tune.sim.metrics import metrics_report
 
     model = MotorModel.load(args.model)
@@ -160,6 +167,7 @@ def run(args: argparse.Namespace) -> int:
             observer_input=observer_input,
             progress=bar,
             baseline_progress=grid,
+            engine=args.engine,
         )
     provenance = {
         "toolkit_version": __version__,
@@ -174,6 +182,7 @@ def run(args: argparse.Namespace) -> int:
         "ideal_sensors": study.ideal_sensors,
         "start": start,
         "observer_input": study.observer_input,
+        "engine": engine_used(args.engine),
         "drive": robot.drive.to_dict(),
         "settings": args.settings,
     }

@@ -444,6 +444,12 @@ def _engine(engine: str) -> Any:
     return _compiled_loop() if engine == "compiled" else None
 
 
+def engine_used(engine: str) -> str:
+    """The loop that ``engine`` runs on this installation: ``compiled`` falls back to
+    ``reference`` when numba cannot be imported."""
+    return "compiled" if _engine(engine) is not None else "reference"
+
+
 def _too_close_reason(x_m: float, min_x_m: float, time_s: float) -> str:
     return (
         f"person at x = {x_m:.3f} m, closer than min_x_m = {min_x_m} m at t = {time_s:.3f} s: "
@@ -1112,6 +1118,7 @@ def run_simulation_study(
     observer_input: str | None = None,
     progress: Any = None,
     baseline_progress: Any = None,
+    engine: str = "compiled",
 ) -> SimulationStudy:
     """Simulate every trajectory with the chosen controller (and the other one to compare).
 
@@ -1123,7 +1130,8 @@ def run_simulation_study(
     paper's gains next to a PID.
 
     ``progress`` and ``baseline_progress`` (optional) have ``update(n)``: called once a
-    trajectory is done, and as gain sets of the baseline grid are done.
+    trajectory is done, and as gain sets of the baseline grid are done. ``engine`` as in
+    :func:`simulate` (the PID baseline's grid search always runs compiled when it can).
     """
     from mrba_tune.control.gains import paper_gains
     from mrba_tune.tune.pid_baseline import tune_pid_baseline
@@ -1188,6 +1196,7 @@ def run_simulation_study(
         start=start,
         observer_input=observer_input,
         record="full",
+        engine=engine,
     )
     results = list(batch.runs[0])
     comparison = list(batch.runs[1]) if other is not None else []

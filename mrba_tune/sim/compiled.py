@@ -26,6 +26,7 @@ or, when that folder is read-only, in numba's user cache folder.
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Sequence
 from typing import Any
 
@@ -176,6 +177,7 @@ def column_layout(names: Sequence[str]) -> tuple[NDArray[np.int64], dict[str, tu
 # --------------------------------------------------------------------------------------------
 
 TWO_PI = 2.0 * math.pi
+_PARALLEL = threading.Lock()
 HALF_PI = math.pi / 2
 # The loop reads these module constants (frozen into the compiled code).
 _D_HAT_LIMIT = float(D_HAT_LIMIT_M_S)
@@ -1005,23 +1007,31 @@ def run_rows(
     width = sum(w for _, w in where.values())
     out = np.empty((len(rows_walk), int(lengths.max()), width))
     result = np.zeros((len(rows_walk), 3))
-    runner = run_batch_parallel if parallel and len(rows_walk) > 1 else run_batch_serial
-    runner(
-        poses,
-        velocities,
-        offsets,
-        lengths,
-        rows_walk,
-        np.ascontiguousarray(plant, dtype=float),
-        np.ascontiguousarray(flags, dtype=np.int64),
-        np.ascontiguousarray(gains, dtype=float),
-        np.ascontiguousarray(starts, dtype=float),
-        columns,
-        np.ascontiguousarray(monitor[0], dtype=float),
-        np.ascontiguousarray(monitor[1], dtype=float),
-        out,
-        result,
-    )
+    # numba's default (workqueue) threading layer aborts the process when two threads launch
+    # parallel work at once (a threaded Dask worker, say): only one caller at a time runs the
+    # parallel loop, the others the serial one (same results, tested).
+    parallel_now = parallel and len(rows_walk) > 1 and _PARALLEL.acquire(blocking=False)
+    try:
+        runner = run_batch_parallel if parallel_now else run_batch_serial
+        runner(
+            poses,
+            velocities,
+            offsets,
+            lengths,
+            rows_walk,
+            np.ascontiguousarray(plant, dtype=float),
+            np.ascontiguousarray(flags, dtype=np.int64),
+            np.ascontiguousarray(gains, dtype=float),
+            np.ascontiguousarray(starts, dtype=float),
+            columns,
+            np.ascontiguousarray(monitor[0], dtype=float),
+            np.ascontiguousarray(monitor[1], dtype=float),
+            out,
+            result,
+        )
+    finally:
+        if parallel_now:
+            _PARALLEL.release()
     series = []
     for row in range(len(rows_walk)):
         n = int(result[row, 0])
