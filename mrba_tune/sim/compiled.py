@@ -31,7 +31,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, set_parallel_chunksize
 from numpy.typing import NDArray
 
 from mrba_tune.control.controller import (
@@ -230,7 +230,9 @@ def sinc(x: float) -> float:  # np.sinc
 
 
 @njit(cache=True)
-def first_order_step(w, voltage, dt, inertia, input_gain, viscous, coulomb_friction, offset):
+def first_order_step(w, voltage, dt, inertia, input_gain, viscous, coulomb_friction, offset, decay):
+    """:func:`mrba_tune.ident.motor_model.first_order_step` of one wheel, with its
+    ``exp(-rate dt)`` computed once by the caller (the same number every step)."""
     v = sign(voltage) * maximum(abs(voltage) - 0.0, 0.0)  # dead_zone_voltage(V, 0)
     drive = (input_gain * v - offset) / inertia
     coulomb = coulomb_friction / inertia
@@ -238,7 +240,6 @@ def first_order_step(w, voltage, dt, inertia, input_gain, viscous, coulomb_frict
     restart_sign = sign(drive) if abs(drive) > coulomb else 0.0
     moving_sign = sign(w) if w != 0.0 else restart_sign
     target = (drive - coulomb * moving_sign) / rate
-    decay = math.exp(-rate * dt)
     free = target + (w - target) * decay
     crosses = (moving_sign != 0.0) and (moving_sign * target < 0.0)
     crosses = crosses and (moving_sign * free < 0.0)
@@ -364,6 +365,10 @@ def run_walk(
     max_linear, max_angular, min_x = gains[15], gains[16], gains[17]
     is_pid = gains[18] != 0.0
     mode = int(gains[19])
+    # exp(-(b / J) dt) of each wheel, as first_order_step computes it
+    decay = np.empty(2)
+    for i in range(2):
+        decay[i] = math.exp(-(viscous[i] / inertia[i]) * dt)
     count_scale = counts_per_rev / TWO_PI
     count_angle = TWO_PI / counts_per_rev
     speed_scale = TWO_PI / (counts_per_rev * h)
@@ -655,6 +660,7 @@ def run_walk(
                         viscous[0],
                         coulomb[0],
                         offset[0],
+                        decay[0],
                     )
                     end_r = first_order_step(
                         wheel[1],
@@ -665,6 +671,7 @@ def run_walk(
                         viscous[1],
                         coulomb[1],
                         offset[1],
+                        decay[1],
                     )
                     mean_l = mean_speed(
                         wheel[0],
@@ -837,7 +844,9 @@ def run_batch_parallel(
     out,
     result,
 ):
-    """As :func:`run_batch_serial`, rows spread over numba's threads."""
+    """As :func:`run_batch_serial`, rows spread over numba's threads, handed out two at a time
+    (not in one block a thread: a thread that other processes slow down takes fewer rows)."""
+    previous = set_parallel_chunksize(2)
     for row in prange(gains.shape[0]):
         walk = walk_of_row[row]
         first, steps = offsets[walk], lengths[walk]
@@ -855,6 +864,7 @@ def run_batch_parallel(
             out[row],
         )
         result[row, 0], result[row, 1], result[row, 2] = done, code, quoted
+    set_parallel_chunksize(previous)
 
 
 # --------------------------------------------------------------------------------------------
