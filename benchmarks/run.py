@@ -29,6 +29,7 @@ def main(selected: list[str]) -> int:
         for row in module.run():
             rows.append({"group": name, **{k: str(v) for k, v in row.items()}})
         print(f"[bench] {name} done in {time.perf_counter() - start:.1f} s", file=sys.stderr)
+    print(_machine(), flush=True)
     columns = ("group", "figure", "value", "unit", "note")
     widths = {c: max([len(c)] + [len(r.get(c, "")) for r in rows]) for c in columns}
     print("  ".join(c.ljust(widths[c]) for c in columns))
@@ -36,6 +37,34 @@ def main(selected: list[str]) -> int:
     for row in rows:
         print("  ".join(row.get(c, "").ljust(widths[c]) for c in columns))
     return 0
+
+
+def _machine() -> str:
+    """Cores, BLAS and numba threads and the load: the conditions the figures were taken in."""
+    import os
+    import platform
+
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    parts = [f"machine: {platform.machine()}, {os.cpu_count()} cores ({usable} usable)"]
+    try:
+        from threadpoolctl import threadpool_info
+
+        blas = [f"{p['internal_api']} {p['num_threads']} threads" for p in threadpool_info()]
+        parts.append("BLAS: " + (", ".join(blas) or "none loaded"))
+    except ImportError:
+        names = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+        parts.append(
+            "BLAS threads: " + ", ".join(f"{n}={os.environ.get(n, 'unset')}" for n in names)
+        )
+    try:
+        import numba
+
+        parts.append(f"numba {numba.__version__}, {numba.get_num_threads()} threads")
+    except ImportError:
+        parts.append("numba not installed (reference loop)")
+    if hasattr(os, "getloadavg"):
+        parts.append("load average " + ", ".join(f"{x:.1f}" for x in os.getloadavg()))
+    return "; ".join(parts)
 
 
 if __name__ == "__main__":

@@ -229,7 +229,10 @@ def test_the_runtime_monitor_latches_in_both_per_step_loops() -> None:
     assert_same_run(runs["compiled"], reference)
 
 
-def test_parallel_and_serial_batches_agree() -> None:
+def test_parallel_and_serial_batches_agree(monkeypatch: pytest.MonkeyPatch) -> None:
+    from mrba_tune.sim import compiled
+
+    monkeypatch.setattr(compiled, "PARALLEL_MIN_STEPS", 0)  # parallel even for a small batch
     sets = gain_sets()
     serial = simulate_batch(walks()[:3], MODEL, sets, parallel=False)
     parallel = simulate_batch(walks()[:3], MODEL, sets, parallel=True)

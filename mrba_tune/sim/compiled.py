@@ -178,6 +178,12 @@ def column_layout(names: Sequence[str]) -> tuple[NDArray[np.int64], dict[str, tu
 
 TWO_PI = 2.0 * math.pi
 _PARALLEL = threading.Lock()
+# Rows a thread takes at a time in the parallel batch: small chunks, not one block a thread, so a
+# thread that other processes slow down takes fewer rows.
+PARALLEL_CHUNK = 2
+# Below this many steps in a batch the serial loop is faster: waking the threads costs
+# milliseconds on a busy machine (measured: 2 rows x 2,401 steps take 3 ms serial, 16 ms parallel).
+PARALLEL_MIN_STEPS = 100_000
 HALF_PI = math.pi / 2
 # The loop reads these module constants (frozen into the compiled code).
 _D_HAT_LIMIT = float(D_HAT_LIMIT_M_S)
@@ -844,9 +850,8 @@ def run_batch_parallel(
     out,
     result,
 ):
-    """As :func:`run_batch_serial`, rows spread over numba's threads, handed out two at a time
-    (not in one block a thread: a thread that other processes slow down takes fewer rows)."""
-    previous = set_parallel_chunksize(2)
+    """As :func:`run_batch_serial`, rows spread over numba's threads (in chunks of
+    :data:`PARALLEL_CHUNK` rows, set by the caller)."""
     for row in prange(gains.shape[0]):
         walk = walk_of_row[row]
         first, steps = offsets[walk], lengths[walk]
@@ -864,7 +869,6 @@ def run_batch_parallel(
             out[row],
         )
         result[row, 0], result[row, 1], result[row, 2] = done, code, quoted
-    set_parallel_chunksize(previous)
 
 
 # --------------------------------------------------------------------------------------------
@@ -1020,7 +1024,14 @@ def run_rows(
     # numba's default (workqueue) threading layer aborts the process when two threads launch
     # parallel work at once (a threaded Dask worker, say): only one caller at a time runs the
     # parallel loop, the others the serial one (same results, tested).
-    parallel_now = parallel and len(rows_walk) > 1 and _PARALLEL.acquire(blocking=False)
+    work = int(lengths[rows_walk].sum())
+    parallel_now = (
+        parallel
+        and len(rows_walk) > 1
+        and work >= PARALLEL_MIN_STEPS
+        and _PARALLEL.acquire(blocking=False)
+    )
+    previous = set_parallel_chunksize(PARALLEL_CHUNK) if parallel_now else 0
     try:
         runner = run_batch_parallel if parallel_now else run_batch_serial
         runner(
@@ -1041,6 +1052,7 @@ def run_rows(
         )
     finally:
         if parallel_now:
+            set_parallel_chunksize(previous)
             _PARALLEL.release()
     series = []
     for row in range(len(rows_walk)):
