@@ -74,6 +74,83 @@ def _python_control_system(gains: Any, plant: Any) -> Any:
     return control.ss(scipy.linalg.block_diag(a_x, a_y), b, c, np.zeros((2, 2)), dt=h)
 
 
+def _nonlinear_system(gains: Any, plant: Any, human: Any) -> tuple[Any, Any]:
+    """The full nonlinear loop as python-control's discrete-time ``NonlinearIOSystem``, one
+    controller sample per update, written with the toolkit's own numpy functions (what a user
+    would write to simulate this loop with python-control): state = robot pose, drive, previous
+    wheel angles, LESO and PID state; input = the human pose; output = the tracking error.
+    Quantised sensors, no computation delay (the bench's setting). Returns (system, x0)."""
+    import control
+
+    from mrba_tune.control.controller import (
+        ControllerParameters,
+        ControllerState,
+        controller_step,
+        initial_state,
+    )
+    from mrba_tune.plant.arm import measure
+    from mrba_tune.plant.model import (
+        DriveState,
+        advance_sample,
+        base_velocity,
+        initial_drive_state,
+        wheel_references,
+    )
+    from mrba_tune.sim.closed_loop import (
+        _measured_wheel_speed,
+        initial_robot_pose,
+        relative_pose,
+    )
+
+    parameters = ControllerParameters.from_gains([gains], delay_samples=0)
+    setpoint = parameters.setpoint_m
+
+    def unpack(x: Any) -> tuple[Any, DriveState, Any, ControllerState]:
+        rows = np.asarray(x, dtype=float).reshape(1, -1)
+        pose = rows[:, 0:3]
+        drive = DriveState(*(rows[:, 3 + 2 * i : 5 + 2 * i] for i in range(5)))
+        previous = rows[:, 13:15]
+        state = ControllerState(
+            *(rows[:, 15 + 2 * i : 17 + 2 * i] for i in range(5)), np.zeros((1, 0, 2))
+        )
+        return pose, drive, previous, state
+
+    def pack(pose: Any, drive: DriveState, previous: Any, state: ControllerState) -> Any:
+        parts = [pose, *(getattr(drive, f) for f in DriveState.__dataclass_fields__), previous]
+        parts += [getattr(state, f) for f in list(ControllerState.__dataclass_fields__)[:5]]
+        return np.concatenate([np.ravel(p) for p in parts])
+
+    def update(t: float, x: Any, u: Any, params: Any) -> Any:
+        pose, drive, previous, state = unpack(x)
+        true_pose = relative_pose(np.asarray(u, dtype=float).reshape(1, 3), pose)
+        reading, _ = measure(true_pose, plant.arm, quantised=True)
+        speed = _measured_wheel_speed(drive.wheel_angle, previous, plant, True)
+        output = controller_step(
+            state, reading.pose[:, :2], parameters, base_velocity(speed, plant)
+        )
+        outcome = advance_sample(pose, drive, wheel_references(output.command, plant), plant, True)
+        return pack(outcome.pose, outcome.state, drive.wheel_angle, output.state)
+
+    def error(t: float, x: Any, u: Any, params: Any) -> Any:
+        pose = np.asarray(x, dtype=float)[None, :3]
+        return (relative_pose(np.asarray(u, dtype=float).reshape(1, 3), pose)[:, :2] - setpoint)[0]
+
+    first = np.array([[human.x_m[0], human.y_m[0], human.heading_rad[0]]])
+    pose = initial_robot_pose(first, setpoint)
+    reading, _ = measure(relative_pose(first, pose), plant.arm, quantised=True)
+    zeros = np.zeros((1, 2))
+    x0 = pack(
+        pose,
+        initial_drive_state(zeros, plant),
+        zeros,
+        initial_state(reading.pose[:, :2], parameters),
+    )
+    system = control.nlsys(
+        update, error, inputs=3, outputs=2, states=x0.size, dt=plant.sample_period_s
+    )
+    return system, x0
+
+
 def run() -> list[dict[str, str]]:
     import control
 
@@ -174,6 +251,22 @@ def run() -> list[dict[str, str]]:
             "unit": "steps/s",
             "note": f"ours (per-step simulate) {per_step * pc_wall / steps:,.0f}x faster "
             f"(goal >= 100x); control {control.__version__}, {system.nstates} states",
+        }
+    )
+    nonlinear, x0 = _nonlinear_system(gains, plant, walk)
+    human = np.vstack([walk.x_m, walk.y_m, walk.heading_rad])
+    started = time.perf_counter()
+    response = control.input_output_response(nonlinear, times, human, x0)
+    nonlinear_wall = time.perf_counter() - started
+    ours = simulate_batch([walk], model, [gains], robot, record="full").runs[0][0]
+    agreement = float(np.max(np.abs(response.outputs.T[: ours.samples] - ours.error_m)))
+    rows.append(
+        {
+            "figure": "python-control input_output_response, the full nonlinear loop",
+            "value": f"{steps / nonlinear_wall:,.0f}",
+            "unit": "steps/s",
+            "note": f"ours {per_step * nonlinear_wall / steps:,.0f}x faster; its error agrees "
+            f"with ours to {agreement:.1e} m",
         }
     )
     rows.append(
