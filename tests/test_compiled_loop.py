@@ -30,6 +30,7 @@ import mrba_tune.sim
 from mrba_tune.control.gains import OBSERVER_INPUTS, GainSet, PidGains, paper_gains
 from mrba_tune.data.trajectories import HumanTrajectory, load_trajectory
 from mrba_tune.errors import ConfigError
+from mrba_tune.plant.drive import DRIVE_PRESETS, DriveModel
 from mrba_tune.plant.robot import RobotConfig, nominal_motor_model
 from mrba_tune.sim import closed_loop
 from mrba_tune.sim.closed_loop import SERIES, SimulationResult, simulate, simulate_batch
@@ -162,6 +163,69 @@ def test_batched_loops_agree_on_every_walk(ideal_sensors: bool, delay_samples: i
     # The limits bind: the battery saturates and the speed limit scales the command somewhere.
     assert any(run.voltage_saturated.any() for run in runs)
     assert any(run.command_clipped.any() for run in runs)
+
+
+DRIVES = {
+    **DRIVE_PRESETS,
+    # No feed-forward, no battery limit, exact speed: the other branches of the speed loop.
+    "bare": DriveModel(
+        speed_estimate="exact", speed_filter_hz=0.0, feedforward=False, saturation=False
+    ),
+}
+
+
+@pytest.mark.parametrize("drive", sorted(DRIVES))
+def test_batched_loops_agree_on_every_drive(drive: str) -> None:
+    # Two substeps a drive period and a torque offset, quantised sensors.
+    model = nominal_motor_model(torque_offset=0.05)
+    robot = dataclasses.replace(WEAK_BATTERY, drive=DRIVES[drive])
+    options = {
+        "delay_samples": 1,
+        "substeps": 2,
+        "start": "walking",
+        "record": "full",
+    }
+    sets = gain_sets()[:2]
+    chosen = walks()[::2]
+    compiled = simulate_batch(chosen, model, sets, robot, engine="compiled", **options)  # type: ignore[arg-type]
+    reference = simulate_batch(chosen, model, sets, robot, engine="reference", **options)  # type: ignore[arg-type]
+    for row_compiled, row_reference in zip(compiled.runs, reference.runs, strict=True):
+        for a, b in zip(row_compiled, row_reference, strict=True):
+            assert_same_run(a, b)
+
+
+def test_agreement_is_within_the_loops_own_sensitivity_when_it_amplifies() -> None:
+    # The arm ideal, the wheel encoders counted, the battery saturating half the time on the
+    # in-place walk: this loop amplifies a last-bit difference about 10x every 20 samples, so
+    # no two implementations can agree to 1e-12 m here. The reference against itself with the
+    # walk moved by 1e-15 m is the yardstick: the compiled loop stays within it.
+    model = nominal_motor_model(torque_offset=0.05)
+    walk = next(w for w in walks() if w.name == "subject01_walk1")
+    moved = dataclasses.replace(walk, x_m=walk.x_m + 1e-15)
+    options = {
+        "quantise_arm": False,
+        "quantise_wheel_encoders": True,
+        "delay_samples": 1,
+        "substeps": 2,
+        "start": "walking",
+        "record": "full",
+    }
+    gains = gain_sets()[:1]
+    runs = {
+        name: simulate_batch([w], model, gains, WEAK_BATTERY, engine=engine, **options).runs[0][0]  # type: ignore[arg-type]
+        for name, w, engine in (
+            ("compiled", walk, "compiled"),
+            ("reference", walk, "reference"),
+            ("moved", moved, "reference"),
+        )
+    }
+    reference = runs["reference"]
+    assert runs["compiled"].samples == reference.samples == runs["moved"].samples
+    for name in ("robot_pose_world", "error_m", "voltage_V", "wheel_speed_rad_s"):
+        own = np.max(np.abs(getattr(runs["moved"], name) - getattr(reference, name)))
+        ours = np.max(np.abs(getattr(runs["compiled"], name) - getattr(reference, name)))
+        assert own > 1e-12  # the loop does amplify
+        assert ours <= 10 * own, name
 
 
 @pytest.mark.parametrize("ideal_sensors", [False, True])
