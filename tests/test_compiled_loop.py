@@ -272,6 +272,37 @@ def test_the_d_hat_clamp_stops_both_loops_at_the_same_sample() -> None:
     assert batches["compiled"].runs[0][0].samples == reference.samples
 
 
+def test_the_other_stops_happen_at_the_same_sample_with_the_same_words() -> None:
+    # A person walking backwards into the robot (closer than min_x_m), and one who runs off
+    # (out of the arm's reach by more than the divergence threshold).
+    t = np.arange(0.0, 2.0, 1.0 / RATE_HZ)
+    backwards = HumanTrajectory(
+        "backwards", t, -(np.clip(t - 0.2, 0, None) ** 2), 0 * t, 0 * t, RATE_HZ, 0.2
+    )
+    away = HumanTrajectory(
+        "away", t, 0.8 * np.clip(t - 0.2, 0, None) ** 2, 0 * t, 0 * t, RATE_HZ, 0.2
+    )
+    paper = paper_gains(observer_input="applied")
+    gains = dataclasses.replace(
+        paper, limits=dataclasses.replace(paper.limits, max_linear_speed_m_s=0.3)
+    )
+    for walk, words in ((backwards, "closer than min_x_m"), (away, "left the arm's reach")):
+        for ideal in (False, True):
+            runs = [
+                simulate(walk, MODEL, gains, ideal_sensors=ideal, engine=engine)
+                for engine in ("compiled", "reference")
+            ]
+            assert words in runs[1].stop_reason and 1 < runs[1].samples < t.size
+            assert_same_run(*runs)
+            batches = [
+                simulate_batch(
+                    [walk], MODEL, [gains], ideal_sensors=ideal, record="full", engine=engine
+                ).runs[0][0]
+                for engine in ("compiled", "reference")
+            ]
+            assert_same_run(*batches)
+
+
 def test_the_runtime_monitor_latches_in_both_per_step_loops() -> None:
     # The person steps 0.4 m forward, faster than a 0.05 m/s speed limit lets the base follow:
     # ideal sensors then report a pose beyond the sliders' travel (0.85 m), the runtime

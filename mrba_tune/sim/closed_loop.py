@@ -22,7 +22,10 @@ Two implementations of the same loop:
 Both call the same arm, controller and plant functions (the one
 :class:`mrba_tune.plant.model.Plant`,
 built from (model, robot, arm), and :func:`mrba_tune.plant.model.advance_sample`); a test shows they
-agree.
+agree. Both run, by default (``engine="compiled"``), as one scalar loop compiled with numba
+(:mod:`mrba_tune.sim.compiled`: the same arithmetic in the same order, 500-2,000 times faster);
+``engine="reference"`` runs the numpy code of this module, which the compiled loop is tested
+against (``tests/test_compiled_loop.py``: positions to 1e-12 m on every shipped walk).
 
 Plant details (decided here, matched by :mod:`mrba_tune.sim.casadi_loop`): the motor
 driver's speed loop runs at its own rate (:mod:`mrba_tune.plant.drive`, ``robot.drive``), each drive
