@@ -7,20 +7,27 @@ The same arithmetic, in the same order, as the reference implementation (the num
 a time, so a controller sample costs a few hundred floating-point operations instead of a few
 hundred numpy calls. ``tests/test_compiled_loop.py`` checks that both agree to 1e-12 m.
 
-- :func:`run_walk` runs one (gain set, walk) pair; with ``monitor`` it also runs the runtime
-  controller's fault monitor (:class:`mrba_tune.control.controller.Controller`: the
-  repeated-reading and workspace checks that latch a zero command) as :func:`simulate` does
-  through the ``Controller`` object;
-- :func:`run_batch` runs many pairs, one row after the other or across cores (``parallel``),
-  as :func:`simulate_batch` (no runtime monitor, as in the reference batch).
+- :func:`run_walk` runs one (gain set, walk) pair; with the ``monitor`` flag it also runs the
+  runtime controller's fault monitor (:class:`mrba_tune.control.controller.Controller`: the
+  repeated-reading, workspace and non-finite checks that latch a zero command) as
+  :func:`~mrba_tune.sim.closed_loop.simulate` does through the ``Controller`` object;
+- :func:`run_batch_serial` and :func:`run_batch_parallel` run many pairs, one row after the
+  other or across numba's threads, as :func:`~mrba_tune.sim.closed_loop.simulate_batch` (no
+  runtime monitor, as in the reference batch). Rows are independent, so both give the same
+  numbers; batches under :data:`PARALLEL_MIN_STEPS` steps run serial.
 
-The Python side (:func:`simulate_compiled`, :func:`simulate_batch_compiled`) does the same
-checks and set-up as the reference functions, packs the plant and the gains into flat arrays,
-calls the loop and builds the same :class:`~mrba_tune.sim.closed_loop.SimulationResult`.
+The Python side: :mod:`mrba_tune.sim.closed_loop` does the same checks and set-up for both
+engines, then :func:`pack_plant`, :func:`pack_flags`, :func:`pack_gains`, :func:`pack_start` and
+:func:`monitor_arrays` lay the plant, gains and start out as flat arrays, :func:`run_rows` runs
+the loop and cuts the recorded series, and ``closed_loop`` builds the same
+:class:`~mrba_tune.sim.closed_loop.SimulationResult` and stop reasons from them.
 
-numba is imported on first use (``import mrba_tune`` stays cheap); :func:`available` says
-whether it imports. Compiled functions are cached on disk (``cache=True``) next to this module
-or, when that folder is read-only, in numba's user cache folder.
+This module imports numba at its top; :mod:`mrba_tune.sim.closed_loop` imports it on first use
+(``import mrba_tune`` stays cheap) and falls back to the reference loop, saying so once, when
+that import fails. The compiled functions are cached on disk (``cache=True``: in
+``__pycache__`` next to this module or, when that folder is read-only, in numba's user cache
+folder); the first run after an install or an edit compiles them (15-25 s on a busy 2-core
+machine).
 """
 
 from __future__ import annotations
