@@ -65,6 +65,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--seed", type=int, help="random seed of the sweep and the draws")
     parser.add_argument(
+        "--compiler",
+        default="auto",
+        metavar="CC",
+        help=(
+            "C compiler of the tuning objective: auto ($CC, gcc, cc, clang), a name or path, "
+            "or none for CasADi's interpreter (same gains, slower)"
+        ),
+    )
+    parser.add_argument(
         "--no-progress",
         action="store_true",
         help="say nothing on stderr while running (default: a line per phase, bars on a terminal)",
@@ -103,6 +112,7 @@ def run(args: argparse.Namespace) -> int:
         trajectory_options=trajectory_options(args),
         arm=settings.arm,
         observer_input=settings.simulation.observer_input,
+        compiler=args.compiler,
     )
     out = Path(args.out)
     json_path = out.with_name(out.stem + ".tuning.json")
@@ -148,6 +158,11 @@ def run(args: argparse.Namespace) -> int:
         print(line)
     written = f"wrote {out}, {pid_path}, {json_path}"
     print(written + (f", report in {args.report}" if args.report else ""))
+    backend = job.result.backend
+    print(
+        f"objective evaluated {backend.get('kind', 'interpreted')}: "
+        + "; ".join(f"{k} {v}" for k, v in backend.items() if k != "kind")
+    )
     print(status_line(job.result.status, job.result.message))
     if job.result.status == STATUS_FAILED:
         raise NumericalError(

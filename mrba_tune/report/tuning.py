@@ -227,6 +227,9 @@ def tuning_report(result: TuningResult, extra: Mapping[str, Any] | None = None) 
         "ideal sensors. The PID baseline was tuned with the same objective, data, sweep size, "
         "starts and IPOPT iteration budget. 'unstable' marks a run that left the arm's reach."
     )
+    if result.backend:
+        how = "; ".join(f"{k}: {v}" for k, v in result.backend.items() if k != "kind")
+        report.paragraph(f"Smooth objective evaluated {result.backend['kind']} ({how}).")
     report.heading("Summary")
     header = [
         "set / controller",

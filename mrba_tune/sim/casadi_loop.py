@@ -711,3 +711,119 @@ def rollout_numeric(
     rollout = build_rollout(loop, len(human))
     out = rollout(initial_state(loop, human[0]), human.T, np.asarray(theta, dtype=float))
     return np.asarray(out).T
+
+
+# --------------------------------------------------------------------------------------------
+# Compiling a CasADi function with the C compiler (cached shared library), or not
+# --------------------------------------------------------------------------------------------
+
+#: ``compiler`` value that never compiles (the CasADi interpreter evaluates the function).
+NO_COMPILER = "none"
+_OPTIMISATION_FLAGS = ("-O2", "-fPIC", "-shared")
+
+
+@dataclass(frozen=True)
+class Evaluator:
+    """A CasADi function ready to call and how it is evaluated.
+
+    ``backend`` is ``"compiled"`` (a shared library built by ``compiler`` from CasADi's generated
+    C, cached by content hash in :func:`cache_folder`) or ``"interpreted"`` (CasADi's
+    expression-graph virtual machine); ``detail`` says which compiler and library, or why not.
+    """
+
+    function: Any
+    backend: str
+    detail: str
+
+
+def cache_folder() -> Any:
+    """The user cache folder of compiled tuning functions (``$XDG_CACHE_HOME/mrba_tune``, on
+    macOS ``~/Library/Caches/mrba_tune``, on Windows ``%LOCALAPPDATA%\\mrba_tune\\cache``)."""
+    import os
+    import sys
+    from pathlib import Path
+
+    if sys.platform == "win32":
+        root = Path(os.environ.get("LOCALAPPDATA") or Path.home() / "AppData" / "Local")
+        return root / "mrba_tune" / "cache"
+    if sys.platform == "darwin":
+        return Path.home() / "Library" / "Caches" / "mrba_tune"
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "mrba_tune"
+
+
+def find_c_compiler(compiler: str | None = "auto") -> str | None:
+    """Path of the C compiler to use: ``"auto"`` tries ``$CC``, gcc, cc, clang; ``"none"`` (or
+    None) never compiles; any other value is a compiler name or path (None if not found)."""
+    import os
+    import shutil
+
+    if compiler is None or compiler == NO_COMPILER:
+        return None
+    if compiler != "auto":
+        return shutil.which(compiler)
+    for name in (os.environ.get("CC"), "gcc", "cc", "clang"):
+        if name and (found := shutil.which(name)):
+            return found
+    return None
+
+
+def compile_function(function: Any, compiler: str | None = "auto") -> Evaluator:
+    """``function`` compiled to a shared library with the C compiler, or interpreted if none.
+
+    The library is cached by the SHA-256 of the generated C source, the compiler and its flags,
+    so one problem shape is compiled once per machine; a failed compilation falls back to the
+    interpreter (and says why in ``detail``).
+    """
+    import hashlib
+    import os
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    import casadi as ca
+
+    cc = find_c_compiler(compiler)
+    if cc is None:
+        if compiler in (None, NO_COMPILER):
+            reason = "compilation off"
+        elif compiler == "auto":
+            reason = "no C compiler found"
+        else:
+            reason = f"C compiler {compiler!r} not found"
+        return Evaluator(function, "interpreted", f"CasADi interpreter ({reason})")
+    name = function.name()
+    suffix = ".dll" if sys.platform == "win32" else ".so"
+    try:
+        with tempfile.TemporaryDirectory(prefix="mrba_tune_codegen_") as scratch:
+            generator = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+            generator.add(function)
+            generator.generate(scratch + os.sep)
+            source = (Path(scratch) / f"{name}.c").read_bytes()
+        digest = hashlib.sha256(
+            b"\0".join([source, cc.encode(), " ".join(_OPTIMISATION_FLAGS).encode()])
+        ).hexdigest()[:20]
+        folder = cache_folder()
+        library = folder / f"{name}_{digest}{suffix}"
+        cached = library.exists()
+        if not cached:
+            folder.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(dir=folder, prefix=".build_") as build:
+                c_file = Path(build) / f"{name}.c"
+                c_file.write_bytes(source)
+                target = Path(build) / f"{name}{suffix}"
+                subprocess.run(
+                    [cc, *_OPTIMISATION_FLAGS, str(c_file), "-o", str(target), "-lm"],
+                    check=True,
+                    capture_output=True,
+                    timeout=600,
+                )
+                os.replace(target, library)  # atomic: a half-written library is never loaded
+        evaluator = ca.external(name, str(library))
+    except (OSError, subprocess.SubprocessError, RuntimeError) as error:
+        first_line = str(error).strip().splitlines()[0] if str(error).strip() else type(error)
+        return Evaluator(
+            function, "interpreted", f"CasADi interpreter (compilation failed: {first_line})"
+        )
+    how = "cached" if cached else "built"
+    return Evaluator(evaluator, "compiled", f"{Path(cc).name} {_OPTIMISATION_FLAGS[0]}, {how}")

@@ -62,10 +62,12 @@ from mrba_tune.sim.casadi_loop import (
     OUTPUT_INDEX,
     PID_GAIN_NAMES,
     PROPOSED_GAIN_NAMES,
+    Evaluator,
     LoopPlant,
     PaddedTrajectories,
     Smoothing,
     build_rollout,
+    compile_function,
     pad_trajectories,
 )
 
@@ -602,7 +604,11 @@ def _masked_mean(values: Any, mask: Any, backend: Any) -> Any:
 
 
 def cost_expressions(
-    outputs: Any, walking_mask: Any, valid_mask: Any, plant: LoopPlant, config: TuningConfig
+    outputs: Any,
+    walking_mask: Any,
+    valid_mask: Any,
+    plant: LoopPlant,
+    config: TuningConfig | None = None,
 ) -> tuple[Any, Any, Any, Any, Any]:
     """(tracking, effort, jerk, voltage excess, reach excess) of one rollout.
 
@@ -974,82 +980,169 @@ def linear_analysis(plant: Plant) -> LinearAnalysis:
 
 @dataclass
 class SmoothObjective:
-    """CasADi functions of the scaled variables z over one padded trajectory set.
+    """The smooth per-trajectory costs of the scaled variables z over one padded trajectory set.
 
-    ``terms(z)`` -> (M, 5) per-trajectory (tracking, effort, jerk, voltage excess, reach excess);
-    ``cost(z)`` -> (M,) weighted per-trajectory cost; ``aggregate(z)`` -> scalar objective as
-    configured for the mean (worst and CVaR use the epigraph form inside :func:`optimise`).
+    One call of the (compiled) problem function per new z gives every walk's terms and their
+    Jacobian; IPOPT's objective, constraints, gradient and constraint Jacobian are assembled
+    from it (:meth:`evaluate` keeps the last point). ``terms(z)`` -> (M, 5) per-trajectory
+    (tracking, effort, jerk, voltage excess, reach excess); ``cost(z)`` -> (M,) weighted
+    per-trajectory cost; ``mean_cost(z)`` -> its mean; ``mean_cost_gradient(z)`` -> (mean,
+    gradient (n,)). ``backend`` is ``"compiled"`` or ``"interpreted"``, ``backend_detail`` how.
     """
 
     vmap: VariableMap
     plant: LoopPlant
     config: TuningConfig
     padded: PaddedTrajectories
-    terms: Any
-    cost: Any
-    mean_cost: Any
-    mean_cost_gradient: Any
+    backend: str
+    backend_detail: str
+    _theta: Any  # z -> (theta (6,), d theta / d z (6, n))
+    _buckets: list[tuple[list[int], Any, tuple[Any, ...]]]  # walks, evaluator, data arguments
+    _last: tuple[bytes, Array, Array] | None = None
+    evaluations: int = 0
+
+    def evaluate(self, z: Sequence[float] | Array) -> tuple[Array, Array]:
+        """(terms (M, 5), d terms / d z (M, 5, n)) at ``z``; the last point is remembered."""
+        z = np.ascontiguousarray(z, dtype=float).ravel()
+        key = z.tobytes()
+        if self._last is not None and self._last[0] == key:
+            return self._last[1], self._last[2]
+        theta, seeds = (np.asarray(v) for v in self._theta(z))
+        m, n = len(self.padded.names), self.vmap.size
+        terms = np.zeros((m, 5))
+        jacobian = np.zeros((m, 5, n))
+        for bucket, function, data in self._buckets:
+            values, forward = function(theta, seeds, *data)
+            terms[bucket] = np.asarray(values).T
+            # rows of vec(terms (5, count)): term fastest, then walk
+            jacobian[bucket] = np.asarray(forward).reshape(len(bucket), 5, n)
+        self.evaluations += 1
+        self._last = (key, terms, jacobian)
+        return terms, jacobian
+
+    def _weights(self) -> Array:
+        return np.array(
+            [self.config.tracking_weight, self.config.effort_weight, self.config.jerk_weight]
+        )
+
+    def terms(self, z: Sequence[float] | Array) -> Array:
+        return self.evaluate(z)[0]
+
+    def cost(self, z: Sequence[float] | Array) -> Array:
+        return self.evaluate(z)[0][:, :3] @ self._weights()
+
+    def cost_jacobian(self, z: Sequence[float] | Array) -> Array:
+        """d cost / d z, (M, n)."""
+        return np.einsum("mkn,k->mn", self.evaluate(z)[1][:, :3, :], self._weights())
+
+    def mean_cost(self, z: Sequence[float] | Array) -> float:
+        return float(np.mean(self.cost(z)))
+
+    def mean_cost_gradient(self, z: Sequence[float] | Array) -> tuple[Array, Array]:
+        return np.array([self.mean_cost(z)]), np.mean(self.cost_jacobian(z), axis=0)
 
 
-def build_objective(
-    vmap: VariableMap, plant: LoopPlant, config: TuningConfig, padded: PaddedTrajectories
-) -> SmoothObjective:
-    """The smooth per-trajectory costs as CasADi functions of z.
+def terms_function(plant: LoopPlant, steps: int, count: int, directions: int) -> Any:
+    """The problem function of one bucket: ``count`` walks of ``steps`` samples, the trajectory
+    data as inputs (so it is built and compiled once per shape)::
 
-    Trajectories are grouped into buckets of similar length (within 25 %); each bucket is padded
-    to its longest member and evaluated with one rollout ``map``-ped over the bucket, so a long
-    walk does not make every short one as expensive as itself.
+        (theta (6,), seeds (6, d), initial (nx, count), human (3, steps count),
+         walking (1, steps count), valid (1, steps count))
+          -> (terms (5, count), d vec(terms) / d theta @ seeds (5 count, d))
+
+    The derivative is forward-mode algorithmic differentiation along the ``d`` seed directions
+    (d theta / d z), evaluated with the rollout in one call.
     """
     import casadi as ca
 
-    m = len(padded.names)
-    z = ca.MX.sym("z", vmap.size)
+    rollout = build_rollout(plant, steps)
+    x0 = ca.MX.sym("x0", plant.state_size)
+    human = ca.MX.sym("human", 3, steps)
+    walking = ca.MX.sym("walking", 1, steps)
+    valid = ca.MX.sym("valid", 1, steps)
+    theta = ca.MX.sym("theta", 6)
+    outputs = rollout(x0, human, theta)
+    one = ca.Function(
+        "trajectory_terms",
+        [x0, human, walking, valid, theta],
+        [ca.vertcat(*cost_expressions(outputs, walking, valid, plant, None))],
+    )
+    mapped = one.map(count, "serial")
+    initial_all = ca.MX.sym("initial", plant.state_size, count)
+    human_all = ca.MX.sym("human", 3, steps * count)
+    walking_all = ca.MX.sym("walking", 1, steps * count)
+    valid_all = ca.MX.sym("valid", 1, steps * count)
+    theta_all = ca.MX.sym("theta", 6)
+    seeds = ca.MX.sym("seeds", 6, directions)
+    terms = mapped(initial_all, human_all, walking_all, valid_all, ca.repmat(theta_all, 1, count))
+    forward = ca.jtimes(ca.vec(terms), theta_all, seeds)
+    name = f"mrba_tuning_terms_{plant.controller}_{steps}x{count}_d{directions}"
+    return ca.Function(
+        name,
+        [theta_all, seeds, initial_all, human_all, walking_all, valid_all],
+        [terms, forward],
+    )
+
+
+def build_objective(
+    vmap: VariableMap,
+    plant: LoopPlant,
+    config: TuningConfig,
+    padded: PaddedTrajectories,
+    compiler: str | None = "auto",
+) -> SmoothObjective:
+    """The smooth per-trajectory costs and their Jacobian, as one function call per point.
+
+    Trajectories are grouped into buckets of similar length (within 25 %); each bucket is padded
+    to its longest member and evaluated with one rollout ``map``-ped over the bucket, so a long
+    walk does not make every short one as expensive as itself. Each bucket's function is
+    compiled with the C compiler (``compiler``: ``"auto"``, a name or path, or ``"none"`` for
+    CasADi's interpreter; :func:`mrba_tune.sim.casadi_loop.compile_function`).
+    """
+    import casadi as ca
+
     zs = ca.SX.sym("zs", vmap.size)
-    theta_fn = ca.Function("theta_of_z", [zs], [vmap.theta_symbolic(zs)])
-    theta_z = theta_fn(z)
+    theta_s = vmap.theta_symbolic(zs)
+    theta_fn = ca.Function("theta_of_z", [zs], [theta_s, ca.jacobian(theta_s, zs)])
     order = [int(i) for i in np.argsort(-padded.lengths, kind="stable")]
-    buckets: list[list[int]] = []
+    groups: list[list[int]] = []
     for index in order:
-        if buckets and padded.lengths[index] >= 0.75 * padded.lengths[buckets[-1][0]]:
-            buckets[-1].append(index)
+        if groups and padded.lengths[index] >= 0.75 * padded.lengths[groups[-1][0]]:
+            groups[-1].append(index)
         else:
-            buckets.append([index])
-    rows: dict[int, Any] = {}
-    for bucket in buckets:
+            groups.append([index])
+    buckets: list[tuple[list[int], Any, tuple[Any, ...]]] = []
+    backends: list[Evaluator] = []
+    for bucket in groups:
         n = int(padded.lengths[bucket[0]])
-        rollout = build_rollout(plant, n)
-        x0 = ca.MX.sym("x0", plant.state_size)
-        human = ca.MX.sym("human", 3, n)
-        walking = ca.MX.sym("walking", 1, n)
-        valid = ca.MX.sym("valid", 1, n)
-        theta = ca.MX.sym("theta", 6)
-        outputs = rollout(x0, human, theta)
-        terms_one = ca.Function(
-            "trajectory_terms",
-            [x0, human, walking, valid, theta],
-            [ca.vertcat(*cost_expressions(outputs, walking, valid, plant, config))],
-        )
-        mapped = terms_one.map(len(bucket), "serial")
+        evaluator = _problem_function(plant, n, len(bucket), vmap.size, compiler)
+        backends.append(evaluator)
         valid_mask = (np.arange(n)[None, :] < padded.lengths[bucket][:, None]).astype(float)
-        bucket_terms = mapped(
+        data = (
             ca.DM(padded.initial[bucket].T),
             ca.DM(np.concatenate([padded.human[i, :n].T for i in bucket], axis=1)),
             ca.DM(padded.mask[bucket, :n].reshape(1, -1)),
             ca.DM(valid_mask.reshape(1, -1)),
-            ca.repmat(theta_z, 1, len(bucket)),
         )
-        for column, index in enumerate(bucket):
-            rows[index] = bucket_terms[:, column]
-    all_terms = ca.horzcat(*[rows[i] for i in range(m)])
-    terms_matrix = all_terms.T  # (M, 5)
-    weights = ca.DM([config.tracking_weight, config.effort_weight, config.jerk_weight])
-    cost = ca.mtimes(terms_matrix[:, 0:3], weights)
-    terms_fn = ca.Function("terms", [z], [terms_matrix])
-    cost_fn = ca.Function("cost", [z], [cost])
-    mean = ca.sum1(cost) / m
-    mean_fn = ca.Function("mean_cost", [z], [mean])
-    grad_fn = ca.Function("mean_cost_gradient", [z], [mean, ca.gradient(mean, z)])
-    return SmoothObjective(vmap, plant, config, padded, terms_fn, cost_fn, mean_fn, grad_fn)
+        buckets.append((bucket, evaluator.function, data))
+    backend = "compiled" if all(b.backend == "compiled" for b in backends) else "interpreted"
+    detail = "; ".join(dict.fromkeys(b.detail for b in backends))
+    return SmoothObjective(vmap, plant, config, padded, backend, detail, theta_fn, buckets)
+
+
+# Problem functions by (loop, steps, walks, directions, compiler): building and loading one
+# costs more than many evaluations, and cross-validation folds reuse the same shapes.
+_PROBLEM_FUNCTIONS: dict[tuple[Any, ...], Evaluator] = {}
+
+
+def _problem_function(
+    plant: LoopPlant, steps: int, count: int, directions: int, compiler: str | None
+) -> Evaluator:
+    key = (repr(plant), steps, count, directions, compiler)
+    if key not in _PROBLEM_FUNCTIONS:
+        function = terms_function(plant, steps, count, directions)
+        _PROBLEM_FUNCTIONS[key] = compile_function(function, compiler)
+    return _PROBLEM_FUNCTIONS[key]
 
 
 class _IterationRecorder:
@@ -1123,6 +1216,66 @@ class StartResult:
     feasible_points: tuple[tuple[float, ...], ...]
 
 
+def _terms_callback(objective: SmoothObjective) -> Any:
+    """``z -> terms (M, 5)`` as a CasADi function whose Jacobian comes from the same cached
+    evaluation (:meth:`SmoothObjective.evaluate`): IPOPT's f, g, grad f and jac g at one point
+    cost one call of the problem function."""
+    import casadi as ca
+
+    n, m = objective.vmap.size, len(objective.padded.names)
+
+    class _Jacobian(ca.Callback):
+        def __init__(self) -> None:
+            ca.Callback.__init__(self)
+            self.construct("tuning_terms_jacobian", {})
+
+        def get_n_in(self) -> int:
+            return 2
+
+        def get_n_out(self) -> int:
+            return 1
+
+        def get_sparsity_in(self, i: int) -> Any:
+            return ca.Sparsity.dense(n, 1) if i == 0 else ca.Sparsity.dense(m, 5)
+
+        def get_sparsity_out(self, i: int) -> Any:
+            return ca.Sparsity.dense(5 * m, n)
+
+        def eval(self, arg: Any) -> Any:
+            jacobian = objective.evaluate(np.asarray(arg[0]).ravel())[1]  # (M, 5, n)
+            # rows of vec(terms (M, 5)): walk fastest, then term
+            return [ca.DM(jacobian.transpose(1, 0, 2).reshape(5 * m, n))]
+
+    class _Terms(ca.Callback):
+        def __init__(self) -> None:
+            ca.Callback.__init__(self)
+            self.jacobian_callback = _Jacobian()  # alive as long as this callback
+            self.construct("tuning_terms", {})
+
+        def get_n_in(self) -> int:
+            return 1
+
+        def get_n_out(self) -> int:
+            return 1
+
+        def get_sparsity_in(self, i: int) -> Any:
+            return ca.Sparsity.dense(n, 1)
+
+        def get_sparsity_out(self, i: int) -> Any:
+            return ca.Sparsity.dense(m, 5)
+
+        def eval(self, arg: Any) -> Any:
+            return [ca.DM(objective.evaluate(np.asarray(arg[0]).ravel())[0])]
+
+        def has_jacobian(self) -> bool:
+            return True
+
+        def get_jacobian(self, name: str, inames: Any, onames: Any, opts: Any) -> Any:
+            return self.jacobian_callback
+
+    return _Terms()
+
+
 def optimise(
     objective: SmoothObjective,
     starts: Sequence[Array],
@@ -1130,9 +1283,69 @@ def optimise(
     analysis: LinearAnalysis,
     radius: float,
     on_iteration: Callable[[], None] | None = None,
+    workers: int = 1,
+    compiler: str | None = "auto",
 ) -> list[StartResult]:
     """IPOPT from each start on the smooth objective with the stability, voltage and reach
-    constraints (exact gradients, limited-memory Hessian)."""
+    constraints (exact gradients, limited-memory Hessian).
+
+    ``workers > 1`` runs the starts in that many local processes (each rebuilds the objective
+    with ``compiler``, a cached library when compiled); the results are those of one process,
+    in the order of ``starts``.
+    """
+    if not starts:
+        return []
+    # Normalise by the cost at the first start so IPOPT sees O(1) numbers.
+    scale = 1.0 / max(float(objective.mean_cost(starts[0])), 1e-12)
+    if workers > 1 and len(starts) > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        arguments = (
+            objective.vmap,
+            objective.plant,
+            objective.config,
+            objective.padded,
+            compiler,
+            scale,
+            analysis,
+            radius,
+        )
+        with ProcessPoolExecutor(max_workers=min(workers, len(starts))) as pool:
+            futures = [pool.submit(_solve_in_worker, *arguments, start) for start in starts]
+            results = []
+            for future in futures:
+                results.append(future.result())
+                if on_iteration is not None:
+                    for _ in range(results[-1].iterations):
+                        on_iteration()
+            return results
+    return [_solve(objective, start, scale, analysis, radius, on_iteration) for start in starts]
+
+
+def _solve_in_worker(
+    vmap: VariableMap,
+    plant: LoopPlant,
+    config: TuningConfig,
+    padded: PaddedTrajectories,
+    compiler: str | None,
+    scale: float,
+    analysis: LinearAnalysis,
+    radius: float,
+    start: Array,
+) -> StartResult:
+    objective = build_objective(vmap, plant, config, padded, compiler)
+    return _solve(objective, start, scale, analysis, radius, None)
+
+
+def _solve(
+    objective: SmoothObjective,
+    start: Array,
+    scale: float,
+    analysis: LinearAnalysis,
+    radius: float,
+    on_iteration: Callable[[], None] | None,
+) -> StartResult:
+    """One IPOPT run from ``start`` (objective multiplied by ``scale``)."""
     import casadi as ca
 
     config, vmap, plant = objective.config, objective.vmap, objective.plant
@@ -1151,10 +1364,10 @@ def optimise(
             )
         ],
     )
-    terms = objective.terms(z)
-    cost = objective.cost(z)
-    # Normalise by the cost at the first start so IPOPT sees O(1) numbers.
-    scale = 1.0 / max(float(objective.mean_cost(starts[0])), 1e-12)
+    terms_fn = _terms_callback(objective)
+    terms = terms_fn(z)
+    weights = ca.DM([config.tracking_weight, config.effort_weight, config.jerk_weight])
+    cost = ca.mtimes(terms[:, 0:3], weights)
     extra: list[Any] = []
     g_list: list[Any] = [stab_fn(z)]
     lbg: list[float] = [1e-6] * stab_fn.size1_out(0)
@@ -1196,63 +1409,58 @@ def optimise(
     if config.aggregation == "cvar":
         lbx[n + 1 :] = 0.0
     ubx = np.concatenate([upper, np.full(nx - n, math.inf)])
-    results = []
-    for start in starts:
-        recorder = _IterationRecorder(nx, g.shape[0], on_iteration)
-        solver = ca.nlpsol(
-            "tuning",
-            "ipopt",
-            {"x": x, "f": f, "g": g},
-            {
-                "ipopt.hessian_approximation": "limited-memory",
-                "ipopt.max_iter": config.max_iterations,
-                "ipopt.tol": config.tolerance,
-                "ipopt.acceptable_tol": 1e-2,
-                "ipopt.acceptable_iter": 3,
-                # An optimum must pass the exact stability re-check: IPOPT's default tolerated
-                # violations (1e-4, 1e-2 at the acceptable level) of 1 - k^2 >= 1e-6 would let
-                # the spectral radius slip past the bound.
-                "ipopt.constr_viol_tol": 1e-8,
-                "ipopt.acceptable_constr_viol_tol": 1e-7,
-                "ipopt.print_level": 0,
-                "ipopt.sb": "yes",
-                "print_time": False,
-                "iteration_callback": recorder.callback,
-                "error_on_fail": False,
-            },
-        )
-        start_costs = np.asarray(objective.cost(start)).ravel()
-        start_terms = np.asarray(objective.terms(start))
-        ubg_start = list(ubg)
-        for offset, column, tolerance in limited:
-            for i in range(m):
-                ubg_start[offset + i] = max(1.0, 1.001 * start_terms[i, column] / tolerance)
-        x0 = list(start)
-        if config.aggregation == "worst":
-            x0.append(float(np.max(start_costs)))
-        elif config.aggregation == "cvar":
-            x0.append(float(np.max(start_costs)))
-            x0 += [0.0] * m
-        solution = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg_start)
-        stats = solver.stats()
-        final = np.asarray(solution["x"]).ravel()[:n]
-        history = tuple(
-            {"iteration": i, "time_s": t_i, "objective": o / scale}
-            for i, (t_i, o) in enumerate(zip(recorder.times, recorder.objectives, strict=True))
-        )
-        results.append(
-            StartResult(
-                start_z=tuple(float(v) for v in start),
-                final_z=tuple(float(v) for v in final),
-                smooth_objective=float(solution["f"]) / scale,
-                return_status=str(stats.get("return_status", "")),
-                success=bool(stats.get("success", False)),
-                iterations=int(stats.get("iter_count", len(history))),
-                history=history,
-                feasible_points=tuple(tuple(float(v) for v in p[:n]) for p in recorder.points),
-            )
-        )
-    return results
+    recorder = _IterationRecorder(nx, g.shape[0], on_iteration)
+    solver = ca.nlpsol(
+        "tuning",
+        "ipopt",
+        {"x": x, "f": f, "g": g},
+        {
+            "ipopt.hessian_approximation": "limited-memory",
+            "ipopt.max_iter": config.max_iterations,
+            "ipopt.tol": config.tolerance,
+            "ipopt.acceptable_tol": 1e-2,
+            "ipopt.acceptable_iter": 3,
+            # An optimum must pass the exact stability re-check: IPOPT's default tolerated
+            # violations (1e-4, 1e-2 at the acceptable level) of 1 - k^2 >= 1e-6 would let
+            # the spectral radius slip past the bound.
+            "ipopt.constr_viol_tol": 1e-8,
+            "ipopt.acceptable_constr_viol_tol": 1e-7,
+            "ipopt.print_level": 0,
+            "ipopt.sb": "yes",
+            "print_time": False,
+            "iteration_callback": recorder.callback,
+            "error_on_fail": False,
+        },
+    )
+    start_costs = objective.cost(start)
+    start_terms = objective.terms(start)
+    ubg_start = list(ubg)
+    for offset, column, tolerance in limited:
+        for i in range(m):
+            ubg_start[offset + i] = max(1.0, 1.001 * start_terms[i, column] / tolerance)
+    x0 = list(start)
+    if config.aggregation == "worst":
+        x0.append(float(np.max(start_costs)))
+    elif config.aggregation == "cvar":
+        x0.append(float(np.max(start_costs)))
+        x0 += [0.0] * m
+    solution = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg_start)
+    stats = solver.stats()
+    final = np.asarray(solution["x"]).ravel()[:n]
+    history = tuple(
+        {"iteration": i, "time_s": t_i, "objective": o / scale}
+        for i, (t_i, o) in enumerate(zip(recorder.times, recorder.objectives, strict=True))
+    )
+    return StartResult(
+        start_z=tuple(float(v) for v in start),
+        final_z=tuple(float(v) for v in final),
+        smooth_objective=float(solution["f"]) / scale,
+        return_status=str(stats.get("return_status", "")),
+        success=bool(stats.get("success", False)),
+        iterations=int(stats.get("iter_count", len(history))),
+        history=history,
+        feasible_points=tuple(tuple(float(v) for v in p[:n]) for p in recorder.points),
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -1305,6 +1513,9 @@ class TuningResult:
     #: (mrba_tune.control.stability.robustness_map:
     #: spectral radius over drive bandwidth x delay x observer input, on the tuning's plant)
     robustness_map: dict[str, list[dict[str, Any]]] = dataclasses.field(default_factory=dict)
+    #: how the smooth objective was evaluated: {"kind": "compiled" | "interpreted",
+    #: "proposed": "...", "pid": "..."} (the C compiler and cached library, or why not)
+    backend: dict[str, str] = dataclasses.field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return {"schema": "mrba-tune/tuning/1", **dataclasses.asdict(self)}
@@ -1312,7 +1523,7 @@ class TuningResult:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TuningResult:
         names = [f.name for f in dataclasses.fields(cls)]
-        optional = {"robustness_map"}
+        optional = {"robustness_map", "backend"}
         missing = [n for n in names if n not in data and n not in optional]
         if missing:
             raise ConfigError(f"tuning result: keys {missing} missing")
@@ -1360,6 +1571,8 @@ class _ControllerOutcome:
     sweep: dict[str, Any]
     history: list[dict[str, Any]]
     message: str
+    backend: str = "interpreted"  # how the smooth objective was evaluated
+    backend_detail: str = ""
 
 
 def _tune_controller(
@@ -1376,6 +1589,7 @@ def _tune_controller(
     progress: _Progress | None,
     start_z: Array | None = None,
     sweep: bool = True,
+    compiler: str | None = "auto",
 ) -> _ControllerOutcome:
     vmap = variable_map(config, controller, base)
     plant = setup.plant.replace(controller=controller)
@@ -1434,8 +1648,9 @@ def _tune_controller(
     starts = [points[i] for i in order[: config.starts]]
     if progress is not None:
         progress.phase(f"{controller}: building the CasADi loop over {len(padded.names)} walks")
-    objective = build_objective(vmap, plant, config, padded)
+    objective = build_objective(vmap, plant, config, padded, compiler)
     if progress is not None:
+        progress.phase(f"{controller}: objective {objective.backend} ({objective.backend_detail})")
         progress.phase(
             f"{controller}: IPOPT from {len(starts)} start(s), at most {config.max_iterations} "
             "iterations each",
@@ -1448,6 +1663,8 @@ def _tune_controller(
         analysis,
         radius,
         on_iteration=(lambda: progress.update(1)) if progress is not None else None,
+        workers=workers if scheduler is None else 1,
+        compiler=compiler,
     )
     # Honest choice: re-simulate every optimum (and the best start) exactly, keep the best
     # stable point that passes the linear checks.
@@ -1495,7 +1712,16 @@ def _tune_controller(
     statuses = ", ".join(r.return_status for r in results)
     message = f"{controller}: IPOPT {statuses}"
     return _ControllerOutcome(
-        vmap, best_z, best_cost, converged, budget_exhausted, sweep_table, history, message
+        vmap,
+        best_z,
+        best_cost,
+        converged,
+        budget_exhausted,
+        sweep_table,
+        history,
+        message,
+        objective.backend,
+        objective.backend_detail,
     )
 
 
@@ -1543,6 +1769,7 @@ def tune(
     progress: bool = False,
     arm: Any = None,
     observer_input: str | None = None,
+    compiler: str | None = "auto",
 ) -> tuple[TuningResult, GainSet, GainSet]:
     """Tune the proposed controller and the PID baseline; evaluate both honestly.
 
@@ -1571,6 +1798,10 @@ def tune(
         The settings file's ``simulation.observer_input``: the tuned gains' observer input
         unless the tuning config sets ``loop.observer_input`` (default "applied"); also applied
         to the default base (paper) gains.
+    compiler : str, optional
+        C compiler of the smooth objective: ``"auto"`` (``$CC``, gcc, cc or clang if present),
+        a name or path, or ``"none"`` for CasADi's interpreter. The result's ``backend`` says
+        which evaluated it.
 
     Returns
     -------
@@ -1649,6 +1880,7 @@ def tune(
                 workers,
                 scheduler,
                 reporter,
+                compiler=compiler,
             )
             timing[f"tune_{controller}"] = time.perf_counter() - stage
         proposed, pid = outcomes["proposed"], outcomes["pid"]
@@ -1706,6 +1938,7 @@ def tune(
             analysis,
             {"proposed": radius, "pid": pid_radius},
             outcomes,
+            compiler,
         )
         timing["cross_validation"] = time.perf_counter() - stage
         stage = time.perf_counter()
@@ -1748,8 +1981,18 @@ def tune(
         sensitivity=sensitivity,
         timing_s=timing,
         robustness_map=maps,
+        backend=_backend_summary(outcomes),
     )
     return result, tuned_gains, pid_gains
+
+
+def _backend_summary(outcomes: dict[str, _ControllerOutcome]) -> dict[str, str]:
+    """How the smooth objective was evaluated: ``kind`` ``compiled`` (every controller's) or
+    ``interpreted``, and the detail per controller."""
+    kinds = {o.backend for o in outcomes.values()}
+    summary = {"kind": "compiled" if kinds == {"compiled"} else "interpreted"}
+    summary.update({c: f"{o.backend} ({o.backend_detail})" for c, o in outcomes.items()})
+    return summary
 
 
 def _cpu_count() -> int:
@@ -1793,6 +2036,7 @@ def _cross_validate(
     analysis: LinearAnalysis,
     radii: dict[str, float],
     outcomes: dict[str, _ControllerOutcome],
+    compiler: str | None = "auto",
 ) -> list[dict[str, Any]]:
     """k-fold CV: re-optimise on k-1 folds, warm-started at the full-set optimum (no sweep, one
     third of the iteration budget, at least 5), and score the left-out fold exactly."""
@@ -1826,6 +2070,7 @@ def _cross_validate(
                 None,
                 start_z=outcomes[controller].best_z,
                 sweep=False,
+                compiler=compiler,
             )
             gains = outcome.vmap.gain_set(outcome.vmap.natural(outcome.best_z), base, {})
             scored = evaluate_exact(dataclasses.replace(setup, trajectories=tuple(test)), [gains])
@@ -1994,6 +2239,7 @@ def run_tuning(
     trajectory_options: dict[str, Any] | None = None,
     arm: Any = None,
     observer_input: str | None = None,
+    compiler: str | None = "auto",
 ) -> TuningJob:
     """Load the model, trajectories and tuning config from files and run :func:`tune`.
 
@@ -2051,6 +2297,7 @@ def run_tuning(
         progress=progress,
         arm=arm,
         observer_input=observer_input,
+        compiler=compiler,
     )
     return TuningJob(
         result,
