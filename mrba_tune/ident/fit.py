@@ -294,6 +294,15 @@ def _step_expression(
     )
 
 
+#: Samples per call of a rollout block: one (compiled) function of a fixed length serves logs
+#: of any length, chained block by block (the padding at the end is discarded).
+ROLLOUT_BLOCK = 256
+
+# Compiled rollout blocks by generated function: the same structure is compiled once a process
+# (and its shared library once a machine, :func:`mrba_tune.sim.casadi_loop.compile_function`).
+_BLOCKS: dict[tuple[str, str], Any] = {}
+
+
 @dataclass(frozen=True)
 class _Rollout:
     """CasADi functions simulating one channel group, with or without sensitivities."""
@@ -303,35 +312,87 @@ class _Rollout:
     position: bool
     step: Any  # (x, V, dt, p) -> x_next
     augmented: Any  # ([x; vec S], V, dt, p) -> [x_next; vec S_next]
-    # mapaccum functions by (kind, samples): building one costs more than evaluating it.
-    cache: dict[tuple[str, int], Any] = field(default_factory=dict)
+    compiler: str | None = "auto"
+    cache: dict[str, Any] = field(default_factory=dict)
 
-    def _rolled(self, kind: str, samples: int) -> Any:
-        key = (kind, samples)
-        if key not in self.cache:
+    def _block(self, kind: str) -> Any:
+        """The ``ROLLOUT_BLOCK``-step rollout of ``kind`` ("step" or "augmented")."""
+        if kind not in self.cache:
+            import casadi as ca
+
+            from mrba_tune.sim.casadi_loop import compile_function
+
             base = self.step if kind == "step" else self.augmented
-            self.cache[key] = base.mapaccum("roll", samples - 1)
-        return self.cache[key]
+            mapped = base.mapaccum("steps", ROLLOUT_BLOCK)
+            x0 = ca.MX.sym("x0", base.size1_in(0))
+            voltage = ca.MX.sym("voltage", base.size1_in(1), ROLLOUT_BLOCK)
+            dt = ca.MX.sym("dt", 1, ROLLOUT_BLOCK)
+            p = ca.MX.sym("p", base.size1_in(3))
+            rolled = ca.Function(
+                f"mrba_ident_{kind}",
+                [x0, voltage, dt, p],
+                [mapped(x0, voltage, dt, ca.repmat(p, 1, ROLLOUT_BLOCK))],
+            )
+            key = (rolled.serialize(), str(self.compiler))
+            if key not in _BLOCKS:
+                _BLOCKS[key] = compile_function(rolled, self.compiler).function
+            self.cache[kind] = _BLOCKS[key]
+        return self.cache[kind]
+
+    def _roll(
+        self,
+        kind: str,
+        start: NDArray[np.float64],
+        voltage: NDArray[np.float64],
+        dt: NDArray[np.float64],
+        p: NDArray[np.float64],
+    ) -> NDArray[np.float64]:
+        """States after each of the ``dt.size`` steps, (size of start, steps).
+
+        The block function reads and writes numpy memory in place (CasADi's zero-copy
+        buffers; CasADi is column-major, so a (rows, samples) block is a C-order (samples,
+        rows) array).
+        """
+        block = self._block(kind)
+        steps = dt.shape[1]
+        padded = steps + (-steps) % ROLLOUT_BLOCK
+        inputs = np.zeros((padded, voltage.shape[0]))
+        inputs[:steps] = voltage.T
+        steps_s = np.zeros(padded)
+        steps_s[:steps] = dt[0]
+        out = np.empty((padded, start.size))
+        state = np.array(start, dtype=float)
+        parameters = np.array(p, dtype=float)
+        buffer, evaluate = block.buffer()
+        buffer.set_arg(3, memoryview(parameters))
+        for b in range(0, padded, ROLLOUT_BLOCK):
+            piece = slice(b, b + ROLLOUT_BLOCK)
+            buffer.set_arg(0, memoryview(state))
+            buffer.set_arg(1, memoryview(inputs[piece]))
+            buffer.set_arg(2, memoryview(steps_s[piece]))
+            buffer.set_res(0, memoryview(out[piece]))
+            evaluate()
+            state = out[b + ROLLOUT_BLOCK - 1].copy()
+        return out[:steps].T
 
     @property
     def states(self) -> int:
         return len(self.channels) * (2 if self.position else 1)
 
-    def _inputs(self, log: DriveLog, parameter_values: NDArray[np.float64]) -> tuple[Any, Any, Any]:
-        import casadi as ca
-
+    def _inputs(
+        self, log: DriveLog, parameter_values: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         columns = [log.channel_names.index(c) for c in self.channels]
-        voltage = ca.DM(log.voltage_V[:-1, columns].T)
-        dt = ca.DM(np.diff(log.time_s)[None, :])
-        return voltage, dt, ca.DM(parameter_values)
+        voltage = np.ascontiguousarray(log.voltage_V[:-1, columns].T, dtype=float)
+        dt = np.diff(log.time_s)[None, :]
+        return voltage, dt, np.asarray(parameter_values, dtype=float)
 
     def simulate(
         self, log: DriveLog, parameter_values: NDArray[np.float64], x0: NDArray[np.float64]
     ) -> NDArray[np.float64]:
         """States of shape (N, states): speeds, then angles for position logs."""
         voltage, dt, p = self._inputs(log, parameter_values)
-        roll = self._rolled("step", log.samples)
-        out = np.asarray(roll(x0, voltage, dt, p)).T
+        out = self._roll("step", np.asarray(x0, dtype=float), voltage, dt, p).T
         return np.vstack([x0[None, :], out])
 
     def simulate_with_sensitivity(
@@ -342,8 +403,7 @@ class _Rollout:
         voltage, dt, p = self._inputs(log, parameter_values)
         sensitivity0 = np.hstack([np.eye(nx), np.zeros((nx, len(self.names)))])
         start = np.concatenate([x0, sensitivity0.ravel(order="F")])
-        roll = self._rolled("augmented", log.samples)
-        out = np.vstack([start[None, :], np.asarray(roll(start, voltage, dt, p)).T])
+        out = np.vstack([start[None, :], self._roll("augmented", start, voltage, dt, p).T])
         states = out[:, :nx]
         sens = out[:, nx:].reshape(log.samples, nz, nx).transpose(0, 2, 1)
         return states, sens
@@ -535,12 +595,28 @@ def _student_t(dof: int) -> float:
 
 
 def residual_autocorrelation(residual: NDArray[np.float64], lags: int) -> NDArray[np.float64]:
-    """Normalised autocorrelation of a residual for lags 1..``lags`` (biased estimator)."""
-    e = residual - residual.mean()
+    """Normalised autocorrelation of a residual for lags 1..``lags`` (biased estimator).
+
+    ``sum_t e(t) e(t + k) / sum_t e(t)^2`` for every lag at once by FFT (zero-padded to at
+    least twice the length, so the circular correlation equals the linear one).
+    """
+    e = np.asarray(residual, dtype=float) - float(np.mean(residual))
     denominator = float(e @ e)
     if denominator == 0.0:
         return np.zeros(lags)
-    return np.array([float(e[:-k] @ e[k:]) / denominator for k in range(1, lags + 1)])
+    return lagged_products(e, e, lags)[1 : lags + 1] / denominator
+
+
+def lagged_products(
+    a: NDArray[np.float64], b: NDArray[np.float64], lags: int
+) -> NDArray[np.float64]:
+    """``sum_t a(t + k) b(t)`` for k = 0..``lags`` (equal lengths), by FFT."""
+    from scipy.fft import irfft, next_fast_len, rfft
+
+    n = a.size
+    size = next_fast_len(2 * n)
+    product = rfft(a, size) * np.conj(rfft(b, size))
+    return np.asarray(irfft(product, size)[: lags + 1], dtype=float)
 
 
 def identify(
@@ -640,13 +716,18 @@ def identify(
     sse_total, samples_total, free_total = 0.0, 0, 0
     start_costs: list[float] = []
     fits: dict[str, dict[str, float]] = {}
+    from threadpoolctl import threadpool_limits
+
     for group in _groups(structure, channel_names):
         names = tuple(q for q in units if q.split(".")[0] in (*group, "coupling"))
         rollout = _build_rollout(structure, group, names, position, geometry)
         start = _initial_values(logs, structure, group, names, fixed, geometry)
-        result = _fit_group(
-            logs, rollout, names, fixed, start, jacobian, loss, starts, seed, progress
-        )
+        # The least-squares algebra is on tall, thin matrices (samples x ~10): more BLAS threads
+        # only fight over the cores (4x slower on two busy cores) without speeding it up.
+        with threadpool_limits(limits=1, user_api="blas"):
+            result = _fit_group(
+                logs, rollout, names, fixed, start, jacobian, loss, starts, seed, progress
+            )
         values.update(result["values"])
         covariance_names += result["free"]
         covariance_blocks.append(result["covariance"])
@@ -799,27 +880,44 @@ def _fit_group(
     def outputs(states: NDArray[np.float64]) -> NDArray[np.float64]:
         return states[:, nc:] if rollout.position else states[:, :nc]
 
-    def residual(z: NDArray[np.float64]) -> NDArray[np.float64]:
+    # The residual and the Jacobian at one z come from one rollout with sensitivities: scipy
+    # asks for the Jacobian at the point whose residual it has just evaluated.
+    last: dict[str, Any] = {}
+
+    def evaluate(z: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        key = np.asarray(z, dtype=float).tobytes()
+        if last.get("key") == key:
+            return last["residual"], last["jacobian"]
         p, x0s = unpack(z)
         parts = []
-        for log, meas, x0 in zip(logs, measurements, x0s, strict=False):
-            sim = outputs(rollout.simulate(log, p, x0))
-            parts.append((sim - meas).ravel())
-        r = np.concatenate(parts)
-        return np.where(np.isfinite(r), r, 1e6)
-
-    def jac(z: NDArray[np.float64]) -> NDArray[np.float64]:
-        p, x0s = unpack(z)
-        blocks = []
         total = n_free + nx * len(logs)
-        for k, (log, x0) in enumerate(zip(logs, x0s, strict=False)):
-            _, sens = rollout.simulate_with_sensitivity(log, p, x0)
+        jacobian = np.zeros((sum(meas.size for meas in measurements), total))
+        row = 0
+        for k, (log, meas, x0) in enumerate(zip(logs, measurements, x0s, strict=False)):
+            states, sens = rollout.simulate_with_sensitivity(log, p, x0)
+            parts.append((outputs(states) - meas).ravel())
             rows = sens[:, nc:, :] if rollout.position else sens[:, :nc, :]
-            block = np.zeros((log.samples, rows.shape[1], total))
+            block = jacobian[row : row + meas.size].reshape(log.samples, rows.shape[1], total)
             block[:, :, :n_free] = rows[:, :, nx + np.array(free_index, dtype=int)]
             block[:, :, n_free + k * nx : n_free + (k + 1) * nx] = rows[:, :, :nx]
-            blocks.append(block.reshape(-1, total))
-        return np.vstack(blocks)
+            row += meas.size
+        r = np.concatenate(parts)
+        last.update(key=key, residual=np.where(np.isfinite(r), r, 1e6), jacobian=jacobian)
+        return last["residual"], last["jacobian"]
+
+    def residual(z: NDArray[np.float64]) -> NDArray[np.float64]:
+        if jacobian != "sensitivity":
+            p, x0s = unpack(z)
+            parts = []
+            for log, meas, x0 in zip(logs, measurements, x0s, strict=False):
+                sim = outputs(rollout.simulate(log, p, x0))
+                parts.append((sim - meas).ravel())
+            r = np.concatenate(parts)
+            return np.where(np.isfinite(r), r, 1e6)
+        return evaluate(z)[0].copy()
+
+    def jac(z: NDArray[np.float64]) -> NDArray[np.float64]:
+        return evaluate(z)[1].copy()
 
     lower = np.array(
         [_LOWER_BOUND.get(q.split(".")[-1], -np.inf) for q in free] + [-np.inf] * nx * len(logs)

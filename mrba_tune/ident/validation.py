@@ -43,6 +43,7 @@ from mrba_tune.ident.fit import (
     _build_rollout,
     _groups,
     fit_percent,
+    lagged_products,
     qualified_units,
     residual_autocorrelation,
 )
@@ -240,13 +241,13 @@ def allowed_outside(lags: int, level: float = 0.01, false_alarm: float = 0.01) -
 def cross_correlation(
     residual: NDArray[np.float64], inputs: NDArray[np.float64], lags: int
 ) -> NDArray[np.float64]:
-    """Normalised cross-correlation r_eu(k) = sum e(t) u(t - k) for k = 0..lags."""
+    """Normalised cross-correlation r_eu(k) = sum e(t) u(t - k) for k = 0..lags (by FFT)."""
     e = residual - residual.mean()
     u = inputs - inputs.mean()
     denominator = float(np.sqrt((e @ e) * (u @ u)))
     if denominator == 0.0:
         return np.zeros(lags + 1)
-    return np.array([float(e[k:] @ u[: e.size - k]) / denominator for k in range(lags + 1)])
+    return lagged_products(e, u, lags) / denominator
 
 
 def _test(

@@ -719,7 +719,8 @@ def rollout_numeric(
 
 #: ``compiler`` value that never compiles (the CasADi interpreter evaluates the function).
 NO_COMPILER = "none"
-_OPTIMISATION_FLAGS = ("-O2", "-fPIC", "-shared")
+# no fused multiply-add contraction: the same rounding as the interpreter on every CPU
+_OPTIMISATION_FLAGS = ("-O2", "-ffp-contract=off", "-fPIC", "-shared")
 
 
 @dataclass(frozen=True)
