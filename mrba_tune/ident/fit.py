@@ -364,13 +364,13 @@ class _Rollout:
         state = np.array(start, dtype=float)
         parameters = np.array(p, dtype=float)
         buffer, evaluate = block.buffer()
-        buffer.set_arg(3, memoryview(parameters))
+        buffer.set_arg(3, parameters.data)
         for b in range(0, padded, ROLLOUT_BLOCK):
             piece = slice(b, b + ROLLOUT_BLOCK)
-            buffer.set_arg(0, memoryview(state))
-            buffer.set_arg(1, memoryview(inputs[piece]))
-            buffer.set_arg(2, memoryview(steps_s[piece]))
-            buffer.set_res(0, memoryview(out[piece]))
+            buffer.set_arg(0, state.data)
+            buffer.set_arg(1, inputs[piece].data)
+            buffer.set_arg(2, steps_s[piece].data)
+            buffer.set_res(0, out[piece].data)
             evaluate()
             state = out[b + ROLLOUT_BLOCK - 1].copy()
         return out[:steps].T
