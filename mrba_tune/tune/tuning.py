@@ -997,7 +997,7 @@ class SmoothObjective:
     backend: str
     backend_detail: str
     _theta: Any  # z -> (theta (6,), d theta / d z (6, n))
-    _buckets: list[tuple[list[int], Any, tuple[Any, ...]]]  # walks, evaluator, data arguments
+    _walks: list[tuple[int, Any, tuple[Any, ...]]]  # walk index, function, its data arguments
     _last: tuple[bytes, Array, Array] | None = None
     evaluations: int = 0
 
@@ -1011,11 +1011,10 @@ class SmoothObjective:
         m, n = len(self.padded.names), self.vmap.size
         terms = np.zeros((m, 5))
         jacobian = np.zeros((m, 5, n))
-        for bucket, function, data in self._buckets:
+        for walk, function, data in self._walks:
             values, forward = function(theta, seeds, *data)
-            terms[bucket] = np.asarray(values).T
-            # rows of vec(terms (5, count)): term fastest, then walk
-            jacobian[bucket] = np.asarray(forward).reshape(len(bucket), 5, n)
+            terms[walk] = np.asarray(values).ravel()
+            jacobian[walk] = np.asarray(forward)
         self.evaluations += 1
         self._last = (key, terms, jacobian)
         return terms, jacobian
@@ -1094,9 +1093,10 @@ def build_objective(
     """The smooth per-trajectory costs and their Jacobian, as one function call per point.
 
     Trajectories are grouped into buckets of similar length (within 25 %); each bucket is padded
-    to its longest member and evaluated with one rollout ``map``-ped over the bucket, so a long
-    walk does not make every short one as expensive as itself. Each bucket's function is
-    compiled with the C compiler (``compiler``: ``"auto"``, a name or path, or ``"none"`` for
+    to its longest member, so a long walk does not make every short one as expensive as itself,
+    and the walks of a bucket share one function of a single walk (one problem shape to build
+    for every subset of walks, as cross-validation folds are). That function is compiled with
+    the C compiler (``compiler``: ``"auto"``, a name or path, or ``"none"`` for
     CasADi's interpreter; :func:`mrba_tune.sim.casadi_loop.compile_function`).
     """
     import casadi as ca
@@ -1111,23 +1111,23 @@ def build_objective(
             groups[-1].append(index)
         else:
             groups.append([index])
-    buckets: list[tuple[list[int], Any, tuple[Any, ...]]] = []
+    walks: list[tuple[int, Any, tuple[Any, ...]]] = []
     backends: list[Evaluator] = []
     for bucket in groups:
         n = int(padded.lengths[bucket[0]])
-        evaluator = _problem_function(plant, n, len(bucket), vmap.size, compiler)
+        evaluator = _problem_function(plant, n, 1, vmap.size, compiler)
         backends.append(evaluator)
-        valid_mask = (np.arange(n)[None, :] < padded.lengths[bucket][:, None]).astype(float)
-        data = (
-            ca.DM(padded.initial[bucket].T),
-            ca.DM(np.concatenate([padded.human[i, :n].T for i in bucket], axis=1)),
-            ca.DM(padded.mask[bucket, :n].reshape(1, -1)),
-            ca.DM(valid_mask.reshape(1, -1)),
-        )
-        buckets.append((bucket, evaluator.function, data))
+        for i in bucket:
+            data = (
+                ca.DM(padded.initial[i]),
+                ca.DM(padded.human[i, :n].T),
+                ca.DM(padded.mask[i, :n][None, :]),
+                ca.DM((np.arange(n) < padded.lengths[i]).astype(float)[None, :]),
+            )
+            walks.append((i, evaluator.function, data))
     backend = "compiled" if all(b.backend == "compiled" for b in backends) else "interpreted"
     detail = "; ".join(dict.fromkeys(b.detail for b in backends))
-    return SmoothObjective(vmap, plant, config, padded, backend, detail, theta_fn, buckets)
+    return SmoothObjective(vmap, plant, config, padded, backend, detail, theta_fn, walks)
 
 
 # Problem functions by (loop, steps, walks, directions, compiler): building and loading one
