@@ -1573,6 +1573,7 @@ class _ControllerOutcome:
     message: str
     backend: str = "interpreted"  # how the smooth objective was evaluated
     backend_detail: str = ""
+    timing_s: dict[str, float] = field(default_factory=dict)  # sweep, build, ipopt, resimulate
 
 
 def _tune_controller(
@@ -1610,6 +1611,8 @@ def _tune_controller(
             f"{controller}: sweep of {len(points)} gain sets on the exact simulator",
             len(points),
         )
+    clock = time.perf_counter()
+    timing: dict[str, float] = {}
     rows = evaluate_exact(
         setup,
         [gain_set(p) for p in points],
@@ -1648,7 +1651,9 @@ def _tune_controller(
     starts = [points[i] for i in order[: config.starts]]
     if progress is not None:
         progress.phase(f"{controller}: building the CasADi loop over {len(padded.names)} walks")
+    timing["sweep"], clock = time.perf_counter() - clock, time.perf_counter()
     objective = build_objective(vmap, plant, config, padded, compiler)
+    timing["build"], clock = time.perf_counter() - clock, time.perf_counter()
     if progress is not None:
         progress.phase(f"{controller}: objective {objective.backend} ({objective.backend_detail})")
         progress.phase(
@@ -1671,7 +1676,9 @@ def _tune_controller(
     if progress is not None:
         progress.phase(f"{controller}: re-simulating the IPOPT optima exactly")
     candidates = [np.array(r.final_z) for r in results]
+    timing["ipopt"], clock = time.perf_counter() - clock, time.perf_counter()
     candidate_rows = evaluate_exact(setup, [gain_set(c) for c in candidates], 1, None)
+    timing["resimulate"] = time.perf_counter() - clock
     best_z, best_cost = starts[0], float(exact[order[0]])
     best_key = (bool(saturation[order[0]] > 0), best_cost)
     converged = False
@@ -1722,6 +1729,7 @@ def _tune_controller(
         message,
         objective.backend,
         objective.backend_detail,
+        timing,
     )
 
 
@@ -1883,6 +1891,8 @@ def tune(
                 compiler=compiler,
             )
             timing[f"tune_{controller}"] = time.perf_counter() - stage
+            for part, seconds in outcomes[controller].timing_s.items():
+                timing[f"tune_{controller}_{part}"] = seconds
         proposed, pid = outcomes["proposed"], outcomes["pid"]
         if proposed.converged and pid.converged:
             status = STATUS_CONVERGED
