@@ -801,9 +801,9 @@ def compile_function(function: Any, compiler: str | None = "auto") -> Evaluator:
             generator.add(function)
             generator.generate(scratch + os.sep)
             source = (Path(scratch) / f"{name}.c").read_bytes()
-        digest = hashlib.sha256(
-            b"\0".join([source, cc.encode(), " ".join(_OPTIMISATION_FLAGS).encode()])
-        ).hexdigest()[:20]
+        identity = [source, cc.encode(), " ".join(_OPTIMISATION_FLAGS).encode()]
+        identity.append(str(getattr(ca, "__version__", "")).encode())  # CasADi that loads it
+        digest = hashlib.sha256(b"\0".join(identity)).hexdigest()[:20]
         folder = cache_folder()
         library = folder / f"{name}_{digest}{suffix}"
         cached = library.exists()
