@@ -66,7 +66,6 @@ from mrba_tune.sim.casadi_loop import (
     LoopPlant,
     PaddedTrajectories,
     Smoothing,
-    build_rollout,
     compile_function,
     pad_trajectories,
 )
@@ -599,8 +598,24 @@ class CostTerms:
         )
 
 
-def _masked_mean(values: Any, mask: Any, backend: Any) -> Any:
-    return backend.sum(values * mask) / backend.sum(mask)
+def cost_integrands(outputs: Any, plant: LoopPlant) -> tuple[Any, Any, Any, Any, Any]:
+    """Per-step integrands of (tracking, effort, jerk, voltage excess, reach excess).
+
+    ``outputs`` has the rows of :data:`mrba_tune.sim.casadi_loop.OUTPUT_NAMES` (CasADi, any
+    number of columns); the first three are averaged over the walking steps, the last two over
+    the valid (unpadded) steps.
+    """
+    row = {name: outputs[i, :] for name, i in OUTPUT_INDEX.items()}
+    v_bat = plant.battery_voltage_V
+    half_track = plant.track_width_m / 2
+    return (
+        1e4 * (row["error_x_m"] ** 2 + row["error_y_m"] ** 2),
+        (row["voltage_left_V"] ** 2 + row["voltage_right_V"] ** 2) / (2 * v_bat**2),
+        row["linear_jerk_m_s3"] ** 2 + (half_track * row["angular_jerk_rad_s3"]) ** 2,
+        # beyond config.voltage_limit_fraction of the battery (the loop's voltage_limit_fraction)
+        row["voltage_excess_V2"],
+        row["arm_travel_excess"],
+    )
 
 
 def cost_expressions(
@@ -617,29 +632,11 @@ def cost_expressions(
     """
     import casadi as ca
 
-    class _Backend:
-        sum = staticmethod(ca.sum2)
-
-    row = {name: outputs[i, :] for name, i in OUTPUT_INDEX.items()}
-    tracking = _masked_mean(
-        1e4 * (row["error_x_m"] ** 2 + row["error_y_m"] ** 2), walking_mask, _Backend
+    integrands = cost_integrands(outputs, plant)
+    masks = (walking_mask,) * 3 + (valid_mask,) * 2
+    return tuple(
+        ca.sum2(value * mask) / ca.sum2(mask) for value, mask in zip(integrands, masks, strict=True)
     )
-    v_bat = plant.battery_voltage_V
-    effort = _masked_mean(
-        (row["voltage_left_V"] ** 2 + row["voltage_right_V"] ** 2) / (2 * v_bat**2),
-        walking_mask,
-        _Backend,
-    )
-    half_track = plant.track_width_m / 2
-    jerk = _masked_mean(
-        row["linear_jerk_m_s3"] ** 2 + (half_track * row["angular_jerk_rad_s3"]) ** 2,
-        walking_mask,
-        _Backend,
-    )
-    # beyond config.voltage_limit_fraction of the battery (the loop's voltage_limit_fraction)
-    voltage_excess = _masked_mean(row["voltage_excess_V2"], valid_mask, _Backend)
-    reach = _masked_mean(row["arm_travel_excess"], valid_mask, _Backend)
-    return tracking, effort, jerk, voltage_excess, reach
 
 
 def exact_cost_terms(run: Any, onset_s: float, plant: LoopPlant) -> tuple[dict[str, Any], bool]:
@@ -1042,44 +1039,78 @@ class SmoothObjective:
 
 
 def terms_function(plant: LoopPlant, steps: int, count: int, directions: int) -> Any:
-    """The problem function of one bucket: ``count`` walks of ``steps`` samples, the trajectory
-    data as inputs (so it is built and compiled once per shape)::
+    """The problem function of one walk of ``steps`` samples, the trajectory data as inputs (so
+    it is built and compiled once per shape)::
 
-        (theta (6,), seeds (6, d), initial (nx, count), human (3, steps count),
-         walking (1, steps count), valid (1, steps count))
-          -> (terms (5, count), d vec(terms) / d theta @ seeds (5 count, d))
+        (theta (6,), seeds (6, d), initial (nx,), human (3, steps), walking (1, steps),
+         valid (1, steps))
+          -> (terms (5, 1), d terms / d theta @ seeds (5, d))
 
-    The derivative is forward-mode algorithmic differentiation along the ``d`` seed directions
-    (d theta / d z), evaluated with the rollout in one call.
+    One pass over the walk carries the loop state, its forward sensitivities along the ``d``
+    seed directions (d theta / d z) and the running sums of the cost integrands and their
+    sensitivities (a ``fold``: nothing per step is stored). ``count`` must be 1 (one walk a
+    call; the walks of a bucket share the function).
     """
     import casadi as ca
 
-    rollout = build_rollout(plant, steps)
-    x0 = ca.MX.sym("x0", plant.state_size)
-    human = ca.MX.sym("human", 3, steps)
-    walking = ca.MX.sym("walking", 1, steps)
-    valid = ca.MX.sym("valid", 1, steps)
-    theta = ca.MX.sym("theta", 6)
-    outputs = rollout(x0, human, theta)
-    one = ca.Function(
-        "trajectory_terms",
-        [x0, human, walking, valid, theta],
-        [ca.vertcat(*cost_expressions(outputs, walking, valid, plant, None))],
+    from mrba_tune.sim.casadi_loop import build_step
+
+    if count != 1:
+        raise ValueError("terms_function evaluates one walk a call (count = 1)")
+    step = build_step(plant)
+    nx, d = plant.state_size, directions
+    x = ca.SX.sym("x", nx)
+    sensitivity = ca.SX.sym("S", nx, d)
+    sums = ca.SX.sym("sums", 5)
+    sums_sensitivity = ca.SX.sym("dsums", 5, d)
+    human = ca.SX.sym("human", 3)
+    walking = ca.SX.sym("walking")
+    valid = ca.SX.sym("valid")
+    theta = ca.SX.sym("theta", 6)
+    seeds = ca.SX.sym("seeds", 6, d)
+    x_next, outputs = step(x, human, theta)
+    integrands = cost_integrands(outputs, plant)
+    weighted = ca.vertcat(
+        *[v * walking for v in integrands[:3]], *[v * valid for v in integrands[3:]]
     )
-    mapped = one.map(count, "serial")
-    initial_all = ca.MX.sym("initial", plant.state_size, count)
-    human_all = ca.MX.sym("human", 3, steps * count)
-    walking_all = ca.MX.sym("walking", 1, steps * count)
-    valid_all = ca.MX.sym("valid", 1, steps * count)
-    theta_all = ca.MX.sym("theta", 6)
-    seeds = ca.MX.sym("seeds", 6, directions)
-    terms = mapped(initial_all, human_all, walking_all, valid_all, ca.repmat(theta_all, 1, count))
-    forward = ca.jtimes(ca.vec(terms), theta_all, seeds)
-    name = f"mrba_tuning_terms_{plant.controller}_{steps}x{count}_d{directions}"
+
+    def forward(expression: Any) -> Any:
+        return ca.jtimes(expression, x, sensitivity) + ca.jtimes(expression, theta, seeds)
+
+    carried = ca.vertcat(x, ca.vec(sensitivity), sums, ca.vec(sums_sensitivity))
+    carried_next = ca.vertcat(
+        x_next,
+        ca.vec(forward(x_next)),
+        sums + weighted,
+        ca.vec(sums_sensitivity + forward(weighted)),
+    )
+    one_step = ca.Function(
+        "tuning_step_with_sensitivity",
+        [carried, ca.vertcat(human, walking, valid), ca.vertcat(theta, ca.vec(seeds))],
+        [carried_next],
+    )
+    folded = one_step.fold(steps)
+    initial_in = ca.MX.sym("initial", nx)
+    human_in = ca.MX.sym("human", 3, steps)
+    walking_in = ca.MX.sym("walking", 1, steps)
+    valid_in = ca.MX.sym("valid", 1, steps)
+    theta_in = ca.MX.sym("theta", 6)
+    seeds_in = ca.MX.sym("seeds", 6, d)
+    start = ca.vertcat(initial_in, ca.MX.zeros(nx * d + 5 + 5 * d))
+    final = folded(
+        start,
+        ca.vertcat(human_in, walking_in, valid_in),
+        ca.repmat(ca.vertcat(theta_in, ca.vec(seeds_in)), 1, steps),
+    )
+    offset = nx + nx * d
+    counts = ca.vertcat(*[ca.sum2(walking_in)] * 3, *[ca.sum2(valid_in)] * 2)
+    terms = final[offset : offset + 5] / counts
+    derivative = ca.reshape(final[offset + 5 :], 5, d) / ca.repmat(counts, 1, d)
+    name = f"mrba_tuning_terms_{plant.controller}_{steps}_d{directions}"
     return ca.Function(
         name,
-        [theta_all, seeds, initial_all, human_all, walking_all, valid_all],
-        [terms, forward],
+        [theta_in, seeds_in, initial_in, human_in, walking_in, valid_in],
+        [terms, derivative],
     )
 
 
