@@ -119,3 +119,21 @@ def test_sweep_and_starts_on_one_or_two_workers_give_the_same_gains() -> None:
     assert [h["final_gains"] for h in one.history] == [h["final_gains"] for h in two.history]
     assert len(one.history) == 2
     assert one.best_z.tolist() == two.best_z.tolist()
+
+
+def test_the_tuning_report_says_how_the_objective_was_evaluated() -> None:
+    from mrba_tune.report.tuning import tuning_report
+    from mrba_tune.tune.tuning import TuningResult
+
+    fields = {f: {} for f in ("config", "gains", "stability", "sweep", "history", "summary")}
+    lists = {f: [] for f in ("per_trajectory", "cross_validation", "robustness", "sensitivity")}
+    result = TuningResult(
+        status="converged",
+        message="",
+        timing_s={},
+        backend={"kind": "compiled", "proposed": "compiled (gcc -O2, cached)"},
+        **fields,  # type: ignore[arg-type]
+        **lists,  # type: ignore[arg-type]
+    )
+    text = tuning_report(result).to_html()
+    assert "evaluated compiled (proposed: compiled (gcc -O2, cached))" in text

@@ -22,6 +22,7 @@ from mrba_tune.errors import ConfigError
 from mrba_tune.plant.drive import DRIVE_PRESETS
 from mrba_tune.plant.model import Plant
 from mrba_tune.plant.robot import RobotConfig
+from mrba_tune.sim.casadi_loop import find_c_compiler
 from mrba_tune.tune.tuning import (
     STATUS_CONVERGED,
     EvaluationSetup,
@@ -262,6 +263,10 @@ def test_small_tuning_run_has_every_part_and_round_trips() -> None:
     result, tuned, tuned_pid = tune(model, training, holdout, small_config(), robot)
     assert TuningResult.from_dict(result.to_dict()) == result
     assert tuned.controller == "proposed" and tuned_pid.controller == "pid"
+    # how the smooth objective was evaluated is recorded (a C compiler is found: compiled)
+    expected = "interpreted" if find_c_compiler() is None else "compiled"
+    assert result.backend["kind"] == expected
+    assert set(result.backend) == {"kind", "proposed", "pid"}
     # the gain sets say what they were tuned for: observer input, delay, drive
     for gains in (tuned, tuned_pid):
         assert gains.observer_input == "applied"
