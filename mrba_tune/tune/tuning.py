@@ -63,10 +63,11 @@ from mrba_tune.sim.casadi_loop import (
     OUTPUT_INDEX,
     PID_GAIN_NAMES,
     PROPOSED_GAIN_NAMES,
+    Evaluator,
     LoopPlant,
     PaddedTrajectories,
     Smoothing,
-    build_rollout,
+    compile_function,
     pad_trajectories,
 )
 
@@ -539,12 +540,32 @@ class CostTerms:
         )
 
 
-def _masked_mean(values: Any, mask: Any, backend: Any) -> Any:
-    return backend.sum(values * mask) / backend.sum(mask)
+def cost_integrands(outputs: Any, plant: LoopPlant) -> tuple[Any, Any, Any, Any, Any]:
+    """Per-step integrands of (tracking, effort, jerk, voltage excess, reach excess).
+
+    ``outputs`` has the rows of :data:`mrba_tune.sim.casadi_loop.OUTPUT_NAMES` (CasADi, any
+    number of columns); the first three are averaged over the walking steps, the last two over
+    the valid (unpadded) steps.
+    """
+    row = {name: outputs[i, :] for name, i in OUTPUT_INDEX.items()}
+    v_bat = plant.battery_voltage_V
+    half_track = plant.track_width_m / 2
+    return (
+        1e4 * (row["error_x_m"] ** 2 + row["error_y_m"] ** 2),
+        (row["voltage_left_V"] ** 2 + row["voltage_right_V"] ** 2) / (2 * v_bat**2),
+        row["linear_jerk_m_s3"] ** 2 + (half_track * row["angular_jerk_rad_s3"]) ** 2,
+        # beyond config.voltage_limit_fraction of the battery (the loop's voltage_limit_fraction)
+        row["voltage_excess_V2"],
+        row["arm_travel_excess"],
+    )
 
 
 def cost_expressions(
-    outputs: Any, walking_mask: Any, valid_mask: Any, plant: LoopPlant, config: TuningConfig
+    outputs: Any,
+    walking_mask: Any,
+    valid_mask: Any,
+    plant: LoopPlant,
+    config: TuningConfig | None = None,
 ) -> tuple[Any, Any, Any, Any, Any]:
     """(tracking, effort, jerk, voltage excess, reach excess) of one rollout.
 
@@ -553,29 +574,11 @@ def cost_expressions(
     """
     import casadi as ca
 
-    class _Backend:
-        sum = staticmethod(ca.sum2)
-
-    row = {name: outputs[i, :] for name, i in OUTPUT_INDEX.items()}
-    tracking = _masked_mean(
-        1e4 * (row["error_x_m"] ** 2 + row["error_y_m"] ** 2), walking_mask, _Backend
+    integrands = cost_integrands(outputs, plant)
+    masks = (walking_mask,) * 3 + (valid_mask,) * 2
+    return tuple(
+        ca.sum2(value * mask) / ca.sum2(mask) for value, mask in zip(integrands, masks, strict=True)
     )
-    v_bat = plant.battery_voltage_V
-    effort = _masked_mean(
-        (row["voltage_left_V"] ** 2 + row["voltage_right_V"] ** 2) / (2 * v_bat**2),
-        walking_mask,
-        _Backend,
-    )
-    half_track = plant.track_width_m / 2
-    jerk = _masked_mean(
-        row["linear_jerk_m_s3"] ** 2 + (half_track * row["angular_jerk_rad_s3"]) ** 2,
-        walking_mask,
-        _Backend,
-    )
-    # beyond config.voltage_limit_fraction of the battery (the loop's voltage_limit_fraction)
-    voltage_excess = _masked_mean(row["voltage_excess_V2"], valid_mask, _Backend)
-    reach = _masked_mean(row["arm_travel_excess"], valid_mask, _Backend)
-    return tracking, effort, jerk, voltage_excess, reach
 
 
 def exact_cost_terms(run: Any, onset_s: float, plant: LoopPlant) -> tuple[dict[str, Any], bool]:
@@ -916,82 +919,203 @@ def linear_analysis(plant: Plant) -> LinearAnalysis:
 
 @dataclass
 class SmoothObjective:
-    """CasADi functions of the scaled variables z over one padded trajectory set.
+    """The smooth per-trajectory costs of the scaled variables z over one padded trajectory set.
 
-    ``terms(z)`` -> (M, 5) per-trajectory (tracking, effort, jerk, voltage excess, reach excess);
-    ``cost(z)`` -> (M,) weighted per-trajectory cost; ``aggregate(z)`` -> scalar objective as
-    configured for the mean (worst and CVaR use the epigraph form inside :func:`optimise`).
+    One call of the (compiled) problem function per new z gives every walk's terms and their
+    Jacobian; IPOPT's objective, constraints, gradient and constraint Jacobian are assembled
+    from it (:meth:`evaluate` keeps the last point). ``terms(z)`` -> (M, 5) per-trajectory
+    (tracking, effort, jerk, voltage excess, reach excess); ``cost(z)`` -> (M,) weighted
+    per-trajectory cost; ``mean_cost(z)`` -> its mean; ``mean_cost_gradient(z)`` -> (mean,
+    gradient (n,)). ``backend`` is ``"compiled"`` or ``"interpreted"``, ``backend_detail`` how.
     """
 
     vmap: VariableMap
     plant: LoopPlant
     config: TuningConfig
     padded: PaddedTrajectories
-    terms: Any
-    cost: Any
-    mean_cost: Any
-    mean_cost_gradient: Any
+    backend: str
+    backend_detail: str
+    _theta: Any  # z -> (theta (6,), d theta / d z (6, n))
+    _walks: list[tuple[int, Any, tuple[Any, ...]]]  # walk index, function, its data arguments
+    _last: tuple[bytes, Array, Array] | None = None
+    evaluations: int = 0
+
+    def evaluate(self, z: Sequence[float] | Array) -> tuple[Array, Array]:
+        """(terms (M, 5), d terms / d z (M, 5, n)) at ``z``; the last point is remembered."""
+        z = np.ascontiguousarray(z, dtype=float).ravel()
+        key = z.tobytes()
+        if self._last is not None and self._last[0] == key:
+            return self._last[1], self._last[2]
+        theta, seeds = (np.asarray(v) for v in self._theta(z))
+        m, n = len(self.padded.names), self.vmap.size
+        terms = np.zeros((m, 5))
+        jacobian = np.zeros((m, 5, n))
+        for walk, function, data in self._walks:
+            values, forward = function(theta, seeds, *data)
+            terms[walk] = np.asarray(values).ravel()
+            jacobian[walk] = np.asarray(forward)
+        self.evaluations += 1
+        self._last = (key, terms, jacobian)
+        return terms, jacobian
+
+    def _weights(self) -> Array:
+        return np.array(
+            [self.config.tracking_weight, self.config.effort_weight, self.config.jerk_weight]
+        )
+
+    def terms(self, z: Sequence[float] | Array) -> Array:
+        return self.evaluate(z)[0]
+
+    def cost(self, z: Sequence[float] | Array) -> Array:
+        return self.evaluate(z)[0][:, :3] @ self._weights()
+
+    def cost_jacobian(self, z: Sequence[float] | Array) -> Array:
+        """d cost / d z, (M, n)."""
+        return np.einsum("mkn,k->mn", self.evaluate(z)[1][:, :3, :], self._weights())
+
+    def mean_cost(self, z: Sequence[float] | Array) -> float:
+        return float(np.mean(self.cost(z)))
+
+    def mean_cost_gradient(self, z: Sequence[float] | Array) -> tuple[Array, Array]:
+        return np.array([self.mean_cost(z)]), np.mean(self.cost_jacobian(z), axis=0)
 
 
-def build_objective(
-    vmap: VariableMap, plant: LoopPlant, config: TuningConfig, padded: PaddedTrajectories
-) -> SmoothObjective:
-    """The smooth per-trajectory costs as CasADi functions of z.
+def terms_function(plant: LoopPlant, steps: int, count: int, directions: int) -> Any:
+    """The problem function of one walk of ``steps`` samples, the trajectory data as inputs (so
+    it is built and compiled once per shape)::
 
-    Trajectories are grouped into buckets of similar length (within 25 %); each bucket is padded
-    to its longest member and evaluated with one rollout ``map``-ped over the bucket, so a long
-    walk does not make every short one as expensive as itself.
+        (theta (6,), seeds (6, d), initial (nx,), human (3, steps), walking (1, steps),
+         valid (1, steps))
+          -> (terms (5, 1), d terms / d theta @ seeds (5, d))
+
+    One pass over the walk carries the loop state, its forward sensitivities along the ``d``
+    seed directions (d theta / d z) and the running sums of the cost integrands and their
+    sensitivities (a ``fold``: nothing per step is stored). ``count`` must be 1 (one walk a
+    call; the walks of a bucket share the function).
     """
     import casadi as ca
 
-    m = len(padded.names)
-    z = ca.MX.sym("z", vmap.size)
+    from mrba_tune.sim.casadi_loop import build_step
+
+    if count != 1:
+        raise ValueError("terms_function evaluates one walk a call (count = 1)")
+    step = build_step(plant)
+    nx, d = plant.state_size, directions
+    x = ca.SX.sym("x", nx)
+    sensitivity = ca.SX.sym("S", nx, d)
+    sums = ca.SX.sym("sums", 5)
+    sums_sensitivity = ca.SX.sym("dsums", 5, d)
+    human = ca.SX.sym("human", 3)
+    walking = ca.SX.sym("walking")
+    valid = ca.SX.sym("valid")
+    theta = ca.SX.sym("theta", 6)
+    seeds = ca.SX.sym("seeds", 6, d)
+    x_next, outputs = step(x, human, theta)
+    integrands = cost_integrands(outputs, plant)
+    weighted = ca.vertcat(
+        *[v * walking for v in integrands[:3]], *[v * valid for v in integrands[3:]]
+    )
+
+    def forward(expression: Any) -> Any:
+        return ca.jtimes(expression, x, sensitivity) + ca.jtimes(expression, theta, seeds)
+
+    carried = ca.vertcat(x, ca.vec(sensitivity), sums, ca.vec(sums_sensitivity))
+    carried_next = ca.vertcat(
+        x_next,
+        ca.vec(forward(x_next)),
+        sums + weighted,
+        ca.vec(sums_sensitivity + forward(weighted)),
+    )
+    one_step = ca.Function(
+        "tuning_step_with_sensitivity",
+        [carried, ca.vertcat(human, walking, valid), ca.vertcat(theta, ca.vec(seeds))],
+        [carried_next],
+    )
+    folded = one_step.fold(steps)
+    initial_in = ca.MX.sym("initial", nx)
+    human_in = ca.MX.sym("human", 3, steps)
+    walking_in = ca.MX.sym("walking", 1, steps)
+    valid_in = ca.MX.sym("valid", 1, steps)
+    theta_in = ca.MX.sym("theta", 6)
+    seeds_in = ca.MX.sym("seeds", 6, d)
+    start = ca.vertcat(initial_in, ca.MX.zeros(nx * d + 5 + 5 * d))
+    final = folded(
+        start,
+        ca.vertcat(human_in, walking_in, valid_in),
+        ca.repmat(ca.vertcat(theta_in, ca.vec(seeds_in)), 1, steps),
+    )
+    offset = nx + nx * d
+    counts = ca.vertcat(*[ca.sum2(walking_in)] * 3, *[ca.sum2(valid_in)] * 2)
+    terms = final[offset : offset + 5] / counts
+    derivative = ca.reshape(final[offset + 5 :], 5, d) / ca.repmat(counts, 1, d)
+    name = f"mrba_tuning_terms_{plant.controller}_{steps}_d{directions}"
+    return ca.Function(
+        name,
+        [theta_in, seeds_in, initial_in, human_in, walking_in, valid_in],
+        [terms, derivative],
+    )
+
+
+def build_objective(
+    vmap: VariableMap,
+    plant: LoopPlant,
+    config: TuningConfig,
+    padded: PaddedTrajectories,
+    compiler: str | None = "auto",
+) -> SmoothObjective:
+    """The smooth per-trajectory costs and their Jacobian, as one function call per point.
+
+    Trajectories are grouped into buckets of similar length (within 25 %); each bucket is padded
+    to its longest member, so a long walk does not make every short one as expensive as itself,
+    and the walks of a bucket share one function of a single walk (one problem shape to build
+    for every subset of walks, as cross-validation folds are). That function is compiled with
+    the C compiler (``compiler``: ``"auto"``, a name or path, or ``"none"`` for
+    CasADi's interpreter; :func:`mrba_tune.sim.casadi_loop.compile_function`).
+    """
+    import casadi as ca
+
     zs = ca.SX.sym("zs", vmap.size)
-    theta_fn = ca.Function("theta_of_z", [zs], [vmap.theta_symbolic(zs)])
-    theta_z = theta_fn(z)
+    theta_s = vmap.theta_symbolic(zs)
+    theta_fn = ca.Function("theta_of_z", [zs], [theta_s, ca.jacobian(theta_s, zs)])
     order = [int(i) for i in np.argsort(-padded.lengths, kind="stable")]
-    buckets: list[list[int]] = []
+    groups: list[list[int]] = []
     for index in order:
-        if buckets and padded.lengths[index] >= 0.75 * padded.lengths[buckets[-1][0]]:
-            buckets[-1].append(index)
+        if groups and padded.lengths[index] >= 0.75 * padded.lengths[groups[-1][0]]:
+            groups[-1].append(index)
         else:
-            buckets.append([index])
-    rows: dict[int, Any] = {}
-    for bucket in buckets:
+            groups.append([index])
+    walks: list[tuple[int, Any, tuple[Any, ...]]] = []
+    backends: list[Evaluator] = []
+    for bucket in groups:
         n = int(padded.lengths[bucket[0]])
-        rollout = build_rollout(plant, n)
-        x0 = ca.MX.sym("x0", plant.state_size)
-        human = ca.MX.sym("human", 3, n)
-        walking = ca.MX.sym("walking", 1, n)
-        valid = ca.MX.sym("valid", 1, n)
-        theta = ca.MX.sym("theta", 6)
-        outputs = rollout(x0, human, theta)
-        terms_one = ca.Function(
-            "trajectory_terms",
-            [x0, human, walking, valid, theta],
-            [ca.vertcat(*cost_expressions(outputs, walking, valid, plant, config))],
-        )
-        mapped = terms_one.map(len(bucket), "serial")
-        valid_mask = (np.arange(n)[None, :] < padded.lengths[bucket][:, None]).astype(float)
-        bucket_terms = mapped(
-            ca.DM(padded.initial[bucket].T),
-            ca.DM(np.concatenate([padded.human[i, :n].T for i in bucket], axis=1)),
-            ca.DM(padded.mask[bucket, :n].reshape(1, -1)),
-            ca.DM(valid_mask.reshape(1, -1)),
-            ca.repmat(theta_z, 1, len(bucket)),
-        )
-        for column, index in enumerate(bucket):
-            rows[index] = bucket_terms[:, column]
-    all_terms = ca.horzcat(*[rows[i] for i in range(m)])
-    terms_matrix = all_terms.T  # (M, 5)
-    weights = ca.DM([config.tracking_weight, config.effort_weight, config.jerk_weight])
-    cost = ca.mtimes(terms_matrix[:, 0:3], weights)
-    terms_fn = ca.Function("terms", [z], [terms_matrix])
-    cost_fn = ca.Function("cost", [z], [cost])
-    mean = ca.sum1(cost) / m
-    mean_fn = ca.Function("mean_cost", [z], [mean])
-    grad_fn = ca.Function("mean_cost_gradient", [z], [mean, ca.gradient(mean, z)])
-    return SmoothObjective(vmap, plant, config, padded, terms_fn, cost_fn, mean_fn, grad_fn)
+        evaluator = _problem_function(plant, n, 1, vmap.size, compiler)
+        backends.append(evaluator)
+        for i in bucket:
+            data = (
+                ca.DM(padded.initial[i]),
+                ca.DM(padded.human[i, :n].T),
+                ca.DM(padded.mask[i, :n][None, :]),
+                ca.DM((np.arange(n) < padded.lengths[i]).astype(float)[None, :]),
+            )
+            walks.append((i, evaluator.function, data))
+    backend = "compiled" if all(b.backend == "compiled" for b in backends) else "interpreted"
+    detail = "; ".join(dict.fromkeys(b.detail for b in backends))
+    return SmoothObjective(vmap, plant, config, padded, backend, detail, theta_fn, walks)
+
+
+# Problem functions by (loop, steps, walks, directions, compiler): building and loading one
+# costs more than many evaluations, and cross-validation folds reuse the same shapes.
+_PROBLEM_FUNCTIONS: dict[tuple[Any, ...], Evaluator] = {}
+
+
+def _problem_function(
+    plant: LoopPlant, steps: int, count: int, directions: int, compiler: str | None
+) -> Evaluator:
+    key = (repr(plant), steps, count, directions, compiler)
+    if key not in _PROBLEM_FUNCTIONS:
+        function = terms_function(plant, steps, count, directions)
+        _PROBLEM_FUNCTIONS[key] = compile_function(function, compiler)
+    return _PROBLEM_FUNCTIONS[key]
 
 
 class _IterationRecorder:
@@ -1065,6 +1189,66 @@ class StartResult:
     feasible_points: tuple[tuple[float, ...], ...]
 
 
+def _terms_callback(objective: SmoothObjective) -> Any:
+    """``z -> terms (M, 5)`` as a CasADi function whose Jacobian comes from the same cached
+    evaluation (:meth:`SmoothObjective.evaluate`): IPOPT's f, g, grad f and jac g at one point
+    cost one call of the problem function."""
+    import casadi as ca
+
+    n, m = objective.vmap.size, len(objective.padded.names)
+
+    class _Jacobian(ca.Callback):
+        def __init__(self) -> None:
+            ca.Callback.__init__(self)
+            self.construct("tuning_terms_jacobian", {})
+
+        def get_n_in(self) -> int:
+            return 2
+
+        def get_n_out(self) -> int:
+            return 1
+
+        def get_sparsity_in(self, i: int) -> Any:
+            return ca.Sparsity.dense(n, 1) if i == 0 else ca.Sparsity.dense(m, 5)
+
+        def get_sparsity_out(self, i: int) -> Any:
+            return ca.Sparsity.dense(5 * m, n)
+
+        def eval(self, arg: Any) -> Any:
+            jacobian = objective.evaluate(np.asarray(arg[0]).ravel())[1]  # (M, 5, n)
+            # rows of vec(terms (M, 5)): walk fastest, then term
+            return [ca.DM(jacobian.transpose(1, 0, 2).reshape(5 * m, n))]
+
+    class _Terms(ca.Callback):
+        def __init__(self) -> None:
+            ca.Callback.__init__(self)
+            self.jacobian_callback = _Jacobian()  # alive as long as this callback
+            self.construct("tuning_terms", {})
+
+        def get_n_in(self) -> int:
+            return 1
+
+        def get_n_out(self) -> int:
+            return 1
+
+        def get_sparsity_in(self, i: int) -> Any:
+            return ca.Sparsity.dense(n, 1)
+
+        def get_sparsity_out(self, i: int) -> Any:
+            return ca.Sparsity.dense(m, 5)
+
+        def eval(self, arg: Any) -> Any:
+            return [ca.DM(objective.evaluate(np.asarray(arg[0]).ravel())[0])]
+
+        def has_jacobian(self) -> bool:
+            return True
+
+        def get_jacobian(self, name: str, inames: Any, onames: Any, opts: Any) -> Any:
+            return self.jacobian_callback
+
+    return _Terms()
+
+
 def optimise(
     objective: SmoothObjective,
     starts: Sequence[Array],
@@ -1072,9 +1256,69 @@ def optimise(
     analysis: LinearAnalysis,
     radius: float,
     on_iteration: Callable[[], None] | None = None,
+    workers: int = 1,
+    compiler: str | None = "auto",
 ) -> list[StartResult]:
     """IPOPT from each start on the smooth objective with the stability, voltage and reach
-    constraints (exact gradients, limited-memory Hessian)."""
+    constraints (exact gradients, limited-memory Hessian).
+
+    ``workers > 1`` runs the starts in that many local processes (each rebuilds the objective
+    with ``compiler``, a cached library when compiled); the results are those of one process,
+    in the order of ``starts``.
+    """
+    if not starts:
+        return []
+    # Normalise by the cost at the first start so IPOPT sees O(1) numbers.
+    scale = 1.0 / max(float(objective.mean_cost(starts[0])), 1e-12)
+    if workers > 1 and len(starts) > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        arguments = (
+            objective.vmap,
+            objective.plant,
+            objective.config,
+            objective.padded,
+            compiler,
+            scale,
+            analysis,
+            radius,
+        )
+        with ProcessPoolExecutor(max_workers=min(workers, len(starts))) as pool:
+            futures = [pool.submit(_solve_in_worker, *arguments, start) for start in starts]
+            results = []
+            for future in futures:
+                results.append(future.result())
+                if on_iteration is not None:
+                    for _ in range(results[-1].iterations):
+                        on_iteration()
+            return results
+    return [_solve(objective, start, scale, analysis, radius, on_iteration) for start in starts]
+
+
+def _solve_in_worker(
+    vmap: VariableMap,
+    plant: LoopPlant,
+    config: TuningConfig,
+    padded: PaddedTrajectories,
+    compiler: str | None,
+    scale: float,
+    analysis: LinearAnalysis,
+    radius: float,
+    start: Array,
+) -> StartResult:
+    objective = build_objective(vmap, plant, config, padded, compiler)
+    return _solve(objective, start, scale, analysis, radius, None)
+
+
+def _solve(
+    objective: SmoothObjective,
+    start: Array,
+    scale: float,
+    analysis: LinearAnalysis,
+    radius: float,
+    on_iteration: Callable[[], None] | None,
+) -> StartResult:
+    """One IPOPT run from ``start`` (objective multiplied by ``scale``)."""
     import casadi as ca
 
     config, vmap, plant = objective.config, objective.vmap, objective.plant
@@ -1093,10 +1337,10 @@ def optimise(
             )
         ],
     )
-    terms = objective.terms(z)
-    cost = objective.cost(z)
-    # Normalise by the cost at the first start so IPOPT sees O(1) numbers.
-    scale = 1.0 / max(float(objective.mean_cost(starts[0])), 1e-12)
+    terms_fn = _terms_callback(objective)
+    terms = terms_fn(z)
+    weights = ca.DM([config.tracking_weight, config.effort_weight, config.jerk_weight])
+    cost = ca.mtimes(terms[:, 0:3], weights)
     extra: list[Any] = []
     g_list: list[Any] = [stab_fn(z)]
     lbg: list[float] = [1e-6] * stab_fn.size1_out(0)
@@ -1138,63 +1382,58 @@ def optimise(
     if config.aggregation == "cvar":
         lbx[n + 1 :] = 0.0
     ubx = np.concatenate([upper, np.full(nx - n, math.inf)])
-    results = []
-    for start in starts:
-        recorder = _IterationRecorder(nx, g.shape[0], on_iteration)
-        solver = ca.nlpsol(
-            "tuning",
-            "ipopt",
-            {"x": x, "f": f, "g": g},
-            {
-                "ipopt.hessian_approximation": "limited-memory",
-                "ipopt.max_iter": config.max_iterations,
-                "ipopt.tol": config.tolerance,
-                "ipopt.acceptable_tol": 1e-2,
-                "ipopt.acceptable_iter": 3,
-                # An optimum must pass the exact stability re-check: IPOPT's default tolerated
-                # violations (1e-4, 1e-2 at the acceptable level) of 1 - k^2 >= 1e-6 would let
-                # the spectral radius slip past the bound.
-                "ipopt.constr_viol_tol": 1e-8,
-                "ipopt.acceptable_constr_viol_tol": 1e-7,
-                "ipopt.print_level": 0,
-                "ipopt.sb": "yes",
-                "print_time": False,
-                "iteration_callback": recorder.callback,
-                "error_on_fail": False,
-            },
-        )
-        start_costs = np.asarray(objective.cost(start)).ravel()
-        start_terms = np.asarray(objective.terms(start))
-        ubg_start = list(ubg)
-        for offset, column, tolerance in limited:
-            for i in range(m):
-                ubg_start[offset + i] = max(1.0, 1.001 * start_terms[i, column] / tolerance)
-        x0 = list(start)
-        if config.aggregation == "worst":
-            x0.append(float(np.max(start_costs)))
-        elif config.aggregation == "cvar":
-            x0.append(float(np.max(start_costs)))
-            x0 += [0.0] * m
-        solution = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg_start)
-        stats = solver.stats()
-        final = np.asarray(solution["x"]).ravel()[:n]
-        history = tuple(
-            {"iteration": i, "time_s": t_i, "objective": o / scale}
-            for i, (t_i, o) in enumerate(zip(recorder.times, recorder.objectives, strict=True))
-        )
-        results.append(
-            StartResult(
-                start_z=tuple(float(v) for v in start),
-                final_z=tuple(float(v) for v in final),
-                smooth_objective=float(solution["f"]) / scale,
-                return_status=str(stats.get("return_status", "")),
-                success=bool(stats.get("success", False)),
-                iterations=int(stats.get("iter_count", len(history))),
-                history=history,
-                feasible_points=tuple(tuple(float(v) for v in p[:n]) for p in recorder.points),
-            )
-        )
-    return results
+    recorder = _IterationRecorder(nx, g.shape[0], on_iteration)
+    solver = ca.nlpsol(
+        "tuning",
+        "ipopt",
+        {"x": x, "f": f, "g": g},
+        {
+            "ipopt.hessian_approximation": "limited-memory",
+            "ipopt.max_iter": config.max_iterations,
+            "ipopt.tol": config.tolerance,
+            "ipopt.acceptable_tol": 1e-2,
+            "ipopt.acceptable_iter": 3,
+            # An optimum must pass the exact stability re-check: IPOPT's default tolerated
+            # violations (1e-4, 1e-2 at the acceptable level) of 1 - k^2 >= 1e-6 would let
+            # the spectral radius slip past the bound.
+            "ipopt.constr_viol_tol": 1e-8,
+            "ipopt.acceptable_constr_viol_tol": 1e-7,
+            "ipopt.print_level": 0,
+            "ipopt.sb": "yes",
+            "print_time": False,
+            "iteration_callback": recorder.callback,
+            "error_on_fail": False,
+        },
+    )
+    start_costs = objective.cost(start)
+    start_terms = objective.terms(start)
+    ubg_start = list(ubg)
+    for offset, column, tolerance in limited:
+        for i in range(m):
+            ubg_start[offset + i] = max(1.0, 1.001 * start_terms[i, column] / tolerance)
+    x0 = list(start)
+    if config.aggregation == "worst":
+        x0.append(float(np.max(start_costs)))
+    elif config.aggregation == "cvar":
+        x0.append(float(np.max(start_costs)))
+        x0 += [0.0] * m
+    solution = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg_start)
+    stats = solver.stats()
+    final = np.asarray(solution["x"]).ravel()[:n]
+    history = tuple(
+        {"iteration": i, "time_s": t_i, "objective": o / scale}
+        for i, (t_i, o) in enumerate(zip(recorder.times, recorder.objectives, strict=True))
+    )
+    return StartResult(
+        start_z=tuple(float(v) for v in start),
+        final_z=tuple(float(v) for v in final),
+        smooth_objective=float(solution["f"]) / scale,
+        return_status=str(stats.get("return_status", "")),
+        success=bool(stats.get("success", False)),
+        iterations=int(stats.get("iter_count", len(history))),
+        history=history,
+        feasible_points=tuple(tuple(float(v) for v in p[:n]) for p in recorder.points),
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -1247,6 +1486,9 @@ class TuningResult:
     #: (mrba_tune.control.stability.robustness_map:
     #: spectral radius over drive bandwidth x delay x observer input, on the tuning's plant)
     robustness_map: dict[str, list[dict[str, Any]]] = dataclasses.field(default_factory=dict)
+    #: how the smooth objective was evaluated: {"kind": "compiled" | "interpreted",
+    #: "proposed": "...", "pid": "..."} (the C compiler and cached library, or why not)
+    backend: dict[str, str] = dataclasses.field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return {"schema": "mrba-tune/tuning/1", **dataclasses.asdict(self)}
@@ -1254,7 +1496,7 @@ class TuningResult:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TuningResult:
         names = [f.name for f in dataclasses.fields(cls)]
-        optional = {"robustness_map"}
+        optional = {"robustness_map", "backend"}
         missing = [n for n in names if n not in data and n not in optional]
         if missing:
             raise ConfigError(f"tuning result: keys {missing} missing")
@@ -1302,6 +1544,9 @@ class _ControllerOutcome:
     sweep: dict[str, Any]
     history: list[dict[str, Any]]
     message: str
+    backend: str = "interpreted"  # how the smooth objective was evaluated
+    backend_detail: str = ""
+    timing_s: dict[str, float] = field(default_factory=dict)  # sweep, build, ipopt, resimulate
 
 
 def _tune_controller(
@@ -1318,6 +1563,7 @@ def _tune_controller(
     progress: _Progress | None,
     start_z: Array | None = None,
     sweep: bool = True,
+    compiler: str | None = "auto",
 ) -> _ControllerOutcome:
     vmap = variable_map(config, controller, base)
     plant = setup.plant.replace(controller=controller)
@@ -1338,6 +1584,8 @@ def _tune_controller(
             f"{controller}: sweep of {len(points)} gain sets on the exact simulator",
             len(points),
         )
+    clock = time.perf_counter()
+    timing: dict[str, float] = {}
     rows = evaluate_exact(
         setup,
         [gain_set(p) for p in points],
@@ -1376,8 +1624,11 @@ def _tune_controller(
     starts = [points[i] for i in order[: config.starts]]
     if progress is not None:
         progress.phase(f"{controller}: building the CasADi loop over {len(padded.names)} walks")
-    objective = build_objective(vmap, plant, config, padded)
+    timing["sweep"], clock = time.perf_counter() - clock, time.perf_counter()
+    objective = build_objective(vmap, plant, config, padded, compiler)
+    timing["build"], clock = time.perf_counter() - clock, time.perf_counter()
     if progress is not None:
+        progress.phase(f"{controller}: objective {objective.backend} ({objective.backend_detail})")
         progress.phase(
             f"{controller}: IPOPT from {len(starts)} start(s), at most {config.max_iterations} "
             "iterations each",
@@ -1390,13 +1641,17 @@ def _tune_controller(
         analysis,
         radius,
         on_iteration=(lambda: progress.update(1)) if progress is not None else None,
+        workers=workers if scheduler is None else 1,
+        compiler=compiler,
     )
     # Honest choice: re-simulate every optimum (and the best start) exactly, keep the best
     # stable point that passes the linear checks.
     if progress is not None:
         progress.phase(f"{controller}: re-simulating the IPOPT optima exactly")
     candidates = [np.array(r.final_z) for r in results]
+    timing["ipopt"], clock = time.perf_counter() - clock, time.perf_counter()
     candidate_rows = evaluate_exact(setup, [gain_set(c) for c in candidates], 1, None)
+    timing["resimulate"] = time.perf_counter() - clock
     best_z, best_cost = starts[0], float(exact[order[0]])
     best_key = (bool(saturation[order[0]] > 0), best_cost)
     converged = False
@@ -1437,7 +1692,17 @@ def _tune_controller(
     statuses = ", ".join(r.return_status for r in results)
     message = f"{controller}: IPOPT {statuses}"
     return _ControllerOutcome(
-        vmap, best_z, best_cost, converged, budget_exhausted, sweep_table, history, message
+        vmap,
+        best_z,
+        best_cost,
+        converged,
+        budget_exhausted,
+        sweep_table,
+        history,
+        message,
+        objective.backend,
+        objective.backend_detail,
+        timing,
     )
 
 
@@ -1485,6 +1750,7 @@ def tune(
     progress: bool = False,
     arm: Any = None,
     observer_input: str | None = None,
+    compiler: str | None = "auto",
 ) -> tuple[TuningResult, GainSet, GainSet]:
     """Tune the proposed controller and the PID baseline; evaluate both honestly.
 
@@ -1513,6 +1779,10 @@ def tune(
         The settings file's ``simulation.observer_input``: the tuned gains' observer input
         unless the tuning config sets ``loop.observer_input`` (default "applied"); also applied
         to the default base (paper) gains.
+    compiler : str, optional
+        C compiler of the smooth objective: ``"auto"`` (``$CC``, gcc, cc or clang if present),
+        a name or path, or ``"none"`` for CasADi's interpreter. The result's ``backend`` says
+        which evaluated it.
 
     Returns
     -------
@@ -1591,8 +1861,11 @@ def tune(
                 workers,
                 scheduler,
                 reporter,
+                compiler=compiler,
             )
             timing[f"tune_{controller}"] = time.perf_counter() - stage
+            for part, seconds in outcomes[controller].timing_s.items():
+                timing[f"tune_{controller}_{part}"] = seconds
         proposed, pid = outcomes["proposed"], outcomes["pid"]
         if proposed.converged and pid.converged:
             status = STATUS_CONVERGED
@@ -1648,6 +1921,7 @@ def tune(
             analysis,
             {"proposed": radius, "pid": pid_radius},
             outcomes,
+            compiler,
         )
         timing["cross_validation"] = time.perf_counter() - stage
         stage = time.perf_counter()
@@ -1690,8 +1964,18 @@ def tune(
         sensitivity=sensitivity,
         timing_s=timing,
         robustness_map=maps,
+        backend=_backend_summary(outcomes),
     )
     return result, tuned_gains, pid_gains
+
+
+def _backend_summary(outcomes: dict[str, _ControllerOutcome]) -> dict[str, str]:
+    """How the smooth objective was evaluated: ``kind`` ``compiled`` (every controller's) or
+    ``interpreted``, and the detail per controller."""
+    kinds = {o.backend for o in outcomes.values()}
+    summary = {"kind": "compiled" if kinds == {"compiled"} else "interpreted"}
+    summary.update({c: f"{o.backend} ({o.backend_detail})" for c, o in outcomes.items()})
+    return summary
 
 
 def _cpu_count() -> int:
@@ -1735,6 +2019,7 @@ def _cross_validate(
     analysis: LinearAnalysis,
     radii: dict[str, float],
     outcomes: dict[str, _ControllerOutcome],
+    compiler: str | None = "auto",
 ) -> list[dict[str, Any]]:
     """k-fold CV: re-optimise on k-1 folds, warm-started at the full-set optimum (no sweep, one
     third of the iteration budget, at least 5), and score the left-out fold exactly."""
@@ -1768,6 +2053,7 @@ def _cross_validate(
                 None,
                 start_z=outcomes[controller].best_z,
                 sweep=False,
+                compiler=compiler,
             )
             gains = outcome.vmap.gain_set(outcome.vmap.natural(outcome.best_z), base, {})
             scored = evaluate_exact(dataclasses.replace(setup, trajectories=tuple(test)), [gains])
@@ -1936,6 +2222,7 @@ def run_tuning(
     trajectory_options: dict[str, Any] | None = None,
     arm: Any = None,
     observer_input: str | None = None,
+    compiler: str | None = "auto",
 ) -> TuningJob:
     """Load the model, trajectories and tuning config from files and run :func:`tune`.
 
@@ -1993,6 +2280,7 @@ def run_tuning(
         progress=progress,
         arm=arm,
         observer_input=observer_input,
+        compiler=compiler,
     )
     return TuningJob(
         result,
