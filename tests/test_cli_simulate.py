@@ -38,6 +38,7 @@ def files(tmp_path: Path) -> dict[str, Path]:
 
 def test_simulate_writes_metrics_and_report(files: dict[str, Path]) -> None:
     out, report = files["dir"] / "metrics.json", files["dir"] / "report"
+    other = write_walk(files["dir"] / "other.csv", 1.1, speed_m_s=0.4)
     code = main(
         [
             "simulate",
@@ -45,6 +46,7 @@ def test_simulate_writes_metrics_and_report(files: dict[str, Path]) -> None:
             str(files["model"]),
             "--trajectory",
             str(files["walk"]),
+            str(other),
             "--out",
             str(out),
             "--report",
@@ -54,23 +56,29 @@ def test_simulate_writes_metrics_and_report(files: dict[str, Path]) -> None:
     assert code == 0
     data = json.loads(out.read_text())
     assert data["schema"] == "mrba-tune/metrics/1"
-    (run,) = data["runs"]
+    run, _ = data["runs"]
     assert run["controller"] == "proposed" and run["trajectory"] == "walk"
     # Known by construction of the walk: 1.2 s at 200 Hz (240 samples), and the pelvis path is
     # the ramped 0.6 m/s forward motion (0.3 s still, 0.5 s ramp, then steady), 0.6 * (1.2 -
     # 0.3 - 0.25) = 0.39 m, plus the 2 cm lateral sway (within the light smoothing's tolerance).
     assert run["duration_s"] == pytest.approx(240 / RATE_HZ)
     assert run["human_path_m"] == pytest.approx(0.39, abs=0.02)
-    # a single run: the pooled summary is the run's own numbers
-    for key in ("mean_abs_ex_cm", "max_abs_ey_cm", "rms_error_cm"):
-        assert data["summary"]["proposed"][key] == pytest.approx(run[key], rel=1e-12)
     assert 0.0 < run["mean_abs_ex_cm"] <= run["max_abs_ex_cm"] < 5.0
     assert run["stable"] is True
     assert data["comparison_runs"][0]["controller"] == "pid"
     assert set(data["summary"]) == {"proposed", "pid"}
-    assert data["provenance"]["model_sha256"] and "pid_baseline" in data["provenance"]
+    assert data["provenance"]["model_sha256"]
+    # leave-one-out: each walk's PID was tuned on the other walk, and the file says so
+    baseline = data["provenance"]["pid_baseline"]
+    assert baseline["method"] == "leave-one-out"
+    assert [(w["trajectory"], w["tuned_on"], w["in_sample"]) for w in baseline["per_walk"]] == [
+        ("walk", ["other"], False),
+        ("other", ["walk"], False),
+    ]
     html = (report / "simulation.html").read_text()
     assert 'id="table-1"' in html and 'id="fig5-walk"' in html and 'id="fig6-walk"' in html
+    assert 'id="pid-tuned-on"' in html and "training numbers" not in html
+    assert "never on the walk it is reported on" in html
     assert (report / "simulation.pdf").stat().st_size > 1000
 
 
@@ -181,3 +189,49 @@ def test_table_1_rows_follow_the_papers_layout() -> None:
     pid_ex, proposed_ex = summary["pid"]["mean_abs_ex_cm"], summary["proposed"]["mean_abs_ex_cm"]
     assert rows[0][5] == f"{100 * (pid_ex - proposed_ex) / pid_ex:.1f} %"
     assert rows[0][7] == "1.79 / 0.28" and rows[1][8] == "9.16 / 1.73"
+
+
+def test_one_walk_without_pid_training_is_refused_with_the_fix(
+    files: dict[str, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["simulate", "--model", str(files["model"]), "--trajectory", str(files["walk"])]
+    assert main(argv) == 3
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    assert "--pid-training" in err and "--pid-gains" in err and str(files["walk"]) in err
+    # --controller pid without gains needs a baseline too
+    assert main([*argv, "--controller", "pid", "--no-compare"]) == 3
+
+
+def test_pid_training_and_pid_gains(
+    files: dict[str, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    from mrba_tune.tune.pid_baseline import pid_gain_set
+
+    training = write_walk(files["dir"] / "training.csv", 1.1, speed_m_s=0.5)
+    argv = ["simulate", "--model", str(files["model"]), "--trajectory", str(files["walk"])]
+    assert main([*argv, "--pid-training", str(training), "--ideal-sensors"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    baseline = data["provenance"]["pid_baseline"]
+    assert baseline["method"] == "training walks" and baseline["trajectories"] == ["training"]
+    assert baseline["per_walk"] == [
+        {**baseline["per_walk"][0], "trajectory": "walk", "tuned_on": ["training"]}
+    ]
+    assert baseline["per_walk"][0]["in_sample"] is False
+    # the reported walk as its own training walk: allowed, but marked in-sample
+    assert main([*argv, "--pid-training", str(files["walk"]), "--ideal-sensors"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["provenance"]["pid_baseline"]["per_walk"][0]["in_sample"] is True
+    # a PID gain file: no tuning, its gains on every walk
+    pid_file = files["dir"] / "pid.yaml"
+    save_gains(pid_gain_set(20.0, 40.0), pid_file)
+    assert main([*argv, "--pid-gains", str(pid_file), "--ideal-sensors"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert "pid_baseline" not in data["provenance"] and data["provenance"]["pid_gains_sha256"]
+    assert data["comparison_runs"][0]["controller"] == "pid"
+    proposed = files["dir"] / "proposed.yaml"
+    save_gains(paper_gains(), proposed)
+    assert main([*argv, "--pid-gains", str(proposed)]) == 3
+    assert "needs a PID gain file" in capsys.readouterr().err
+    both = [*argv, "--pid-gains", str(pid_file), "--pid-training", str(training)]
+    assert main(both) == 2

@@ -1,11 +1,17 @@
 """Simulate the closed loop on human trajectories and write the metrics (and a report page).
 
 Without --gains the paper's gains are used (Q = diag(200, 200), R = I, beta = 1, 200/3 at
-200 Hz, discrete observer form). With --controller pid and no --gains, the PID baseline is tuned
-on the given trajectories by the documented grid search of mrba_tune.tune.pid_baseline. Unless
---no-compare is given, the other controller is simulated too (the PID baseline next to the
-proposed controller, the paper's gains next to a PID) for Table 1 and Fig. 6; its runs are in
-the metrics file under "comparison_runs". Without --out the metrics JSON goes to stdout.
+200 Hz, discrete observer form). With --controller pid and no --gains, the PID baseline is
+simulated. Unless --no-compare is given, the other controller is simulated too (the PID baseline
+next to the proposed controller, the paper's gains next to a PID) for Table 1 and Fig. 6; its
+runs are in the metrics file under "comparison_runs". Without --out the metrics JSON goes to
+stdout.
+
+The PID baseline is never tuned on the walk it is reported on: by default leave-one-out (the
+PID of each walk is the documented grid search of mrba_tune.tune.pid_baseline on the other
+walks; needs two walks or more), or tuned once on --pid-training walks, or read from
+--pid-gains. The metrics file's provenance.pid_baseline.per_walk and the report say which walks
+each PID was tuned on, and mark a walk that is also a training walk as in-sample.
 
 Exit codes: 0 also when a run goes unstable (the metrics say "stable": false); 3 for a bad
 model, gain or trajectory file, or a set-point outside the arm's reach.
@@ -17,6 +23,7 @@ import argparse
 import dataclasses
 import json
 import sys
+from typing import Any
 
 from mrba_tune.cli._arguments import (
     add_trajectory_arguments,
@@ -39,6 +46,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     add_trajectory_arguments(parser)
     parser.add_argument("--gains", metavar="GAINS.yaml", help="gain file (default: paper gains)")
+    baseline = parser.add_mutually_exclusive_group()
+    baseline.add_argument(
+        "--pid-training",
+        nargs="+",
+        metavar="TRAJ",
+        help="walks the PID baseline is tuned on, once for all reported walks (default: "
+        "leave-one-out over the --trajectory walks: each walk's PID tuned on the others)",
+    )
+    baseline.add_argument(
+        "--pid-gains",
+        metavar="GAINS.yaml",
+        help="a PID gain file used as the baseline on every walk (no tuning)",
+    )
     parser.add_argument(
         "--controller",
         choices=("proposed", "pid"),
@@ -104,8 +124,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
     from mrba_tune import __version__
     from mrba_tune.control.gains import load_gains
     from mrba_tune.data.trajectories import load_trajectory
@@ -113,6 +131,7 @@ def run(args: argparse.Namespace) -> int:
     from mrba_tune.ident.motor_model import MotorModel
     from mrba_tune.plant.drive import drive_from_setting
     from mrba_tune.plant.settings import load_settings_file
+    from mrba_tune.progress import Progress
     from mrba_tune.report.provenance import command_line
     from mrba_tune.sim.closed_loop import run_simulation_study
     from mrba_tune.sim.metrics import metrics_report
@@ -134,23 +153,22 @@ def run(args: argparse.Namespace) -> int:
     for path, trajectory in zip(args.trajectory, trajectories, strict=True):
         for note in trajectory.notes:  # what the reader decided: unit, pelvis, trimming, ...
             print(f"{path}: {note}", file=sys.stderr)
-    with (
-        tqdm(
-            total=len(trajectories),
-            desc="simulate",
-            unit="trajectory",
-            file=sys.stderr,
-            disable=None,
-        ) as bar,
-        tqdm(desc="PID baseline grid", unit="gain set", file=sys.stderr, disable=None) as grid,
-    ):
+    chosen = args.controller or (gains.controller if gains is not None else "proposed")
+    compare = not args.no_compare
+    need_baseline = (chosen == "pid" and gains is None) or (chosen == "proposed" and compare)
+    with Progress("simulate") as progress:
+        baseline = None
+        if need_baseline:
+            baseline = _pid_baseline(args, trajectories, model, robot, arm, gains, start, progress)
+        progress.phase(f"{len(trajectories)} trajectories")
         study = run_simulation_study(
             trajectories,
             model,
             gains=gains,
             gains_source=f"gain file {args.gains}" if args.gains else "",
             controller=args.controller,
-            compare=not args.no_compare,
+            compare=compare,
+            pid_baseline=baseline,
             robot=robot,
             arm=arm,
             delay_samples=args.delay_samples,
@@ -158,8 +176,6 @@ def run(args: argparse.Namespace) -> int:
             substeps=args.substeps,
             start=start,
             observer_input=observer_input,
-            progress=bar,
-            baseline_progress=grid,
         )
     provenance = {
         "toolkit_version": __version__,
@@ -181,6 +197,11 @@ def run(args: argparse.Namespace) -> int:
         provenance["settings_sha256"] = sha256_file(args.settings)
     if args.gains:
         provenance["gains_sha256"] = sha256_file(args.gains)
+    if args.pid_gains:
+        provenance["pid_gains"] = args.pid_gains
+        provenance["pid_gains_sha256"] = sha256_file(args.pid_gains)
+    if args.pid_training:
+        provenance["pid_training"] = {path: sha256_file(path) for path in args.pid_training}
     if study.baseline is not None:
         provenance["pid_baseline"] = study.baseline
     metrics = metrics_report(study.results, study.comparison, provenance)
@@ -191,6 +212,10 @@ def run(args: argparse.Namespace) -> int:
         inputs: dict[str, object] = {"motor model": args.model, "trajectory": list(args.trajectory)}
         if args.gains:
             inputs["gain file"] = args.gains
+        if args.pid_gains:
+            inputs["PID gain file"] = args.pid_gains
+        if args.pid_training:
+            inputs["PID training walk"] = list(args.pid_training)
         report = simulation_report(study, inputs, command_line())
     print(
         f"simulated: {study.gains_source or 'gains'} ({study.controller}), LESO fed "
@@ -224,6 +249,65 @@ def run(args: argparse.Namespace) -> int:
         html, pdf = report.write(args.report, "simulation")
         print(f"report written to {html} and {pdf}", file=sys.stderr)
     return 0
+
+
+def _pid_baseline(
+    args: argparse.Namespace,
+    trajectories: list[Any],
+    model: Any,
+    robot: Any,
+    arm: Any,
+    gains: Any,
+    start: str,
+    progress: Any,
+) -> Any:
+    """The PID baseline, from --pid-gains, tuned on --pid-training, or leave-one-out."""
+    from mrba_tune.control.gains import load_gains
+    from mrba_tune.data.trajectories import load_trajectory
+    from mrba_tune.errors import ConfigError
+    from mrba_tune.sim.closed_loop import PidBaseline
+    from mrba_tune.tune.pid_baseline import DEFAULT_KI_GRID, DEFAULT_KP_GRID, held_out_pid_baseline
+
+    if args.pid_gains:
+        pid = load_gains(args.pid_gains)
+        if pid.controller != "pid":
+            raise ConfigError(
+                f"{args.pid_gains}: --pid-gains needs a PID gain file, found controller "
+                f"'{pid.controller}'"
+            )
+        return PidBaseline((pid,), source=f"PID gain file {args.pid_gains}")
+    training = None
+    rate_hz = gains.sample_rate_hz if gains is not None else robot.controller_rate_hz
+    if args.pid_training:
+        options = trajectory_options(args)
+        training = [
+            load_trajectory(path, sample_rate_hz=rate_hz, **options)  # type: ignore[arg-type]
+            for path in args.pid_training
+        ]
+    elif len(trajectories) < 2:
+        raise ConfigError(
+            f"{args.trajectory[0]}: one walk, so no other walk to tune the PID baseline on; "
+            "give --pid-training WALK... (walks not reported), --pid-gains GAINS.yaml, or "
+            "--no-compare"
+        )
+    if args.delay_samples is not None:
+        robot = dataclasses.replace(robot, delay_samples=args.delay_samples)
+    setpoint = (gains.setpoint_x_m, gains.setpoint_y_m) if gains is not None else (0.5, 0.0)
+    how = "on the --pid-training walks" if training else "leave-one-out"
+    progress.phase(f"PID baseline grid ({how})", len(DEFAULT_KP_GRID) * len(DEFAULT_KI_GRID))
+    return held_out_pid_baseline(
+        trajectories,
+        model,
+        robot,
+        arm,
+        training=training,
+        setpoint_x_m=setpoint[0],
+        setpoint_y_m=setpoint[1],
+        ideal_sensors=args.ideal_sensors,
+        substeps=args.substeps,
+        start=start,
+        progress=progress.update,
+    )
 
 
 def _cm(value: float | None) -> str:

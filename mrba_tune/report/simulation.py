@@ -92,12 +92,16 @@ def simulation_report(
         "and a fixed-rate controller. Errors use the true relative pose after the walking onset."
     )
     if study.baseline is not None:
-        report.paragraph(
-            "PID baseline: grid search of mrba_tune.tune.pid_baseline (same objective, data, "
-            "simulator and limits as the proposed controller; the grid is tuned on the "
-            "trajectories shown here, so these are training numbers). "
-            f"{study.baseline.get('note', '')}"
-        )
+        text, css = pid_baseline_text(study.baseline)
+        report.paragraph(text, css)
+        rows = pid_tuned_on_rows(study.baseline)
+        if rows:
+            report.table(
+                ["walk reported", "PID tuned on", "kp [1/s]", "ki [1/s^2]", "held out"],
+                rows,
+                caption="The PID baseline of each walk and the walks it was tuned on.",
+                table_id="pid-tuned-on",
+            )
     if study.baseline is not None and study.baseline.get("candidates"):
         report.table(
             ["kp [1/s]", "ki [1/s^2]", "stable", "mean square error [cm^2]", "saturated [s]"],
@@ -113,20 +117,19 @@ def simulation_report(
                 ]
                 for c in study.baseline["candidates"]
             ],
-            caption="PID baseline grid on the training trajectories (kd and the derivative filter "
-            "fixed).",
+            caption="PID baseline grid on the training walks (kd and the derivative filter fixed).",
             table_id="pid-baseline-grid",
         )
     report.table(
         ["controller", "source", "gains"],
         [
-            [study.controller, study.gains_source, _gains_text(study.gains)],
+            [study.controller, study.gains_source, _gains_cell(study, study.gains)],
             *(
                 [
                     [
                         study.comparison[0].controller,
                         study.comparison_source,
-                        _gains_text(study.comparison_gains),
+                        _gains_cell(study, study.comparison_gains),
                     ]
                 ]
                 if study.comparison and study.comparison_gains is not None
@@ -245,6 +248,62 @@ def simulation_report(
         )
     add_provenance(report, command=command, inputs=dict(inputs or {}))
     return report
+
+
+def pid_baseline_text(record: Mapping[str, Any]) -> tuple[str, str]:
+    """A paragraph on how the PID baseline was tuned, and its css class ("" or "warn").
+
+    ``record`` is the baseline record (:attr:`SimulationStudy.baseline`, the metrics file's
+    ``provenance.pid_baseline``): it names, for each walk reported, the walks its PID was
+    tuned on.
+    """
+    per_walk = list(record.get("per_walk") or [])
+    method = record.get("method")
+    head = (
+        "PID baseline: grid search of mrba_tune.tune.pid_baseline (same objective, simulator "
+        "and limits as the proposed controller), "
+    )
+    inside = [str(w.get("trajectory")) for w in per_walk if w.get("in_sample")]
+    if method == "leave-one-out":
+        text = head + (
+            "leave-one-out: the PID of each walk is tuned on the other walks, never on the "
+            "walk it is reported on, so its numbers are held out."
+        )
+    elif method == "training walks":
+        names = ", ".join(str(n) for n in record.get("trajectories", []))
+        text = head + f"tuned once on the training walks {names}. {record.get('note', '')}"
+    else:  # a record from before the held-out baseline: tuned on the walks it reports
+        return (
+            head + "tuned on the trajectories shown here, so these are training numbers. "
+            f"{record.get('note', '')}",
+            "warn",
+        )
+    if inside:
+        return (
+            text + f" In-sample (training numbers): {', '.join(inside)}, also a training walk.",
+            "warn",
+        )
+    return text + (" Every walk reported is held out." if per_walk else ""), ""
+
+
+def pid_tuned_on_rows(record: Mapping[str, Any]) -> list[list[str]]:
+    """Rows (walk, PID tuned on, kp, ki, held out) of a baseline record's ``per_walk``."""
+    return [
+        [
+            str(w.get("trajectory")),
+            ", ".join(str(n) for n in w.get("tuned_on", [])),
+            f"{float(w['kp']):g}",
+            f"{float(w['ki']):g}",
+            "NO (in-sample)" if w.get("in_sample") else "yes",
+        ]
+        for w in record.get("per_walk") or []
+    ]
+
+
+def _gains_cell(study: SimulationStudy, gains: Any) -> str:
+    if study.pid_gains and gains is not None and gains.controller == "pid":
+        return "one PID a walk (leave-one-out): see the table of the walks each was tuned on"
+    return _gains_text(gains)
 
 
 def _gains_text(gains: Any) -> str:

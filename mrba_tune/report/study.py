@@ -608,6 +608,19 @@ def metrics_section(report: Report, metrics: Any, source: str) -> None:
         caption=f"Per-run metrics from {source}.",
         table_id=METRICS_RUNS_ID,
     )
+    baseline = metrics.provenance.get("pid_baseline")
+    if isinstance(baseline, dict):
+        from mrba_tune.report.simulation import pid_baseline_text, pid_tuned_on_rows
+
+        text, css = pid_baseline_text(baseline)
+        report.paragraph(f"{text} (From {source}.)", css)
+        rows = pid_tuned_on_rows(baseline)
+        if rows:
+            report.table(
+                ["walk reported", "PID tuned on", "kp [1/s]", "ki [1/s^2]", "held out"],
+                rows,
+                caption=f"The PID baseline of each walk in {source} and the walks it was tuned on.",
+            )
     recorded = getattr(metrics, "provenance", None) or {}
     settings = [
         f"{key}: {recorded[key]}"

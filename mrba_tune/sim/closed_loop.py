@@ -63,7 +63,6 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
-from dataclasses import replace as dataclasses_replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -723,6 +722,53 @@ def simulate_batch(
     -------
     BatchSimulationResult
     """
+    n_traj = len(trajectories)
+    rows = [(g, t) for g in range(len(gain_sets)) for t in range(n_traj)]
+    results = simulate_pairs(
+        trajectories,
+        model,
+        gain_sets,
+        rows,
+        robot,
+        arm,
+        ideal_sensors=ideal_sensors,
+        quantise_arm=quantise_arm,
+        quantise_wheel_encoders=quantise_wheel_encoders,
+        delay_samples=delay_samples,
+        substeps=substeps,
+        divergence_error_m=divergence_error_m,
+        start=start,
+        observer_input=observer_input,
+        record=record,
+    )
+    return BatchSimulationResult(
+        tuple(tuple(results[g * n_traj : (g + 1) * n_traj]) for g in range(len(gain_sets)))
+    )
+
+
+def simulate_pairs(
+    trajectories: Sequence[TrajectoryLike],
+    model: MotorModel,
+    gain_sets: Sequence[GainSet],
+    pairs: Sequence[tuple[int, int]],
+    robot: RobotConfig | None = None,
+    arm: ArmGeometry | None = None,
+    *,
+    ideal_sensors: bool = False,
+    quantise_arm: bool | None = None,
+    quantise_wheel_encoders: bool | None = None,
+    delay_samples: int | None = None,
+    substeps: int = DEFAULT_SUBSTEPS,
+    divergence_error_m: float = DEFAULT_DIVERGENCE_ERROR_M,
+    start: str = "rest",
+    observer_input: str | None = None,
+    record: str | Sequence[str] = "metrics",
+) -> list[SimulationResult]:
+    """Simulate the chosen (gain set index, trajectory index) ``pairs`` in one batch.
+
+    :func:`simulate_batch` with the rows chosen: e.g. each walk with its own gain set. Returns
+    one result a pair, in the order of ``pairs``.
+    """
     if isinstance(record, str):
         if record not in ("metrics", "full"):
             raise ConfigError(f"record must be 'metrics' or 'full', found {record!r}")
@@ -736,6 +782,11 @@ def simulate_batch(
         names = ("time_s", *(name for name in record if name != "time_s"))
     if not trajectories:
         raise BadInputError("no trajectories given")
+    if not pairs:
+        raise BadInputError("no gain sets given")
+    for g, t in pairs:
+        if not (0 <= g < len(gain_sets) and 0 <= t < len(trajectories)):
+            raise ConfigError(f"pair ({g}, {t}) names no gain set and trajectory")
     robot = robot if robot is not None else RobotConfig()
     arm = arm if arm is not None else ArmGeometry()
     n_d = robot.delay_samples if delay_samples is None else delay_samples
@@ -748,23 +799,19 @@ def simulate_batch(
     )
     plant = Plant.build(model, robot, arm, delay_samples=n_d, substeps=substeps)
     humans = [_check_trajectory(t, robot.controller_rate_hz) for t in trajectories]
-    n_gains, n_traj = len(gain_sets), len(humans)
-    batch = n_gains * n_traj
+    batch = len(pairs)
     parameters = ControllerParameters.from_gains(
-        [g for g in gain_sets for _ in range(n_traj)],  # row = g * n_traj + t
-        observer_input=observer_input,
-        delay_samples=n_d,
+        [gain_sets[g] for g, _ in pairs], observer_input=observer_input, delay_samples=n_d
     )
-    lengths = np.array([h.pose.shape[0] for h in humans] * n_gains)
+    lengths = np.array([humans[t].pose.shape[0] for _, t in pairs])
     steps = int(lengths.max())
     human_pose = np.zeros((steps, batch, 3))
     human_velocity = np.zeros((steps, batch, 2))
-    for g in range(n_gains):
-        for t, human in enumerate(humans):
-            row, n = g * n_traj + t, human.pose.shape[0]
-            human_pose[:n, row] = human.pose
-            human_pose[n:, row] = human.pose[-1]
-            human_velocity[:n, row] = human.velocity
+    for row, (_, t) in enumerate(pairs):
+        human, n = humans[t], humans[t].pose.shape[0]
+        human_pose[:n, row] = human.pose
+        human_pose[n:, row] = human.pose[-1]
+        human_velocity[:n, row] = human.velocity
     setpoint = parameters.setpoint_m
     h = plant.sample_period_s
     series = {name: np.zeros((steps, batch, *SERIES[name])) for name in names}
@@ -863,25 +910,21 @@ def simulate_batch(
                     for f in fields(ControllerState)
                 )
             )
-    runs = []
-    for g, gains in enumerate(gain_sets):
-        row_results = []
-        for t, human in enumerate(humans):
-            row = g * n_traj + t
-            n = int(done[row])
-            row_results.append(
-                _result(
-                    human,
-                    gains.controller,
-                    robot.controller_rate_hz,
-                    n_d,
-                    ideal_sensors,
-                    reasons[row],
-                    {name: values[:n, row] for name, values in series.items()},
-                )
+    results = []
+    for row, (g, t) in enumerate(pairs):
+        n = int(done[row])
+        results.append(
+            _result(
+                humans[t],
+                gain_sets[g].controller,
+                robot.controller_rate_hz,
+                n_d,
+                ideal_sensors,
+                reasons[row],
+                {name: values[:n, row] for name, values in series.items()},
             )
-        runs.append(tuple(row_results))
-    return BatchSimulationResult(tuple(runs))
+        )
+    return results
 
 
 # --------------------------------------------------------------------------------------------
@@ -890,12 +933,61 @@ def simulate_batch(
 
 
 @dataclass(frozen=True)
+class PidBaseline:
+    """The PID gains a simulation study compares with, and the walks they were tuned on.
+
+    Built by the caller (:func:`mrba_tune.tune.pid_baseline.held_out_pid_baseline`, or one
+    gain set from a file), so that the runs reported are not the runs the PID was tuned on.
+
+    Attributes
+    ----------
+    gains : tuple of GainSet
+        One PID gain set for every reported walk (in their order), or a single one for all.
+    trained_on : tuple of tuple of str
+        For each reported walk, the names of the walks its PID was tuned on; empty for gains
+        given from a file.
+    in_sample : tuple of bool
+        For each reported walk, whether it is among the walks its PID was tuned on (then its
+        PID numbers are training numbers); empty for gains given from a file.
+    source : str
+        Where the gains came from, for reports.
+    record : dict or None
+        The tuning record (grid, notes, per-walk choice) for the metrics file.
+    """
+
+    gains: tuple[GainSet, ...]
+    trained_on: tuple[tuple[str, ...], ...] = ()
+    in_sample: tuple[bool, ...] = ()
+    source: str = ""
+    record: dict[str, Any] | None = None
+
+    def gains_for(self, walks: int) -> tuple[GainSet, ...]:
+        """One gain set a walk, checked against the number of walks reported."""
+        if not self.gains:
+            raise ConfigError("PID baseline: no gain set")
+        if any(g.controller != "pid" for g in self.gains):
+            raise ConfigError(f"{self.source or 'PID baseline'}: the gain set is not a PID")
+        if len(self.gains) == 1:
+            return self.gains * walks
+        if len(self.gains) != walks:
+            raise ConfigError(
+                f"PID baseline: {len(self.gains)} gain sets for {walks} walks; give one a walk "
+                "or one for all"
+            )
+        return self.gains
+
+
+@dataclass(frozen=True)
 class SimulationStudy:
     """Runs of the chosen controller and, optionally, of the comparison controller.
 
     ``results[i]`` and ``comparison[i]`` are on the same trajectory. ``gains_source`` and
     ``comparison_source`` say where each gain set came from (a file, the paper, the baseline
-    procedure); ``baseline`` is the baseline procedure's record when it was run.
+    procedure); ``baseline`` is the baseline procedure's record when it was run. When the PID
+    differs from walk to walk (leave-one-out), ``pid_gains[i]`` is the PID of walk i and
+    ``gains`` or ``comparison_gains`` (whichever is the PID) is the first walk's.
+    ``pid_tuned_on[i]`` names the walks the PID of walk i was tuned on and ``pid_in_sample[i]``
+    says whether walk i is one of them (empty when the PID came from a file or was not run).
     """
 
     controller: str
@@ -911,6 +1003,9 @@ class SimulationStudy:
     battery_voltage_V: float = 24.0
     start: str = "rest"
     observer_input: str = "applied"
+    pid_gains: tuple[GainSet, ...] = ()
+    pid_tuned_on: tuple[tuple[str, ...], ...] = ()
+    pid_in_sample: tuple[bool, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -929,6 +1024,9 @@ class SimulationStudy:
             "battery_voltage_V": self.battery_voltage_V,
             "start": self.start,
             "observer_input": self.observer_input,
+            "pid_gains": [g.to_dict() for g in self.pid_gains],
+            "pid_tuned_on": [list(names) for names in self.pid_tuned_on],
+            "pid_in_sample": list(self.pid_in_sample),
         }
 
     @classmethod
@@ -948,6 +1046,11 @@ class SimulationStudy:
             battery_voltage_V=float(data.get("battery_voltage_V", 24.0)),
             start=str(data.get("start", "rest")),
             observer_input=str(data.get("observer_input", "applied")),
+            pid_gains=tuple(GainSet.from_dict(g) for g in data.get("pid_gains", [])),
+            pid_tuned_on=tuple(
+                tuple(str(n) for n in names) for names in data.get("pid_tuned_on", [])
+            ),
+            pid_in_sample=tuple(bool(b) for b in data.get("pid_in_sample", [])),
         )
 
 
@@ -959,6 +1062,7 @@ def run_simulation_study(
     gains_source: str = "",
     controller: str | None = None,
     compare: bool = True,
+    pid_baseline: PidBaseline | None = None,
     robot: RobotConfig | None = None,
     arm: ArmGeometry | None = None,
     delay_samples: int | None = None,
@@ -967,22 +1071,21 @@ def run_simulation_study(
     start: str = "rest",
     observer_input: str | None = None,
     progress: Any = None,
-    baseline_progress: Any = None,
 ) -> SimulationStudy:
     """Simulate every trajectory with the chosen controller (and the other one to compare).
 
     Gains: ``gains`` if given (its controller must match ``controller`` if both are given);
-    otherwise the paper's gains for ``proposed`` and the PID baseline procedure
-    (:mod:`mrba_tune.tune.pid_baseline`, run on these same trajectories) for ``pid``. With
-    ``compare``,
-    the other controller is simulated too: the PID baseline next to a proposed controller, the
-    paper's gains next to a PID.
+    otherwise the paper's gains for ``proposed`` and ``pid_baseline`` for ``pid``. With
+    ``compare``, the other controller is simulated too: ``pid_baseline`` next to a proposed
+    controller, the paper's gains next to a PID. ``pid_baseline`` is needed whenever a PID
+    baseline is simulated; build it with
+    :func:`mrba_tune.tune.pid_baseline.held_out_pid_baseline` (tuned on walks that are not
+    reported: leave-one-out or a training set) or from a PID gain file. This function never
+    tunes.
 
-    ``progress`` and ``baseline_progress`` (optional) have ``update(n)``: called once a
-    trajectory is done, and as gain sets of the baseline grid are done.
+    ``progress`` (optional) has ``update(n)``: called once the trajectories are done.
     """
     from mrba_tune.control.gains import paper_gains
-    from mrba_tune.tune.pid_baseline import tune_pid_baseline
 
     robot = robot if robot is not None else RobotConfig()
     if not trajectories:
@@ -999,43 +1102,42 @@ def run_simulation_study(
         )
     chosen = controller or (gains.controller if gains is not None else "proposed")
     n_d = robot.delay_samples if delay_samples is None else delay_samples
-    baseline_record: dict[str, Any] | None = None
     setpoint = (gains.setpoint_x_m, gains.setpoint_y_m) if gains is not None else (0.5, 0.0)
     need_baseline = (chosen == "pid" and gains is None) or (chosen == "proposed" and compare)
-    baseline_gains: GainSet | None = None
+    baseline_gains: tuple[GainSet, ...] = ()
     if need_baseline:
-        baseline = tune_pid_baseline(
-            trajectories,
-            model,
-            dataclasses_replace(robot, delay_samples=n_d),
-            arm,
-            setpoint_x_m=setpoint[0],
-            setpoint_y_m=setpoint[1],
-            ideal_sensors=ideal_sensors,
-            substeps=substeps,
-            start=start,
-            progress=None if baseline_progress is None else baseline_progress.update,
-        )
-        baseline_gains, baseline_record = baseline.gains, baseline.to_dict()
+        if pid_baseline is None:
+            raise ConfigError(
+                "a PID baseline is simulated but none was given: tune it on other walks "
+                "(mrba_tune.tune.pid_baseline.held_out_pid_baseline) or give PID gains"
+            )
+        baseline_gains = pid_baseline.gains_for(len(trajectories))
     paper = paper_gains(*setpoint)
-    baseline_source = "PID baseline procedure (mrba_tune.tune.pid_baseline) on these trajectories"
+    baseline_source = pid_baseline.source if pid_baseline is not None else ""
+    per_walk_main: tuple[GainSet, ...]
     if gains is None:
-        gains = paper if chosen == "proposed" else baseline_gains
+        per_walk_main = (paper,) * len(trajectories) if chosen == "proposed" else baseline_gains
         gains_source = "paper gains" if chosen == "proposed" else baseline_source
-    assert gains is not None  # set above for both controllers
-    other: GainSet | None = None
+    else:
+        per_walk_main = (gains,) * len(trajectories)
+    per_walk_other: tuple[GainSet, ...] = ()
     other_source = ""
     if compare:
-        other = baseline_gains if chosen == "proposed" else paper
+        per_walk_other = baseline_gains if chosen == "proposed" else (paper,) * len(trajectories)
         other_source = baseline_source if chosen == "proposed" else "paper gains"
-    gain_sets = [gains] + ([other] if other is not None else [])
-    results: list[SimulationResult] = []
-    comparison: list[SimulationResult] = []
     # One batch for every (gain set, trajectory) pair: the loop is vectorised over the rows.
-    batch = simulate_batch(
+    distinct: list[GainSet] = []
+    pairs: list[tuple[int, int]] = []
+    for per_walk in (per_walk_main, per_walk_other):
+        for t, gain_set in enumerate(per_walk):
+            if gain_set not in distinct:
+                distinct.append(gain_set)
+            pairs.append((distinct.index(gain_set), t))
+    runs = simulate_pairs(
         list(trajectories),
         model,
-        gain_sets,
+        distinct,
+        pairs,
         robot,
         arm,
         ideal_sensors=ideal_sensors,
@@ -1045,22 +1147,36 @@ def run_simulation_study(
         observer_input=observer_input,
         record="full",
     )
-    results = list(batch.runs[0])
-    comparison = list(batch.runs[1]) if other is not None else []
+    results = runs[: len(trajectories)]
+    comparison = runs[len(trajectories) :]
     if progress is not None:
         progress.update(len(trajectories))
+    pid_used = baseline_gains if need_baseline else ()
+    varies = any(g != pid_used[0] for g in pid_used)
+    tuned_on: tuple[tuple[str, ...], ...] = ()
+    in_sample: tuple[bool, ...] = ()
+    if pid_baseline is not None and need_baseline and pid_baseline.trained_on:
+        tuned_on, in_sample = pid_baseline.trained_on, pid_baseline.in_sample
+        if len(tuned_on) == 1:
+            tuned_on = tuned_on * len(trajectories)
+        if len(in_sample) == 1:
+            in_sample = in_sample * len(trajectories)
+    main = per_walk_main[0]
     return SimulationStudy(
         controller=chosen,
-        gains=gains,
+        gains=main,
         gains_source=gains_source,
         results=tuple(results),
-        comparison_gains=other,
+        comparison_gains=per_walk_other[0] if per_walk_other else None,
         comparison_source=other_source,
         comparison=tuple(comparison),
-        baseline=baseline_record,
+        baseline=pid_baseline.record if pid_baseline is not None and need_baseline else None,
         delay_samples=int(n_d),
         ideal_sensors=bool(ideal_sensors),
         battery_voltage_V=float(robot.battery_voltage_V),
         start=start,
-        observer_input=observer_input or gains.observer_input,
+        observer_input=observer_input or main.observer_input,
+        pid_gains=tuple(pid_used) if varies else (),
+        pid_tuned_on=tuned_on,
+        pid_in_sample=in_sample,
     )

@@ -686,6 +686,8 @@ def _run_stages(
     simulate = ["simulate", "--model", str(model), "--trajectory", *map(str, trajectories)]
     simulate += ["--out", str(metrics_paper), "--report", str(out), *sim_flags, *settings_flags]
     simulate += ["--series", str(series_paper)]
+    if len(trajectories) < 2:  # no other walk to hold out: the PID's numbers are in-sample, said so
+        simulate += ["--pid-training", *map(str, trajectories)]
     tune = ["tune", "--model", str(model), "--trajectory", *map(str, study.training)]
     if study.holdout:
         tune += ["--holdout", *map(str, study.holdout)]

@@ -31,7 +31,7 @@ both controllers further).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -42,7 +42,12 @@ from mrba_tune.errors import BadInputError, NumericalError
 from mrba_tune.ident.motor_model import MotorModel
 from mrba_tune.plant.arm import ArmGeometry
 from mrba_tune.plant.robot import RobotConfig
-from mrba_tune.sim.closed_loop import DEFAULT_SUBSTEPS, TrajectoryLike, simulate_batch
+from mrba_tune.sim.closed_loop import (
+    DEFAULT_SUBSTEPS,
+    PidBaseline,
+    TrajectoryLike,
+    simulate_batch,
+)
 
 DEFAULT_KP_GRID = (1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 11.0, 15.0, 20.0, 27.0, 35.0)
 DEFAULT_KI_GRID = (0.0, 2.0, 5.0, 10.0, 20.0, 40.0, 80.0)
@@ -165,103 +170,312 @@ def tune_pid_baseline(
     NumericalError
         If no gain set of the grid is stable on every training trajectory.
     """
-    robot = robot if robot is not None else RobotConfig()
-    if not trajectories:
-        raise BadInputError("PID baseline: no training trajectories")
-    grid = [(float(kp), float(ki)) for kp in kp_grid for ki in ki_grid]
-    if not grid:
-        raise BadInputError("PID baseline: empty gain grid")
-    gain_sets = [
-        pid_gain_set(
-            kp,
-            ki,
-            kd,
-            derivative_filter_hz,
-            sample_rate_hz=robot.controller_rate_hz,
-            setpoint_x_m=setpoint_x_m,
-            setpoint_y_m=setpoint_y_m,
-            limits=limits,
-        )
-        for kp, ki in grid
-    ]
-    h = 1.0 / robot.controller_rate_hz
-    candidates: list[BaselineCandidate] = []
-    for first in range(0, len(gain_sets), chunk_size):
-        chunk = gain_sets[first : first + chunk_size]
-        batch = simulate_batch(
-            trajectories,
-            model,
-            chunk,
-            robot,
-            arm,
-            ideal_sensors=ideal_sensors,
-            substeps=substeps,
-            start=start,
-            record=("error_m", "voltage_saturated", "command_clipped"),
-        )
-        for (kp, ki), runs in zip(grid[first : first + chunk_size], batch.runs, strict=True):
-            stable = all(run.stable for run in runs)
-            squares = [
-                np.sum(run.error_m[run.time_s >= run.walking_onset_s - 1e-12] ** 2, axis=1)
-                for run in runs
-            ]
-            pooled = np.concatenate(squares) * 1e4
-            mse = float(np.mean(pooled)) if stable and pooled.size else None
-            saturation = sum(
-                float(np.count_nonzero(np.any(run.voltage_saturated, axis=1))) * h for run in runs
-            )
-            clipped = sum(float(np.count_nonzero(run.command_clipped)) * h for run in runs)
-            candidates.append(BaselineCandidate(kp, ki, mse, stable, saturation, clipped))
-        if progress is not None:
-            progress(len(chunk))
-    simulated_s = sum((t.time_s.size) * h for t in trajectories)
-    admissible = [
-        c
-        for c in candidates
-        if c.admissible(simulated_s, max_saturation_fraction)
-        and c.mean_square_error_cm2 is not None
-    ]
-    if admissible:
-        best = min(admissible, key=lambda c: _finite_or_inf(c.mean_square_error_cm2))
-        note = (
-            f"kp = {best.kp:g} 1/s, ki = {best.ki:g} 1/s^2: lowest mean square error after onset "
-            f"among {len(admissible)} of {len(candidates)} grid points that are stable and "
-            f"saturate at most {100 * max_saturation_fraction:g} % of the time "
-            f"({best.saturation_s:.2f} s of {simulated_s:.1f} s)"
-        )
-    else:
-        stable_ones = [c for c in candidates if c.stable and c.mean_square_error_cm2 is not None]
-        if not stable_ones:
-            raise NumericalError(
-                "PID baseline: no grid point is stable on every training trajectory; widen the "
-                "grid or check the motor model"
-            )
-        best = min(
-            stable_ones,
-            key=lambda c: (c.saturation_s + c.clipped_s, _finite_or_inf(c.mean_square_error_cm2)),
-        )
-        note = (
-            f"kp = {best.kp:g} 1/s, ki = {best.ki:g} 1/s^2: no grid point saturates less than "
-            f"{100 * max_saturation_fraction:g} % of the time; "
-            f"chosen for the least saturation and clipping ({best.saturation_s:.2f} s, "
-            f"{best.clipped_s:.2f} s), then the error"
-        )
-    chosen = pid_gain_set(
-        best.kp,
-        best.ki,
-        kd,
-        derivative_filter_hz,
-        sample_rate_hz=robot.controller_rate_hz,
+    grid = _GridRun.run(
+        trajectories,
+        model,
+        robot,
+        arm,
+        kp_grid=kp_grid,
+        ki_grid=ki_grid,
+        kd=kd,
+        derivative_filter_hz=derivative_filter_hz,
         setpoint_x_m=setpoint_x_m,
         setpoint_y_m=setpoint_y_m,
         limits=limits,
+        ideal_sensors=ideal_sensors,
+        substeps=substeps,
+        start=start,
+        chunk_size=chunk_size,
+        progress=progress,
     )
-    return BaselineResult(
-        chosen,
-        tuple(candidates),
-        bool(admissible),
-        tuple(str(getattr(t, "name", "")) for t in trajectories),
-        note,
+    return grid.select(range(len(trajectories)), max_saturation_fraction)
+
+
+@dataclass(frozen=True)
+class _WalkOutcome:
+    """One grid point on one walk: what the selection pools over the training walks."""
+
+    sum_square_cm2: float
+    samples: int
+    stable: bool
+    saturation_s: float
+    clipped_s: float
+
+
+@dataclass(frozen=True)
+class _GridRun:
+    """Every grid point simulated on every walk once; any subset of walks can then be chosen."""
+
+    grid: tuple[tuple[float, float], ...]
+    outcomes: tuple[tuple[_WalkOutcome, ...], ...]  # [grid point][walk]
+    names: tuple[str, ...]
+    simulated_s: tuple[float, ...]  # per walk
+    make_gains: Callable[[float, float], GainSet]
+
+    @classmethod
+    def run(
+        cls,
+        trajectories: Sequence[TrajectoryLike],
+        model: MotorModel,
+        robot: RobotConfig | None,
+        arm: ArmGeometry | None,
+        *,
+        kp_grid: Sequence[float],
+        ki_grid: Sequence[float],
+        kd: float,
+        derivative_filter_hz: float,
+        setpoint_x_m: float,
+        setpoint_y_m: float,
+        limits: ControllerLimits | None,
+        ideal_sensors: bool,
+        substeps: int,
+        start: str,
+        chunk_size: int,
+        progress: Callable[[int], None] | None,
+    ) -> _GridRun:
+        robot = robot if robot is not None else RobotConfig()
+        if not trajectories:
+            raise BadInputError("PID baseline: no training trajectories")
+        grid = tuple((float(kp), float(ki)) for kp in kp_grid for ki in ki_grid)
+        if not grid:
+            raise BadInputError("PID baseline: empty gain grid")
+        rate_hz = robot.controller_rate_hz
+
+        def make_gains(kp: float, ki: float) -> GainSet:
+            return pid_gain_set(
+                kp,
+                ki,
+                kd,
+                derivative_filter_hz,
+                sample_rate_hz=rate_hz,
+                setpoint_x_m=setpoint_x_m,
+                setpoint_y_m=setpoint_y_m,
+                limits=limits,
+            )
+
+        gain_sets = [make_gains(kp, ki) for kp, ki in grid]
+        h = 1.0 / rate_hz
+        outcomes: list[tuple[_WalkOutcome, ...]] = []
+        for first in range(0, len(gain_sets), chunk_size):
+            chunk = gain_sets[first : first + chunk_size]
+            batch = simulate_batch(
+                trajectories,
+                model,
+                chunk,
+                robot,
+                arm,
+                ideal_sensors=ideal_sensors,
+                substeps=substeps,
+                start=start,
+                record=("error_m", "voltage_saturated", "command_clipped"),
+            )
+            for runs in batch.runs:
+                row = []
+                for run in runs:
+                    after = run.error_m[run.time_s >= run.walking_onset_s - 1e-12]
+                    row.append(
+                        _WalkOutcome(
+                            float(np.sum(after**2)) * 1e4,
+                            int(after.shape[0]),
+                            bool(run.stable),
+                            float(np.count_nonzero(np.any(run.voltage_saturated, axis=1))) * h,
+                            float(np.count_nonzero(run.command_clipped)) * h,
+                        )
+                    )
+                outcomes.append(tuple(row))
+            if progress is not None:
+                progress(len(chunk))
+        return cls(
+            grid,
+            tuple(outcomes),
+            tuple(str(getattr(t, "name", "")) for t in trajectories),
+            tuple(t.time_s.size * h for t in trajectories),
+            make_gains,
+        )
+
+    def select(self, walks: Iterable[int], max_saturation_fraction: float) -> BaselineResult:
+        """The documented choice (module docstring, steps 4 and 5) pooled over ``walks``."""
+        chosen_walks = list(walks)
+        candidates: list[BaselineCandidate] = []
+        for (kp, ki), row in zip(self.grid, self.outcomes, strict=True):
+            picked = [row[w] for w in chosen_walks]
+            stable = all(o.stable for o in picked)
+            samples = sum(o.samples for o in picked)
+            mse = sum(o.sum_square_cm2 for o in picked) / samples if stable and samples else None
+            saturation = sum(o.saturation_s for o in picked)
+            clipped = sum(o.clipped_s for o in picked)
+            candidates.append(BaselineCandidate(kp, ki, mse, stable, saturation, clipped))
+        simulated_s = sum(self.simulated_s[w] for w in chosen_walks)
+        admissible = [
+            c
+            for c in candidates
+            if c.admissible(simulated_s, max_saturation_fraction)
+            and c.mean_square_error_cm2 is not None
+        ]
+        if admissible:
+            best = min(admissible, key=lambda c: _finite_or_inf(c.mean_square_error_cm2))
+            note = (
+                f"kp = {best.kp:g} 1/s, ki = {best.ki:g} 1/s^2: lowest mean square error after "
+                f"onset among {len(admissible)} of {len(candidates)} grid points that are stable "
+                f"and saturate at most {100 * max_saturation_fraction:g} % of the time "
+                f"({best.saturation_s:.2f} s of {simulated_s:.1f} s)"
+            )
+        else:
+            stable_ones = [
+                c for c in candidates if c.stable and c.mean_square_error_cm2 is not None
+            ]
+            if not stable_ones:
+                raise NumericalError(
+                    "PID baseline: no grid point is stable on every training trajectory; widen "
+                    "the grid or check the motor model"
+                )
+            best = min(
+                stable_ones,
+                key=lambda c: (
+                    c.saturation_s + c.clipped_s,
+                    _finite_or_inf(c.mean_square_error_cm2),
+                ),
+            )
+            note = (
+                f"kp = {best.kp:g} 1/s, ki = {best.ki:g} 1/s^2: no grid point saturates less "
+                f"than {100 * max_saturation_fraction:g} % of the time; "
+                f"chosen for the least saturation and clipping ({best.saturation_s:.2f} s, "
+                f"{best.clipped_s:.2f} s), then the error"
+            )
+        return BaselineResult(
+            self.make_gains(best.kp, best.ki),
+            tuple(candidates),
+            bool(admissible),
+            tuple(self.names[w] for w in chosen_walks),
+            note,
+        )
+
+
+def held_out_pid_baseline(
+    reported: Sequence[TrajectoryLike],
+    model: MotorModel,
+    robot: RobotConfig | None = None,
+    arm: ArmGeometry | None = None,
+    *,
+    training: Sequence[TrajectoryLike] | None = None,
+    kp_grid: Sequence[float] = DEFAULT_KP_GRID,
+    ki_grid: Sequence[float] = DEFAULT_KI_GRID,
+    setpoint_x_m: float = 0.5,
+    setpoint_y_m: float = 0.0,
+    limits: ControllerLimits | None = None,
+    ideal_sensors: bool = False,
+    substeps: int = DEFAULT_SUBSTEPS,
+    start: str = "rest",
+    max_saturation_fraction: float = 0.10,
+    progress: Callable[[int], None] | None = None,
+) -> PidBaseline:
+    """The PID baseline for the walks in ``reported``, tuned on walks that are not reported.
+
+    With ``training``: the procedure (module docstring) runs once on those walks and its gains
+    serve every reported walk. Without it: leave-one-out, the PID of reported walk i is the
+    procedure's choice on the other reported walks (the grid is simulated once on all walks and
+    pooled per choice, so this costs one grid run). A reported walk that is also a training walk
+    (the same samples) is marked in-sample in :attr:`PidBaseline.in_sample`. ``robot``
+    carries the delay the runs use; ``progress`` is called with the number of gain sets done.
+
+    Raises
+    ------
+    BadInputError
+        Leave-one-out with fewer than two walks (give ``training`` or a PID gain set).
+    NumericalError
+        If no grid point is stable on the training walks of some reported walk.
+    """
+    if not reported:
+        raise BadInputError("PID baseline: no trajectories to report")
+    options: dict[str, Any] = dict(
+        kp_grid=kp_grid,
+        ki_grid=ki_grid,
+        kd=DEFAULT_KD_S,
+        derivative_filter_hz=DEFAULT_DERIVATIVE_FILTER_HZ,
+        setpoint_x_m=setpoint_x_m,
+        setpoint_y_m=setpoint_y_m,
+        limits=limits,
+        ideal_sensors=ideal_sensors,
+        substeps=substeps,
+        start=start,
+        chunk_size=20,
+        progress=progress,
+    )
+    names = tuple(str(getattr(t, "name", "")) for t in reported)
+    if training is not None:
+        if not training:
+            raise BadInputError("PID baseline: the training set is empty")
+        grid = _GridRun.run(training, model, robot, arm, **options)
+        result = grid.select(range(len(training)), max_saturation_fraction)
+        in_sample = tuple(any(_same_walk(r, t) for t in training) for r in reported)
+        return PidBaseline(
+            gains=(result.gains,),
+            trained_on=(result.trajectories,) * len(reported),
+            in_sample=in_sample,
+            source="PID baseline procedure (mrba_tune.tune.pid_baseline) on the training walks "
+            + ", ".join(result.trajectories),
+            record={
+                **result.to_dict(),
+                "method": "training walks",
+                "per_walk": _per_walk(names, (result,) * len(reported), in_sample),
+            },
+        )
+    if len(reported) < 2:
+        raise BadInputError(
+            f"PID baseline: only one walk ({names[0]}) and no other walks to tune the PID on; "
+            "give training walks or a PID gain set"
+        )
+    grid = _GridRun.run(reported, model, robot, arm, **options)
+    results = tuple(
+        grid.select([j for j in range(len(reported)) if j != i], max_saturation_fraction)
+        for i in range(len(reported))
+    )
+    in_sample = tuple(
+        any(_same_walk(reported[i], reported[j]) for j in range(len(reported)) if j != i)
+        for i in range(len(reported))
+    )
+    return PidBaseline(
+        gains=tuple(r.gains for r in results),
+        trained_on=tuple(r.trajectories for r in results),
+        in_sample=in_sample,
+        source="PID baseline procedure (mrba_tune.tune.pid_baseline), leave-one-out: each "
+        "walk's PID tuned on the other walks",
+        record={
+            "method": "leave-one-out",
+            "note": "each walk's PID is the procedure's choice on the other walks",
+            "per_walk": _per_walk(names, results, in_sample),
+        },
+    )
+
+
+def _per_walk(
+    names: Sequence[str], results: Sequence[BaselineResult], in_sample: Sequence[bool]
+) -> list[dict[str, Any]]:
+    out = []
+    for name, result, inside in zip(names, results, in_sample, strict=True):
+        pid = result.gains.pid
+        assert pid is not None  # the baseline always has PID gains
+        out.append(
+            {
+                "trajectory": name,
+                "tuned_on": list(result.trajectories),
+                "in_sample": bool(inside),
+                "kp": pid.kp[0],
+                "ki": pid.ki[0],
+                "admissible": result.admissible,
+                "note": result.note,
+            }
+        )
+    return out
+
+
+def _same_walk(a: TrajectoryLike, b: TrajectoryLike) -> bool:
+    """The same recording: the same samples, whatever the name (a copy is the same walk)."""
+    if a is b:
+        return True
+    return all(
+        np.array_equal(np.asarray(getattr(a, n)), np.asarray(getattr(b, n)))
+        for n in ("time_s", "x_m", "y_m", "heading_rad")
     )
 
 
