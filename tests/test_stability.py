@@ -766,3 +766,71 @@ def test_pid_gain_sets_are_analysed_with_the_pid_loop() -> None:
     assert [c.name for c in check_gains(bad).failures] == ["pid_gains"]
     # Both axes, one plant: 2 x (4 + 1) poles.
     assert closed_loop_poles(gains, 1).shape == (10,)
+
+
+# --------------------------------------------------------------------------------------------
+# The closed loop as a python-control StateSpace
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("delay", [0, 2])
+def test_closed_loop_state_space_poles_are_the_stability_eigenvalues(delay: int) -> None:
+    from mrba_tune.control.stability import closed_loop_state_space
+
+    gains = paper_gains()
+    poles = closed_loop_poles(gains, delay)
+    size = poles.size // 2
+    for index, axis in enumerate(("x", "y")):
+        system = closed_loop_state_space(gains, axis, delay)
+        assert system.dt == pytest.approx(1 / 200.0) and system.ninputs == system.noutputs == 1
+        mine = np.sort_complex(np.asarray(system.poles()))
+        expected = np.sort_complex(poles[index * size : (index + 1) * size])
+        np.testing.assert_allclose(mine, expected, atol=1e-12)
+
+
+def test_closed_loop_state_space_with_a_speed_loop_drive_has_the_drive_poles() -> None:
+    from mrba_tune.control.stability import closed_loop_state_space
+    from mrba_tune.plant.model import Plant
+    from mrba_tune.plant.robot import RobotConfig, nominal_motor_model
+
+    plant = Plant.build(nominal_motor_model(), RobotConfig())
+    assert not plant.drive.ideal
+    gains = paper_gains()
+    system = closed_loop_state_space(gains, "x", 0, plant)
+    poles = closed_loop_poles(gains, 0, plant)
+    np.testing.assert_allclose(
+        np.sort_complex(np.asarray(system.poles())),
+        np.sort_complex(poles[: system.nstates]),
+        atol=1e-10,
+    )
+
+
+def test_closed_loop_state_space_step_response_of_a_p_controller() -> None:
+    # Ideal actuator, no delay, PID with kp only: e[k+1] = e[k] + h (d - kp e[k]), so a unit step
+    # of the human's velocity gives e[k] = (1 - (1 - h kp)^k) / kp, settling at 1 / kp.
+    import control
+
+    from mrba_tune.control.stability import closed_loop_state_space
+    from mrba_tune.tune.pid_baseline import pid_gain_set
+
+    kp, h = 4.0, 1 / 200.0
+    system = closed_loop_state_space(pid_gain_set(kp, 0.0, 0.0), "y", 0)
+    time_s = np.arange(0, 400) * h
+    response = control.step_response(system, time_s)
+    k = np.arange(400)
+    np.testing.assert_allclose(
+        np.ravel(response.outputs), (1 - (1 - h * kp) ** k) / kp, rtol=1e-10, atol=1e-14
+    )
+
+
+def test_closed_loop_state_space_of_the_proposed_law_rejects_a_constant_disturbance() -> None:
+    # Steady state of the LESO loop under a constant d: d_hat = d, v = -d, so e = 0 (DC gain 0).
+    from mrba_tune.control.stability import closed_loop_state_spaces
+
+    systems = closed_loop_state_spaces(paper_gains(), 1)
+    for system in systems.values():
+        assert abs(float(system.dcgain())) < 1e-9
+    with pytest.raises(ValueError, match="axis 'z' unknown"):
+        from mrba_tune.control.stability import closed_loop_state_space
+
+        closed_loop_state_space(paper_gains(), "z")

@@ -879,6 +879,82 @@ def axis_closed_loop_matrix(
     )
 
 
+def closed_loop_state_space(
+    gains: GainSet,
+    axis: str = "x",
+    delay_samples: int | None = None,
+    plant: Plant | None = None,
+    *,
+    observer_input: str | None = None,
+    wheel: int = 0,
+) -> Any:
+    """The linearised closed loop of one axis as a discrete python-control ``StateSpace``.
+
+    ``s[k+1] = A s[k] + B d[k]``, ``e[k] = C s[k]``: A is :func:`axis_closed_loop_matrix` (its
+    eigenvalues are the axis's poles of :func:`closed_loop_poles`), the input is the human's
+    velocity d along the axis in the robot frame [m/s] (held over the sample; it enters the
+    tracking error as ``x' = v + d``, so B = h on the ``x`` row), the output the tracking error
+    e = x [m]; D = 0; ``dt`` = h = 1 / ``gains.sample_rate_hz``. States are named as
+    :func:`closed_loop_state_names`. Use it with python-control's ``step_response``,
+    ``bode_plot``, ``dcgain``. The proposed law rejects a constant d (DC gain 0). A PID without
+    integral action settles at e = d / kp; its unused integrator stays a pole at z = 1 (so
+    ``dcgain``, which inverts I - A, returns nan there; read the step response's end instead).
+    Defaults as :func:`axis_closed_loop_matrix`.
+
+    Examples
+    --------
+    >>> import control
+    >>> from mrba_tune.tune.pid_baseline import pid_gain_set
+    >>> system = closed_loop_state_space(pid_gain_set(4.0, 0.0, 0.0), "x")
+    >>> response = control.step_response(system, 4.0)  # d = 1 m/s from t = 0
+    >>> round(float(response.outputs[-1]), 6)  # e -> d / kp = 0.25 m
+    0.25
+    """
+    import control
+
+    delay, chosen, _ = _loop_settings(gains, delay_samples, plant, observer_input)
+    if axis not in AXES:
+        raise ValueError(f"axis {axis!r} unknown; expected one of {list(AXES)}")
+    a = axis_closed_loop_matrix(gains, axis, delay, plant, observer_input=chosen, wheel=wheel)
+    names = closed_loop_state_names(
+        delay, plant, gains.controller, observer_input=chosen, wheel=wheel
+    )
+    period = 1.0 / gains.sample_rate_hz
+    x_row = names.index("x")
+    b = np.zeros((a.shape[0], 1))
+    b[x_row, 0] = period
+    c = np.zeros((1, a.shape[0]))
+    c[0, x_row] = 1.0
+    return control.ss(
+        a,
+        b,
+        c,
+        np.zeros((1, 1)),
+        period,
+        states=list(names),
+        inputs=[f"d_{axis}"],
+        outputs=[f"e_{axis}"],
+        name=f"closed loop {axis} ({gains.controller})",
+    )
+
+
+def closed_loop_state_spaces(
+    gains: GainSet,
+    delay_samples: int | None = None,
+    plant: Plant | None = None,
+    *,
+    observer_input: str | None = None,
+    wheel: int = 0,
+) -> dict[str, Any]:
+    """:func:`closed_loop_state_space` of both axes: ``{"x": StateSpace, "y": StateSpace}``."""
+    return {
+        axis: closed_loop_state_space(
+            gains, axis, delay_samples, plant, observer_input=observer_input, wheel=wheel
+        )
+        for axis in AXES
+    }
+
+
 def closed_loop_poles(
     gains: GainSet,
     delay_samples: int | None = None,
