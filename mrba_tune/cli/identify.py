@@ -92,11 +92,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
     from mrba_tune.data.ros_bag import read_drive_sources
     from mrba_tune.fileio import dump_yaml
     from mrba_tune.ident.fit import describe_fit, identify_logs
+    from mrba_tune.progress import Progress
 
     # Read (and check) the logs here so --time-unit applies; identify_logs takes them as read.
     logs = read_drive_sources(
@@ -107,7 +106,9 @@ def run(args: argparse.Namespace) -> int:
         _topics(args.topic),
         args.time_unit,
     )
-    with tqdm(total=None, desc="identify", file=sys.stderr, disable=None, leave=False) as bar:
+    # A line per fit start (each least-squares run takes seconds), on a terminal or off one.
+    with Progress("identify") as progress:
+        progress.phase(f"fitting {args.model} to {len(logs)} log(s)")
         fit, logs = identify_logs(
             logs,
             structure=args.model,
@@ -121,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
             wheel_radius_m=args.wheel_radius,
             track_width_m=args.track_width,
             axis=args.axis,
-            progress=lambda message: (bar.set_postfix_str(message), bar.update(1)),
+            progress=progress.phase,
         )
     model = fit.to_motor_model()
     report = None
@@ -129,6 +130,7 @@ def run(args: argparse.Namespace) -> int:
         from mrba_tune.ident.validation import validate
         from mrba_tune.report.identification import identification_report
 
+        Progress("identify").phase("validating and drawing the report")
         report = identification_report(fit, validate(model, logs))
     print(describe_fit(fit), file=sys.stderr)
     if args.out:

@@ -20,8 +20,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mrba_tune.ident.synthetic import write_dataset
+    from mrba_tune.ident.synthetic import DATASET, write_dataset
+    from mrba_tune.progress import Progress
 
-    for path in write_dataset(args.out, seed=args.seed):
+    # Off a terminal: a line per ~10 % of the logs (no carriage returns); on one, a bar.
+    with Progress("make-drive-logs") as progress:
+        progress.phase(f"writing {len(DATASET)} synthetic drive logs", len(DATASET))
+        written = write_dataset(args.out, seed=args.seed, progress=lambda _: progress.update(1))
+    for path in written:
         print(path, file=sys.stderr)
     return 0

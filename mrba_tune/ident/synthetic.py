@@ -27,7 +27,7 @@ continuous-time model (the angle is integrated with the trapezoidal rule on the 
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -332,8 +332,16 @@ DATASET: tuple[tuple[str, str, float, float, tuple[str, ...], str], ...] = (
 PEAK_V = {"wheels": 20.0, "axis": 10.0, "linear": 4.0}
 
 
-def write_dataset(directory: str | os.PathLike[str], seed: int = SEED) -> list[Path]:
-    """Regenerate every synthetic log, the reference model files and PROVENANCE.md."""
+def write_dataset(
+    directory: str | os.PathLike[str],
+    seed: int = SEED,
+    progress: Callable[[str], None] | None = None,
+) -> list[Path]:
+    """Regenerate every synthetic log, the reference model files and PROVENANCE.md.
+
+    ``progress`` (optional) is called with each log's file name once it is written (there are
+    ``len(DATASET)`` logs).
+    """
     from mrba_tune.data.logs import write_drive_log
     from mrba_tune.fileio import write_text_atomic
 
@@ -350,6 +358,8 @@ def write_dataset(directory: str | os.PathLike[str], seed: int = SEED) -> list[P
         precision = {"velocity": "%.6g"}.get(sensor, "%.7g" if which != "linear" else "%.9g")
         write_drive_log(out / name, log.time_s, log.columns, float_format=precision)
         written.append(out / name)
+        if progress is not None:
+            progress(name)
     models["wheels"].save(out / "reference_wheels.yaml")
     models["axis"].save(out / "reference_axis.yaml")
     models["linear"].save(out / "reference_linear.yaml")
