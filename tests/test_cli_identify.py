@@ -224,9 +224,46 @@ def test_linear_axis_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert channel["residual_output"] == "one-step-ahead position prediction error / h [m/s]"
     assert channel["fit_percent_free_run"] > 99
     assert channel["whiteness"]["passed"] and channel["cross_correlation"]["passed"]
+    _check_linear_units_in_reports(tmp_path, out, paths, flags, capsys)
     # A linear axis cannot be a wheel model: simulate refuses it with exit 3.
     walk = tmp_path / "walk.csv"
     walk.write_text("time,x,y,heading\n" + "".join(f"{k / 100},0,0,0\n" for k in range(200)))
     capsys.readouterr()
     assert main(["simulate", "--model", str(out), "--trajectory", str(walk)]) == 3
     assert "cannot drive the robot's wheels" in capsys.readouterr().err
+
+
+def _check_linear_units_in_reports(
+    tmp_path: Path,
+    model: Path,
+    paths: list[Path],
+    flags: list[str],
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """The RMSE and speed headers of every report speak the linear axis's m/s, never rad/s."""
+    from mrba_tune.report.study import rebuild_report
+
+    fitted_dir, checked_dir = tmp_path / "identify-report", tmp_path / "validate-report"
+    again = tmp_path / "again.yaml"
+    argv = ["identify", str(paths[0]), *flags, "--axis", "linear", "--fix", "input_gain=5"]
+    assert main([*argv, "--starts", "1", "--out", str(again), "--report", str(fitted_dir)]) == 0
+    validation = tmp_path / "validation-traces.json"
+    argv = ["validate", str(model), str(paths[1]), *flags, "--traces"]
+    assert main([*argv, "--out", str(validation), "--report", str(checked_dir)]) == 0
+    capsys.readouterr()
+    html = (fitted_dir / "identification.html").read_text()
+    assert "RMSE [m/s]" in html and "RMSE free run [m/s]" in html
+    assert "RMSE [rad/s]" not in html and "RMSE free run [rad/s]" not in html
+    html = (checked_dir / "validation.html").read_text()
+    assert "RMSE free run [m/s]" in html and "RMSE free run [rad/s]" not in html
+    study_html, _ = rebuild_report(
+        [model, validation, paths[1]],
+        tmp_path / "study-report",
+        kind="study",
+        column_map={"voltage": "u_V", "position": "x_m"},
+    )
+    html = study_html.read_text()
+    for header in ("RMSE [m/s]", "RMSE free run [m/s]", "speed range [m/s]"):
+        assert header in html, header
+    for header in ("RMSE [rad/s]", "RMSE free run [rad/s]", "speed range [rad/s]"):
+        assert header not in html, header

@@ -65,8 +65,7 @@ def test_make_drive_logs_and_identify_print_plain_lines_on_a_pipe(tmp_path: Path
     assert fitted.returncode == 0, fitted.stderr
     assert "\r" not in fitted.stderr
     lines = fitted.stderr.splitlines()
-    assert lines[0] == "identify: fitting first-order to 1 log(s)"
-    assert any(line.startswith("identify: channels axis: start 1/") for line in lines)
+    assert lines[0].startswith("identify: channels axis: start 1/")
 
 
 def test_simulate_pid_grid_prints_plain_lines_on_a_pipe(tmp_path: Path) -> None:

@@ -106,9 +106,9 @@ def run(args: argparse.Namespace) -> int:
         _topics(args.topic),
         args.time_unit,
     )
-    # A line per fit start (each least-squares run takes seconds), on a terminal or off one.
+    # A line per fit start (each least-squares run takes seconds), on a terminal or off one;
+    # the first comes after the checks, so a refused input still gets a one-line error.
     with Progress("identify") as progress:
-        progress.phase(f"fitting {args.model} to {len(logs)} log(s)")
         fit, logs = identify_logs(
             logs,
             structure=args.model,

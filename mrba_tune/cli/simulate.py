@@ -156,6 +156,7 @@ def run(args: argparse.Namespace) -> int:
     chosen = args.controller or (gains.controller if gains is not None else "proposed")
     compare = not args.no_compare
     need_baseline = (chosen == "pid" and gains is None) or (chosen == "proposed" and compare)
+    model.wheel_parameters()  # refuse a model that cannot drive the wheels before any tuning
     with Progress("simulate") as progress:
         baseline = None
         if need_baseline:

@@ -97,15 +97,24 @@ def validation_rows(result: ValidationResult) -> list[list[str]]:
     return rows
 
 
-_VALIDATION_HEADER = (
-    "log",
-    "channel",
-    "fit % free run",
-    "fit % k-step",
-    "RMSE free run [rad/s]",
-    "whiteness",
-    "cross-correlation",
-)
+def speed_unit(axis: str) -> str:
+    """The unit of the speed a model of ``axis`` ('rotary' or 'linear') outputs: rad/s or m/s."""
+    from mrba_tune.ident.motor_model import SIGNAL_UNITS
+
+    return SIGNAL_UNITS.get(axis, SIGNAL_UNITS["rotary"])["speed"]
+
+
+def validation_header(unit: str = "rad/s") -> list[str]:
+    """Header of :func:`validation_rows`; ``unit`` is the speed's (:func:`speed_unit`)."""
+    return [
+        "log",
+        "channel",
+        "fit % free run",
+        "fit % k-step",
+        f"RMSE free run [{unit}]",
+        "whiteness",
+        "cross-correlation",
+    ]
 
 
 def _fit_text(result: ValidationResult, log: str) -> str:
@@ -181,7 +190,12 @@ def identification_report(fit: FitResult, check: ValidationResult | None = None)
         )
     report.heading("Fit on the estimation logs")
     report.table(
-        ["channel", "fit % (free run, initial state estimated)", "RMSE [rad/s]", "samples"],
+        [
+            "channel",
+            "fit % (free run, initial state estimated)",
+            f"RMSE [{speed_unit(fit.axis)}]",
+            "samples",
+        ],
         [
             [c, f"{v['fit_percent']:.2f}", f"{v['rmse']:.4g}", str(int(v["samples"]))]
             for c, v in fit.fit.items()
@@ -189,7 +203,7 @@ def identification_report(fit: FitResult, check: ValidationResult | None = None)
     )
     if check is not None:
         report.table(
-            list(_VALIDATION_HEADER),
+            validation_header(speed_unit(fit.axis)),
             validation_rows(check),
             caption="The model on its own estimation logs (not a validation).",
         )
@@ -211,7 +225,7 @@ def validation_report(
     for note in result.notes:
         report.paragraph(note)
     report.table(
-        list(_VALIDATION_HEADER),
+        validation_header(speed_unit(model.axis)),
         validation_rows(result),
         caption="Fit % = 100 (1 - ||y - y_hat|| / ||y - mean(y)||) of the wheel speed.",
     )

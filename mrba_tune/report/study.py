@@ -754,7 +754,12 @@ def _model_part(loaded: LoadedResults) -> Report:
     ]
     if fit_rows:
         part.table(
-            ["channel", "fit % (estimation logs, free run)", "RMSE [rad/s]", "samples"],
+            [
+                "channel",
+                "fit % (estimation logs, free run)",
+                f"RMSE [{_speed_unit(loaded)}]",
+                "samples",
+            ],
             fit_rows,
             caption="Fit recorded in the model file (on its own estimation logs).",
             table_id="model-fit",
@@ -831,7 +836,7 @@ def _logs_part(loaded: LoadedResults) -> Report:
             "duration [s]",
             "measured",
             "voltage range [V]",
-            "speed range [rad/s]",
+            f"speed range [{_speed_unit(loaded)}]",
         ],
         rows,
         caption="Drive logs read for this report (excitation: the voltage and speed ranges).",
@@ -841,7 +846,7 @@ def _logs_part(loaded: LoadedResults) -> Report:
         for warning in log.warnings:
             part.paragraph(f"{loaded.name(path)}: {warning}", "warn")
         part.figure(
-            _log_figure(log),
+            _log_figure(log, _speed_label(loaded)),
             caption=f"{loaded.name(path)}: measured wheel speed (above) and applied voltage "
             "(below).",
             figure_id=f"drive-log-{k + 1}",
@@ -852,7 +857,21 @@ def _logs_part(loaded: LoadedResults) -> Report:
 MAX_PLOT_POINTS = 4000
 
 
-def _log_figure(log: Any) -> Any:
+def _speed_unit(loaded: LoadedResults) -> str:
+    """The model's speed unit (rad/s; m/s for a linear axis); rad/s without a model."""
+    from mrba_tune.report.identification import speed_unit
+
+    return speed_unit(getattr(loaded.model, "axis", "rotary"))
+
+
+def _speed_label(loaded: LoadedResults) -> str:
+    from mrba_tune.ident.motor_model import SIGNAL_UNITS
+
+    axis = getattr(loaded.model, "axis", "rotary")
+    return SIGNAL_UNITS.get(axis, SIGNAL_UNITS["rotary"])["speed_label"]
+
+
+def _log_figure(log: Any, speed_label: str = "Wheel speed [rad/s]") -> Any:
     from matplotlib.figure import Figure
 
     step = max(1, -(-log.samples // MAX_PLOT_POINTS))  # ceil: at most MAX_PLOT_POINTS a line
@@ -866,7 +885,7 @@ def _log_figure(log: Any) -> Any:
     for index, name in enumerate(log.channel_names):
         top.plot(time_s, speed[:, index], lw=0.8, label=name)
         bottom.plot(time_s, voltage[:, index], lw=0.8, label=name)
-    top.set_ylabel("Wheel speed [rad/s]")
+    top.set_ylabel(speed_label)
     bottom.set_ylabel("Voltage [V]")
     bottom.set_xlabel("Time [s]")
     for axis in (top, bottom):
@@ -1501,7 +1520,11 @@ def _fit_caption(result: Any, log: str) -> str:
 
 def _study_validation(report: Report, loaded: LoadedResults) -> None:
     from mrba_tune.report.figures import fig4_figure, residual_figure
-    from mrba_tune.report.identification import correlation_figure, validation_rows
+    from mrba_tune.report.identification import (
+        correlation_figure,
+        validation_header,
+        validation_rows,
+    )
 
     report.heading("Validation on held-out logs (Fig. 4)")
     figure = 0
@@ -1514,15 +1537,7 @@ def _study_validation(report: Report, loaded: LoadedResults) -> None:
         for note in result.notes:
             report.paragraph(_relative_note(note, loaded))
         report.table(
-            [
-                "log",
-                "channel",
-                "fit % free run",
-                "fit % k-step",
-                "RMSE free run [rad/s]",
-                "whiteness",
-                "cross-correlation",
-            ],
+            validation_header(_speed_unit(loaded)),
             [[loaded.name(row[0]), *row[1:]] for row in validation_rows(result)],
             caption="Fit % = 100 (1 - ||y - y_hat|| / ||y - mean(y)||) of the wheel speed "
             "(free run: initial state estimated, parameters fixed; k-step: restarted from the "
@@ -1551,7 +1566,7 @@ def _study_validation(report: Report, loaded: LoadedResults) -> None:
                 unit = trace.residual_output or "model output"
                 residual, label = trace.residual, f"the {unit} residual the tests ran on"
             else:
-                unit = "speed [rad/s]"
+                unit = f"speed [{_speed_unit(loaded)}]"
                 residual = trace.simulated_speed_rad_s - trace.measured_speed_rad_s
                 label = "estimated - measured speed (the JSON does not record the tested residual)"
             bare_unit = unit.split("[")[-1].rstrip("]") if "[" in unit else unit
