@@ -232,6 +232,6 @@ def test_pid_training_and_pid_gains(
     proposed = files["dir"] / "proposed.yaml"
     save_gains(paper_gains(), proposed)
     assert main([*argv, "--pid-gains", str(proposed)]) == 3
-    assert "needs a PID gain file" in capsys.readouterr().err
+    assert "needs a PID gain set" in capsys.readouterr().err
     both = [*argv, "--pid-gains", str(pid_file), "--pid-training", str(training)]
     assert main(both) == 2

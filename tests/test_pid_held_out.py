@@ -131,3 +131,30 @@ def test_errors() -> None:
         run_simulation_study([a], MODEL, pid_baseline=PidBaseline((pid, pid)))
     # no baseline needed: the paper's gains alone
     assert len(run_simulation_study([a], MODEL, compare=False).results) == 1
+
+
+def test_simulation_baseline_gives_what_the_study_needs() -> None:
+    from mrba_tune.tune.pid_baseline import simulation_baseline
+
+    turning, sway, _ = walks()
+    assert simulation_baseline([turning], MODEL, compare=False) is None
+    pid = pid_gain_set(20.0, 40.0)
+    assert simulation_baseline([turning], MODEL, gains=pid, compare=False) is None
+    given = simulation_baseline([turning], MODEL, pid_gains=pid, pid_source="pid.yaml")
+    assert given is not None and given.gains == (pid,) and given.trained_on == ()
+    with pytest.raises(ConfigError, match="pid.yaml: needs a PID gain set"):
+        simulation_baseline([turning], MODEL, pid_gains=paper_gains(), pid_source="pid.yaml")
+    # the study's set-point and delay reach the tuned gains
+    far = paper_gains(setpoint_x_m=0.55)
+    tuned = simulation_baseline(
+        [turning, sway],
+        MODEL,
+        gains=far,
+        delay_samples=1,
+        **GRID,  # type: ignore[arg-type]
+    )
+    assert tuned is not None and tuned.trained_on == (("sway",), ("turning",))
+    assert all(g.setpoint_x_m == 0.55 and g.controller == "pid" for g in tuned.gains)
+    # leave-one-out needs two walks
+    with pytest.raises(BadInputError, match="only one walk"):
+        simulation_baseline([turning], MODEL, **GRID)  # type: ignore[arg-type]

@@ -159,7 +159,7 @@ def run(args: argparse.Namespace) -> int:
     model.wheel_parameters()  # refuse a model that cannot drive the wheels before any tuning
     with Progress("simulate") as progress:
         baseline = None
-        if need_baseline:
+        if need_baseline:  # (checked here too, so no flag is asked for when none is needed)
             baseline = _pid_baseline(args, trajectories, model, robot, arm, gains, start, progress)
         progress.phase(f"{len(trajectories)} trajectories")
         study = run_simulation_study(
@@ -266,44 +266,38 @@ def _pid_baseline(
     from mrba_tune.control.gains import load_gains
     from mrba_tune.data.trajectories import load_trajectory
     from mrba_tune.errors import ConfigError
-    from mrba_tune.sim.closed_loop import PidBaseline
-    from mrba_tune.tune.pid_baseline import DEFAULT_KI_GRID, DEFAULT_KP_GRID, held_out_pid_baseline
+    from mrba_tune.tune.pid_baseline import DEFAULT_KI_GRID, DEFAULT_KP_GRID, simulation_baseline
 
-    if args.pid_gains:
-        pid = load_gains(args.pid_gains)
-        if pid.controller != "pid":
-            raise ConfigError(
-                f"{args.pid_gains}: --pid-gains needs a PID gain file, found controller "
-                f"'{pid.controller}'"
-            )
-        return PidBaseline((pid,), source=f"PID gain file {args.pid_gains}")
+    pid = load_gains(args.pid_gains) if args.pid_gains else None
     training = None
-    rate_hz = gains.sample_rate_hz if gains is not None else robot.controller_rate_hz
     if args.pid_training:
+        rate_hz = gains.sample_rate_hz if gains is not None else robot.controller_rate_hz
         options = trajectory_options(args)
         training = [
             load_trajectory(path, sample_rate_hz=rate_hz, **options)  # type: ignore[arg-type]
             for path in args.pid_training
         ]
-    elif len(trajectories) < 2:
+    elif pid is None and len(trajectories) < 2:
         raise ConfigError(
             f"{args.trajectory[0]}: one walk, so no other walk to tune the PID baseline on; "
             "give --pid-training WALK... (walks not reported), --pid-gains GAINS.yaml, or "
             "--no-compare"
         )
-    if args.delay_samples is not None:
-        robot = dataclasses.replace(robot, delay_samples=args.delay_samples)
-    setpoint = (gains.setpoint_x_m, gains.setpoint_y_m) if gains is not None else (0.5, 0.0)
-    how = "on the --pid-training walks" if training else "leave-one-out"
-    progress.phase(f"PID baseline grid ({how})", len(DEFAULT_KP_GRID) * len(DEFAULT_KI_GRID))
-    return held_out_pid_baseline(
+    if pid is None:
+        how = "on the --pid-training walks" if training else "leave-one-out"
+        progress.phase(f"PID baseline grid ({how})", len(DEFAULT_KP_GRID) * len(DEFAULT_KI_GRID))
+    return simulation_baseline(
         trajectories,
         model,
         robot,
         arm,
+        gains=gains,
+        controller=args.controller,
+        compare=not args.no_compare,
         training=training,
-        setpoint_x_m=setpoint[0],
-        setpoint_y_m=setpoint[1],
+        pid_gains=pid,
+        pid_source=f"PID gain file {args.pid_gains}" if args.pid_gains else "",
+        delay_samples=args.delay_samples,
         ideal_sensors=args.ideal_sensors,
         substeps=args.substeps,
         start=start,

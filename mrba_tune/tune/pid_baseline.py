@@ -23,6 +23,12 @@ Procedure (documented so that the comparison can be repeated and judged):
    admissible gain set with the lowest objective wins. If none is admissible, the stable one
    with the least saturation time wins (ties by the objective), and the result says so.
 
+6. Held out (what ``simulate`` reports): :func:`held_out_pid_baseline` never tunes the PID of
+   a walk on that walk: by default leave-one-out (each walk's PID is the choice on the other
+   walks; the grid is simulated once and pooled per choice), or once on a training set; a
+   reported walk that is also a training walk is marked in-sample. :func:`simulation_baseline`
+   picks what :func:`mrba_tune.sim.closed_loop.run_simulation_study` needs.
+
 This is a fair but simple baseline: the same data, objective, simulator and limits as the
 proposed controller, on a coarse grid (the CasADi tuner in :mod:`mrba_tune.tune.tuning` optimises
 both controllers further).
@@ -32,13 +38,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from mrba_tune.control.gains import ControllerLimits, GainSet, PidGains
-from mrba_tune.errors import BadInputError, NumericalError
+from mrba_tune.errors import BadInputError, ConfigError, NumericalError
 from mrba_tune.ident.motor_model import MotorModel
 from mrba_tune.plant.arm import ArmGeometry
 from mrba_tune.plant.robot import RobotConfig
@@ -445,6 +451,65 @@ def held_out_pid_baseline(
             "note": "each walk's PID is the procedure's choice on the other walks",
             "per_walk": _per_walk(names, results, in_sample),
         },
+    )
+
+
+def simulation_baseline(
+    trajectories: Sequence[TrajectoryLike],
+    model: MotorModel,
+    robot: RobotConfig | None = None,
+    arm: ArmGeometry | None = None,
+    *,
+    gains: GainSet | None = None,
+    controller: str | None = None,
+    compare: bool = True,
+    training: Sequence[TrajectoryLike] | None = None,
+    pid_gains: GainSet | None = None,
+    pid_source: str = "",
+    delay_samples: int | None = None,
+    ideal_sensors: bool = False,
+    substeps: int = DEFAULT_SUBSTEPS,
+    start: str = "rest",
+    kp_grid: Sequence[float] = DEFAULT_KP_GRID,
+    ki_grid: Sequence[float] = DEFAULT_KI_GRID,
+    progress: Callable[[int], None] | None = None,
+) -> PidBaseline | None:
+    """The ``pid_baseline`` that :func:`~mrba_tune.sim.closed_loop.run_simulation_study` needs.
+
+    Same ``gains``, ``controller`` and ``compare`` as the study: None when no PID baseline is
+    simulated (a proposed controller without comparison, or a PID gain set given as
+    ``gains``). Otherwise ``pid_gains`` if given (``pid_source`` names them), else
+    :func:`held_out_pid_baseline` on ``training`` or leave-one-out, with the study's set-point,
+    delay and simulation options.
+    """
+    chosen = controller or (gains.controller if gains is not None else "proposed")
+    if not ((chosen == "pid" and gains is None) or (chosen == "proposed" and compare)):
+        return None
+    if pid_gains is not None:
+        if pid_gains.controller != "pid":
+            raise ConfigError(
+                f"{pid_source or 'PID baseline'}: needs a PID gain set, found controller "
+                f"'{pid_gains.controller}'"
+            )
+        return PidBaseline((pid_gains,), source=pid_source or "given PID gains")
+    robot = robot if robot is not None else RobotConfig()
+    if delay_samples is not None:
+        robot = replace(robot, delay_samples=delay_samples)
+    setpoint = (gains.setpoint_x_m, gains.setpoint_y_m) if gains is not None else (0.5, 0.0)
+    return held_out_pid_baseline(
+        trajectories,
+        model,
+        robot,
+        arm,
+        training=training,
+        setpoint_x_m=setpoint[0],
+        setpoint_y_m=setpoint[1],
+        ideal_sensors=ideal_sensors,
+        substeps=substeps,
+        start=start,
+        kp_grid=kp_grid,
+        ki_grid=ki_grid,
+        progress=progress,
     )
 
 
