@@ -283,7 +283,9 @@ def pid_baseline_text(record: Mapping[str, Any]) -> tuple[str, str]:
             text + f" In-sample (training numbers): {', '.join(inside)}, also a training walk.",
             "warn",
         )
-    return text + (" Every walk reported is held out." if per_walk else ""), ""
+    if method == "training walks" and per_walk:
+        text += " Every walk reported is held out (none is a training walk)."
+    return text, ""
 
 
 def pid_tuned_on_rows(record: Mapping[str, Any]) -> list[list[str]]:

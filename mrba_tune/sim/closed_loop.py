@@ -17,7 +17,8 @@ Two implementations of the same loop:
 - :func:`simulate`: a plain per-step loop over one trajectory and one gain set, in the order of
   the specification, with the runtime :class:`mrba_tune.control.controller.Controller` in the loop;
 - :func:`simulate_batch`: the same loop vectorised over many (gain set, trajectory) pairs at
-  once (trajectories of different length are padded and masked), for tuning.
+  once (trajectories of different length are padded and masked), for tuning;
+  :func:`simulate_pairs` runs chosen pairs only (each walk with its own gain set).
 
 Both call the same arm, controller and plant functions (the one
 :class:`mrba_tune.plant.model.Plant`,
