@@ -545,6 +545,8 @@ finite_or_not = st.floats(allow_nan=True, allow_infinity=True, width=64)
     ),
     encoders=st.booleans(),
 )
+# Found by Hypothesis: a pose near the float range overflowed the arm's inverse kinematics.
+@example(samples=[(1.3e308, 1.3e308, None)], encoders=False)
 def test_the_runtime_controller_never_raises_on_any_numbers(
     samples: list[tuple[float, float, float | None]], encoders: bool
 ) -> None:

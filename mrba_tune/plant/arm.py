@@ -195,15 +195,18 @@ def inverse_kinematics(pose: Array, geometry: ArmGeometry) -> Array:
     offset_x, offset_y = -half_belt * np.sin(theta), half_belt * np.cos(theta)
     left_x, left_y = x + offset_x, y + offset_y - half_joint
     right_x, right_y = x - offset_x, y - offset_y + half_joint
-    return np.stack(
-        [
-            np.hypot(left_x, left_y),
-            np.hypot(right_x, right_y),
-            np.arctan2(left_y, left_x),
-            np.arctan2(right_y, right_x),
-        ],
-        axis=-1,
-    )
+    # A pose near the float range (a corrupt reading) gives an infinite slider length rather than
+    # an overflow warning: the callers' travel and workspace checks refuse it.
+    with np.errstate(over="ignore"):
+        return np.stack(
+            [
+                np.hypot(left_x, left_y),
+                np.hypot(right_x, right_y),
+                np.arctan2(left_y, left_x),
+                np.arctan2(right_y, right_x),
+            ],
+            axis=-1,
+        )
 
 
 def quantise(encoders: Array, geometry: ArmGeometry) -> Array:
