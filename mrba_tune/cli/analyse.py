@@ -58,83 +58,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import dataclasses
-    from pathlib import Path
-
-    from mrba_tune import __version__
-    from mrba_tune.control.gains import load_gains, paper_gains
-    from mrba_tune.control.stability import analyse_gains
-    from mrba_tune.fileio import (
-        sha256_file,
-        write_bytes_atomic,
-        write_json_atomic,
-        write_text_atomic,
-    )
-    from mrba_tune.plant.model import Plant
-    from mrba_tune.plant.settings import load_settings_file
-    from mrba_tune.report.analysis import analysis_report, analysis_text
+    """Parse -> :func:`mrba_tune.control.stage.analyse_stage` -> print the analysis."""
+    from mrba_tune.control.stage import analyse_stage
     from mrba_tune.report.provenance import command_line
 
-    settings = load_settings_file(args.settings)
-    robot, arm = settings.robot, settings.arm
-    if args.gains == "paper":
-        gains = paper_gains()
-        gains_source = "the paper's gains"
-    else:
-        gains = load_gains(args.gains)
-        gains_source = f"gain file {args.gains}"
-    if args.model:
-        from mrba_tune.ident.motor_model import MotorModel
-
-        model = MotorModel.load(args.model)
-        model_source = f"motor model {args.model}"
-    else:
-        from mrba_tune.ident.synthetic import reference_model
-
-        model = reference_model()
-        model_source = (
-            "the reference wheels of the synthetic drive logs "
-            "(mrba_tune.ident.synthetic.reference_model; no --model given)"
-        )
-    if gains.sample_rate_hz != robot.controller_rate_hz:
-        # The gains define the controller rate; the robot's other settings are kept.
-        robot = dataclasses.replace(robot, controller_rate_hz=float(gains.sample_rate_hz))
-    plant = Plant.build(model, robot, arm)
-    analysis = analyse_gains(gains, plant, observer_input=settings.simulation.observer_input)
-    print(analysis_text(analysis, gains_source, model_source))
-
-    payload = analysis.to_dict()
-    payload["provenance"] = {
-        "toolkit_version": __version__,
-        "command": command_line(),
-        "gains": args.gains,
-        "model": args.model,
-        "settings": args.settings,
-        **({"gains_sha256": sha256_file(args.gains)} if args.gains != "paper" else {}),
-        **({"model_sha256": sha256_file(args.model)} if args.model else {}),
-        **({"settings_sha256": sha256_file(args.settings)} if args.settings else {}),
-    }
-    rendered = None
-    if args.report:
-        inputs = {
-            name: path
-            for name, path in (
-                ("gain file", None if args.gains == "paper" else args.gains),
-                ("motor model", args.model),
-                ("settings", args.settings),
-            )
-            if path
-        }
-        report = analysis_report(analysis, gains_source, model_source, command_line(), inputs)
-        # Both documents are made before anything is written: no half set of outputs.
-        rendered = (report.to_html(), report.to_pdf())
-    if args.json:
-        write_json_atomic(args.json, payload)
+    done = analyse_stage(
+        args.gains,
+        model=args.model,
+        settings=args.settings,
+        json_path=args.json,
+        report_dir=args.report,
+        command=command_line(),
+    )
+    print(done.text)
+    if done.json_path is not None:
         print(f"analysis written to {args.json}", file=sys.stderr)
-    if rendered is not None:
-        html_path = Path(args.report) / "analysis.html"
-        pdf_path = Path(args.report) / "analysis.pdf"
-        write_text_atomic(html_path, rendered[0])
-        write_bytes_atomic(pdf_path, rendered[1])
+    if done.report is not None:
+        html_path, pdf_path = done.report
         print(f"report written to {html_path} and {pdf_path}", file=sys.stderr)
     return 0

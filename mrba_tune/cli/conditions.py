@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import Any
 
 HELP = "paper's conditions, then one change at a time: paper gains and PID (README table)"
 
@@ -46,43 +45,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
+    """Parse -> :func:`mrba_tune.sim.stage.conditions_stage` -> print the table."""
+    from mrba_tune.sim.stage import conditions_stage
 
-    from mrba_tune.control.gains import load_gains
-    from mrba_tune.data.trajectories import load_trajectory
-    from mrba_tune.fileio import write_json_atomic
-    from mrba_tune.ident.motor_model import MotorModel
-    from mrba_tune.plant.settings import load_settings_file
-    from mrba_tune.sim.conditions import condition_markdown, condition_table
-
-    model = MotorModel.load(args.model)
-    settings = load_settings_file(args.settings)
-    rate = settings.robot.controller_rate_hz
-
-    def load(paths: list[str]) -> list[Any]:
-        return [load_trajectory(path, sample_rate_hz=rate) for path in paths]
-
-    rows = condition_table(
-        model,
-        load(args.stepping),
-        load(args.mid_stride),
-        load(args.pid_training or []),
-        settings.robot,
-        settings.arm,
-        pid=load_gains(args.pid) if args.pid else None,
+    done = conditions_stage(
+        args.model,
+        args.stepping,
+        mid_stride=args.mid_stride,
+        pid_training=args.pid_training or [],
+        pid=args.pid,
+        settings=args.settings,
+        json_path=args.json,
         progress=lambda name: print(f"conditions: {name}", file=sys.stderr, flush=True),
     )
-    pid_label = f"PID ({Path(args.pid).name})" if args.pid else "PID baseline"
-    print(condition_markdown(rows, pid_label))
-    if args.json:
-        write_json_atomic(
-            args.json,
-            {
-                "schema": "mrba-tune/conditions/1",
-                "pid_label": pid_label,
-                "pid_source": args.pid or "baseline procedure, tuned per row on --pid-training",
-                "rows": [row.to_dict() for row in rows],
-            },
-        )
+    print(done.markdown)
+    if done.json_path is not None:
         print(f"rows written to {args.json}", file=sys.stderr)
     return 0

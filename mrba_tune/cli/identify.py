@@ -92,58 +92,38 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Parse -> :func:`mrba_tune.ident.stage.identify_stage` -> print what it wrote."""
     from tqdm import tqdm
 
-    from mrba_tune.data.ros_bag import read_drive_sources
     from mrba_tune.fileio import dump_yaml
-    from mrba_tune.ident.fit import describe_fit, identify_logs
+    from mrba_tune.ident.stage import identify_stage
 
-    # Read (and check) the logs here so --time-unit applies; identify_logs takes them as read.
-    logs = read_drive_sources(
-        args.logs,
-        dict(args.map),
-        args.counts_per_rev,
-        args.battery_voltage,
-        _topics(args.topic),
-        args.time_unit,
-    )
     with tqdm(total=None, desc="identify", file=sys.stderr, disable=None, leave=False) as bar:
-        fit, logs = identify_logs(
-            logs,
+        done = identify_stage(
+            args.logs,
             structure=args.model,
             fixes=dict(args.fix),
             column_map=dict(args.map),
             counts_per_rev=args.counts_per_rev,
             battery_voltage_V=args.battery_voltage,
+            topics=args.topic,
+            time_unit=args.time_unit,
             loss=args.loss,
             starts=args.starts,
             seed=args.seed,
             wheel_radius_m=args.wheel_radius,
             track_width_m=args.track_width,
             axis=args.axis,
+            out=args.out,
+            report_dir=args.report,
             progress=lambda message: (bar.set_postfix_str(message), bar.update(1)),
         )
-    model = fit.to_motor_model()
-    report = None
-    if args.report:
-        from mrba_tune.ident.validation import validate
-        from mrba_tune.report.identification import identification_report
-
-        report = identification_report(fit, validate(model, logs))
-    print(describe_fit(fit), file=sys.stderr)
-    if args.out:
-        model.save(args.out)
+    print(done.summary, file=sys.stderr)
+    if done.model_path is not None:
         print(f"model written to {args.out}", file=sys.stderr)
     else:
-        sys.stdout.write(dump_yaml(model.to_dict()))
-    if report is not None:
-        html, pdf = report.write(args.report, "identification")
+        sys.stdout.write(dump_yaml(done.model.to_dict()))
+    if done.report is not None:
+        html, pdf = done.report
         print(f"report written to {html} and {pdf}", file=sys.stderr)
     return 0
-
-
-def _topics(pairs: list[tuple[str, str]]) -> dict[str, str] | None:
-    """The checked ``--topic`` roles, or None without any."""
-    from mrba_tune.data.ros_bag import parse_topics
-
-    return parse_topics(pairs) if pairs else None

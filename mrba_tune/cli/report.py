@@ -73,34 +73,11 @@ def _command(args: argparse.Namespace) -> str:
     return shlex.join(words)
 
 
-def check_gain_files(paths: list[str]) -> list[str]:
-    """Load every gain file with its full checks; return its warnings (forced gains).
-
-    A report must not present a hand-edited gain file as what was tuned: a file whose checksum
-    does not match its content is refused (exit code 3), as is one whose recorded safety check
-    fails now (exit code 4), exactly as the robot's loader would refuse it.
-    """
-    import warnings
-
-    from mrba_tune.control.gains import load_gains
-
-    messages = []
-    for path in paths:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            load_gains(path)
-        messages += [str(w.message) for w in caught]
-    return messages
-
-
 def run(args: argparse.Namespace) -> int:
-    """Parse -> check the gain files -> rebuild_report -> print where the report went."""
-    from mrba_tune.report.study import classify_result_files, rebuild_report
+    """Parse -> :func:`mrba_tune.report.stage.report_stage` -> print where the report went."""
+    from mrba_tune.report.stage import report_stage
 
-    files = classify_result_files(args.files, args.study)
-    for message in check_gain_files(list(files.gains)):
-        print(f"mrba-tune report: {message}", file=sys.stderr)
-    html_path, pdf_path = rebuild_report(
+    done = report_stage(
         args.files,
         args.out,
         kind=args.kind,
@@ -110,5 +87,7 @@ def run(args: argparse.Namespace) -> int:
         column_map=dict(args.map),
         counts_per_rev=args.counts_per_rev,
     )
-    print(f"report written to {html_path} and {pdf_path}", file=sys.stderr)
+    for message in done.warnings:
+        print(f"mrba-tune report: {message}", file=sys.stderr)
+    print(f"report written to {done.html} and {done.pdf}", file=sys.stderr)
     return 0

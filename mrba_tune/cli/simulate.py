@@ -14,7 +14,6 @@ model, gain or trajectory file, or a set-point outside the arm's reach.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 
@@ -104,39 +103,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Parse -> :func:`mrba_tune.sim.stage.simulate_stage` -> print what it wrote."""
     from tqdm import tqdm
 
-    from mrba_tune import __version__
-    from mrba_tune.control.gains import load_gains
-    from mrba_tune.data.trajectories import load_trajectory
-    from mrba_tune.fileio import sha256_file, write_json_atomic
-    from mrba_tune.ident.motor_model import MotorModel
-    from mrba_tune.plant.drive import drive_from_setting
-    from mrba_tune.plant.settings import load_settings_file
     from mrba_tune.report.provenance import command_line
-    from mrba_tune.sim.closed_loop import run_simulation_study
-    from mrba_tune.sim.metrics import metrics_report
+    from mrba_tune.sim.stage import simulate_stage
 
-    model = MotorModel.load(args.model)
-    gains = load_gains(args.gains) if args.gains else None
-    settings = load_settings_file(args.settings)
-    robot, arm = settings.robot, settings.arm
-    if args.drive:
-        robot = dataclasses.replace(robot, drive=drive_from_setting(args.drive, "--drive"))
-    start = args.start or settings.simulation.start or "rest"
-    observer_input = args.observer_input or settings.simulation.observer_input
-    rate_hz = gains.sample_rate_hz if gains is not None else robot.controller_rate_hz
-    options = trajectory_options(args)
-    trajectories = [
-        load_trajectory(path, sample_rate_hz=rate_hz, **options)  # type: ignore[arg-type]
-        for path in args.trajectory
-    ]
-    for path, trajectory in zip(args.trajectory, trajectories, strict=True):
-        for note in trajectory.notes:  # what the reader decided: unit, pelvis, trimming, ...
-            print(f"{path}: {note}", file=sys.stderr)
     with (
         tqdm(
-            total=len(trajectories),
+            total=len(args.trajectory),
             desc="simulate",
             unit="trajectory",
             file=sys.stderr,
@@ -144,87 +119,37 @@ def run(args: argparse.Namespace) -> int:
         ) as bar,
         tqdm(desc="PID baseline grid", unit="gain set", file=sys.stderr, disable=None) as grid,
     ):
-        study = run_simulation_study(
-            trajectories,
-            model,
-            gains=gains,
-            gains_source=f"gain file {args.gains}" if args.gains else "",
+        done = simulate_stage(
+            args.model,
+            args.trajectory,
+            gains=args.gains,
             controller=args.controller,
-            compare=not args.no_compare,
-            robot=robot,
-            arm=arm,
+            settings=args.settings,
+            drive=args.drive,
             delay_samples=args.delay_samples,
-            ideal_sensors=args.ideal_sensors,
             substeps=args.substeps,
-            start=start,
-            observer_input=observer_input,
+            ideal_sensors=args.ideal_sensors,
+            compare=not args.no_compare,
+            start=args.start,
+            observer_input=args.observer_input,
+            trajectory_options=trajectory_options(args),
+            out=args.out,
+            series=args.series,
+            report_dir=args.report,
+            command=command_line(),
+            announce=lambda note: print(note, file=sys.stderr),
             progress=bar,
             baseline_progress=grid,
         )
-    provenance = {
-        "toolkit_version": __version__,
-        "command": command_line(),
-        "model": args.model,
-        "model_sha256": sha256_file(args.model),
-        "gains": args.gains or study.gains_source,
-        "trajectories": {path: sha256_file(path) for path in args.trajectory},
-        "controller": study.controller,
-        "comparison": study.comparison_source,
-        "delay_samples": study.delay_samples,
-        "ideal_sensors": study.ideal_sensors,
-        "start": start,
-        "observer_input": study.observer_input,
-        "drive": robot.drive.to_dict(),
-        "settings": args.settings,
-    }
-    if args.settings:
-        provenance["settings_sha256"] = sha256_file(args.settings)
-    if args.gains:
-        provenance["gains_sha256"] = sha256_file(args.gains)
-    if study.baseline is not None:
-        provenance["pid_baseline"] = study.baseline
-    metrics = metrics_report(study.results, study.comparison, provenance)
-    report = None
-    if args.report:
-        from mrba_tune.report.simulation import simulation_report
-
-        inputs: dict[str, object] = {"motor model": args.model, "trajectory": list(args.trajectory)}
-        if args.gains:
-            inputs["gain file"] = args.gains
-        report = simulation_report(study, inputs, command_line())
-    print(
-        f"simulated: {study.gains_source or 'gains'} ({study.controller}), LESO fed "
-        f"'{study.observer_input}'; comparison: {study.comparison_source or 'none'}; drive "
-        f"{robot.drive.label()}; delay {study.delay_samples} sample(s); start {start}",
-        file=sys.stderr,
-    )
-    for controller, summary in metrics.summary.items():
-        print(
-            f"{controller}: mean |e_x| {_cm(summary['mean_abs_ex_cm'])}, |e_y| "
-            f"{_cm(summary['mean_abs_ey_cm'])}; max |e_x| {_cm(summary['max_abs_ex_cm'])}, "
-            f"|e_y| {_cm(summary['max_abs_ey_cm'])} cm; "
-            f"{summary['stable_runs']}/{summary['runs']} runs stable",
-            file=sys.stderr,
-        )
-    payload = metrics.to_dict()
-    if args.out:
-        write_json_atomic(args.out, payload)
+    for line in done.summary_lines:
+        print(line, file=sys.stderr)
+    if done.out_path is not None:
         print(f"metrics written to {args.out}", file=sys.stderr)
     else:
-        sys.stdout.write(json.dumps(payload, indent=2, allow_nan=False) + "\n")
-    if args.series:
-        from mrba_tune.report.study import write_simulation_series
-
-        references: dict[str, object] = {
-            k: provenance[k] for k in ("model_sha256", "gains_sha256") if k in provenance
-        }
-        write_simulation_series(args.series, study, references, figures_only=True)
+        sys.stdout.write(json.dumps(done.payload, indent=2, allow_nan=False) + "\n")
+    if done.series_path is not None:
         print(f"time series written to {args.series}", file=sys.stderr)
-    if report is not None:
-        html, pdf = report.write(args.report, "simulation")
+    if done.report is not None:
+        html, pdf = done.report
         print(f"report written to {html} and {pdf}", file=sys.stderr)
     return 0
-
-
-def _cm(value: float | None) -> str:
-    return "n/a" if value is None else f"{value:.2f}"

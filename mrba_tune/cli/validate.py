@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from typing import Any
 
 from mrba_tune.cli._arguments import (
     add_bag_arguments,
@@ -55,67 +54,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mrba_tune.data.ros_bag import read_drive_sources
-    from mrba_tune.fileio import write_json_atomic
-    from mrba_tune.ident.motor_model import MotorModel
-    from mrba_tune.ident.validation import describe_validation, validate_logs
+    """Parse -> :func:`mrba_tune.ident.stage.validate_stage` -> print what it wrote."""
+    from mrba_tune.ident.stage import validate_stage
 
-    logs = read_drive_sources(
-        args.logs,
-        dict(args.map),
-        args.counts_per_rev,
-        args.battery_voltage,
-        _topics(args.topic),
-        args.time_unit,
-    )
-    check_sample_rates(MotorModel.load(args.model).sample_rate_hz, args.model, logs)
-    model, result = validate_logs(
+    done = validate_stage(
         args.model,
-        logs,
+        args.logs,
         column_map=dict(args.map),
         counts_per_rev=args.counts_per_rev,
         battery_voltage_V=args.battery_voltage,
+        topics=args.topic,
+        time_unit=args.time_unit,
         horizon_samples=args.horizon,
+        traces=args.traces,
+        out=args.out,
+        report_dir=args.report,
     )
-    report = None
-    if args.report:
-        from mrba_tune.report.identification import validation_report
-
-        report = validation_report(result, model, args.model)
-    print(describe_validation(result), file=sys.stderr)
-    payload = result.to_dict(include_traces=args.traces)
-    if args.out:
-        write_json_atomic(args.out, payload)
+    print(done.summary, file=sys.stderr)
+    if done.out_path is not None:
         print(f"validation written to {args.out}", file=sys.stderr)
     else:
-        sys.stdout.write(json.dumps(payload, indent=2, sort_keys=True, allow_nan=False) + "\n")
-    if report is not None:
-        html, pdf = report.write(args.report, "validation")
+        sys.stdout.write(json.dumps(done.payload, indent=2, sort_keys=True, allow_nan=False) + "\n")
+    if done.report is not None:
+        html, pdf = done.report
         print(f"report written to {html} and {pdf}", file=sys.stderr)
     return 0
-
-
-def _topics(pairs: list[tuple[str, str]]) -> dict[str, str] | None:
-    """The checked ``--topic`` roles, or None without any."""
-    from mrba_tune.data.ros_bag import parse_topics
-
-    return parse_topics(pairs) if pairs else None
-
-
-# A log sampled at another rate than the model's is refused: the k-step horizon, the residual
-# tests and the fit figures all assume the model's sample time.
-RATE_TOLERANCE = 0.02
-
-
-def check_sample_rates(model_rate_hz: float, model_path: str, logs: list[Any]) -> None:
-    """Refuse (exit 3) a log whose median sample rate differs from the model's by > 2 %."""
-    from mrba_tune.errors import LogFormatError
-
-    for log in logs:
-        rate = log.sample_rate_hz
-        if abs(rate - model_rate_hz) > RATE_TOLERANCE * model_rate_hz:
-            raise LogFormatError(
-                f"{log.path}: sampled at {rate:.6g} Hz, but the model {model_path} was "
-                f"identified at {model_rate_hz:.6g} Hz; validate on logs at the model's rate "
-                "(if the time column is in another unit, declare it with --time-unit)"
-            )

@@ -74,6 +74,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from mrba_tune.control.stability import check_gains
 from mrba_tune.errors import ConfigError, UnsafeGainsError, reject_unknown_keys
 from mrba_tune.plant.drive import DriveModel
 
@@ -745,8 +746,6 @@ def recheck_safety(
     ``extra_delay_samples`` (default: its ``safety.extra_delay_samples``) are raised to
     :data:`SAFETY_MARGIN_FLOOR` and :data:`EXTRA_DELAY_FLOOR` if below.
     """
-    from mrba_tune.control.stability import check_gains
-
     chosen = gains.safety.margin if margin is None else float(margin)
     extra = gains.safety.extra_delay_samples if extra_delay_samples is None else extra_delay_samples
     return check_gains(

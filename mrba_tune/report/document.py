@@ -919,21 +919,3 @@ def network_references(html_text: str) -> list[str]:
 def iter_tables(report: Report) -> Iterator[Table]:
     """The tables of ``report`` in order."""
     return (b for b in report.blocks if isinstance(b, Table))
-
-
-def provenance_rows(inputs: dict[str, str | os.PathLike[str]]) -> list[list[str]]:
-    """Rows (role, path, SHA-256) for a provenance table (prefer
-    :mod:`mrba_tune.report.provenance`)."""
-    from mrba_tune.fileio import sha256_file
-
-    return [[role, str(path), sha256_file(path)] for role, path in inputs.items()]
-
-
-def versions_text() -> str:
-    """Toolkit and dependency versions, one per line (prefer :mod:`mrba_tune.report.provenance`)."""
-    from mrba_tune import __version__
-    from mrba_tune.report.provenance import dependency_versions
-
-    lines = [f"mrba-tune {__version__}"]
-    lines += [f"{name} {version}" for name, version in dependency_versions()]
-    return "\n".join(lines)

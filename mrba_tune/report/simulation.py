@@ -17,25 +17,13 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from mrba_tune.report.document import Report
+from mrba_tune.report.table_1 import PAPER_TABLE_1 as PAPER_TABLE_1  # its old home, kept
+from mrba_tune.report.table_1 import table_1_rows as rows_from_summary
 from mrba_tune.sim.closed_loop import SimulationResult, SimulationStudy
 from mrba_tune.sim.metrics import run_metrics, summarise
 
 TABLE_1_ID = "table-1"
 RUNS_TABLE_ID = "simulation-runs"
-PAPER_TABLE_1 = {  # Wang, Yuan et al., Table 1 [cm]
-    "pid": {
-        "mean_abs_ex_cm": 1.79,
-        "mean_abs_ey_cm": 3.43,
-        "max_abs_ex_cm": 4.72,
-        "max_abs_ey_cm": 9.16,
-    },
-    "proposed": {
-        "mean_abs_ex_cm": 0.28,
-        "mean_abs_ey_cm": 0.50,
-        "max_abs_ex_cm": 1.39,
-        "max_abs_ey_cm": 1.73,
-    },
-}
 
 
 def _cm(value: float | None) -> str:
@@ -51,8 +39,6 @@ def _runs_by_controller(study: SimulationStudy) -> dict[str, tuple[SimulationRes
 
 def table_1_rows(study: SimulationStudy) -> list[list[str]]:
     """Rows of Table 1 (paper layout): Avg. and Max., PID then proposed, then reductions."""
-    from mrba_tune.report.study import table_1_rows as rows_from_summary
-
     runs = _runs_by_controller(study)
     return rows_from_summary(summarise([r for results in runs.values() for r in results]))
 

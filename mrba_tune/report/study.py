@@ -46,6 +46,7 @@ from typing import Any
 
 from mrba_tune.errors import ConfigError
 from mrba_tune.report.document import Report
+from mrba_tune.report.table_1 import table_1_rows
 
 PathLike = str | os.PathLike[str]
 
@@ -527,34 +528,6 @@ TABLE_1_HEADER = (
     "paper |e_x| PID / proposed",
     "paper |e_y| PID / proposed",
 )
-
-
-def table_1_rows(summary: Mapping[str, Mapping[str, Any]]) -> list[list[str]]:
-    """Rows of the paper's Table 1 from the ``summary`` of a metrics file.
-
-    Rows "Avg." and "Max." (mean and max |e_x|, |e_y| after the walking onset, pooled over the
-    runs of each controller), PID then proposed, then the reductions 100 (PID - proposed) / PID
-    and the paper's own numbers: the same cells as
-    :func:`mrba_tune.report.simulation.table_1_rows` gives for the study the file came from.
-    """
-    from mrba_tune.report.simulation import PAPER_TABLE_1
-    from mrba_tune.sim.metrics import reduction_percent
-
-    pid, proposed = summary.get("pid", {}), summary.get("proposed", {})
-    rows = []
-    for label, stat in (("Avg.", "mean"), ("Max.", "max")):
-        keys = (f"{stat}_abs_ex_cm", f"{stat}_abs_ey_cm")
-        row = [label]
-        row += [_cm(pid.get(k)) for k in keys]
-        row += [_cm(proposed.get(k)) for k in keys]
-        row += [_percent(reduction_percent(pid.get(k), proposed.get(k))) for k in keys]
-        row += [f"{PAPER_TABLE_1['pid'][k]:.2f} / {PAPER_TABLE_1['proposed'][k]:.2f}" for k in keys]
-        rows.append(row)
-    return rows
-
-
-def _percent(value: float | None) -> str:
-    return "n/a" if value is None else f"{value:.1f} %"
 
 
 def metrics_section(report: Report, metrics: Any, source: str) -> None:

@@ -12,8 +12,9 @@ default)::
     export    -> gains_ros2.yaml (ROS 2 parameter file)
     report    -> study.html/.pdf (the whole study, rebuilt from the files above)
 
-Each stage is exactly the command a user would type (``mrba-tune identify ...`` and so on), so a
-study and a hand-run chain give the same files. A stage reruns only when its settings or the
+Each stage calls the library function its command calls (``mrba-tune identify`` runs
+:func:`mrba_tune.ident.stage.identify_stage`, and so on), so a study and a hand-run chain give
+the same files. A stage reruns only when its settings or the
 content of one of its input files changed; a rerun of an unchanged study recomputes nothing. An
 interrupted run resumes at the stage that did not finish.
 
@@ -127,6 +128,22 @@ class Study:
     # place and walks that begin mid-stride; empty: no conditions stage.
     conditions_stepping: tuple[Path, ...] = ()
     conditions_mid_stride: tuple[Path, ...] = ()
+
+    @property
+    def trajectory_options(self) -> dict[str, Any]:
+        """The keywords of :func:`mrba_tune.data.trajectories.load_trajectory` the walking
+        section sets (``pelvis_joint``, ``markers``, ``length_unit_m``), as plain data."""
+        from mrba_tune.data.trajectories import parse_length_unit
+
+        flags = dict(zip(self.trajectory_flags[::2], self.trajectory_flags[1::2], strict=True))
+        options: dict[str, Any] = {}
+        if "--pelvis-joint" in flags:
+            options["pelvis_joint"] = flags["--pelvis-joint"]
+        if "--pelvis-markers" in flags:
+            options["markers"] = flags["--pelvis-markers"].split(",")
+        if "--length-unit" in flags:
+            options["length_unit_m"] = parse_length_unit(flags["--length-unit"])
+        return options
 
 
 def _trajectory_flags(walking: dict[str, Any], where: str) -> tuple[str, ...]:
@@ -408,28 +425,6 @@ def _check_tuning(section: dict[str, Any], where: str) -> None:
     TuningConfig.from_dict(section, where)
 
 
-def _run_command(argv: Sequence[str], warnings: list[str]) -> None:
-    """Run one ``mrba-tune`` command in-process; its errors propagate as exceptions.
-
-    A tuning run that did not converge still writes its gain files, marked
-    ``failed-best-stable-kept``: the study records the warning, goes on with those files, and
-    exits with code 4 at the end.
-    """
-    from mrba_tune.cli import build_parser
-    from mrba_tune.errors import NumericalError
-
-    args = build_parser().parse_args(list(argv))
-    try:
-        code = int(args._run(args))
-    except NumericalError as error:
-        if argv[0] != "tune" or "best stable point found was kept" not in str(error):
-            raise
-        warnings.append(str(error))
-        return
-    if code != 0:
-        raise ConfigError(f"stage command 'mrba-tune {' '.join(argv)}' exited with {code}")
-
-
 @dataclass(frozen=True)
 class StudyResult:
     """What a study run did and where its files are."""
@@ -636,7 +631,12 @@ def _run_stages(
     announce: Callable[[str], None],
     report_command: str | None = None,
 ) -> StudyResult:
+    from mrba_tune.export.ros2 import export_gains
     from mrba_tune.fileio import dump_yaml
+    from mrba_tune.ident.stage import identify_stage, validate_stage
+    from mrba_tune.report.provenance import command_line
+    from mrba_tune.sim.stage import conditions_stage, simulate_stage
+    from mrba_tune.tune.stage import tune_stage
 
     out = study.output
     runner = StageRunner(out / ".stages", run_id=run_id)
@@ -650,90 +650,173 @@ def _run_stages(
     tuning_file = out / "tuning.yaml"
     trajectories = [*study.training, *study.holdout]
     evaluation_set = list(study.holdout) or list(study.training)
+    # The stage pages record the command that ran the study.
+    command = report_command if report_command is not None else command_line()
 
-    # The robot, arm and tuning sections become files the commands read, so they are hashed
+    # The robot, arm and tuning sections become files the stages read, so they are hashed
     # like any other input and a change reruns exactly the stages that read them.
     write_if_changed(settings_file, dump_yaml({"robot": study.robot, "arm": study.arm}))
     write_if_changed(tuning_file, dump_yaml(study.tuning))
-    settings_flags = ["--settings", str(settings_file)]
-    sim_flags: list[str] = []
-    if "substeps" in study.simulation:
-        sim_flags += ["--substeps", str(study.simulation["substeps"])]
-    if study.simulation.get("ideal_sensors"):
-        sim_flags.append("--ideal-sensors")
-    if "start" in study.simulation:
-        sim_flags += ["--start", str(study.simulation["start"])]
-    if "observer_input" in study.simulation:
-        sim_flags += ["--observer-input", str(study.simulation["observer_input"])]
-    sim_flags += list(study.trajectory_flags)
-
-    identify = ["identify", *map(str, study.estimation_logs), "--model", study.structure]
-    for name, value in study.fix:
-        identify += ["--fix", f"{name}={value!r}"]
-    for name, column in study.column_map:
-        identify += ["--map", f"{name}={column}"]
-    identify += ["--counts-per-rev", str(study.counts_per_rev), "--out", str(model)]
-    identify += ["--report", str(out)]
-    validate = ["validate", str(model), *map(str, study.validation_logs)]
-    for name, column in study.column_map:
-        validate += ["--map", f"{name}={column}"]
-    if study.counts_per_rev != 4096:
-        validate += ["--counts-per-rev", str(study.counts_per_rev)]
-    if study.time_unit != "s":
-        identify += ["--time-unit", study.time_unit]
-        validate += ["--time-unit", study.time_unit]
-    validate += ["--out", str(validation), "--report", str(out), "--traces"]
-    simulate = ["simulate", "--model", str(model), "--trajectory", *map(str, trajectories)]
-    simulate += ["--out", str(metrics_paper), "--report", str(out), *sim_flags, *settings_flags]
-    simulate += ["--series", str(series_paper)]
-    tune = ["tune", "--model", str(model), "--trajectory", *map(str, study.training)]
-    if study.holdout:
-        tune += ["--holdout", *map(str, study.holdout)]
-    tune += ["--config", str(tuning_file), "--out", str(gains), "--report", str(out)]
-    tune += [*settings_flags, *study.trajectory_flags]
-    evaluate = ["simulate", "--model", str(model), "--gains", str(gains)]
-    evaluate += ["--trajectory", *map(str, evaluation_set), "--out", str(metrics_tuned)]
-    evaluate += ["--no-compare", "--series", str(series_tuned)]
-    evaluate += [*sim_flags, *settings_flags]
-    export = ["export", str(gains), "--format", "ros2", "--node", study.export_node]
-    export += ["--layout", study.export_layout, "--model", str(model), "--out", str(ros2)]
-
-    stages: list[tuple[str, list[str], list[Path], list[Path], Callable[[], None]]] = []
-
+    reading = {
+        "column_map": dict(study.column_map),
+        "counts_per_rev": study.counts_per_rev,
+        "time_unit": study.time_unit,
+    }
+    loop = {
+        "settings": str(settings_file),
+        "substeps": int(study.simulation.get("substeps", 1)),
+        "ideal_sensors": bool(study.simulation.get("ideal_sensors", False)),
+        "start": study.simulation.get("start"),
+        "observer_input": study.simulation.get("observer_input"),
+        "trajectory_options": study.trajectory_options,
+    }
+    # Each stage: name, the keyword arguments of its library call (its cache settings: plain
+    # data), its input and output files, and the call.
+    stages: list[tuple[str, dict[str, Any], list[Path], list[Path], Callable[[], None]]] = []
     warnings: list[str] = []
 
-    def command(argv: list[str]) -> Callable[[], None]:
-        return lambda: _run_command(argv, warnings)
+    def identify(**arguments: Any) -> None:
+        announce(identify_stage(**arguments).summary)
 
-    def add(name: str, argv: list[str], inputs: list[Path], outputs: list[Path]) -> None:
-        stages.append((name, argv, inputs, outputs, command(argv)))
+    def validate(**arguments: Any) -> None:
+        announce(validate_stage(**arguments).summary)
 
-    add("identify", identify, list(study.estimation_logs), [model, out / "identification.html"])
-    add("validate", validate, [model, *study.validation_logs], [validation])
-    add("simulate", simulate, [model, settings_file, *trajectories], [metrics_paper, series_paper])
+    def simulate(**arguments: Any) -> None:
+        done = simulate_stage(**arguments, command=command, announce=announce)
+        for line in done.summary_lines:
+            announce(line)
+
+    def tune(**arguments: Any) -> None:
+        done = tune_stage(**arguments, progress=True, command=command)
+        for line in done.summary_lines:
+            announce(line)
+        if done.failed:
+            # The best stable point was kept and written: the study goes on with those files
+            # and exits with code 4 at the end.
+            warnings.append(done.failure)
+
+    def export(**arguments: Any) -> None:
+        done = export_gains(**arguments)
+        announce(f"wrote {done.out_path} ({done.format}; safety check: {done.safety_summary})")
+
+    def conditions(**arguments: Any) -> None:
+        done = conditions_stage(**arguments, progress=lambda name: announce(f"conditions: {name}"))
+        announce(done.markdown)
+
+    def add(
+        name: str,
+        call: Callable[..., None],
+        arguments: dict[str, Any],
+        inputs: list[Path],
+        outputs: list[Path],
+    ) -> None:
+        stages.append((name, arguments, inputs, outputs, lambda: call(**arguments)))
+
+    add(
+        "identify",
+        identify,
+        {
+            "logs": [str(p) for p in study.estimation_logs],
+            "structure": study.structure,
+            "fixes": dict(study.fix),
+            **reading,
+            "out": str(model),
+            "report_dir": str(out),
+        },
+        list(study.estimation_logs),
+        [model, out / "identification.html"],
+    )
+    add(
+        "validate",
+        validate,
+        {
+            "model": str(model),
+            "logs": [str(p) for p in study.validation_logs],
+            **reading,
+            "traces": True,
+            "out": str(validation),
+            "report_dir": str(out),
+        },
+        [model, *study.validation_logs],
+        [validation],
+    )
+    add(
+        "simulate",
+        simulate,
+        {
+            "model": str(model),
+            "trajectories": [str(p) for p in trajectories],
+            **loop,
+            "out": str(metrics_paper),
+            "series": str(series_paper),
+            "report_dir": str(out),
+        },
+        [model, settings_file, *trajectories],
+        [metrics_paper, series_paper],
+    )
     add(
         "tune",
         tune,
+        {
+            "model": str(model),
+            "trajectories": [str(p) for p in study.training],
+            "holdout": [str(p) for p in study.holdout],
+            "config": str(tuning_file),
+            "settings": str(settings_file),
+            "trajectory_options": study.trajectory_options,
+            "out": str(gains),
+            "report_dir": str(out),
+        },
         [model, settings_file, tuning_file, *trajectories],
         [gains, gains_pid, tuning_json],
     )
     add(
         "evaluate",
-        evaluate,
+        simulate,
+        {
+            "model": str(model),
+            "trajectories": [str(p) for p in evaluation_set],
+            "gains": str(gains),
+            **loop,
+            "compare": False,
+            "out": str(metrics_tuned),
+            "series": str(series_tuned),
+        },
         [model, settings_file, gains, *evaluation_set],
         [metrics_tuned, series_tuned],
     )
-    add("export", export, [model, gains], [ros2])
+    add(
+        "export",
+        export,
+        {
+            "gains_path": str(gains),
+            "out_path": str(ros2),
+            "format": "ros2",
+            "node_name": study.export_node,
+            "layout": study.export_layout,
+            "model_path": str(model),
+        },
+        [model, gains],
+        [ros2],
+    )
     if study.conditions_stepping:
         # The paper's gains and the study's tuned PID (fixed in every row, like the paper's
         # gains) under the paper's conditions, then one change at a time.
         walks = [*study.conditions_stepping, *study.conditions_mid_stride]
-        conditions = ["conditions", "--model", str(model)]
-        conditions += ["--stepping", *map(str, study.conditions_stepping)]
-        if study.conditions_mid_stride:
-            conditions += ["--mid-stride", *map(str, study.conditions_mid_stride)]
-        conditions += ["--pid", str(gains_pid), *settings_flags, "--json", str(conditions_json)]
-        add("conditions", conditions, [model, settings_file, gains_pid, *walks], [conditions_json])
+        add(
+            "conditions",
+            conditions,
+            {
+                "model": str(model),
+                "stepping": [str(p) for p in study.conditions_stepping],
+                "mid_stride": [str(p) for p in study.conditions_mid_stride],
+                "pid": str(gains_pid),
+                "settings": str(settings_file),
+                "json_path": str(conditions_json),
+            },
+            [model, settings_file, gains_pid, *walks],
+            [conditions_json],
+        )
 
     def report() -> None:
         from mrba_tune.report.study import write_study_report
@@ -760,13 +843,11 @@ def _run_stages(
         report_inputs.append(conditions_json)
     report_inputs += [gains_pid, study.path, *study.estimation_logs, *study.validation_logs]
     report_inputs += trajectories
-    stages.append(
-        ("report", ["report"], report_inputs, [out / "study.html", out / "study.pdf"], report)
-    )
+    stages.append(("report", {}, report_inputs, [out / "study.html", out / "study.pdf"], report))
 
-    for index, (name, argv, inputs, outputs, compute) in enumerate(stages, start=1):
+    for index, (name, arguments, inputs, outputs, compute) in enumerate(stages, start=1):
         # Paths inside the settings are made relative so a moved output folder keeps its cache.
-        settings = [_relative(a, out) for a in argv]
+        settings = _relative_settings(arguments, out)
         announce(f"[{index}/{len(stages)}] {name} ...")
         outcome = runner.run(name, settings, inputs, outputs, compute)
         verdict = "reused (inputs unchanged)" if outcome.reused else f"{outcome.seconds:.1f} s"
@@ -793,6 +874,17 @@ def _relative(argument: str, out: Path) -> str:
         return os.path.relpath(argument, out) if os.path.isabs(argument) else argument
     except ValueError:
         return argument
+
+
+def _relative_settings(value: Any, out: Path) -> Any:
+    """``value`` with every absolute path in it made relative to ``out`` (lists, mappings)."""
+    if isinstance(value, str):
+        return _relative(value, out)
+    if isinstance(value, (list, tuple)):
+        return [_relative_settings(item, out) for item in value]
+    if isinstance(value, dict):
+        return {key: _relative_settings(item, out) for key, item in value.items()}
+    return value
 
 
 def write_if_changed(path: Path, text: str) -> None:
