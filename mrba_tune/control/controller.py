@@ -496,6 +496,17 @@ class Controller:
     :meth:`initialise`. They are deterministic, so they show on the first sample of a bench
     test, where an exception is the clearest report.
 
+    Parameters
+    ----------
+    gains : GainSet
+        The gains (validated); on the robot, load them with :meth:`from_gain_file`.
+    arm : ArmGeometry, optional
+        The arm's geometry (default: the built-in arm).
+    observer_input : str, optional
+        Overrides the gains' ``observer.input`` (``applied``, ``command``, ``measured``).
+    delay_samples : int, optional
+        Overrides the gains' computation delay [samples].
+
     Examples
     --------
     >>> from mrba_tune.control.gains import paper_gains

@@ -468,18 +468,20 @@ def log_channels(
 
 
 def read_drive_log(
-    path: str | os.PathLike[str] | DriveLog,
+    path: str | os.PathLike[str] | DriveLog | Any,
     column_map: Mapping[str, str] | None = None,
     counts_per_rev: int = DEFAULT_COUNTS_PER_REV,
     battery_voltage_V: float = 24.0,
     time_unit: str = "s",
+    name: str | None = None,
 ) -> DriveLog:
-    """Read and check one drive log (CSV or Parquet).
+    """Read and check one drive log (CSV, Parquet, or a pandas DataFrame).
 
     Parameters
     ----------
-    path : path
-        The ``.csv`` or ``.parquet`` file.
+    path : path or pandas.DataFrame
+        The ``.csv`` or ``.parquet`` file, or a table in memory with the same columns; a
+        DataFrame gets exactly the checks a file gets (it is not modified).
     column_map : mapping, optional
         Logical column name -> column in the file, e.g. ``{"voltage": "vir", "position": "qm"}``.
     counts_per_rev : int
@@ -490,6 +492,9 @@ def read_drive_log(
         Unit of the time column: ``s`` (default), ``ms``, ``us`` or ``ns``. A time column
         whose sample rate is implausible in the declared unit is refused, naming the unit that
         fits.
+
+    name : str, optional
+        What messages call a DataFrame (default ``DataFrame``); ignored for files.
 
     A :class:`DriveLog` given as ``path`` is returned as it is (it was checked when read).
 
@@ -505,6 +510,24 @@ def read_drive_log(
     """
     if isinstance(path, DriveLog):
         return path
+    if not isinstance(path, (str, os.PathLike)) and _is_frame(path):
+        if counts_per_rev <= 0:
+            raise LogFormatError(
+                f"{name or 'DataFrame'}: counts per revolution must be positive, got "
+                f"{counts_per_rev}"
+            )
+        return drive_log_from_frame(
+            path.copy(),
+            name or "DataFrame",
+            column_map,
+            counts_per_rev,
+            battery_voltage_V,
+            time_unit=time_unit,
+        )
+    if not isinstance(path, (str, os.PathLike)):
+        raise LogFormatError(
+            f"a drive log is a file path or a pandas DataFrame, not {type(path).__name__}"
+        )
     target = Path(path)
     if time_unit not in TIME_UNITS:
         raise LogFormatError(
@@ -519,6 +542,15 @@ def read_drive_log(
     return drive_log_from_frame(
         frame, target, column_map, counts_per_rev, battery_voltage_V, time_unit=time_unit
     )
+
+
+def _is_frame(value: Any) -> bool:
+    """True for a pandas DataFrame (checked without importing pandas for file paths)."""
+    if isinstance(value, (str, os.PathLike, DriveLog)):
+        return False
+    import pandas as pd
+
+    return isinstance(value, pd.DataFrame)
 
 
 def drive_log_from_frame(

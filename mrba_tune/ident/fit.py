@@ -40,7 +40,7 @@ import dataclasses
 import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -55,6 +55,9 @@ from mrba_tune.ident.motor_model import (
     Parameter,
     channel_parameter_units,
 )
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
 
 JACOBIANS = ("sensitivity", "finite-difference")
 LOSSES = ("linear", "soft_l1", "huber")
@@ -132,9 +135,48 @@ class FitResult:
     coupling_geometry: dict[str, float] = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
     axis: str = "rotary"
+    #: Residual evaluations of every start of every channel group (scipy's ``nfev``, summed).
+    nfev: int = 0
+    #: Whether the best start of every channel group met a convergence test (scipy's).
+    success: bool = True
+    #: scipy's termination message of the best start, per channel group.
+    message: str = ""
 
     def value(self, owner: str, name: str) -> float:
+        """The estimate of parameter ``name`` of ``owner`` (a channel, or ``coupling``)."""
         return self.parameters[owner][name].value
+
+    @property
+    def x(self) -> NDArray[np.float64]:
+        """The free parameters' estimates, in the order of :attr:`covariance_names` (scipy's
+        ``OptimizeResult.x``, without the per-log initial states)."""
+        values = []
+        for qualified in self.covariance_names:
+            owner, name = qualified.split(".", 1)
+            values.append(self.parameters[owner][name].value)
+        return np.array(values, dtype=float)
+
+    @property
+    def model(self) -> MotorModel:
+        """The identified model (:meth:`to_motor_model`)."""
+        return self.to_motor_model()
+
+    def plot(self, ax: Axes | None = None) -> Axes:
+        """Each free parameter's 95 % interval, relative to its estimate [%].
+
+        Parameters
+        ----------
+        ax : matplotlib Axes, optional
+            Where to draw (default: a new figure's).
+
+        Returns
+        -------
+        matplotlib Axes
+            ``ax``; a wide interval is a poorly identifiable parameter.
+        """
+        from mrba_tune.report.plots import plot_parameter_intervals
+
+        return plot_parameter_intervals(self, ax)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -165,6 +207,9 @@ class FitResult:
             "logs": [dict(x) for x in self.logs],
             "coupling_geometry": dict(self.coupling_geometry),
             "warnings": list(self.warnings),
+            "nfev": self.nfev,
+            "success": self.success,
+            "message": self.message,
         }
 
     @classmethod
@@ -198,6 +243,9 @@ class FitResult:
             coupling_geometry={k: float(v) for k, v in data.get("coupling_geometry", {}).items()},
             warnings=tuple(data.get("warnings", ())),
             axis=str(data.get("axis", "rotary")),
+            nfev=int(data.get("nfev", 0)),
+            success=bool(data.get("success", True)),
+            message=str(data.get("message", "")),
         )
 
     def to_motor_model(self) -> MotorModel:
@@ -640,6 +688,7 @@ def identify(
     sse_total, samples_total, free_total = 0.0, 0, 0
     start_costs: list[float] = []
     fits: dict[str, dict[str, float]] = {}
+    evaluations, successes, messages = 0, [], []
     for group in _groups(structure, channel_names):
         names = tuple(q for q in units if q.split(".")[0] in (*group, "coupling"))
         rollout = _build_rollout(structure, group, names, position, geometry)
@@ -658,6 +707,9 @@ def identify(
         start_costs += result["start_costs"]
         warnings += result["warnings"]
         fits.update(result["fit"])
+        evaluations += result["nfev"]
+        successes.append(result["success"])
+        messages.append(result["message"])
     size = sum(b.shape[0] for b in covariance_blocks)
     covariance = np.zeros((size, size))
     offset = 0
@@ -718,6 +770,9 @@ def identify(
         coupling_geometry=geometry if structure == "coupled" else {},
         warnings=tuple(dict.fromkeys(warnings)),
         axis=axis,
+        nfev=evaluations,
+        success=all(successes),
+        message="; ".join(messages),
     )
 
 
@@ -844,6 +899,7 @@ def _fit_group(
         f_scale = float(1.4826 * np.median(np.abs(r0 - np.median(r0)))) or 1.0
     best = None
     costs = []
+    evaluations = 0
     for k, z0 in enumerate(candidates):
         if progress is not None:
             progress(f"channels {'+'.join(rollout.channels)}: start {k + 1}/{len(candidates)}")
@@ -864,6 +920,7 @@ def _fit_group(
             last_error = error
             continue
         costs.append(float(solution.cost))
+        evaluations += int(solution.nfev)
         if np.isfinite(solution.cost) and (best is None or solution.cost < best.cost):
             best = solution
     if best is None:
@@ -937,6 +994,9 @@ def _fit_group(
         "start_costs": costs,
         "warnings": warnings,
         "fit": fit,
+        "nfev": evaluations,
+        "success": bool(best.success),
+        "message": f"channels {'+'.join(rollout.channels)}: {best.message}",
     }
 
 

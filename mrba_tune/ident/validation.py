@@ -201,7 +201,25 @@ class ValidationResult:
 
     @property
     def passed(self) -> bool:
+        """True when every channel of every log passed both residual tests."""
         return all(c.passed for c in self.channels)
+
+    def plot(self, ax: Any = None) -> Any:
+        """Measured and free-run simulated speed over time, every log and channel (Fig. 4).
+
+        Parameters
+        ----------
+        ax : matplotlib Axes, optional
+            Where to draw (default: a new figure's).
+
+        Returns
+        -------
+        matplotlib Axes
+            ``ax``. Needs the traces (kept by :func:`validate`; dropped by ``to_dict``).
+        """
+        from mrba_tune.report.plots import plot_validation
+
+        return plot_validation(self, ax)
 
     def to_dict(self, include_traces: bool = False) -> dict[str, Any]:
         out: dict[str, Any] = {

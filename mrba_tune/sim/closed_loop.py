@@ -232,6 +232,23 @@ class SimulationResult:
                 values[f.name] = value
         return cls(**values)
 
+    def plot(self, ax: Any = None) -> Any:
+        """The tracking errors e_x, e_y [cm] over time, the walking onset marked.
+
+        Parameters
+        ----------
+        ax : matplotlib Axes, optional
+            Where to draw (default: a new figure's).
+
+        Returns
+        -------
+        matplotlib Axes
+            ``ax``.
+        """
+        from mrba_tune.report.plots import plot_tracking_errors
+
+        return plot_tracking_errors([self], ax)
+
 
 # --------------------------------------------------------------------------------------------
 # Plant pieces shared by both implementations (arrays with a leading batch axis B)
@@ -949,6 +966,23 @@ class SimulationStudy:
             start=str(data.get("start", "rest")),
             observer_input=str(data.get("observer_input", "applied")),
         )
+
+    def plot(self, ax: Any = None) -> Any:
+        """The tracking errors e_x, e_y [cm] over time of every run of the chosen controller.
+
+        Parameters
+        ----------
+        ax : matplotlib Axes, optional
+            Where to draw (default: a new figure's).
+
+        Returns
+        -------
+        matplotlib Axes
+            ``ax``.
+        """
+        from mrba_tune.report.plots import plot_tracking_errors
+
+        return plot_tracking_errors(self.results, ax)
 
 
 def run_simulation_study(
