@@ -4,12 +4,17 @@ Each command lives in its own module of this package and defines::
 
     HELP: str                                   # one line for the command list
     def add_arguments(parser) -> None           # its flags
-    def run(args) -> int                        # parse -> one library call -> write files
+    def run(args) -> int                        # parse -> one library call -> print
 
-Nothing is computed here. Output paths (``--out``, ``--report``, ``--json``) are checked before
-a command runs. Errors raised by the library are mapped to exit codes (:mod:`mrba_tune.errors`)
-and printed as one line on stderr, without a traceback; "internal error" is printed only for an
-exception no check anticipated, which is a bug.
+The library call is a stage function (``mrba_tune.ident.stage``, ``sim.stage``, ``tune.stage``,
+``control.stage``, ``plant.stage``, ``report.stage``, ``export.ros2``) that reads the inputs,
+computes, writes the outputs and returns a result object; the study calls the same functions.
+Nothing is computed here, and nothing below this package imports it.
+
+Output paths (``--out``, ``--report``, ``--json``) are checked before a command runs. Errors
+raised by the library are mapped to exit codes (:mod:`mrba_tune.errors`) and printed as one
+line on stderr, without a traceback; "internal error" is printed only for an exception no check
+anticipated, which is a bug.
 """
 
 from __future__ import annotations

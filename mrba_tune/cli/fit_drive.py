@@ -23,51 +23,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
+    """Parse -> :func:`mrba_tune.plant.stage.fit_drive_stage` -> print the fit."""
+    from mrba_tune.plant.stage import fit_drive_stage
 
-    import pandas as pd
-
-    from mrba_tune.errors import BadInputError
-    from mrba_tune.fileio import write_json_atomic
-    from mrba_tune.plant.drive import fit_speed_step
-
-    path = Path(args.log)
-    if not path.is_file():
-        raise BadInputError(f"{path}: file not found")
-    try:
-        frame = pd.read_parquet(path) if path.suffix == ".parquet" else pd.read_csv(path)
-    except (ValueError, OSError) as error:
-        raise BadInputError(f"{path}: cannot read ({error})") from None
-    missing = [c for c in ("time", "reference", "velocity") if c not in frame.columns]
-    if missing:
-        raise BadInputError(
-            f"{path}: column(s) {missing} missing; found {sorted(map(str, frame.columns))}"
-        )
-    try:
-        fit = fit_speed_step(
-            frame["time"].to_numpy(float),
-            frame["reference"].to_numpy(float),
-            frame["velocity"].to_numpy(float),
-            order=args.order,
-        )
-    except BadInputError as error:
-        raise BadInputError(f"{path}: {error}") from None
-    if fit.damping is None:
-        shape = f"bandwidth {fit.bandwidth_rad_s:.2f} rad/s (1 / time constant)"
-        advice = f"robot.drive.bandwidth_rad_s: {fit.bandwidth_rad_s:.4g}"
-    else:
-        shape = f"natural frequency {fit.bandwidth_rad_s:.2f} rad/s, damping {fit.damping:.3f}"
-        advice = (
-            "a second-order loop; robot.drive models a first-order closed speed loop, so fit "
-            "with --order 1 for its bandwidth_rad_s"
-        )
-    print(
-        f"{path.name}: order {fit.order}, {shape}, delay {1000 * fit.delay_s:.2f} ms, gain "
-        f"{fit.gain:.4f}, fit {fit.fit_percent:.1f} %; {advice}",
-        file=sys.stderr,
-    )
-    if args.json:
-        write_json_atomic(args.json, {"schema": "mrba-tune/drive-fit/1", **fit.to_dict()})
-    else:
-        sys.stdout.write(json.dumps(fit.to_dict()) + "\n")
+    done = fit_drive_stage(args.log, order=args.order, json_path=args.json)
+    print(done.summary, file=sys.stderr)
+    if done.json_path is None:
+        sys.stdout.write(json.dumps(done.payload) + "\n")
     return 0

@@ -8,6 +8,7 @@ richer figures of :mod:`mrba_tune.report.figures`.
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -99,7 +100,7 @@ def plot_validation(result: Any, ax: Axes | None = None) -> Axes:
     ax = _axes(ax)
     for trace in result.traces:
         for index, channel in enumerate(trace.channel_names):
-            label = f"{trace.log}: {channel}"
+            label = f"{Path(trace.log).name}: {channel}"
             ax.plot(trace.time_s, trace.measured_speed_rad_s[:, index], label=f"{label} measured")
             ax.plot(
                 trace.time_s,
