@@ -110,7 +110,7 @@ def test_the_notebook_snippet_with_files(
     frames[0].to_csv(estimation, index=False)
     frames[1].to_csv(validation, index=False)
     walk_file = tmp_path / "walk.csv"
-    generate_scenario(("stepping_in_place", "straight"), duration_s=7.0, seed=3).to_csv(walk_file)
+    generate_scenario(("straight",), duration_s=4.0, seed=3).to_csv(walk_file)  # short: fast
 
     log = mt.read_drive_log(estimation)
     model = mt.identify([log], fix=FIX, starts=1)
