@@ -120,6 +120,35 @@ def test_changed_tuning_weight_reruns_tuning_and_what_follows(base: tuple[Path, 
     }
 
 
+def test_a_failed_tuning_is_a_warning_read_from_the_result_status(
+    base: tuple[Path, Path], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The study reads the tuning's status from the stage's result (no message matching): a
+    failed optimiser leaves its gain files in place, the later stages run, and the run ends
+    with the warning (exit code 4 from the command)."""
+    import dataclasses
+
+    import mrba_tune.tune.stage as tune_stage_module
+
+    real = tune_stage_module.tune_stage
+
+    def failing(*args: Any, **kwargs: Any) -> Any:
+        done = real(*args, **kwargs)
+        failed = dataclasses.replace(done.result, status="failed-best-stable-kept")
+        return dataclasses.replace(done, result=failed)
+
+    monkeypatch.setattr(tune_stage_module, "tune_stage", failing)
+    folder, _ = base
+    tuning = {**TINY_TUNING, "objective": {"effort_weight": 0.3}}
+    path = _variant(base, "failed", folder / "drive.csv", tuning)
+    result = run_study(load_study(path), announce=lambda line: None)
+    assert [o.name for o in result.outcomes] == list(STAGES)
+    (warning,) = result.warnings
+    assert "best stable point found was kept in" in warning
+    assert warning.endswith("marked tuning_status: failed-best-stable-kept")
+    assert (result.output / "gains_ros2.yaml").is_file()  # the stages after tune ran
+
+
 def test_changed_drive_log_reruns_identification_and_everything_after(
     base: tuple[Path, Path],
 ) -> None:
