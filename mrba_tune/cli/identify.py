@@ -92,60 +92,39 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mrba_tune.data.ros_bag import read_drive_sources
+    """Parse -> :func:`mrba_tune.ident.stage.identify_stage` -> print what it wrote."""
     from mrba_tune.fileio import dump_yaml
-    from mrba_tune.ident.fit import describe_fit, identify_logs
+    from mrba_tune.ident.stage import identify_stage
     from mrba_tune.progress import Progress
 
-    # Read (and check) the logs here so --time-unit applies; identify_logs takes them as read.
-    logs = read_drive_sources(
-        args.logs,
-        dict(args.map),
-        args.counts_per_rev,
-        args.battery_voltage,
-        _topics(args.topic),
-        args.time_unit,
-    )
     # A line per fit start (each least-squares run takes seconds), on a terminal or off one;
     # the first comes after the checks, so a refused input still gets a one-line error.
     with Progress("identify") as progress:
-        fit, logs = identify_logs(
-            logs,
+        done = identify_stage(
+            args.logs,
             structure=args.model,
             fixes=dict(args.fix),
             column_map=dict(args.map),
             counts_per_rev=args.counts_per_rev,
             battery_voltage_V=args.battery_voltage,
+            topics=args.topic,
+            time_unit=args.time_unit,
             loss=args.loss,
             starts=args.starts,
             seed=args.seed,
             wheel_radius_m=args.wheel_radius,
             track_width_m=args.track_width,
             axis=args.axis,
+            out=args.out,
+            report_dir=args.report,
             progress=progress.phase,
         )
-    model = fit.to_motor_model()
-    report = None
-    if args.report:
-        from mrba_tune.ident.validation import validate
-        from mrba_tune.report.identification import identification_report
-
-        Progress("identify").phase("validating and drawing the report")
-        report = identification_report(fit, validate(model, logs))
-    print(describe_fit(fit), file=sys.stderr)
-    if args.out:
-        model.save(args.out)
+    print(done.summary, file=sys.stderr)
+    if done.model_path is not None:
         print(f"model written to {args.out}", file=sys.stderr)
     else:
-        sys.stdout.write(dump_yaml(model.to_dict()))
-    if report is not None:
-        html, pdf = report.write(args.report, "identification")
+        sys.stdout.write(dump_yaml(done.model.to_dict()))
+    if done.report is not None:
+        html, pdf = done.report
         print(f"report written to {html} and {pdf}", file=sys.stderr)
     return 0
-
-
-def _topics(pairs: list[tuple[str, str]]) -> dict[str, str] | None:
-    """The checked ``--topic`` roles, or None without any."""
-    from mrba_tune.data.ros_bag import parse_topics
-
-    return parse_topics(pairs) if pairs else None

@@ -78,6 +78,8 @@ from mrba_tune import checks
 from mrba_tune.control.kinds import CONTROLLER_KINDS
 from mrba_tune.control.kinds import CONTROLLERS as CONTROLLERS
 from mrba_tune.control.kinds import OBSERVER_FORMS as OBSERVER_FORMS
+from mrba_tune.control.pid_section import PidGains as PidGains
+from mrba_tune.control.stability import check_gains
 from mrba_tune.errors import ConfigError, UnsafeGainsError, reject_unknown_keys
 from mrba_tune.plant.drive import DriveModel
 
@@ -136,45 +138,6 @@ class GainFileChecksumError(ConfigError):
 def lqr_gain(q: float, r: float) -> float:
     """The LQR gain of one decoupled axis (A = 0, B = 1): K = sqrt(q / r)."""
     return math.sqrt(q / r)
-
-
-@dataclass(frozen=True)
-class PidGains:
-    """PID on the feedback-linearised axes, per axis (x, y): v = -(kp e + ki int e + kd de/dt).
-
-    The derivative is filtered by a first-order low-pass with cut-off ``derivative_filter_hz``;
-    the integrator stops integrating while the command is saturated (anti-windup).
-    """
-
-    kp: tuple[float, float]
-    ki: tuple[float, float]
-    kd: tuple[float, float]
-    derivative_filter_hz: float = 20.0
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "kp": [float(v) for v in self.kp],
-            "ki": [float(v) for v in self.ki],
-            "kd": [float(v) for v in self.kd],
-            "derivative_filter_hz": float(self.derivative_filter_hz),
-        }
-
-    @classmethod
-    def from_dict(cls, data: Any, where: str, sample_rate_hz: float) -> PidGains:
-        mapping = checks.mapping(data, where)
-        checks.exact_keys(mapping, ("kp", "ki", "kd", "derivative_filter_hz"), where)
-        kp = checks.number_list(mapping["kp"], 2, f"{where}.kp", above=0.0)
-        ki = checks.number_list(mapping["ki"], 2, f"{where}.ki", minimum=0.0)
-        kd = checks.number_list(mapping["kd"], 2, f"{where}.kd", minimum=0.0)
-        cutoff = checks.number(
-            mapping["derivative_filter_hz"], f"{where}.derivative_filter_hz", above=0.0
-        )
-        if cutoff >= sample_rate_hz / 2.0:
-            raise ConfigError(
-                f"{where}.derivative_filter_hz = {cutoff} must be below the Nyquist frequency "
-                f"{sample_rate_hz / 2.0} Hz"
-            )
-        return cls((kp[0], kp[1]), (ki[0], ki[1]), (kd[0], kd[1]), cutoff)
 
 
 @dataclass(frozen=True)
@@ -750,8 +713,6 @@ def recheck_safety(
     ``extra_delay_samples`` (default: its ``safety.extra_delay_samples``) are raised to
     :data:`SAFETY_MARGIN_FLOOR` and :data:`EXTRA_DELAY_FLOOR` if below.
     """
-    from mrba_tune.control.stability import check_gains
-
     chosen = gains.safety.margin if margin is None else float(margin)
     extra = gains.safety.extra_delay_samples if extra_delay_samples is None else extra_delay_samples
     return check_gains(

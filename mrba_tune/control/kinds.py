@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
 
+from mrba_tune.control.pid_section import PidGains
 from mrba_tune.errors import ConfigError, closest_match
 
 #: Discretisations of the LESO (``observer.form`` of a gain file): the gains are per step
@@ -38,8 +39,6 @@ PROPOSED_TUNING_VARIABLES = (
 
 
 def _read_pid_section(data: Any, where: str, sample_rate_hz: float) -> Any:
-    from mrba_tune.control.gains import PidGains
-
     return PidGains.from_dict(data, where, sample_rate_hz)
 
 
