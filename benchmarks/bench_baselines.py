@@ -3,7 +3,7 @@ evolution over the *compiled* exact simulator, with the tuner's objective and bu
 
 Same data as ``bench_tuning`` (two seeded 12 s gait scenarios, the reference wheel model, the
 default drive), same objective (the default TuningConfig's mean of tracking + effort + jerk per
-walk, :mod:`mrba_tune.tune.baselines`), same scaled variables and bounds, the tuner's linear
+walk, :mod:`mrba_tune.tuner.baselines`), same scaled variables and bounds, the tuner's linear
 constraints as a penalty. Budget: the objective evaluations of one controller in a default
 tuning run (sweep points + starts x IPOPT iterations = 74); each optimiser is also run with ten
 times that budget, to show the cost it converges to. Nelder-Mead starts at the centre of the
@@ -35,13 +35,13 @@ def _data() -> tuple[Any, list[Any]]:
 def run() -> list[dict[str, str]]:
     import numpy as np
 
-    from mrba_tune.tune.baselines import (
+    from mrba_tune.tuner.baselines import (
         differential_evolution,
         exact_objective,
         nelder_mead,
         tuner_budget,
     )
-    from mrba_tune.tune.tuning import TuningConfig
+    from mrba_tune.tuner.tuning import TuningConfig
 
     model, trajectories = _data()
     config = TuningConfig(workers=1)

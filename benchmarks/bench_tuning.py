@@ -47,7 +47,7 @@ def _comparison_rows() -> list[dict[str, str]]:
     from mrba_tune.plant.robot import RobotConfig
     from mrba_tune.sim.casadi_loop import pad_trajectories
     from mrba_tune.sim.closed_loop import simulate
-    from mrba_tune.tune.tuning import (
+    from mrba_tune.tuner.tuning import (
         EvaluationSetup,
         TuningConfig,
         aggregate,
@@ -195,7 +195,7 @@ def _problem(trajectories: list[Any]) -> tuple[Any, ...]:
     from mrba_tune.plant.model import Plant
     from mrba_tune.plant.robot import RobotConfig
     from mrba_tune.sim.casadi_loop import pad_trajectories
-    from mrba_tune.tune.tuning import TuningConfig, loop_plant, trajectory_data, variable_map
+    from mrba_tune.tuner.tuning import TuningConfig, loop_plant, trajectory_data, variable_map
 
     model, _ = _data()
     robot = RobotConfig()
@@ -240,7 +240,7 @@ def _interpreted_gradient_baseline(vmap: Any, plant: Any, config: Any, padded: A
     import casadi as ca
 
     from mrba_tune.sim.casadi_loop import build_rollout
-    from mrba_tune.tune.tuning import cost_expressions
+    from mrba_tune.tuner.tuning import cost_expressions
 
     z = ca.MX.sym("z", vmap.size)
     theta = ca.Function("theta", [z], [vmap.theta_symbolic(z)])(z)
@@ -261,7 +261,7 @@ def _interpreted_gradient_baseline(vmap: Any, plant: Any, config: Any, padded: A
 
 
 def _objective_rows() -> list[dict[str, str]]:
-    from mrba_tune.tune.tuning import build_objective
+    from mrba_tune.tuner.tuning import build_objective
 
     _, trajectories = _data()
     _, _, plant, vmap, config, padded = _problem(trajectories)
@@ -290,7 +290,7 @@ def _objective_rows() -> list[dict[str, str]]:
 
 def _scaling_rows() -> list[dict[str, str]]:
     """IPOPT from one start (the default budget) over 1, 2, 4 and 8 walks of 12 s."""
-    from mrba_tune.tune.tuning import build_objective, linear_analysis, optimise
+    from mrba_tune.tuner.tuning import build_objective, linear_analysis, optimise
 
     counts = (1, 2, 4, 8)
     walks = _walks(max(counts))

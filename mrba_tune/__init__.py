@@ -14,14 +14,14 @@ The pipeline, one subpackage a stage, in the order the data flows::
                           on the one plant (plant.model: robot, arm, drive)
                                                     |
                                                     v
-                          tune (tune.tuning, CasADi) -> gain file -> robot (export.ros2)
+                          tune (tuner.tuning, CasADi) -> gain file -> robot (export.ros2)
                                                     |
                                                     v
                                      report (report: HTML, PDF)
 
 A study file (:mod:`mrba_tune.study`) names the data and settings of the whole chain, so one
 command reruns it; the command line (:mod:`mrba_tune.cli`) and the study call the same stage
-functions (``ident.stage``, ``sim.stage``, ``tune.stage``, ``control.stage``,
+functions (``ident.stage``, ``sim.stage``, ``tuner.stage``, ``control.stage``,
 ``report.stage``). Every arrow is a file a user can keep. SI units inside; conversions only at
 the boundary.
 
@@ -58,7 +58,7 @@ _HOMES = {
     "validate": "mrba_tune.api",
     "load_trajectory": "mrba_tune.data.trajectories",
     "simulate": "mrba_tune.api",
-    "tune": "mrba_tune.tune",  # the package, callable as mrba_tune.api.tune (see there)
+    "tune": "mrba_tune.api",
     "analyse": "mrba_tune.api",
     "paper_gains": "mrba_tune.api",
     "save_gains": "mrba_tune.control.gains",

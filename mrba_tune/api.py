@@ -24,7 +24,7 @@ if TYPE_CHECKING:
     from mrba_tune.plant.arm import ArmGeometry
     from mrba_tune.plant.robot import RobotConfig
     from mrba_tune.sim.closed_loop import SimulationStudy
-    from mrba_tune.tune.stage import TuningOutcome
+    from mrba_tune.tuner.stage import TuningOutcome
 
 __all__ = [
     "analyse",
@@ -310,7 +310,7 @@ def simulate(
         draws the tracking errors; :func:`mrba_tune.sim.metrics.summarise` gives Table 1.
     """
     from mrba_tune.sim.closed_loop import run_simulation_study
-    from mrba_tune.tune.pid_baseline import simulation_baseline
+    from mrba_tune.tuner.pid_baseline import simulation_baseline
 
     robot, arm, simulation = _robot_and_arm(settings, robot, arm)
     rate_hz = gains.sample_rate_hz if gains is not None else robot.controller_rate_hz
@@ -390,7 +390,7 @@ def tune(
         ``status``, ``success``, ``message``, ``result`` (the tuning JSON's content); ``.plot()``
         draws the optimiser history.
     """
-    from mrba_tune.tune.stage import tune_gains
+    from mrba_tune.tuner.stage import tune_gains
 
     robot, arm, simulation = _robot_and_arm(settings, robot, arm)
     if simulation.start not in (None, "rest"):

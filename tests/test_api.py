@@ -169,8 +169,8 @@ def test_an_unknown_name_is_an_attribute_error() -> None:
         mt.identfy  # noqa: B018
 
 
-def test_tune_is_the_function_and_the_package_in_any_import_order() -> None:
-    import mrba_tune.tune.tuning as tuning
+def test_tune_is_the_function_even_after_the_tuner_package_is_imported() -> None:
+    import mrba_tune.tuner.tuning  # noqa: F401
+    from mrba_tune.api import tune
 
-    assert callable(mt.tune)
-    assert mt.tune.tuning is tuning
+    assert mt.tune is tune

@@ -1,4 +1,4 @@
-"""mrba_tune.tune.baselines: the tuner's objective on the compiled simulator, and the scipy
+"""mrba_tune.tuner.baselines: the tuner's objective on the compiled simulator, and the scipy
 optimisers run on it with a budget."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import pytest
 from mrba_tune.data.trajectories import HumanTrajectory
 from mrba_tune.plant.robot import RobotConfig, nominal_motor_model
 from mrba_tune.sim.closed_loop import simulate
-from mrba_tune.tune.baselines import (
+from mrba_tune.tuner.baselines import (
     PENALTY,
     ExactObjective,
     differential_evolution,
@@ -20,7 +20,7 @@ from mrba_tune.tune.baselines import (
     nelder_mead,
     tuner_budget,
 )
-from mrba_tune.tune.tuning import TuningConfig, exact_cost_terms
+from mrba_tune.tuner.tuning import TuningConfig, exact_cost_terms
 
 RATE_HZ = 200.0
 MODEL = nominal_motor_model()

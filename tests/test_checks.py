@@ -23,7 +23,7 @@ from mrba_tune.errors import ConfigError
 from mrba_tune.fileio import dump_yaml
 from mrba_tune.plant.settings import read_settings
 from mrba_tune.study.pipeline import load_study
-from mrba_tune.tune.tuning import TuningConfig
+from mrba_tune.tuner.tuning import TuningConfig
 
 DATA = Path(__file__).resolve().parents[1] / "datasets"
 

@@ -413,7 +413,7 @@ def test_metrics_file_round_trips_through_the_report_loader(results: dict[str, A
 
 
 def _tuning_result(tuned: dict[str, float]) -> Any:
-    from mrba_tune.tune.tuning import TuningResult
+    from mrba_tune.tuner.tuning import TuningResult
 
     empty: dict[str, Any] = {}
     return TuningResult(

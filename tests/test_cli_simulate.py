@@ -173,7 +173,7 @@ def test_table_1_rows_follow_the_papers_layout() -> None:
     from mrba_tune.report.simulation import table_1_rows
     from mrba_tune.sim.closed_loop import SimulationStudy, simulate
     from mrba_tune.sim.metrics import summarise
-    from mrba_tune.tune.pid_baseline import pid_gain_set
+    from mrba_tune.tuner.pid_baseline import pid_gain_set
 
     t = np.arange(0.0, 1.2, 1 / RATE_HZ)
     walk = HumanTrajectory("w", t, np.clip(t - 0.2, 0, None) * 0.6, 0 * t, 0 * t, RATE_HZ, 0.2)
@@ -206,7 +206,7 @@ def test_one_walk_without_pid_training_is_refused_with_the_fix(
 def test_pid_training_and_pid_gains(
     files: dict[str, Path], capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from mrba_tune.tune.pid_baseline import pid_gain_set
+    from mrba_tune.tuner.pid_baseline import pid_gain_set
 
     training = write_walk(files["dir"] / "training.csv", 1.1, speed_m_s=0.5)
     argv = ["simulate", "--model", str(files["model"]), "--trajectory", str(files["walk"])]

@@ -217,7 +217,7 @@ def test_settings_arm_and_drive_change_what_tune_computes(
     from mrba_tune.plant.model import Plant
     from mrba_tune.plant.settings import load_settings_file
     from mrba_tune.sim.closed_loop import simulate_batch
-    from mrba_tune.tune.tuning import TuningConfig, exact_cost_terms, loop_plant
+    from mrba_tune.tuner.tuning import TuningConfig, exact_cost_terms, loop_plant
 
     tiny = {**SMALL, "sweep": {"sweep_points": 1, "workers": 1}}
     tiny["optimiser"] = {"starts": 1, "max_iterations": 1}

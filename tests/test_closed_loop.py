@@ -313,7 +313,7 @@ def test_walking_start_is_steady_following(gains: GainSet) -> None:
 
 def test_pid_baseline_procedure_picks_the_best_admissible_grid_point() -> None:
     from mrba_tune.sim.metrics import run_metrics
-    from mrba_tune.tune.pid_baseline import pid_gain_set, tune_pid_baseline
+    from mrba_tune.tuner.pid_baseline import pid_gain_set, tune_pid_baseline
 
     trajectories = [walk("a", 1.2), walk("b", 1.0, speed_m_s=0.4, turn_rad_s=0.4, onset_s=0.2)]
     result = tune_pid_baseline(trajectories, MODEL, kp_grid=(2.0, 6.0), ki_grid=(0.0, 5.0))
@@ -337,7 +337,7 @@ def test_pid_baseline_procedure_picks_the_best_admissible_grid_point() -> None:
 
 def test_pid_baseline_refuses_a_grid_without_a_stable_point() -> None:
     from mrba_tune.errors import NumericalError
-    from mrba_tune.tune.pid_baseline import tune_pid_baseline
+    from mrba_tune.tuner.pid_baseline import tune_pid_baseline
 
     with pytest.raises(NumericalError, match="no grid point is stable"):
         # negative proportional gain: positive feedback, the person leaves the arm's reach
@@ -412,7 +412,7 @@ def test_applied_observer_input_does_not_wind_up_on_the_controller_limit() -> No
 
 
 def test_pid_baseline_saturation_budget_boundary() -> None:
-    from mrba_tune.tune.pid_baseline import BaselineCandidate
+    from mrba_tune.tuner.pid_baseline import BaselineCandidate
 
     at_budget = BaselineCandidate(4.0, 2.0, 1.0, True, saturation_s=1.0, clipped_s=0.0)
     assert at_budget.admissible(simulated_s=10.0, max_saturation_fraction=0.1)

@@ -15,8 +15,8 @@ from mrba_tune.plant.model import Plant
 from mrba_tune.plant.robot import RobotConfig
 from mrba_tune.sim import casadi_loop
 from mrba_tune.sim.casadi_loop import compile_function, find_c_compiler, pad_trajectories
-from mrba_tune.tune import tuning
-from mrba_tune.tune.tuning import (
+from mrba_tune.tuner import tuning
+from mrba_tune.tuner.tuning import (
     EvaluationSetup,
     build_objective,
     linear_analysis,
@@ -123,7 +123,7 @@ def test_sweep_and_starts_on_one_or_two_workers_give_the_same_gains() -> None:
 
 def test_the_tuning_report_says_how_the_objective_was_evaluated() -> None:
     from mrba_tune.report.tuning import tuning_report
-    from mrba_tune.tune.tuning import TuningResult
+    from mrba_tune.tuner.tuning import TuningResult
 
     fields = {f: {} for f in ("config", "gains", "stability", "sweep", "history", "summary")}
     lists = {f: [] for f in ("per_trajectory", "cross_validation", "robustness", "sensitivity")}

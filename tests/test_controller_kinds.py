@@ -48,7 +48,7 @@ def test_the_names_and_observer_forms_have_one_home() -> None:
 
 
 def test_tuning_variables_are_bounded_by_the_tuning_defaults() -> None:
-    from mrba_tune.tune.tuning import DEFAULT_BOUNDS
+    from mrba_tune.tuner.tuning import DEFAULT_BOUNDS
 
     for kind in CONTROLLER_KINDS.values():
         assert set(kind.tuning_variables) <= set(DEFAULT_BOUNDS), kind.name

@@ -36,7 +36,7 @@ from mrba_tune.sim.casadi_loop import (
     smooth_clip,
 )
 from mrba_tune.sim.closed_loop import simulate, simulate_batch
-from mrba_tune.tune.tuning import (
+from mrba_tune.tuner.tuning import (
     TuningConfig,
     build_objective,
     exact_cost_terms,

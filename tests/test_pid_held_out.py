@@ -12,7 +12,7 @@ from test_closed_loop import MODEL, walk
 from mrba_tune.control.gains import paper_gains
 from mrba_tune.errors import BadInputError, ConfigError
 from mrba_tune.sim.closed_loop import PidBaseline, run_simulation_study, simulate
-from mrba_tune.tune.pid_baseline import held_out_pid_baseline, pid_gain_set, tune_pid_baseline
+from mrba_tune.tuner.pid_baseline import held_out_pid_baseline, pid_gain_set, tune_pid_baseline
 
 # kp = 20 1/s; ki = 0 or 40 1/s^2. On the turning walk the integrator helps a lot; on the
 # walk in place (sway only) it costs a little, so the choice depends on the training walks:
@@ -134,7 +134,7 @@ def test_errors() -> None:
 
 
 def test_simulation_baseline_gives_what_the_study_needs() -> None:
-    from mrba_tune.tune.pid_baseline import simulation_baseline
+    from mrba_tune.tuner.pid_baseline import simulation_baseline
 
     turning, sway, _ = walks()
     assert simulation_baseline([turning], MODEL, compare=False) is None

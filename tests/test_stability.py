@@ -811,7 +811,7 @@ def test_closed_loop_state_space_step_response_of_a_p_controller() -> None:
     import control
 
     from mrba_tune.control.stability import closed_loop_state_space
-    from mrba_tune.tune.pid_baseline import pid_gain_set
+    from mrba_tune.tuner.pid_baseline import pid_gain_set
 
     kp, h = 4.0, 1 / 200.0
     system = closed_loop_state_space(pid_gain_set(kp, 0.0, 0.0), "y", 0)

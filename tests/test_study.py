@@ -128,7 +128,7 @@ def test_a_failed_tuning_is_a_warning_read_from_the_result_status(
     with the warning (exit code 4 from the command)."""
     import dataclasses
 
-    import mrba_tune.tune.stage as tune_stage_module
+    import mrba_tune.tuner.stage as tune_stage_module
 
     real = tune_stage_module.tune_stage
 

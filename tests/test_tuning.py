@@ -23,7 +23,7 @@ from mrba_tune.plant.drive import DRIVE_PRESETS
 from mrba_tune.plant.model import Plant
 from mrba_tune.plant.robot import RobotConfig
 from mrba_tune.sim.casadi_loop import find_c_compiler
-from mrba_tune.tune.tuning import (
+from mrba_tune.tuner.tuning import (
     STATUS_CONVERGED,
     EvaluationSetup,
     TuningConfig,

@@ -6,7 +6,7 @@ Each command lives in its own module of this package and defines::
     def add_arguments(parser) -> None           # its flags
     def run(args) -> int                        # parse -> one library call -> print
 
-The library call is a stage function (``mrba_tune.ident.stage``, ``sim.stage``, ``tune.stage``,
+The library call is a stage function (``mrba_tune.ident.stage``, ``sim.stage``, ``tuner.stage``,
 ``control.stage``, ``plant.stage``, ``report.stage``, ``export.ros2``) that reads the inputs,
 computes, writes the outputs and returns a result object; the study calls the same functions.
 Nothing is computed here, and nothing below this package imports it.

@@ -8,7 +8,7 @@ runs are in the metrics file under "comparison_runs". Without --out the metrics 
 stdout.
 
 The PID baseline is never tuned on the walk it is reported on: by default leave-one-out (the
-PID of each walk is the documented grid search of mrba_tune.tune.pid_baseline on the other
+PID of each walk is the documented grid search of mrba_tune.tuner.pid_baseline on the other
 walks; needs two walks or more), or tuned once on --pid-training walks, or read from
 --pid-gains. The metrics file's provenance.pid_baseline.per_walk and the report say which walks
 each PID was tuned on, and mark a walk that is also a training walk as in-sample.

@@ -29,8 +29,8 @@ import argparse
 from mrba_tune.cli._arguments import add_trajectory_arguments, trajectory_options
 
 # The summary's wording lives with the stage; these names stay importable from here.
-from mrba_tune.tune.stage import status_line as status_line
-from mrba_tune.tune.stage import summary_lines as summary_lines
+from mrba_tune.tuner.stage import status_line as status_line
+from mrba_tune.tuner.stage import summary_lines as summary_lines
 
 HELP = "tune Q, R and observer gains (and a PID baseline) over trajectories with CasADi"
 
@@ -84,10 +84,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Parse -> :func:`mrba_tune.tune.stage.tune_stage` -> print the summary and the status."""
+    """Parse -> :func:`mrba_tune.tuner.stage.tune_stage` -> print the summary and the status."""
     from mrba_tune.errors import NumericalError
     from mrba_tune.report.provenance import command_line
-    from mrba_tune.tune.stage import tune_stage
+    from mrba_tune.tuner.stage import tune_stage
 
     done = tune_stage(
         args.model,

@@ -905,7 +905,7 @@ def closed_loop_state_space(
     Examples
     --------
     >>> import control
-    >>> from mrba_tune.tune.pid_baseline import pid_gain_set
+    >>> from mrba_tune.tuner.pid_baseline import pid_gain_set
     >>> system = closed_loop_state_space(pid_gain_set(4.0, 0.0, 0.0), "x")
     >>> response = control.step_response(system, 4.0)  # d = 1 m/s from t = 0
     >>> round(float(response.outputs[-1]), 6)  # e -> d / kp = 0.25 m

@@ -152,7 +152,7 @@ def plot_tuning_history(
     Parameters
     ----------
     history : mapping
-        :attr:`mrba_tune.tune.tuning.TuningResult.history`: controller -> starts, each with a
+        :attr:`mrba_tune.tuner.tuning.TuningResult.history`: controller -> starts, each with a
         ``trace`` of ``{iteration, objective}``.
     ax : matplotlib Axes, optional
         Where to draw (default: a new figure's).

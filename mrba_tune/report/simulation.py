@@ -246,7 +246,7 @@ def pid_baseline_text(record: Mapping[str, Any]) -> tuple[str, str]:
     per_walk = list(record.get("per_walk") or [])
     method = record.get("method")
     head = (
-        "PID baseline: grid search of mrba_tune.tune.pid_baseline (same objective, simulator "
+        "PID baseline: grid search of mrba_tune.tuner.pid_baseline (same objective, simulator "
         "and limits as the proposed controller), "
     )
     inside = [str(w.get("trajectory")) for w in per_walk if w.get("in_sample")]

@@ -243,7 +243,7 @@ def load_results(
     from mrba_tune.ident.motor_model import MotorModel
     from mrba_tune.ident.validation import ValidationResult
     from mrba_tune.sim.metrics import MetricsReport
-    from mrba_tune.tune.tuning import TuningResult
+    from mrba_tune.tuner.tuning import TuningResult
 
     model = MotorModel.load(files.model) if files.model else None
     validation = []
@@ -486,7 +486,7 @@ def series_references(path: PathLike) -> dict[str, str]:
 
 def _gain_values(gains: Any) -> dict[str, float]:
     """Natural gain values of a gain set under the names a tuning JSON uses."""
-    from mrba_tune.tune.tuning import natural_gains
+    from mrba_tune.tuner.tuning import natural_gains
 
     return natural_gains(gains)
 

@@ -1,4 +1,4 @@
-"""The tuning report page, built only from a :class:`mrba_tune.tune.tuning.TuningResult`.
+"""The tuning report page, built only from a :class:`mrba_tune.tuner.tuning.TuningResult`.
 
 Sections: summary (paper vs tuned vs tuned PID on training and held-out walks), gains and
 stability, sweep maps (cost coloured, unstable points marked, optimum starred), the Pareto front
@@ -22,7 +22,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from mrba_tune.report.document import Report
-from mrba_tune.tune.tuning import TuningResult
+from mrba_tune.tuner.tuning import TuningResult
 
 _LABELS = {"paper": "paper", "tuned": "tuned", "tuned_pid": "tuned PID"}
 

@@ -1108,7 +1108,7 @@ def simulate_pairs(
 class PidBaseline:
     """The PID gains a simulation study compares with, and the walks they were tuned on.
 
-    Built by the caller (:func:`mrba_tune.tune.pid_baseline.held_out_pid_baseline`, or one
+    Built by the caller (:func:`mrba_tune.tuner.pid_baseline.held_out_pid_baseline`, or one
     gain set from a file), so that the runs reported are not the runs the PID was tuned on.
 
     Attributes
@@ -1269,7 +1269,7 @@ def run_simulation_study(
     ``compare``, the other controller is simulated too: ``pid_baseline`` next to a proposed
     controller, the paper's gains next to a PID. ``pid_baseline`` is needed whenever a PID
     baseline is simulated; build it with
-    :func:`mrba_tune.tune.pid_baseline.held_out_pid_baseline` (tuned on walks that are not
+    :func:`mrba_tune.tuner.pid_baseline.held_out_pid_baseline` (tuned on walks that are not
     reported: leave-one-out or a training set) or from a PID gain file. This function never
     tunes.
 
@@ -1300,7 +1300,7 @@ def run_simulation_study(
         if pid_baseline is None:
             raise ConfigError(
                 "a PID baseline is simulated but none was given: tune it on other walks "
-                "(mrba_tune.tune.pid_baseline.held_out_pid_baseline) or give PID gains"
+                "(mrba_tune.tuner.pid_baseline.held_out_pid_baseline) or give PID gains"
             )
         baseline_gains = pid_baseline.gains_for(len(trajectories))
     paper = paper_gains(*setpoint)

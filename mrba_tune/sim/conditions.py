@@ -4,9 +4,9 @@ The paper's Table 1 comes from a near-ideal actuator, the LESO fed the v the law
 computation delay and walks that start from stepping in place. Every other choice in a
 simulation of this robot is ours (the drive, the delay, what the observer is fed, the voltage
 limit, how a walk starts). :func:`condition_table` runs the paper's gains and a fairly tuned PID
-(the documented baseline procedure of :mod:`mrba_tune.tune.pid_baseline`, tuned under the same row's
-conditions on walks other than the ones evaluated) under the paper's conditions and then under
-each change applied alone, so a reader sees which assumption moves which number.
+(the documented baseline procedure of :mod:`mrba_tune.tuner.pid_baseline`, tuned under the
+same row's conditions on walks other than the ones evaluated) under the paper's conditions and
+then under each change applied alone, so a reader sees which assumption moves which number.
 """
 
 from __future__ import annotations
@@ -133,7 +133,7 @@ def condition_table(
     numbers are not in-sample. Rows that share a robot, start and walk set are simulated in one
     batch (the paper's gains with each row's observer input, plus the PID).
     """
-    from mrba_tune.tune.pid_baseline import tune_pid_baseline
+    from mrba_tune.tuner.pid_baseline import tune_pid_baseline
 
     if pid is None and not pid_training:
         raise BadInputError("conditions: give a PID gain set or walks to tune the baseline on")

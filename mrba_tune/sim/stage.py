@@ -326,7 +326,7 @@ def _pid_baseline(
     from mrba_tune.control.gains import load_gains
     from mrba_tune.data.trajectories import load_trajectory
     from mrba_tune.errors import ConfigError
-    from mrba_tune.tune.pid_baseline import DEFAULT_KI_GRID, DEFAULT_KP_GRID, simulation_baseline
+    from mrba_tune.tuner.pid_baseline import DEFAULT_KI_GRID, DEFAULT_KP_GRID, simulation_baseline
 
     if pid_gains and pid_training:
         raise ConfigError(

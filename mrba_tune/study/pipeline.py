@@ -398,7 +398,7 @@ def _check_drive_headers(
 
 
 def _check_tuning(section: dict[str, Any], where: str) -> None:
-    from mrba_tune.tune.tuning import TuningConfig
+    from mrba_tune.tuner.tuning import TuningConfig
 
     TuningConfig.from_dict(section, where)
 
@@ -614,7 +614,7 @@ def _run_stages(
     from mrba_tune.ident.stage import identify_stage, validate_stage
     from mrba_tune.report.provenance import command_line
     from mrba_tune.sim.stage import conditions_stage, simulate_stage
-    from mrba_tune.tune.stage import tune_stage
+    from mrba_tune.tuner.stage import tune_stage
 
     out = study.output
     runner = StageRunner(out / ".stages", run_id=run_id)

@@ -21,7 +21,7 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
     from mrba_tune.control.gains import GainSet
-    from mrba_tune.tune.tuning import TuningJob, TuningResult
+    from mrba_tune.tuner.tuning import TuningJob, TuningResult
 
 __all__ = ["TuningOutcome", "status_line", "summary_lines", "tune_gains", "tune_stage"]
 
@@ -68,14 +68,14 @@ class TuningOutcome:
     @property
     def success(self) -> bool:
         """True when the optimiser converged (scipy's ``OptimizeResult.success``)."""
-        from mrba_tune.tune.tuning import STATUS_CONVERGED
+        from mrba_tune.tuner.tuning import STATUS_CONVERGED
 
         return self.result.status == STATUS_CONVERGED
 
     @property
     def failed(self) -> bool:
         """True when the optimiser failed other than by its budget (exit code 4)."""
-        from mrba_tune.tune.tuning import STATUS_FAILED
+        from mrba_tune.tuner.tuning import STATUS_FAILED
 
         return self.result.status == STATUS_FAILED
 
@@ -116,7 +116,7 @@ class TuningOutcome:
     def from_dict(cls, data: Mapping[str, Any]) -> TuningOutcome:
         """The inverse of :meth:`to_dict`."""
         from mrba_tune.control.gains import GainSet
-        from mrba_tune.tune.tuning import TuningResult
+        from mrba_tune.tuner.tuning import TuningResult
 
         paths = {k: None if v is None else Path(v) for k, v in data.get("paths", {}).items()}
         return cls(
@@ -196,7 +196,7 @@ def status_line(status: str, message: str) -> str:
     str
         ``status: ...`` with what it means for the gains.
     """
-    from mrba_tune.tune.tuning import STATUS_BUDGET, STATUS_CONVERGED
+    from mrba_tune.tuner.tuning import STATUS_BUDGET, STATUS_CONVERGED
 
     if status == STATUS_CONVERGED:
         return f"status: {status} ({message})"
@@ -296,7 +296,7 @@ def tune_stage(
     from mrba_tune.control.gains import prepare_gains, save_gains
     from mrba_tune.fileio import write_json_atomic
     from mrba_tune.plant.settings import load_settings_file
-    from mrba_tune.tune.tuning import run_tuning
+    from mrba_tune.tuner.tuning import run_tuning
 
     chosen = load_settings_file(settings)
     _refuse_walking_start(chosen.simulation.start, str(settings))
@@ -397,7 +397,7 @@ def tune_gains(
     from mrba_tune.errors import ConfigError
     from mrba_tune.fileio import read_yaml
     from mrba_tune.plant.robot import RobotConfig
-    from mrba_tune.tune.tuning import TuningConfig, TuningJob, tune
+    from mrba_tune.tuner.tuning import TuningConfig, TuningJob, tune
 
     if isinstance(config, (str, os.PathLike)):
         parsed = TuningConfig.from_dict(read_yaml(config), where=str(config))

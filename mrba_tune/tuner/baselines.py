@@ -1,10 +1,10 @@
 """The tuner's objective on the exact (compiled) simulator, and the black-box optimisers a user
 would try instead of the tuner: the baselines the benchmark compares it with.
 
-:func:`exact_objective` builds the objective :func:`mrba_tune.tune.tuning.tune` scores its
+:func:`exact_objective` builds the objective :func:`mrba_tune.tuner.tuning.tune` scores its
 candidates with (the configured weights of tracking, effort and jerk, per walk from
-:func:`mrba_tune.tune.tuning.exact_cost_terms`, aggregated by
-:func:`mrba_tune.tune.tuning.aggregate`) as a function of the tuner's scaled variables (logs of
+:func:`mrba_tune.tuner.tuning.exact_cost_terms`, aggregated by
+:func:`mrba_tune.tuner.tuning.aggregate`) as a function of the tuner's scaled variables (logs of
 the natural gains, within the configured bounds), on the exact closed loop
 (:func:`mrba_tune.sim.closed_loop.simulate_batch`, compiled). A point is infeasible, and costs
 ``penalty``, when it lies outside the bounds, a run goes unstable, or it fails the tuner's
@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mrba_tune.control.gains import GainSet, paper_gains
-from mrba_tune.tune.tuning import (
+from mrba_tune.tuner.tuning import (
     EvaluationSetup,
     LinearAnalysis,
     TuningConfig,
@@ -120,7 +120,7 @@ def exact_objective(
     controller: str = "proposed",
     arm: Any = None,
 ) -> ExactObjective:
-    """The objective :func:`mrba_tune.tune.tuning.tune` scores ``controller`` with, on these
+    """The objective :func:`mrba_tune.tuner.tuning.tune` scores ``controller`` with, on these
     walks and this plant (same defaults as ``tune``: the paper's gains as the base, the tuned
     observer input ``config.observer_input`` or ``applied``, the configured stability margin).
     """

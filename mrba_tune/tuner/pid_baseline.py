@@ -30,7 +30,7 @@ Procedure (documented so that the comparison can be repeated and judged):
    picks what :func:`mrba_tune.sim.closed_loop.run_simulation_study` needs.
 
 This is a fair but simple baseline: the same data, objective, simulator and limits as the
-proposed controller, on a coarse grid (the CasADi tuner in :mod:`mrba_tune.tune.tuning` optimises
+proposed controller, on a coarse grid (the CasADi tuner in :mod:`mrba_tune.tuner.tuning` optimises
 both controllers further).
 """
 
@@ -141,7 +141,7 @@ def pid_gain_set(
         setpoint_y_m=setpoint_y_m,
         pid=PidGains((kp, kp), (ki, ki), (kd, kd), derivative_filter_hz),
         limits=limits if limits is not None else ControllerLimits(),
-        provenance={"procedure": "mrba_tune.tune.pid_baseline grid search"},
+        provenance={"procedure": "mrba_tune.tuner.pid_baseline grid search"},
     )
 
 
@@ -418,7 +418,7 @@ def held_out_pid_baseline(
             gains=(result.gains,),
             trained_on=(result.trajectories,) * len(reported),
             in_sample=in_sample,
-            source="PID baseline procedure (mrba_tune.tune.pid_baseline) on the training walks "
+            source="PID baseline procedure (mrba_tune.tuner.pid_baseline) on the training walks "
             + ", ".join(result.trajectories),
             record={
                 **result.to_dict(),
@@ -444,7 +444,7 @@ def held_out_pid_baseline(
         gains=tuple(r.gains for r in results),
         trained_on=tuple(r.trajectories for r in results),
         in_sample=in_sample,
-        source="PID baseline procedure (mrba_tune.tune.pid_baseline), leave-one-out: each "
+        source="PID baseline procedure (mrba_tune.tuner.pid_baseline), leave-one-out: each "
         "walk's PID tuned on the other walks",
         record={
             "method": "leave-one-out",
