@@ -75,7 +75,29 @@ def run() -> list[dict[str, str]]:
                     f"{safe} the gain file's safety check",
                 }
             )
+    rows.append(_tuner_row(model, trajectories, config, objective))
     return rows
+
+
+def _tuner_row(model: Any, trajectories: list[Any], config: Any, objective: Any) -> dict[str, str]:
+    """The default tuning run scored with the same objective, so the costs compare."""
+    from mrba_tune.control.gains import paper_gains
+    from mrba_tune.plant.robot import RobotConfig
+    from mrba_tune.tuner.tuning import tune
+
+    start = time.perf_counter()
+    result, tuned, _ = tune(model, trajectories, (), config, RobotConfig(), paper_gains())
+    seconds = time.perf_counter() - start
+    optimum = result.sweep["proposed"]["optimum"]  # the kept point, natural units
+    z = objective.vmap.scaled({n: optimum[n] for n in objective.vmap.names})
+    safe = "passes" if objective.passes_safety_check(z) else "FAILS"
+    return {
+        "figure": "our tuner (default run: sweep + IPOPT, proposed and PID), same objective",
+        "value": f"{objective(z):.5g}",
+        "unit": "cost",
+        "note": f"{seconds:.1f} s for both controllers, status {result.status}; {safe} the "
+        "gain file's safety check",
+    }
 
 
 if __name__ == "__main__":
