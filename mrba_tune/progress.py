@@ -11,22 +11,27 @@ import sys
 from types import TracebackType
 from typing import Any, TextIO
 
+#: Set by ``mrba-tune --quiet``: every Progress made without an explicit ``quiet`` is silent.
+QUIET = False
+
 
 class Progress:
     """A line per phase, a bar (terminal) or a line per ~10 % (off a terminal) per counted phase.
 
     ``prefix`` is the command name (``"identify"``); ``stream`` defaults to ``sys.stderr``;
-    ``quiet`` prints nothing. Use :meth:`phase` to start a phase (with ``total`` steps to count
-    it) and :meth:`update` as steps finish; :meth:`close` (or leaving a ``with`` block) ends the
-    current bar.
+    ``quiet`` prints nothing (default: the command line's ``--quiet``, :data:`QUIET`). Use
+    :meth:`phase` to start a phase (with ``total`` steps to count it) and :meth:`update` as
+    steps finish; :meth:`close` (or leaving a ``with`` block) ends the current bar.
     """
 
-    def __init__(self, prefix: str, stream: TextIO | None = None, quiet: bool = False) -> None:
+    def __init__(
+        self, prefix: str, stream: TextIO | None = None, quiet: bool | None = None
+    ) -> None:
         self.prefix = prefix
         self.stream: Any = stream if stream is not None else sys.stderr
         isatty = getattr(self.stream, "isatty", None)
         self.terminal = bool(isatty()) if callable(isatty) else False
-        self.quiet = quiet
+        self.quiet = QUIET if quiet is None else quiet
         self._bar: Any = None
         self._text = ""
         self._total = 0

@@ -66,6 +66,14 @@ def test_make_drive_logs_and_identify_print_plain_lines_on_a_pipe(tmp_path: Path
     assert "\r" not in fitted.stderr
     lines = fitted.stderr.splitlines()
     assert lines[0].startswith("identify: channels axis: start 1/")
+    # --quiet: the same fit with no progress line, the summary and the file still written
+    quiet = _run(
+        ["-m", "mrba_tune", "identify", str(log), "--out", str(tmp_path / "q.yaml"), "--quiet"]
+    )
+    assert quiet.returncode == 0, quiet.stderr
+    assert not [line for line in quiet.stderr.splitlines() if line.startswith("identify:")]
+    assert f"model written to {tmp_path / 'q.yaml'}" in quiet.stderr
+    assert (tmp_path / "q.yaml").read_text() == (tmp_path / "m.yaml").read_text()
 
 
 def test_simulate_pid_grid_prints_plain_lines_on_a_pipe(tmp_path: Path) -> None:

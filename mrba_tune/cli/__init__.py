@@ -71,6 +71,11 @@ def build_parser() -> argparse.ArgumentParser:
             formatter_class=argparse.RawDescriptionHelpFormatter,
         )
         module.add_arguments(sub)
+        sub.add_argument(
+            "--quiet",
+            action="store_true",
+            help="no progress bars or progress lines on stderr (results and errors still print)",
+        )
         sub.set_defaults(_run=module.run, _outputs=output_arguments(sub))
     return parser
 
@@ -82,6 +87,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as stop:  # argparse exits 2 on usage errors, 0 on --help
         return int(stop.code) if isinstance(stop.code, int) else EXIT_USAGE
+    from mrba_tune import progress
+
+    quiet_before, progress.QUIET = progress.QUIET, bool(args.quiet) or progress.QUIET
     try:
         # Output paths are checked before any work, so a bad --out fails at once, not after a fit.
         check_output_arguments(args)
@@ -99,6 +107,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             file=sys.stderr,
         )
         return EXIT_OTHER
+    finally:
+        progress.QUIET = quiet_before
 
 
 def usage_error(message: str) -> int:

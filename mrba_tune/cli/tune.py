@@ -98,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
         budget=args.budget,
         seed=args.seed,
         scheduler=args.scheduler,
-        progress=not args.no_progress,
+        progress=not (args.no_progress or args.quiet),
         trajectory_options=trajectory_options(args),
         out=args.out,
         report_dir=args.report,

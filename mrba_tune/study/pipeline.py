@@ -665,7 +665,7 @@ def _run_stages(
             announce(line)
 
     def tune(**arguments: Any) -> None:
-        done = tune_stage(**arguments, progress=True, command=command)
+        done = tune_stage(**arguments, progress=not _quiet(), command=command)
         for line in done.summary_lines:
             announce(line)
         if done.failed:
@@ -909,3 +909,10 @@ def table_1_summary(result: StudyResult) -> str:
                 note += " (errors up to where runs stopped)"
             lines.append(f"{label[:40]:40s} {cells}{note}")
     return "\n".join(lines)
+
+
+def _quiet() -> bool:
+    """The command line's ``--quiet`` (no progress lines from the stages)."""
+    from mrba_tune import progress
+
+    return progress.QUIET

@@ -59,6 +59,7 @@ from mrba_tune import checks
 from mrba_tune.control.gains import OBSERVER_INPUTS, GainSet, PidGains, paper_gains
 from mrba_tune.errors import ConfigError, closest_match, reject_unknown_keys
 from mrba_tune.plant.model import Plant
+from mrba_tune.progress import Progress
 from mrba_tune.sim.casadi_loop import (
     OUTPUT_INDEX,
     PID_GAIN_NAMES,
@@ -1560,7 +1561,7 @@ def _tune_controller(
     rng: np.random.Generator,
     workers: int,
     scheduler: Any,
-    progress: _Progress | None,
+    progress: Progress | None,
     start_z: Array | None = None,
     sweep: bool = True,
     compiler: str | None = "auto",
@@ -1706,39 +1707,6 @@ def _tune_controller(
     )
 
 
-class _Progress:
-    """What the tuner is doing, on ``stream`` (stderr): a line per phase, and on a terminal a
-    tqdm bar for the counted phases (sweep evaluations, IPOPT iterations). Off a terminal there
-    are no bars and no carriage returns: one line per phase."""
-
-    def __init__(self, stream: Any = None) -> None:
-        import sys
-
-        self.stream = stream if stream is not None else sys.stderr
-        isatty = getattr(self.stream, "isatty", None)
-        self.terminal = bool(isatty()) if callable(isatty) else False
-        self._bar: Any = None
-
-    def phase(self, text: str, total: int | None = None) -> None:
-        """Start a phase: its bar (terminal, counted phase) or its line."""
-        self.close()
-        if self.terminal and total:
-            from tqdm import tqdm
-
-            self._bar = tqdm(total=total, desc=f"tune: {text}", file=self.stream, leave=True)
-        else:
-            print(f"tune: {text}", file=self.stream, flush=True)
-
-    def update(self, n: int = 1) -> None:
-        if self._bar is not None:
-            self._bar.update(n)
-
-    def close(self) -> None:
-        if self._bar is not None:
-            self._bar.close()
-            self._bar = None
-
-
 def tune(
     model: Any,
     trajectories: Sequence[Any],
@@ -1844,7 +1812,7 @@ def tune(
     # The PID baseline has an integrator mode no gain can make as fast as the paper's loop; it is
     # held to the deployable margin of the gain-file check (a looser bound: it favours the PID).
     pid_radius = max(radius, 1 - DEFAULT_MARGIN)
-    reporter = _Progress() if progress else None
+    reporter = Progress("tune") if progress else None
     try:
         outcomes = {}
         for controller in ("proposed", "pid"):
