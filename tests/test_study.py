@@ -7,6 +7,7 @@ rerun.
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
@@ -497,3 +498,30 @@ def test_a_lock_held_by_another_process_is_refused_then_taken_over_after_sigkill
     with output_lock(tmp_path) as lock:
         assert f"pid {holder.pid} on host" in lock.taken_over
         assert "that process is no longer holding it" in lock.taken_over
+
+
+def test_table_1_names_how_the_pid_was_kept_off_the_walks_it_reports(tmp_path: Path) -> None:
+    from types import SimpleNamespace
+
+    from mrba_tune.study.pipeline import table_1_summary
+
+    row = {
+        "mean_abs_ex_cm": 1.234,
+        "mean_abs_ey_cm": 0.5,
+        "max_abs_ex_cm": 3.0,
+        "max_abs_ey_cm": 2.0,
+        "stable_runs": 2,
+        "runs": 3,
+    }
+    content = {
+        "summary": {"pid": row, "proposed": {**row, "stable_runs": 3}},
+        "provenance": {"pid_baseline": {"method": "leave-one-out"}},
+    }
+    (tmp_path / "metrics_paper.json").write_text(json.dumps(content))
+    lines = table_1_summary(SimpleNamespace(output=tmp_path)).splitlines()  # type: ignore[arg-type]
+    assert lines[1].startswith("PID baseline (leave-one-out), all walks")
+    assert (
+        "       1.23       0.50       3.00       2.00  2/3 (errors up to where runs stopped)"
+        in (lines[1])
+    )
+    assert lines[2].startswith("paper gains, all walks") and lines[2].endswith("  3/3")

@@ -894,7 +894,9 @@ def table_1_summary(result: StudyResult) -> str:
         path = result.output / filename
         if not path.exists():
             continue
-        for key, row in read_json(path).get("summary", {}).items():
+        content = read_json(path)
+        method = (content.get("provenance", {}).get("pid_baseline") or {}).get("method")
+        for key, row in content.get("summary", {}).items():
             if not isinstance(row, dict) or "mean_abs_ex_cm" not in row:
                 continue
             values = [row.get(k) for k in ("mean_abs_ex_cm", "mean_abs_ey_cm")]
@@ -903,6 +905,8 @@ def table_1_summary(result: StudyResult) -> str:
                 f"{v:11.2f}" if isinstance(v, (int, float)) else f"{'-':>11}" for v in values
             )
             label = f"{labels[key] if labels else 'tuned ' + key}, {where}"
+            if key == "pid" and labels and method:  # how the PID was kept off the walks shown
+                label = f"PID baseline ({method}), {where}"
             stable, runs = row.get("stable_runs"), row.get("runs")
             note = f"  {stable}/{runs}"
             if stable != runs:
