@@ -235,3 +235,38 @@ def test_pid_training_and_pid_gains(
     assert "needs a PID gain set" in capsys.readouterr().err
     both = [*argv, "--pid-gains", str(pid_file), "--pid-training", str(training)]
     assert main(both) == 2
+
+
+def test_the_summary_says_when_errors_stop_with_a_stopped_run() -> None:
+    from types import SimpleNamespace
+
+    from mrba_tune.plant.drive import DRIVE_PRESETS
+    from mrba_tune.sim.stage import SimulateStageResult
+
+    row = {"mean_abs_ex_cm": 0.08, "mean_abs_ey_cm": 0.06, "max_abs_ex_cm": 1.7}
+    summary = {
+        "pid": {**row, "max_abs_ey_cm": 1.4, "stable_runs": 1, "runs": 1},
+        "proposed": {**row, "max_abs_ey_cm": 1.4, "stable_runs": 0, "runs": 1},
+    }
+    study = SimpleNamespace(
+        gains_source="paper gains",
+        controller="proposed",
+        observer_input="command",
+        comparison_source="PID",
+        delay_samples=0,
+    )
+    done = SimulateStageResult(
+        study,  # type: ignore[arg-type]
+        SimpleNamespace(summary=summary),  # type: ignore[arg-type]
+        SimpleNamespace(drive=DRIVE_PRESETS["default"]),  # type: ignore[arg-type]
+        "rest",
+        (),
+        None,
+        None,
+        None,
+    )
+    pid_line, proposed_line = done.summary_lines[1:]
+    assert pid_line.endswith("1/1 runs stable")
+    assert proposed_line.endswith(
+        "0/1 runs stable (errors only up to where the stopped runs stopped: not comparable)"
+    )

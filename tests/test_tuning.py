@@ -277,6 +277,18 @@ def test_small_tuning_run_has_every_part_and_round_trips() -> None:
     assert {r["kind"] for r in result.robustness} == {"delay", "motor_sample"}
     assert {r["gain"] for r in result.sensitivity} >= {"k_x", "kp_y"}
     assert spectral_radius(tuned, 1) <= 0.95 + 1e-9  # at the robot's delay
+    # The point kept is never worse than an IPOPT optimum nothing was wrong with (a new user's
+    # run once kept its start while an acceptable optimum 35 % better was dropped for touching
+    # the voltage limit for one sample).
+    for controller, label in (("proposed", "training/tuned"), ("pid", "training/tuned_pid")):
+        kept_cost = result.summary[label]["objective"]
+        history = result.history[controller]
+        acceptable = [h["exact_objective"] for h in history if not h["rejected"]]
+        assert all(cost >= kept_cost - 1e-9 for cost in acceptable if cost is not None)
+        assert sum(h["kept"] for h in history) <= 1
+        for h in history:
+            if h["kept"]:
+                assert h["exact_objective"] == pytest.approx(kept_cost, rel=1e-9)
     # the robustness map of each gain set rides along (for the tuning and study reports); the
     # paper's gains, ideal actuator, LESO fed the computed v: the published check values
     paper = {

@@ -87,6 +87,11 @@ class SimulateStageResult:
                 f"{_cm(summary['mean_abs_ey_cm'])}; max |e_x| {_cm(summary['max_abs_ex_cm'])}, "
                 f"|e_y| {_cm(summary['max_abs_ey_cm'])} cm; "
                 f"{summary['stable_runs']}/{summary['runs']} runs stable"
+                + (
+                    ""
+                    if summary["stable_runs"] == summary["runs"]
+                    else " (errors only up to where the stopped runs stopped: not comparable)"
+                )
             )
         return lines
 

@@ -114,6 +114,12 @@ STATUS_BUDGET = "budget-exhausted"
 STATUS_FAILED = "failed-best-stable-kept"
 # IPOPT return statuses that mean "stopped at the budget" (iterations or time).
 _BUDGET_STATUSES = ("Maximum_Iterations_Exceeded", "Maximum_CpuTime_Exceeded")
+#: A candidate (sweep point or IPOPT optimum) whose wheel voltage saturates longer than this
+#: fraction of some walk ranks below every candidate within it; within it, the exact cost
+#: decides. The documented PID baseline procedure allows the same 10 %
+#: (mrba_tune.tuner.pid_baseline): walks that start at speed saturate any useful gains a little,
+#: so "never saturates" would rank by a few samples of saturation instead of the tracking.
+SATURATION_BUDGET = 0.10
 
 
 # --------------------------------------------------------------------------------------------
@@ -1597,10 +1603,12 @@ def _tune_controller(
     exact = np.array([aggregate([r["cost"] for r in row], config) for row in rows])
     linear = [linear_ok(p) for p in points]
     # Starts must be stable (exact run and linear checks); voltage saturation is left to the
-    # NLP's voltage constraint, and ranks below any unsaturated point.
+    # NLP's voltage constraint, and a point saturating longer than SATURATION_BUDGET on some
+    # walk ranks below any point within it (within the budget, the cost decides).
     saturation = np.array(
         [max(r["voltage_saturated_fraction"] for r in row) if row else 1.0 for row in rows]
     )
+    over_budget = saturation > SATURATION_BUDGET
     feasible = np.array(
         [ok and math.isfinite(c) for (ok, _), c in zip(linear, exact, strict=True)], dtype=bool
     )
@@ -1613,7 +1621,7 @@ def _tune_controller(
         "spectral_radius": [float(rho) for _, rho in linear],
         "feasible": [bool(f) for f in feasible],
     }
-    order = [i for i in np.lexsort((exact, saturation > 0)) if feasible[i]]
+    order = [i for i in np.lexsort((exact, over_budget)) if feasible[i]]
     if not order:
         from mrba_tune.errors import NumericalError
 
@@ -1654,23 +1662,28 @@ def _tune_controller(
     candidate_rows = evaluate_exact(setup, [gain_set(c) for c in candidates], 1, None)
     timing["resimulate"] = time.perf_counter() - clock
     best_z, best_cost = starts[0], float(exact[order[0]])
-    best_key = (bool(saturation[order[0]] > 0), best_cost)
+    best_key = (bool(over_budget[order[0]]), best_cost)
+    kept = -1  # index of the IPOPT optimum kept (-1: the best sweep point)
     converged = False
     verdicts = []
-    for result, z, row in zip(results, candidates, candidate_rows, strict=True):
+    for i, (result, z, row) in enumerate(zip(results, candidates, candidate_rows, strict=True)):
         cost = aggregate([r["cost"] for r in row], config)
         ok, _ = linear_ok(z)
-        saturates = any(r["voltage_saturated_fraction"] > 0 for r in row)
-        verdicts.append(
-            (
-                _finite(cost),
-                "fails the linear stability check"
-                if not ok
-                else ("unstable in the exact simulator" if not math.isfinite(cost) else ""),
+        fraction = max((r["voltage_saturated_fraction"] for r in row), default=1.0)
+        saturates = fraction > SATURATION_BUDGET
+        reason = ""
+        if not ok:
+            reason = "fails the linear stability check"
+        elif not math.isfinite(cost):
+            reason = "unstable in the exact simulator"
+        elif saturates:
+            reason = (
+                f"saturates the voltage {100 * fraction:.1f} % of a walk "
+                f"(budget {100 * SATURATION_BUDGET:.0f} %)"
             )
-        )
+        verdicts.append((_finite(cost), reason))
         if ok and math.isfinite(cost) and (saturates, cost) < best_key:
-            best_z, best_cost, best_key = z, cost, (saturates, cost)
+            best_z, best_cost, best_key, kept = z, cost, (saturates, cost), i
         if ok and math.isfinite(cost) and result.success:
             converged = True
     budget_exhausted = not converged and any(r.return_status in _BUDGET_STATUSES for r in results)
@@ -1685,6 +1698,7 @@ def _tune_controller(
             "smooth_objective": r.smooth_objective,
             "exact_objective": verdict[0],
             "rejected": verdict[1],  # why the optimum could not be kept ("" if it could)
+            "kept": i == kept,  # this optimum is the point kept (else a better one, or a start)
             "trace": list(r.history),
         }
         for i, (r, verdict) in enumerate(zip(results, verdicts, strict=True))
@@ -1692,6 +1706,11 @@ def _tune_controller(
     sweep_table["optimum"] = dict(zip(vmap.names, map(float, np.exp(best_z)), strict=True))
     statuses = ", ".join(r.return_status for r in results)
     message = f"{controller}: IPOPT {statuses}"
+    if kept < 0:
+        message += (
+            "; the best sweep point was kept: no IPOPT optimum was better in the exact simulator "
+            "within the saturation budget (see history[].rejected and exact_objective)"
+        )
     return _ControllerOutcome(
         vmap,
         best_z,
