@@ -362,3 +362,23 @@ def test_a_log_over_the_size_cap_is_refused_before_parsing(
     monkeypatch.setattr(logs, "MAX_LOG_BYTES", 1000)
     with pytest.raises(LogFormatError, match=r"big\.csv: .* GB, over the .* limit.*before parsing"):
         read_drive_log(path)
+
+
+def test_a_missing_column_is_not_blamed_on_a_valid_one(tmp_path: Path) -> None:
+    import pandas as pd
+
+    from mrba_tune.data.logs import read_drive_log
+    from mrba_tune.errors import LogFormatError
+
+    ramp = np.linspace(0.0, 1.0, 50)
+    columns = {"time": ramp, "voltage_left": ramp, "velocity_left": ramp, "voltage_right": ramp}
+    path = tmp_path / "no_right_speed.csv"
+    pd.DataFrame(columns).to_csv(path, index=False)
+    with pytest.raises(LogFormatError) as caught:
+        read_drive_log(path)
+    message = str(caught.value)
+    assert "misspelling" not in message  # velocity_left is a real column, not a typo
+    assert "--map velocity_right=COLUMN" in message
+    pd.DataFrame({**columns, "velocty_right": ramp}).to_csv(path, index=False)
+    with pytest.raises(LogFormatError, match=r"is 'velocty_right' a misspelling\?"):
+        read_drive_log(path)

@@ -49,10 +49,20 @@ from mrba_tune.errors import LogFormatError, closest_match
 
 
 def _misspelt(wanted: str, columns: Sequence[str]) -> str:
-    """`` (is 'voltge' a misspelling?)`` for the found column closest to ``wanted``."""
+    """`` (is 'voltge' a misspelling?)`` for the found column closest to ``wanted``.
+
+    Columns that are themselves names the reader knows (``velocity_left`` when
+    ``velocity_right`` is wanted) are never offered: they are not misspellings.
+    """
     import difflib
 
-    matches = difflib.get_close_matches(wanted, list(columns), n=1, cutoff=0.6)
+    known = {"time"} | {
+        f"{kind}{suffix}"
+        for kind in ("voltage", *MOTION_KINDS)
+        for suffix in ("", *(f"_{c}" for c in CHANNELS))
+    }
+    candidates = [c for c in columns if c not in known]
+    matches = difflib.get_close_matches(wanted, candidates, n=1, cutoff=0.6)
     return f" (is '{matches[0]}' a misspelling?)" if matches else ""
 
 
@@ -321,7 +331,8 @@ def _resolve_columns(
             raise LogFormatError(
                 f"{path}: channel '{channel_name}' has '{voltage}' but no motion column "
                 f"(velocity{suffix}, position{suffix} or counts{suffix})"
-                f"{_misspelt(wanted, columns)}; found {sorted(present)}"
+                f"{_misspelt(wanted, columns)}; found {sorted(present)} "
+                f"(add the column, or use --map {wanted}=COLUMN)"
             )
         kind, motion_column = motion[0]
         found[channel_name] = (voltage, kind, str(motion_column))
