@@ -1002,7 +1002,8 @@ def _bvh_pelvis(path: Path, joints: list[_BvhJoint], pelvis_joint: str | None) -
 
             raise TrajectoryFormatError(
                 f"{path}: pelvis joint '{pelvis_joint}' not in the file"
-                f"{closest_match(pelvis_joint, names)}; joints are {names[:30]}"
+                f"{closest_match(pelvis_joint, names)}; joints are {names[:30]}; pass one of "
+                "them as --pelvis-joint (the joint whose children are the hips), or leave it out"
             )
         index = names.index(pelvis_joint)
         sides = {_leg_side(joints[c].name) for c in joints[index].children}

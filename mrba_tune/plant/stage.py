@@ -78,7 +78,9 @@ def fit_drive_stage(
     missing = [c for c in ("time", "reference", "velocity") if c not in frame.columns]
     if missing:
         raise BadInputError(
-            f"{path}: column(s) {missing} missing; found {sorted(map(str, frame.columns))}"
+            f"{path}: column(s) {missing} missing; found {sorted(map(str, frame.columns))}; "
+            "a speed-step log needs time [s], reference and velocity [rad/s] (a drive log for "
+            "identify is not a step log)"
         )
     try:
         fit = fit_speed_step(
