@@ -29,6 +29,7 @@ from mrba_tune.cli._arguments import (
     positive_int,
     trajectory_options,
 )
+from mrba_tune.control.kinds import OBSERVER_INPUTS
 
 HELP = "simulate the closed loop on human trajectories; write metrics and Table 1"
 
@@ -112,7 +113,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--observer-input",
-        choices=("applied", "command", "measured"),
+        choices=OBSERVER_INPUTS,
         default=None,
         help="what the LESO is fed (default: the gain file's observer.input; the paper's gains: "
         "command): applied = the command after the limits, delayed like the plant's input; "

@@ -78,6 +78,7 @@ from mrba_tune import checks
 from mrba_tune.control.kinds import CONTROLLER_KINDS
 from mrba_tune.control.kinds import CONTROLLERS as CONTROLLERS
 from mrba_tune.control.kinds import OBSERVER_FORMS as OBSERVER_FORMS
+from mrba_tune.control.kinds import OBSERVER_INPUTS as OBSERVER_INPUTS
 from mrba_tune.control.pid_section import PidGains as PidGains
 from mrba_tune.control.stability import check_gains
 from mrba_tune.errors import ConfigError, UnsafeGainsError, reject_unknown_keys
@@ -92,11 +93,6 @@ if TYPE_CHECKING:
 SCHEMA = "mrba-tune/gains/2"
 #: The first gain-file version, still read (module docstring: the load rule).
 SCHEMA_V1 = "mrba-tune/gains/1"
-#: What the LESO is fed as v (``observer.input``): ``applied``, M(x) times the command after the
-#: limits, delayed by the computation delay (what the base was given; the default);
-#: ``command``, the unclipped v the law computed (the paper's eq. 14 read literally);
-#: ``measured``, M(x) times the base velocity from the wheel encoders.
-OBSERVER_INPUTS = ("applied", "command", "measured")
 OBSERVER_KEYS = ("form", "beta", "input")
 CHECKSUM_PREFIX = "sha256:"
 #: Relative tolerance of the stored K against sqrt(Q / R).

@@ -29,6 +29,11 @@ OBSERVER_FORMS = ("discrete", "continuous")
 #: Gains of the symbolic loop (mrba_tune.sim.casadi_loop), in the order of its parameter vector.
 PROPOSED_GAIN_NAMES = ("k_x", "k_y", "beta_1", "beta_2", "beta_3", "beta_4")
 PID_GAIN_NAMES = ("kp_x", "kp_y", "ki_x", "ki_y", "kd_x", "kd_y")
+#: What the LESO is fed as v (``observer.input``): ``applied``, M(x) times the command after the
+#: limits, delayed by the computation delay (what the base was given; the default);
+#: ``command``, the unclipped v the law computed (the paper's eq. 14 read literally);
+#: ``measured``, M(x) times the base velocity from the wheel encoders.
+OBSERVER_INPUTS = ("applied", "command", "measured")
 #: The proposed law's default tuning variables: LQR gains and one observer bandwidth per axis.
 PROPOSED_TUNING_VARIABLES = (
     "k_x",

@@ -91,7 +91,7 @@ from typing import TYPE_CHECKING, Any, TypeAlias
 import numpy as np
 from numpy.typing import NDArray
 
-from mrba_tune.control.kinds import OBSERVER_FORMS, controller_kind
+from mrba_tune.control.kinds import OBSERVER_FORMS, OBSERVER_INPUTS, controller_kind
 
 if TYPE_CHECKING:
     from mrba_tune.control.gains import GainSet
@@ -101,8 +101,6 @@ if TYPE_CHECKING:
     from mrba_tune.plant.model import Plant
     from mrba_tune.plant.robot import RobotConfig
 
-#: What the LESO is fed (as :data:`mrba_tune.control.gains.OBSERVER_INPUTS`).
-OBSERVER_INPUTS = ("applied", "command", "measured")
 AXES = ("x", "y")
 
 #: Default stability margin: spectral radius <= 1 - margin. At 200 Hz, 0.005 means the slowest

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from mrba_tune import checks
+from mrba_tune.control.kinds import OBSERVER_INPUTS
 from mrba_tune.errors import ConfigError
 
 
@@ -58,7 +59,6 @@ def dataclass_from_dict(cls: type, data: Any, where: str) -> Any:
         raise ConfigError(f"{where}: {error}") from None
 
 
-OBSERVER_INPUTS = ("applied", "command", "measured")
 START_MODES = ("rest", "walking")
 
 
