@@ -20,12 +20,29 @@ with per-step observer gains (l_1, l_2) = (beta_1, beta_2) in the discrete form 
 literally; see :mod:`mrba_tune.control.gains`). What the observer is fed as v_o is the gain set's
 ``observer_input``:
 
-- ``applied`` (default): v_o = M(x_m) u[k - n_d], the command after the limits, delayed by the
-  computation delay n_d the controller knows (the base is executing u[k - n_d] now). Under
-  saturation the LESO then sees what the base was given and cannot wind up;
+- ``applied``: v_o = M(x_m) u[k - n_d], the command after the limits, delayed by the
+  computation delay n_d the controller knows (the base is executing u[k - n_d] now). It shows
+  the speed limits but not the drive: on a lagging drive, or one whose voltage sits at the
+  battery limit, the base has not done what it was given, the difference lands in d_hat and
+  the feed-forward fights it (it winds up through the voltage limit);
 - ``command``: v_o = v, the unclipped v computed at this step (the paper's eq. 14 read
-  literally; it winds up when a limit binds and ignores the delay);
-- ``measured``: v_o = M(x_m) (v, w) of the base as measured by the wheel encoders.
+  literally; blind to the speed limits, the drive and the delay);
+- ``measured``: v_o = M(x_m) (v, w) of the base as measured by the wheel encoders over the
+  last sample (what the base did; needs the base velocity every sample);
+- ``predicted``: v_o = M(x_m) p, with p the mean base velocity over the sample that a model of
+  the drive predicts for the commands actually sent: a first-order lag at the drive's speed-loop
+  bandwidth w_b (the gain file's ``actuator.drive``), exact for the held command,
+  p+ = u + a (p - u), mean = u + c (p - u), a = exp(-w_b h), c = (1 - a) / (w_b h)
+  (:func:`predicted_base_velocity`; the ideal drive gives ``applied``).
+
+Anti-windup (``observer.anti_windup: conditional``): conditional integration, the classic cure
+for integrator windup (K. J. Astrom and L. Rundqwist, "Integrator windup and how to avoid
+it", American Control Conference 1989; Astrom and Hagglund, *Advanced PID Control*, ISA 2006,
+section 3.5), applied to the LESO's integrating state d_hat: on a sample where a limit binds
+that the observer input does not show, d_hat is held (x_hat still moves). ``command`` does not
+show the speed limits; ``applied``, ``command`` and ``predicted`` do not show the drive's
+voltage limit, which the drive reports (``drive_saturated``); ``measured`` shows both, so it
+never holds. ``none`` integrates always (the paper).
 
 Why the limits scale u instead of clipping v_r and w_r separately: M(x) (s u) = s v, so the
 linearised axes keep the direction the law asked for; clipping one component alone can reverse
@@ -52,10 +69,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mrba_tune.control.gains import OBSERVER_INPUTS, GainSet
+from mrba_tune.control.kinds import ANTI_WINDUP_MODES, OBSERVER_FORMS, controller_kind
 from mrba_tune.control.kinds import CONTROLLERS as CONTROLLERS
-from mrba_tune.control.kinds import OBSERVER_FORMS, controller_kind
 from mrba_tune.errors import BadInputError, ConfigError
 from mrba_tune.plant.arm import ArmGeometry, forward_kinematics, inverse_kinematics
+from mrba_tune.plant.drive import DriveModel
 
 Array = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -121,6 +139,14 @@ class ControllerParameters:
     min_x_m: Array  # (B,)
     observer_input: NDArray[np.int64]  # (B,) index into OBSERVER_INPUTS
     delay_samples: int = 0  # n_d the 'applied' observer input is delayed by
+    # The drive model of the 'predicted' input: the base velocity follows the executed command
+    # through a first-order lag at the drive's bandwidth w_b: memory a = exp(-w_b h), and the
+    # mean over a sample of the lag's response to a held input, c = (1 - a) / (w_b h). (B,) each;
+    # 0 and 0 for the ideal drive (the base does what it is told: 'predicted' = 'applied').
+    prediction_memory: Array | None = None
+    prediction_mean: Array | None = None
+    # (B,) conditional integration of d_hat (anti-windup, module docstring); None: all off.
+    anti_windup: BoolArray | None = None
 
     @property
     def batch_size(self) -> int:
@@ -133,11 +159,16 @@ class ControllerParameters:
         *,
         observer_input: str | None = None,
         delay_samples: int | None = None,
+        drive: DriveModel | None = None,
+        anti_windup: str | None = None,
     ) -> ControllerParameters:
         """Stack gain sets (all at the same sample rate and delay) into batch parameters.
 
-        ``observer_input`` and ``delay_samples`` override the gain sets' own (a study of the
-        variants, or a simulation with another delay than the one the gains were made for).
+        ``observer_input``, ``delay_samples`` and ``anti_windup`` override the gain sets' own (a
+        study of the variants, or a simulation with another delay than the one the gains were
+        made for). ``drive`` is the drive model the ``predicted`` observer input uses when a
+        gain set records none (a gain file's ``actuator.drive`` wins: the controller predicts
+        with the drive it was designed for, whatever the simulated plant is).
         """
         if not gain_sets:
             raise ConfigError("no gain sets given")
@@ -166,8 +197,13 @@ class ControllerParameters:
                     f"observer input {chosen!r} unknown; expected one of {list(OBSERVER_INPUTS)}"
                 )
             inputs.append(OBSERVER_INPUTS.index(chosen))
+        if anti_windup is not None and anti_windup not in ANTI_WINDUP_MODES:
+            raise ConfigError(
+                f"anti-windup {anti_windup!r} unknown; expected one of {list(ANTI_WINDUP_MODES)}"
+            )
         h = 1.0 / rate
         rows = [_parameter_row(g, h) for g in gain_sets]
+        lags = [prediction_lag(g.drive if g.drive is not None else drive, h) for g in gain_sets]
 
         def stack(i: int) -> Array:
             return np.array([row[i] for row in rows], dtype=float)
@@ -189,7 +225,22 @@ class ControllerParameters:
             min_x_m=stack(10),
             observer_input=np.array(inputs, dtype=np.int64),
             delay_samples=n_d,
+            prediction_memory=np.array([lag[0] for lag in lags], dtype=float),
+            prediction_mean=np.array([lag[1] for lag in lags], dtype=float),
+            anti_windup=np.array(
+                [(anti_windup or g.anti_windup) == "conditional" for g in gain_sets], dtype=bool
+            ),
         )
+
+
+def prediction_lag(drive: DriveModel | None, sample_period_s: float) -> tuple[float, float]:
+    """(a, c) of the ``predicted`` observer input's drive model (see ControllerParameters):
+    a = exp(-w_b h), c = (1 - a) / (w_b h); (0, 0) for no drive or the ideal drive."""
+    if drive is None or drive.ideal:
+        return 0.0, 0.0
+    decay = drive.bandwidth_rad_s * sample_period_s
+    memory = math.exp(-decay)
+    return memory, -math.expm1(-decay) / decay
 
 
 def _parameter_row(gains: GainSet, h: float) -> tuple[object, ...]:
@@ -241,6 +292,8 @@ class ControllerState:
     # (B, n_d, 2) the last n_d commands (v_r, w_r) sent, oldest first: what the base executes
     # now is the oldest (the 'applied' observer input).
     command_history: Array
+    # (B, 2) the drive model's base velocity (v [m/s], w [rad/s]) at this sample ('predicted').
+    predicted_velocity: Array | None = None
 
 
 @dataclass(frozen=True)
@@ -281,6 +334,7 @@ def initial_state(
         derivative=zeros.copy(),
         previous_error=position - parameters.setpoint_m,
         command_history=np.repeat(held[:, None, :], parameters.delay_samples, axis=1),
+        predicted_velocity=held.copy(),
     )
 
 
@@ -328,18 +382,37 @@ def observer_input_from_base_velocity(base_velocity: Array, x_m: Array, y_m: Arr
     return np.stack([-v + y_m * w, -x_m * w], axis=-1)
 
 
+def predicted_base_velocity(
+    state: ControllerState, executing: Array, parameters: ControllerParameters
+) -> tuple[Array, Array]:
+    """The ``predicted`` observer input's drive model, both (B, 2) as (v [m/s], w [rad/s]):
+    the mean base velocity over [t_k, t_k+1) while the base executes ``executing``, and the
+    base velocity at t_k+1. A first-order lag at the drive's bandwidth (exact for a held
+    input): p+ = u + a (p - u), mean = u + c (p - u); the ideal drive gives u for both."""
+    previous = state.predicted_velocity
+    if previous is None or parameters.prediction_memory is None:
+        return executing, executing
+    memory = parameters.prediction_memory[:, None]
+    mean = memory if parameters.prediction_mean is None else parameters.prediction_mean[:, None]
+    gap = previous - executing
+    return executing + mean * gap, executing + memory * gap
+
+
 def controller_step(
     state: ControllerState,
     measured_m: Array,
     parameters: ControllerParameters,
     base_velocity: Array | None = None,
+    drive_saturated: BoolArray | None = None,
 ) -> ControllerOutput:
     """One sample of B controllers on the measured relative position ``measured_m`` (B, 2).
 
     ``base_velocity`` (B, 2), the base's (v [m/s], w [rad/s]) from its wheel encoders, is
-    needed by rows whose observer input is ``measured``. Rows whose x_m is below ``min_x_m``
-    (or not finite) are refused: zero command, state kept (the zero command enters the
-    history: it is what the base is given).
+    needed by rows whose observer input is ``measured``. ``drive_saturated`` (B,) is the
+    drive's report that a wheel voltage sat at the battery limit over the last sample (the
+    anti-windup's second condition; default: not saturated). Rows whose x_m is below
+    ``min_x_m`` (or not finite) are refused: zero command, state kept (the zero command enters
+    the history: it is what the base is given).
     """
     h = parameters.sample_period_s
     x_m, y_m = measured_m[:, 0], measured_m[:, 1]
@@ -360,10 +433,13 @@ def controller_step(
     command = np.where(refused[:, None], 0.0, command)
     mode = parameters.observer_input
     executing = state.command_history[:, 0] if parameters.delay_samples > 0 else command
+    predicted, predicted_next = predicted_base_velocity(state, executing, parameters)
     observer_input = np.where(
         (mode == 1)[:, None],
         linear_input,
-        observer_input_from_base_velocity(executing, safe[:, 0], safe[:, 1]),
+        observer_input_from_base_velocity(
+            np.where((mode == 3)[:, None], predicted, executing), safe[:, 0], safe[:, 1]
+        ),
     )
     if np.any(mode == 2):
         if base_velocity is None:
@@ -382,6 +458,16 @@ def controller_step(
         parameters.observer_disturbance_gain,
         h,
     )
+    # Anti-windup (conditional integration): d_hat is not integrated on a sample where a limit
+    # binds that the LESO's input does not show (module docstring).
+    saturated = (
+        np.zeros(mode.shape, dtype=bool)
+        if drive_saturated is None
+        else np.asarray(drive_saturated, dtype=bool)
+    )
+    windup = ((mode == 1) & clipped) | ((mode != 2) & saturated)
+    if parameters.anti_windup is not None:
+        d_hat = np.where((parameters.anti_windup & windup)[:, None], state.d_hat, d_hat)
     bounded = np.clip(d_hat, -D_HAT_LIMIT_M_S, D_HAT_LIMIT_M_S)
     d_hat_clamped = np.any(bounded != d_hat, axis=-1)
     integral = np.where(clipped[:, None], state.integral, state.integral + h * error)
@@ -398,6 +484,7 @@ def controller_step(
         derivative=np.where(keep, state.derivative, derivative),
         previous_error=np.where(keep, state.previous_error, error),
         command_history=history,
+        predicted_velocity=predicted_next,
     )
     return ControllerOutput(
         next_state,
@@ -502,9 +589,15 @@ class Controller:
     arm : ArmGeometry, optional
         The arm's geometry (default: the built-in arm).
     observer_input : str, optional
-        Overrides the gains' ``observer.input`` (``applied``, ``command``, ``measured``).
+        Overrides the gains' ``observer.input`` (``applied``, ``command``, ``measured``,
+        ``predicted``).
     delay_samples : int, optional
         Overrides the gains' computation delay [samples].
+    anti_windup : {"conditional", "none"}, optional
+        Overrides the gains' ``observer.anti_windup``.
+    drive : DriveModel, optional
+        The drive model of the ``predicted`` input when the gains record none (the gains'
+        ``actuator.drive`` wins; neither: the ideal drive, and ``predicted`` = ``applied``).
 
     Examples
     --------
@@ -526,11 +619,17 @@ class Controller:
         *,
         observer_input: str | None = None,
         delay_samples: int | None = None,
+        anti_windup: str | None = None,
+        drive: DriveModel | None = None,
     ) -> None:
         self.gains = gains
         self.arm = arm if arm is not None else ArmGeometry()
         self.parameters = ControllerParameters.from_gains(
-            [gains], observer_input=observer_input, delay_samples=delay_samples
+            [gains],
+            observer_input=observer_input,
+            delay_samples=delay_samples,
+            anti_windup=anti_windup,
+            drive=drive,
         )
         #: Samples of an unchanged arm reading tolerated while moving (see the class docstring).
         self.repeated_reading_limit = max(
@@ -673,12 +772,14 @@ class Controller:
         base_velocity: Sequence[float] | None = None,
         *,
         t_s: float | None = None,
+        drive_saturated: bool = False,
     ) -> tuple[float, float]:
         """One sample from the four arm encoders (d_L, d_R, theta_L, theta_R) [m, m, rad, rad].
 
         Checks the encoders against the arm's travel (:class:`~mrba_tune.plant.arm.ArmGeometry`
         slider and angle ranges) and against each other (the belt-width residual), then steps
-        on the pose they give. ``base_velocity`` and ``t_s`` as in :meth:`step_pose`.
+        on the pose they give. ``base_velocity``, ``t_s`` and ``drive_saturated`` as in
+        :meth:`step_pose`.
         """
         values = _numbers(encoders, "arm encoder reading")
         if values.shape != (4,):
@@ -691,7 +792,7 @@ class Controller:
             return self._stop_with(*stop, t_s=t_s)
         reading = forward_kinematics(values, self.arm)
         x_m, y_m = float(reading.pose[0]), float(reading.pose[1])
-        return self._advance(x_m, y_m, velocity, t_s)
+        return self._advance(x_m, y_m, velocity, t_s, _flag(drive_saturated))
 
     def step_pose(
         self,
@@ -701,6 +802,7 @@ class Controller:
         *,
         t_s: float | None = None,
         heading_rad: float | None = None,
+        drive_saturated: bool = False,
     ) -> tuple[float, float]:
         """One sample from the measured relative position (x_m, y_m) [m] of the person.
 
@@ -717,6 +819,10 @@ class Controller:
         heading_rad : float, optional
             The measured heading of the HRI centre [rad], if known: the workspace check then
             tests the pose; without it, whether any heading makes the position reachable.
+        drive_saturated : bool
+            The motor drive's report that a wheel voltage sat at the battery limit during the
+            last sample (most drives expose a voltage- or current-limit flag). The LESO's
+            anti-windup holds d_hat on such samples (module docstring); pass it on the robot.
 
         Returns
         -------
@@ -732,7 +838,9 @@ class Controller:
             stop = self._check_pose(float(position[0]), float(position[1]), heading)
         if stop is not None:
             return self._stop_with(*stop, t_s=t_s)
-        return self._advance(float(position[0]), float(position[1]), velocity, t_s)
+        return self._advance(
+            float(position[0]), float(position[1]), velocity, t_s, _flag(drive_saturated)
+        )
 
     # -- the fault monitor ----------------------------------------------------------------------
 
@@ -843,7 +951,12 @@ class Controller:
         return int(hits[0]) if hits.size else None
 
     def _advance(
-        self, x_m: float, y_m: float, velocity: Array | None, t_s: float | None
+        self,
+        x_m: float,
+        y_m: float,
+        velocity: Array | None,
+        t_s: float | None,
+        drive_saturated: bool = False,
     ) -> tuple[float, float]:
         """Checks that need the position, then one :func:`controller_step`."""
         min_x = self.gains.limits.min_x_m
@@ -867,7 +980,9 @@ class Controller:
             )
         measured = np.array([[x_m, y_m]])
         state = self.state if self.state is not None else initial_state(measured, self.parameters)
-        output = controller_step(state, measured, self.parameters, velocity)
+        output = controller_step(
+            state, measured, self.parameters, velocity, np.array([drive_saturated])
+        )
         if bool(output.d_hat_clamped[0]):
             self.state = state
             command = self._stop_with(
@@ -922,6 +1037,14 @@ def _numbers(values: Any, what: str) -> Array:
         return np.asarray(values, dtype=float).reshape(-1)
     except (TypeError, ValueError):
         raise BadInputError(f"{what} must be numbers, found {values!r}") from None
+
+
+def _flag(value: Any) -> bool:
+    """A boolean flag of the robot's loop (numpy booleans accepted); anything else is a
+    programming error."""
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    raise BadInputError(f"drive_saturated must be True or False, found {value!r}")
 
 
 def _optional_pair(values: Sequence[float] | None) -> Array | None:

@@ -75,7 +75,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from mrba_tune import checks
-from mrba_tune.control.kinds import CONTROLLER_KINDS
+from mrba_tune.control.kinds import ANTI_WINDUP_MODES, CONTROLLER_KINDS
 from mrba_tune.control.kinds import CONTROLLERS as CONTROLLERS
 from mrba_tune.control.kinds import OBSERVER_FORMS as OBSERVER_FORMS
 from mrba_tune.control.kinds import OBSERVER_INPUTS as OBSERVER_INPUTS
@@ -404,6 +404,9 @@ class GainSet:
     provenance: dict[str, Any] = field(default_factory=dict)
     safety: SafetyRecord = field(default_factory=SafetyRecord)
     observer_input: str = "applied"  # one of OBSERVER_INPUTS
+    # The LESO's anti-windup, one of ANTI_WINDUP_MODES (a file without the key: "none", what
+    # gain files were made with before it existed).
+    anti_windup: str = "conditional"
     # The actuator the gains are for: the computation delay [samples] the controller accounts
     # for (the 'applied' observer input is delayed by it) and the drive model (None: not recorded).
     delay_samples: int = 0
@@ -437,6 +440,7 @@ class GainSet:
                 "form": self.observer_form,
                 "beta": [float(v) for v in self.beta],
                 "input": self.observer_input,
+                "anti_windup": self.anti_windup,
             },
         }
         if self.pid is not None:
@@ -503,7 +507,9 @@ class GainSet:
                     "change Q or R instead and re-export"
                 )
 
-        observer = checks.mapping(mapping["observer"], f"{where}.observer")
+        observer = dict(checks.mapping(mapping["observer"], f"{where}.observer"))
+        anti_windup = observer.pop("anti_windup", "none")
+        checks.choice(anti_windup, ANTI_WINDUP_MODES, f"{where}.observer.anti_windup")
         checks.exact_keys(
             observer, ("form", "beta") if legacy else OBSERVER_KEYS, f"{where}.observer"
         )
@@ -570,6 +576,7 @@ class GainSet:
             provenance=dict(provenance),
             safety=safety,
             observer_input=str(observer_input),
+            anti_windup=str(anti_windup),
             delay_samples=delay_samples,
             drive=drive,
             wheels=wheels,
@@ -577,15 +584,22 @@ class GainSet:
 
 
 def paper_gains(
-    setpoint_x_m: float = 0.5, setpoint_y_m: float = 0.0, observer_input: str = "command"
+    setpoint_x_m: float = 0.5,
+    setpoint_y_m: float = 0.0,
+    observer_input: str = "command",
+    anti_windup: str = "none",
 ) -> GainSet:
     """The paper's gains: Q = diag(200, 200), R = I, beta = (1, 200/3, 1, 200/3) at 200 Hz.
 
-    The observer input defaults to ``command`` (the v the law computed: the paper's eq. 14 read
-    literally); pass ``observer_input="applied"`` for the toolkit's default reading.
+    By default as the paper reads them: the LESO fed ``command`` (the v the law computed, eq. 14
+    read literally) and no anti-windup (the paper has none); pass ``observer_input`` and
+    ``anti_windup="conditional"`` for another reading.
     """
     return GainSet(
-        setpoint_x_m=setpoint_x_m, setpoint_y_m=setpoint_y_m, observer_input=observer_input
+        setpoint_x_m=setpoint_x_m,
+        setpoint_y_m=setpoint_y_m,
+        observer_input=observer_input,
+        anti_windup=anti_windup,
     )
 
 
@@ -1045,15 +1059,20 @@ def load_gains(path: str | os.PathLike[str], *, verify_checksum: bool = True) ->
             "'mrba-tune export --format gains', which add it"
         )
     if verify_checksum:
+        from mrba_tune.fileio import sha256_text
+
         stored = data["checksum"]
         # v1 content is checked as written (its layout is no longer GainSet.to_dict()'s).
         if legacy:
-            from mrba_tune.fileio import sha256_text
-
             body = {key: value for key, value in data.items() if key != "checksum"}
             actual = CHECKSUM_PREFIX + sha256_text(canonical_json(body))
         else:
-            actual = gains_checksum(gains)
+            content = gains.to_dict()
+            observer = data.get("observer")
+            if isinstance(observer, dict) and "anti_windup" not in observer:
+                # written before observer.anti_windup existed: signed without the key
+                del content["observer"]["anti_windup"]
+            actual = CHECKSUM_PREFIX + sha256_text(canonical_json(content))
         if stored != actual:
             raise GainFileChecksumError(
                 f"{where}: checksum mismatch (stored {stored[:19]}..., content "

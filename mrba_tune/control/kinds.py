@@ -32,8 +32,13 @@ PID_GAIN_NAMES = ("kp_x", "kp_y", "ki_x", "ki_y", "kd_x", "kd_y")
 #: What the LESO is fed as v (``observer.input``): ``applied``, M(x) times the command after the
 #: limits, delayed by the computation delay (what the base was given; the default);
 #: ``command``, the unclipped v the law computed (the paper's eq. 14 read literally);
-#: ``measured``, M(x) times the base velocity from the wheel encoders.
-OBSERVER_INPUTS = ("applied", "command", "measured")
+#: ``measured``, M(x) times the base velocity from the wheel encoders; ``predicted``, M(x)
+#: times the drive model's base velocity for the commands actually sent (what ``applied``
+#: should be on a lagging drive). The order is the index the loops use: append, never reorder.
+OBSERVER_INPUTS = ("applied", "command", "measured", "predicted")
+#: The LESO's anti-windup (``observer.anti_windup``): ``conditional`` integration (d_hat is
+#: held on a sample where a limit binds that the observer input does not show) or ``none``.
+ANTI_WINDUP_MODES = ("conditional", "none")
 #: The proposed law's default tuning variables: LQR gains and one observer bandwidth per axis.
 PROPOSED_TUNING_VARIABLES = (
     "k_x",

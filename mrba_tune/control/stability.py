@@ -552,7 +552,8 @@ def closed_loop_state_names(
         else ["x", "integral", "derivative", "e_previous"]
     )
     measured = controller == "proposed" and observer_input == "measured"
-    extra = ["x_previous"] if measured else []
+    predicted = controller == "proposed" and observer_input == "predicted"
+    extra = ["x_previous"] if measured else ["v_predicted"] if predicted else []
     drive = None if plant is None or plant.drive.ideal else LinearDrive.from_plant(plant, wheel)
     return tuple(core + _delay_names(delay_samples) + extra + list(drive.names if drive else ()))
 
@@ -614,6 +615,14 @@ def _proposed_rows(
         v_o = applied
     elif observer_input == "command":
         v_o = v
+    elif observer_input == "predicted":
+        # the drive model's lag (mrba_tune.control.controller.predicted_base_velocity)
+        from mrba_tune.control.controller import prediction_lag
+
+        memory, mean = prediction_lag(None if plant is None else plant.drive, h)
+        gap = s["v_predicted"] - applied
+        v_o = applied + gap * mean
+        following["v_predicted"] = applied + gap * memory
     else:  # measured: the base's displacement over the last sample / h
         v_o = (s["x"] - s["x_previous"]) * (1.0 / h)
         following["x_previous"] = s["x"]
@@ -694,7 +703,7 @@ def closed_loop_matrix(
     plant : Plant, optional
         The plant whose drive (speed loop of wheel ``wheel``) to include; None or the ideal
         drive: the kinematic base ``x[k+1] = x[k] + h v[k - n]``.
-    observer_input : {"applied", "command", "measured"}
+    observer_input : {"applied", "command", "measured", "predicted"}
         What the LESO is fed (module docstring); give the gain set's ``observer_input``.
     wheel : int
         Which wheel's parameters (0 left, 1 right) stand for both wheels.
@@ -995,7 +1004,7 @@ def spectral_radius(
     plant : Plant, optional
         The plant whose drive to include (:class:`~mrba_tune.plant.model.Plant`); None: the ideal
         actuator (the base follows v[k - n] exactly).
-    observer_input : {"applied", "command", "measured"}, optional
+    observer_input : {"applied", "command", "measured", "predicted"}, optional
         Default: the gain set's ``observer_input``.
 
     Examples
@@ -1383,7 +1392,7 @@ def check_gains(
         Extra delay the loop must tolerate.
     delay_limit : int
         Search limit of :func:`max_stable_delay`.
-    observer_input : {"applied", "command", "measured"}, optional
+    observer_input : {"applied", "command", "measured", "predicted"}, optional
         What the LESO is fed; default the gain set's ``observer_input``.
     actuator : Plant or sequence of Plants, optional
         Deprecated name of ``plant`` (used when ``plant`` is None).

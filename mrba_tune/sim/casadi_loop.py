@@ -132,6 +132,10 @@ class LoopPlant:
     derivative_filter_hz: float = DEFAULT_DERIVATIVE_FILTER_HZ
     voltage_limit_fraction: float = 1.0  # of the battery voltage, for the voltage excess output
     smoothing: Smoothing = Smoothing()
+    # the LESO's anti-windup and the 'predicted' input's drive lag (ControllerParameters)
+    anti_windup: str = "none"
+    prediction_memory: float = 0.0
+    prediction_mean: float = 0.0
 
     def __post_init__(self) -> None:
         controller_kind(self.controller, "loop")
@@ -153,10 +157,17 @@ class LoopPlant:
         smoothing: Smoothing | None = None,
         voltage_limit_fraction: float = 1.0,
     ) -> LoopPlant:
-        """The loop of ``gains`` (its set-point, limits, observer form and input) on ``plant``.
+        """The loop of ``gains`` (its set-point, limits, observer form, input and anti-windup)
+        on ``plant``. The ``predicted`` input's drive model is the gains' recorded drive, else
+        the plant's (as :class:`mrba_tune.control.controller.ControllerParameters`).
 
         ``controller`` and ``observer_input`` override the gain set's.
         """
+        from mrba_tune.control.controller import prediction_lag
+
+        memory, mean = prediction_lag(
+            gains.drive if gains.drive is not None else plant.drive, plant.sample_period_s
+        )
         if not math.isclose(gains.sample_rate_hz, plant.controller_rate_hz, rel_tol=1e-9):
             raise ConfigError(
                 f"gain set is for {gains.sample_rate_hz} Hz but the plant's controller runs at "
@@ -177,6 +188,9 @@ class LoopPlant:
             ),
             voltage_limit_fraction=float(voltage_limit_fraction),
             smoothing=smoothing if smoothing is not None else Smoothing(),
+            anti_windup=gains.anti_windup,
+            prediction_memory=memory,
+            prediction_mean=mean,
         )
 
     @property
@@ -246,6 +260,9 @@ def state_layout(delay_samples: int) -> tuple[str, ...]:
         "previous_angular_speed",
         "previous_linear_acceleration",
         "previous_angular_acceleration",
+        "predicted_linear_speed",  # the 'predicted' input's drive model at t_k
+        "predicted_angular_speed",
+        "drive_saturation",  # smooth 0-1: a wheel voltage at the battery limit last sample
     ]
     for i in range(delay_samples):  # oldest first, as ControllerState.command_history
         names += [f"history_linear_{i}", f"history_angular_{i}"]
@@ -364,6 +381,8 @@ def build_step(loop: LoopPlant) -> Any:
     previous_error = [at("previous_error_x"), at("previous_error_y")]
     previous_speed = [at("previous_linear_speed"), at("previous_angular_speed")]
     previous_acc = [at("previous_linear_acceleration"), at("previous_angular_acceleration")]
+    predicted = [at("predicted_linear_speed"), at("predicted_angular_speed")]
+    drive_saturation = at("drive_saturation")
     base = len(_INDEX)
     history = [(state[base + 2 * i], state[base + 2 * i + 1]) for i in range(n_d)]
 
@@ -413,6 +432,12 @@ def build_step(loop: LoopPlant) -> Any:
     applied_v, applied_w = history[0] if n_d > 0 else (v_r, w_r)
     new_history = [*history[1:], (v_r, w_r)] if n_d > 0 else []
 
+    # the 'predicted' input's drive model (mrba_tune.control.controller.predicted_base_velocity)
+    gap = [predicted[0] - applied_v, predicted[1] - applied_w]
+    new_predicted = [
+        applied_v + loop.prediction_memory * gap[0],
+        applied_w + loop.prediction_memory * gap[1],
+    ]
     # LESO, fed v_o by the observer input, then the d_hat clamp
     new_obs = [x_hat, y_hat, d_hat_x, d_hat_y]
     if loop.controller == "proposed":
@@ -422,6 +447,9 @@ def build_step(loop: LoopPlant) -> Any:
         else:
             if loop.observer_input == "applied":
                 base_v, base_w = applied_v, applied_w
+            elif loop.observer_input == "predicted":
+                base_v = applied_v + loop.prediction_mean * gap[0]
+                base_w = applied_w + loop.prediction_mean * gap[1]
             else:
                 r = plant.wheel_radius_m
                 base_v = r * (measured_wheel[0] + measured_wheel[1]) / 2
@@ -431,14 +459,27 @@ def build_step(loop: LoopPlant) -> Any:
         obs_err_y = y_hat - y
         scale_obs = 1.0 if loop.observer_form == "discrete" else h
         d_limit = D_HAT_LIMIT_M_S
+        # anti-windup, conditional integration (controller.controller_step): a smooth 0-1 gate
+        hold: Any = 0.0
+        if loop.anti_windup == "conditional":
+            limited = _beyond(ratio - 1, sm.saturation_width)
+            if loop.observer_input == "command":
+                hold = 1 - (1 - limited) * (1 - drive_saturation)
+            elif loop.observer_input != "measured":
+                hold = drive_saturation
+        gate_obs = 1 - hold
         new_obs = [
             x_hat + h * (v_o[0] + d_hat_x) - scale_obs * beta_1 * obs_err_x,
             y_hat + h * (v_o[1] + d_hat_y) - scale_obs * beta_3 * obs_err_y,
             smooth_clip(
-                d_hat_x - scale_obs * beta_2 * obs_err_x, d_limit, sm.saturation_width * d_limit
+                d_hat_x - gate_obs * scale_obs * beta_2 * obs_err_x,
+                d_limit,
+                sm.saturation_width * d_limit,
             ),
             smooth_clip(
-                d_hat_y - scale_obs * beta_4 * obs_err_y, d_limit, sm.saturation_width * d_limit
+                d_hat_y - gate_obs * scale_obs * beta_4 * obs_err_y,
+                d_limit,
+                sm.saturation_width * d_limit,
             ),
         ]
 
@@ -452,7 +493,10 @@ def build_step(loop: LoopPlant) -> Any:
     sample = _advance_sample(
         loop, (x_r, y_r, th_r), wheel, last_tick, speed_filter, drive_integral, w_ref
     )
-    (px, py, pth), w, tick_speed, filtered, new_drive_integral, voltage, excess, increment = sample
+    (px, py, pth), w, tick_speed, filtered, new_drive_integral, voltage, excess, increment = sample[
+        :8
+    ]
+    new_drive_saturation = sample[8]
 
     # graceful-motion measures: robot speed at t_k from the wheel speeds at t_k
     speed = [
@@ -485,6 +529,9 @@ def build_step(loop: LoopPlant) -> Any:
         speed[1],
         acceleration[0],
         acceleration[1],
+        new_predicted[0],
+        new_predicted[1],
+        new_drive_saturation,
         *[value for entry in new_history for value in entry],
     )
     out = ca.vertcat(
@@ -564,6 +611,13 @@ def _advance_sample(
     def excess_of(raw: list[Any]) -> Any:
         return sum(ca.fmax(ca.fabs(raw[i]) - limit, 0) ** 2 for i in range(2))
 
+    width_V = sm.saturation_width * plant.battery_voltage_V
+
+    def saturation_of(raw: list[Any]) -> Any:
+        """Smooth 0-1 indicator that a wheel's voltage exceeds the battery (the drive's report)."""
+        free = 1 - _beyond(ca.fabs(raw[0]) - plant.battery_voltage_V, width_V)
+        return 1 - free * (1 - _beyond(ca.fabs(raw[1]) - plant.battery_voltage_V, width_V))
+
     if plant.drive.ideal:
         voltage = [steady(i, w_ref[i]) for i in range(2)]
         moved = _move(pose, r * (w_ref[0] + w_ref[1]) / 2, r * (w_ref[1] - w_ref[0]) / track, h)
@@ -577,18 +631,19 @@ def _advance_sample(
             voltage,
             excess_of(voltage),
             increment,
+            saturation_of(voltage),
         )
     period = plant.drive_period_s
     dt = period / plant.substeps
     memory = plant.drive_filter_memory
     exact = plant.drive.speed_estimate == "exact"
     battery = plant.battery_voltage_V
-    width_V = sm.saturation_width * battery
     w, tick, filtered = list(wheel), list(last_tick), list(speed_filter)
     integral = list(drive_integral)
     voltage_sum = [ca.SX(0), ca.SX(0)]
     excess_sum = ca.SX(0)
     increment = [ca.SX(0), ca.SX(0)]
+    unsaturated: Any = ca.SX(1)
     for _ in range(plant.periods_per_sample):
         voltages = []
         raw_voltages = []
@@ -612,6 +667,8 @@ def _advance_sample(
                 integral[i] = integral[i] + period * speed_error
             voltage_sum[i] = voltage_sum[i] + voltages[i]
         excess_sum = excess_sum + excess_of(raw_voltages)
+        if plant.drive.saturation:
+            unsaturated = unsaturated * (1 - saturation_of(raw_voltages))
         tick_angle = [ca.SX(0), ca.SX(0)]
         for _ in range(plant.substeps):
             mean = []
@@ -642,6 +699,7 @@ def _advance_sample(
         [voltage_sum[i] / ticks for i in range(2)],
         excess_sum / ticks,
         increment,
+        1 - unsaturated,
     )
 
 

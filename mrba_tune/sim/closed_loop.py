@@ -602,7 +602,7 @@ def simulate(
         "rest" (the specification): wheels at rest, d_hat = 0, integrators 0. "walking": the
         robot already follows a user who walks at the trajectory's initial velocity (for
         recordings that begin mid-walk; see ``_start_state``).
-    observer_input : {"applied", "command", "measured"}, optional
+    observer_input : {"applied", "command", "measured", "predicted"}, optional
         Overrides the gain set's ``observer_input`` (what the LESO is fed,
         :mod:`mrba_tune.control.controller`); the controller's history is delayed by the same
         ``delay_samples`` as the plant (the delay is known to the controller). Formerly: the v
@@ -636,7 +636,9 @@ def simulate(
     )
     plant = Plant.build(model, robot, arm, delay_samples=n_d, substeps=substeps)
     human = _check_trajectory(trajectory, robot.controller_rate_hz)
-    controller = Controller(gains, arm, observer_input=observer_input, delay_samples=n_d)
+    controller = Controller(
+        gains, arm, observer_input=observer_input, delay_samples=n_d, drive=robot.drive
+    )
     setpoint = np.array([[gains.setpoint_x_m, gains.setpoint_y_m]])
     h = plant.sample_period_s
     steps = human.pose.shape[0]
@@ -674,6 +676,9 @@ def simulate(
     computed: list[Array] = []
     stop_reason = ""
     done = steps
+    # what the drive reports to the controller: a wheel voltage at the battery limit over the
+    # last sample (the LESO's anti-windup, mrba_tune.control.controller)
+    drive_saturated = False
     with np.errstate(all="ignore"):
         for k in range(steps):
             time_s = k * h
@@ -699,7 +704,12 @@ def simulate(
             if k == 0:
                 controller.initialise(x_m, y_m, begin.d_hat[0], begin.integral[0], begin.command[0])
             estimate = controller.state
-            controller.step_pose(x_m, y_m, base_velocity(measured_speed, plant)[0].tolist())
+            controller.step_pose(
+                x_m,
+                y_m,
+                base_velocity(measured_speed, plant)[0].tolist(),
+                drive_saturated=drive_saturated,
+            )
             output = controller.last_output
             assert output is not None and estimate is not None  # set by initialise, step_pose
             # 4. computation delay
@@ -740,6 +750,7 @@ def simulate(
                 break
             previous_angle = drive.wheel_angle
             robot_pose, drive = outcome.pose, outcome.state
+            drive_saturated = bool(np.any(outcome.saturated[0]))
     return _result(
         human,
         gains.controller,
@@ -930,7 +941,10 @@ def simulate_pairs(
     humans = [_check_trajectory(t, robot.controller_rate_hz) for t in trajectories]
     batch = len(pairs)
     parameters = ControllerParameters.from_gains(
-        [gain_sets[g] for g, _ in pairs], observer_input=observer_input, delay_samples=n_d
+        [gain_sets[g] for g, _ in pairs],
+        observer_input=observer_input,
+        delay_samples=n_d,
+        drive=robot.drive,
     )
     loop = _engine(engine)
     if loop is not None:
@@ -1001,6 +1015,7 @@ def simulate_pairs(
     running = np.ones(batch, dtype=bool)
     done = lengths.copy()
     reasons = [""] * batch
+    drive_saturated = np.zeros(batch, dtype=bool)  # as in simulate
     with np.errstate(all="ignore"):
         for k in range(steps):
             time_s = k * h
@@ -1031,7 +1046,11 @@ def simulate_pairs(
                 drive.wheel_angle, previous_angle, plant, quantise_wheels
             )
             output = controller_step(
-                estimate, measured[:, :2], parameters, base_velocity(measured_speed, plant)
+                estimate,
+                measured[:, :2],
+                parameters,
+                base_velocity(measured_speed, plant),
+                drive_saturated,
             )
             computed.append(output.command)
             applied = computed[k - n_d] if k >= n_d else begin.command
@@ -1072,6 +1091,7 @@ def simulate_pairs(
             robot_pose = np.where(keep, outcome.pose, robot_pose)
             previous_angle = np.where(keep, drive.wheel_angle, previous_angle)
             drive = outcome.state.where(running, drive)
+            drive_saturated = np.any(outcome.saturated, axis=-1)
             state = ControllerState(
                 *(
                     np.where(

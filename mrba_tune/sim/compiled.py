@@ -127,6 +127,9 @@ GAIN_FIELDS = (
     "min_x",
     "is_pid",
     "observer_input",
+    "prediction_memory",
+    "prediction_mean",
+    "anti_windup",
 )
 # Per-row start state: robot pose (3), drive (speed 2, angle 2, encoder 2, filter 2,
 # integral 2), previous wheel angle (2), d_hat (2), PID integral (2), held command (2).
@@ -378,6 +381,8 @@ def run_walk(
     max_linear, max_angular, min_x = gains[15], gains[16], gains[17]
     is_pid = gains[18] != 0.0
     mode = int(gains[19])
+    prediction_memory, prediction_mean = gains[20], gains[21]
+    anti_windup = gains[22] != 0.0
     # exp(-(b / J) dt) of each wheel, as first_order_step computes it
     decay = np.empty(2)
     for i in range(2):
@@ -394,6 +399,10 @@ def run_walk(
     drive_integral = start[11:13].copy()
     previous_angle = start[13:15].copy()
     held_v, held_w = start[19], start[20]
+    # the 'predicted' input's drive model (controller.predicted_base_velocity)
+    predicted_v, predicted_w = held_v, held_w
+    # the drive's report of the last sample (a wheel voltage at the battery limit)
+    drive_saturated = False
     # controller state (set at k = 0 from the first measurement)
     x_hat_x = x_hat_y = 0.0
     d_hat_x, d_hat_y = start[15], start[16]
@@ -556,15 +565,21 @@ def run_walk(
             scale = min(ratio_v, ratio_w)
             command_v, command_w = raw_v * scale, raw_w * scale
             clipped = scale < 1.0
+            if n_d > 0:
+                executing_v, executing_w = history[0, 0], history[0, 1]
+            else:
+                executing_v, executing_w = command_v, command_w
+            gap_v, gap_w = predicted_v - executing_v, predicted_w - executing_w
+            next_predicted_v = executing_v + prediction_memory * gap_v
+            next_predicted_w = executing_w + prediction_memory * gap_w
             if mode == 1:
                 input_x, input_y = linear_x, linear_y
             elif mode == 2:
                 input_x, input_y = -base_v + y_m * base_w, -x_m * base_w
             else:
-                if n_d > 0:
-                    executing_v, executing_w = history[0, 0], history[0, 1]
-                else:
-                    executing_v, executing_w = command_v, command_w
+                if mode == 3:
+                    executing_v = executing_v + prediction_mean * gap_v
+                    executing_w = executing_w + prediction_mean * gap_w
                 input_x = -executing_v + y_m * executing_w
                 input_y = -x_m * executing_w
             observer_error_x = x_hat_x - x_m
@@ -573,6 +588,10 @@ def run_walk(
             new_x_hat_y = x_hat_y + h * (input_y + d_hat_y) - l1_y * observer_error_y
             new_d_hat_x = d_hat_x - l2_x * observer_error_x
             new_d_hat_y = d_hat_y - l2_y * observer_error_y
+            # anti-windup: conditional integration (controller.controller_step)
+            windup = (mode == 1 and clipped) or (mode != 2 and drive_saturated)
+            if anti_windup and windup:
+                new_d_hat_x, new_d_hat_y = d_hat_x, d_hat_y
             bounded_x = clip(new_d_hat_x, -_D_HAT_LIMIT, _D_HAT_LIMIT)
             bounded_y = clip(new_d_hat_y, -_D_HAT_LIMIT, _D_HAT_LIMIT)
             clamped = (bounded_x != new_d_hat_x) or (bounded_y != new_d_hat_y)
@@ -585,6 +604,7 @@ def run_walk(
                     integral_y = integral_y + h * error_my
                 derivative_x, derivative_y = next_derivative_x, next_derivative_y
                 previous_error_x, previous_error_y = error_mx, error_my
+                predicted_v, predicted_w = next_predicted_v, next_predicted_w
                 if n_d > 0:
                     for i in range(n_d - 1):
                         history[i, 0] = history[i + 1, 0]
@@ -794,6 +814,7 @@ def run_walk(
             done, code, quoted = k + 1, STOP_CLAMP, time_s
             break
         previous_angle[0], previous_angle[1] = angle[0], angle[1]
+        drive_saturated = saturated[0] or saturated[1]
         robot[0], robot[1], robot[2] = next_pose[0], next_pose[1], next_pose[2]
         speed[0], speed[1] = new_speed_l, new_speed_r
         angle[0], angle[1] = new_angle_l, new_angle_r
@@ -963,8 +984,16 @@ def pack_gains(parameters: Any) -> Array:
             p.min_x_m,
             p.is_pid.astype(float),
             p.observer_input.astype(float),
+            _row(p.prediction_memory, p.batch_size, 0.0),
+            _row(p.prediction_mean, p.batch_size, 0.0),
+            _row(p.anti_windup, p.batch_size, 0.0),
         ]
     ).astype(float)
+
+
+def _row(values: Any, size: int, default: float) -> Array:
+    """A per-row parameter that may be None (the controller's default then applies)."""
+    return np.full(size, default) if values is None else np.asarray(values, dtype=float)
 
 
 def pack_start(robot_pose: Array, begin: Any) -> Array:
