@@ -146,8 +146,15 @@ def test_every_shipped_walk_is_tested() -> None:
 @pytest.mark.parametrize("ideal_sensors", [False, True])
 @pytest.mark.parametrize("delay_samples", [0, 1, 2])
 def test_batched_loops_agree_on_every_walk(ideal_sensors: bool, delay_samples: int) -> None:
-    # Every gain set with every observer input (the gain set's own), on every walk, in one batch.
-    sets = [gains for source in OBSERVER_INPUTS for gains in gain_sets(source)]
+    # Every gain set with every observer input (the gain set's own) and both anti-windup modes,
+    # on every walk, in one batch.
+    sets = [
+        dataclasses.replace(gains, anti_windup=mode)
+        for source in OBSERVER_INPUTS
+        for gains in gain_sets(source)
+        for mode in ("none", "conditional")
+        if mode == "none" or gains.controller == "proposed"
+    ]
     options = {
         "ideal_sensors": ideal_sensors,
         "delay_samples": delay_samples,

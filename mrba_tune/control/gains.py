@@ -403,7 +403,7 @@ class GainSet:
     limits: ControllerLimits = field(default_factory=ControllerLimits)
     provenance: dict[str, Any] = field(default_factory=dict)
     safety: SafetyRecord = field(default_factory=SafetyRecord)
-    observer_input: str = "applied"  # one of OBSERVER_INPUTS
+    observer_input: str = "measured"  # one of OBSERVER_INPUTS (the tuner's winner, measured)
     # The LESO's anti-windup, one of ANTI_WINDUP_MODES (a file without the key: "none", what
     # gain files were made with before it existed).
     anti_windup: str = "conditional"

@@ -122,7 +122,8 @@ def exact_objective(
 ) -> ExactObjective:
     """The objective :func:`mrba_tune.tuner.tuning.tune` scores ``controller`` with, on these
     walks and this plant (same defaults as ``tune``: the paper's gains as the base, the tuned
-    observer input ``config.observer_input`` or ``applied``, the configured stability margin).
+    observer input ``config.observer_input`` or ``measured``, the input the tuner's categorical
+    choice keeps on the shipped walks, with the anti-windup; the configured stability margin).
     """
     from mrba_tune.control.stability import DEFAULT_MARGIN
     from mrba_tune.plant.arm import ArmGeometry
@@ -135,7 +136,8 @@ def exact_objective(
     base = base if base is not None else paper_gains(observer_input="command")
     template = dataclasses.replace(
         base,
-        observer_input=config.observer_input or "applied",
+        observer_input=config.observer_input or "measured",
+        anti_windup="conditional",
         delay_samples=int(robot.delay_samples),
         drive=robot.drive,
     )

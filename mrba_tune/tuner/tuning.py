@@ -120,6 +120,9 @@ _BUDGET_STATUSES = ("Maximum_Iterations_Exceeded", "Maximum_CpuTime_Exceeded")
 #: (mrba_tune.tuner.pid_baseline): walks that start at speed saturate any useful gains a little,
 #: so "never saturates" would rank by a few samples of saturation instead of the tracking.
 SATURATION_BUDGET = 0.10
+#: The observer inputs the tuner tries when the config fixes none (every one the controller
+#: offers: the choice is measured, not argued).
+TUNED_OBSERVER_INPUTS = OBSERVER_INPUTS
 
 
 # --------------------------------------------------------------------------------------------
@@ -178,8 +181,8 @@ class TuningConfig:
     ideal_sensors: bool = False
     substeps: int = 1  # plant integration steps per drive period (mrba_tune.plant.model.Plant)
     smoothing: Smoothing = field(default_factory=Smoothing)
-    # What the tuned LESO is fed (mrba_tune.control.controller); None: the settings file's
-    # simulation.observer_input if it sets one, else "applied".
+    # What the tuned LESO is fed (mrba_tune.control.controller); None: a design variable, every
+    # input of TUNED_OBSERVER_INPUTS tuned and the best kept (TuningResult.observer_input).
     observer_input: str | None = None
     seed: int = 0
     workers: int = 0  # 0: one per local core
@@ -1496,6 +1499,10 @@ class TuningResult:
     #: how the smooth objective was evaluated: {"kind": "compiled" | "interpreted",
     #: "proposed": "...", "pid": "..."} (the C compiler and cached library, or why not)
     backend: dict[str, str] = dataclasses.field(default_factory=dict)
+    #: the observer input as a design variable: {"chosen": NAME, "candidates": {NAME:
+    #: {objective, max_voltage_saturated_fraction, within_saturation_budget, ipopt,
+    #: relative_to_chosen}}} (each input tuned with the same objective and budget)
+    observer_input: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return {"schema": "mrba-tune/tuning/1", **dataclasses.asdict(self)}
@@ -1503,7 +1510,7 @@ class TuningResult:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TuningResult:
         names = [f.name for f in dataclasses.fields(cls)]
-        optional = {"robustness_map", "backend"}
+        optional = {"robustness_map", "backend", "observer_input"}
         missing = [n for n in names if n not in data and n not in optional]
         if missing:
             raise ConfigError(f"tuning result: keys {missing} missing")
@@ -1554,6 +1561,8 @@ class _ControllerOutcome:
     backend: str = "interpreted"  # how the smooth objective was evaluated
     backend_detail: str = ""
     timing_s: dict[str, float] = field(default_factory=dict)  # sweep, build, ipopt, resimulate
+    saturation: float = 1.0  # the kept point's largest voltage-saturated fraction of a walk
+    over_budget: bool = True  # that fraction is above SATURATION_BUDGET
 
 
 def _tune_controller(
@@ -1663,6 +1672,7 @@ def _tune_controller(
     timing["resimulate"] = time.perf_counter() - clock
     best_z, best_cost = starts[0], float(exact[order[0]])
     best_key = (bool(over_budget[order[0]]), best_cost)
+    best_saturation = float(saturation[order[0]])
     kept = -1  # index of the IPOPT optimum kept (-1: the best sweep point)
     converged = False
     verdicts = []
@@ -1684,6 +1694,7 @@ def _tune_controller(
         verdicts.append((_finite(cost), reason))
         if ok and math.isfinite(cost) and (saturates, cost) < best_key:
             best_z, best_cost, best_key, kept = z, cost, (saturates, cost), i
+            best_saturation = float(fraction)
         if ok and math.isfinite(cost) and result.success:
             converged = True
     budget_exhausted = not converged and any(r.return_status in _BUDGET_STATUSES for r in results)
@@ -1723,6 +1734,8 @@ def _tune_controller(
         objective.backend,
         objective.backend_detail,
         timing,
+        best_saturation,
+        best_key[0],
     )
 
 
@@ -1763,9 +1776,11 @@ def tune(
     arm : ArmGeometry, optional
         Arm geometry (default: ``ArmGeometry()``).
     observer_input : str, optional
-        The settings file's ``simulation.observer_input``: the tuned gains' observer input
-        unless the tuning config sets ``loop.observer_input`` (default "applied"); also applied
-        to the default base (paper) gains.
+        The settings file's ``simulation.observer_input``: the observer input of the default
+        base (paper) gains. The tuned gains' input is the config's ``loop.observer_input`` if
+        it sets one, else a design variable: each of :data:`TUNED_OBSERVER_INPUTS` is tuned
+        with the same objective and budget and the best within the saturation budget is kept
+        (``TuningResult.observer_input`` says which won and by how much).
     compiler : str, optional
         C compiler of the smooth objective: ``"auto"`` (``$CC``, gcc, cc or clang if present),
         a name or path, or ``"none"`` for CasADi's interpreter. The result's ``backend`` says
@@ -1792,10 +1807,19 @@ def tune(
         )
     if base is None:
         base = paper_gains(observer_input=observer_input or "command")
-    tuned_input = config.observer_input or observer_input or "applied"
-    # The tuned gain sets: the base's set-point and limits, for this robot's delay and drive.
+    # What the tuned LESO is fed is a design variable (categorical): the config's, else every
+    # input is tuned with the same objective and budget and the best is kept (below).
+    candidates = (
+        (config.observer_input,) if config.observer_input is not None else TUNED_OBSERVER_INPUTS
+    )
+    # The tuned gain sets: the base's set-point and limits, for this robot's delay and drive,
+    # with the LESO's anti-windup (benchmarks/observer_inputs.py measures why).
     template = dataclasses.replace(
-        base, observer_input=tuned_input, delay_samples=int(robot.delay_samples), drive=robot.drive
+        base,
+        observer_input=candidates[0],
+        anti_windup="conditional",
+        delay_samples=int(robot.delay_samples),
+        drive=robot.drive,
     )
     if not trajectories:
         raise ConfigError("the training trajectory set is empty; give at least one --trajectory")
@@ -1834,25 +1858,60 @@ def tune(
     reporter = Progress("tune") if progress else None
     try:
         outcomes = {}
+        observer_choice: dict[str, Any] = {"candidates": {}, "chosen": candidates[0]}
+        best_key: tuple[bool, float] | None = None
         for controller in ("proposed", "pid"):
-            stage = time.perf_counter()
-            outcomes[controller] = _tune_controller(
-                controller,
-                template,
-                config,
-                setup,
-                padded,
-                analysis,
-                radius if controller == "proposed" else pid_radius,
-                rng,
-                workers,
-                scheduler,
-                reporter,
-                compiler=compiler,
+            for candidate in candidates if controller == "proposed" else candidates[:1]:
+                stage = time.perf_counter()
+                variant = dataclasses.replace(template, observer_input=candidate)
+                variant_setup = dataclasses.replace(
+                    setup, plant=loop_plant(one_plant, variant, controller, config)
+                )
+                if reporter is not None and len(candidates) > 1 and controller == "proposed":
+                    reporter.phase(f"proposed: observer input '{candidate}'")
+                outcome = _tune_controller(
+                    controller,
+                    variant,
+                    config,
+                    variant_setup,
+                    padded,
+                    analysis,
+                    radius if controller == "proposed" else pid_radius,
+                    rng,
+                    workers,
+                    scheduler,
+                    reporter,
+                    compiler=compiler,
+                )
+                suffix = "" if len(candidates) == 1 or controller == "pid" else f"_{candidate}"
+                timing[f"tune_{controller}{suffix}"] = time.perf_counter() - stage
+                for part, seconds in outcome.timing_s.items():
+                    timing[f"tune_{controller}{suffix}_{part}"] = seconds
+                if controller == "pid":
+                    outcomes["pid"] = outcome
+                    continue
+                key = (outcome.over_budget, outcome.best_exact)
+                observer_choice["candidates"][candidate] = {
+                    "objective": _finite(outcome.best_exact),
+                    "max_voltage_saturated_fraction": outcome.saturation,
+                    "within_saturation_budget": not outcome.over_budget,
+                    "ipopt": outcome.message,
+                }
+                if best_key is None or key < best_key:
+                    best_key, outcomes["proposed"] = key, outcome
+                    observer_choice["chosen"] = candidate
+        template = dataclasses.replace(template, observer_input=observer_choice["chosen"])
+        setup = dataclasses.replace(
+            setup, plant=loop_plant(one_plant, template, "proposed", config)
+        )
+        plant = setup.plant
+        chosen_cost = observer_choice["candidates"][observer_choice["chosen"]]["objective"]
+        for entry in observer_choice["candidates"].values():
+            entry["relative_to_chosen"] = (
+                None
+                if entry["objective"] is None or not chosen_cost
+                else entry["objective"] / chosen_cost
             )
-            timing[f"tune_{controller}"] = time.perf_counter() - stage
-            for part, seconds in outcomes[controller].timing_s.items():
-                timing[f"tune_{controller}_{part}"] = seconds
         proposed, pid = outcomes["proposed"], outcomes["pid"]
         if proposed.converged and pid.converged:
             status = STATUS_CONVERGED
@@ -1862,6 +1921,7 @@ def tune(
             status = STATUS_FAILED
         tuned_gains = proposed.vmap.gain_set(proposed.vmap.natural(proposed.best_z), template, {})
         pid_gains = pid.vmap.gain_set(pid.vmap.natural(pid.best_z), template, {})
+        # the PID has no LESO: its observer fields are the template's, never used
         gain_sets = {"paper": base, "tuned": tuned_gains, "tuned_pid": pid_gains}
 
         # Honest evaluation in the exact simulator (realistic sensors), training and held-out.
@@ -1952,6 +2012,7 @@ def tune(
         timing_s=timing,
         robustness_map=maps,
         backend=_backend_summary(outcomes),
+        observer_input=observer_choice,
     )
     return result, tuned_gains, pid_gains
 
