@@ -51,7 +51,8 @@ def test_objective_is_the_tuners_weighted_mean_of_per_walk_costs(objective: Exac
     config = objective.setup.config
     z = np.mean(objective.bounds, axis=0)
     gains = objective.gain_set(z)
-    assert gains.observer_input == "applied" and gains.controller == "proposed"
+    assert (gains.observer_input, gains.anti_windup) == ("measured", "conditional")
+    assert gains.controller == "proposed"
     costs = []
     for trajectory in objective.setup.trajectories:
         run = simulate(trajectory, MODEL, gains, RobotConfig(), engine="reference")

@@ -74,10 +74,11 @@ def test_analyse_paper_prints_and_writes_the_map(
     for key in ("gains", "observer_poles", "spectral_radius", "max_stable_delay", "map"):
         assert key in content
     rows = content["map"]
-    assert len(rows) == 7 * 4 * 3
+    assert len(rows) == 7 * 4 * 4  # drives x delays x observer inputs
     assert all(sorted(row) == sorted(MAP_KEYS) for row in rows)  # exactly these keys
-    assert sorted({row["observer_input"] for row in rows}) == ["applied", "command", "measured"]
-    assert [row["drive_bandwidth_rad_s"] for row in rows[::12]] == [
+    inputs = ["applied", "command", "measured", "predicted"]
+    assert sorted({row["observer_input"] for row in rows}) == inputs
+    assert [row["drive_bandwidth_rad_s"] for row in rows[::16]] == [
         None,
         10.0,
         20.0,

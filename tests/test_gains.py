@@ -138,6 +138,7 @@ def test_paper_gains_round_trip_and_read_as_the_interface_says(tmp_path: Path) -
         "form": "discrete",
         "beta": [1.0, 200 / 3, 1.0, 200 / 3],
         "input": "command",
+        "anti_windup": "none",  # the paper has none
     }
     assert "pid" not in content
     assert content["actuator"] == {"delay_samples": 0, "drive": None, "wheels": None}

@@ -22,14 +22,13 @@ from mrba_tune.control.controller import (
     ControllerParameters,
     controller_step,
     initial_state,
-    prediction_lag,
 )
 from mrba_tune.control.gains import GainSet, load_gains, paper_gains, save_gains
 from mrba_tune.control.kinds import OBSERVER_INPUTS
 from mrba_tune.data.trajectories import load_trajectory
 from mrba_tune.errors import BadInputError
 from mrba_tune.ident.synthetic import reference_model
-from mrba_tune.plant.drive import DRIVE_PRESETS, DriveModel
+from mrba_tune.plant.drive import DRIVE_PRESETS, DriveModel, prediction_lag
 from mrba_tune.plant.robot import RobotConfig
 from mrba_tune.sim.closed_loop import simulate
 

@@ -674,7 +674,7 @@ def test_analyse_gains_on_the_paper_drive() -> None:
     assert analysis.safety.passed
     content = analysis.to_dict()
     assert content["schema"] == "mrba-tune/analysis/1"
-    assert len(content["map"]) == 2 * 2 * 3
+    assert len(content["map"]) == 2 * 2 * 4  # drives x delays x observer inputs
     assert content["observer_poles"]["form"] == "discrete"
 
 

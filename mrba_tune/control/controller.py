@@ -73,7 +73,7 @@ from mrba_tune.control.kinds import ANTI_WINDUP_MODES, OBSERVER_FORMS, controlle
 from mrba_tune.control.kinds import CONTROLLERS as CONTROLLERS
 from mrba_tune.errors import BadInputError, ConfigError
 from mrba_tune.plant.arm import ArmGeometry, forward_kinematics, inverse_kinematics
-from mrba_tune.plant.drive import DriveModel
+from mrba_tune.plant.drive import DriveModel, prediction_lag
 
 Array = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -231,16 +231,6 @@ class ControllerParameters:
                 [(anti_windup or g.anti_windup) == "conditional" for g in gain_sets], dtype=bool
             ),
         )
-
-
-def prediction_lag(drive: DriveModel | None, sample_period_s: float) -> tuple[float, float]:
-    """(a, c) of the ``predicted`` observer input's drive model (see ControllerParameters):
-    a = exp(-w_b h), c = (1 - a) / (w_b h); (0, 0) for no drive or the ideal drive."""
-    if drive is None or drive.ideal:
-        return 0.0, 0.0
-    decay = drive.bandwidth_rad_s * sample_period_s
-    memory = math.exp(-decay)
-    return memory, -math.expm1(-decay) / decay
 
 
 def _parameter_row(gains: GainSet, h: float) -> tuple[object, ...]:
@@ -441,7 +431,7 @@ def controller_step(
             np.where((mode == 3)[:, None], predicted, executing), safe[:, 0], safe[:, 1]
         ),
     )
-    if np.any(mode == 2):
+    if np.any((mode == 2) & ~parameters.is_pid):  # the PID has no LESO to feed
         if base_velocity is None:
             raise ConfigError("observer input 'measured' needs the measured base velocity")
         observer_input = np.where(
@@ -971,7 +961,9 @@ class Controller:
             return self._stop_with(
                 "non_finite", f"base velocity {velocity[0].tolist()} is not finite", t_s=t_s
             )
-        measured_input = OBSERVER_INPUTS[int(self.parameters.observer_input[0])] == "measured"
+        measured_input = OBSERVER_INPUTS[
+            int(self.parameters.observer_input[0])
+        ] == "measured" and not bool(self.parameters.is_pid[0])
         if velocity is None and measured_input:
             return self._stop_with(
                 "base_velocity_missing",

@@ -617,7 +617,7 @@ def _proposed_rows(
         v_o = v
     elif observer_input == "predicted":
         # the drive model's lag (mrba_tune.control.controller.predicted_base_velocity)
-        from mrba_tune.control.controller import prediction_lag
+        from mrba_tune.plant.drive import prediction_lag
 
         memory, mean = prediction_lag(None if plant is None else plant.drive, h)
         gap = s["v_predicted"] - applied

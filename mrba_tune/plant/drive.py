@@ -180,6 +180,18 @@ DRIVE_PRESETS: dict[str, DriveModel] = {
 DEFAULT_DRIVE = DRIVE_PRESETS["default"]
 
 
+def prediction_lag(drive: DriveModel | None, sample_period_s: float) -> tuple[float, float]:
+    """The drive as a first-order lag at its speed-loop bandwidth w_b over one controller
+    sample h (the ``predicted`` observer input's model, mrba_tune.control.controller):
+    (a, c) = (exp(-w_b h), (1 - a) / (w_b h)), the memory of the lag and the mean of its
+    response over a sample of held input; (0, 0) for no drive or the ideal drive."""
+    if drive is None or drive.ideal:
+        return 0.0, 0.0
+    decay = drive.bandwidth_rad_s * sample_period_s
+    memory = math.exp(-decay)
+    return memory, -math.expm1(-decay) / decay
+
+
 def drive_from_setting(value: Any, where: str = "drive") -> DriveModel:
     """A :class:`DriveModel` from a settings value: a preset name, or a mapping of fields with an
     optional ``preset`` to start from (default ``default``). Unknown keys are errors."""

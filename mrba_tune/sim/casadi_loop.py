@@ -163,7 +163,7 @@ class LoopPlant:
 
         ``controller`` and ``observer_input`` override the gain set's.
         """
-        from mrba_tune.control.controller import prediction_lag
+        from mrba_tune.plant.drive import prediction_lag
 
         memory, mean = prediction_lag(
             gains.drive if gains.drive is not None else plant.drive, plant.sample_period_s
