@@ -52,6 +52,7 @@ __version__ = "0.1.0"
 #: Public name -> the module that defines it.
 _HOMES = {
     "read_drive_log": "mrba_tune.data.logs",
+    "design_experiment": "mrba_tune.api",
     "identify": "mrba_tune.api",
     "save_model": "mrba_tune.api",
     "load_model": "mrba_tune.api",
@@ -70,6 +71,7 @@ __all__ = [
     "Controller",
     "__version__",
     "analyse",
+    "design_experiment",
     "identify",
     "load_gains",
     "load_model",
@@ -86,6 +88,7 @@ __all__ = [
 if TYPE_CHECKING:
     from mrba_tune.api import (
         analyse,
+        design_experiment,
         identify,
         load_model,
         paper_gains,

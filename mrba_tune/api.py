@@ -18,6 +18,7 @@ if TYPE_CHECKING:
     from mrba_tune.control.stability import StabilityAnalysis
     from mrba_tune.data.logs import DriveLog
     from mrba_tune.data.trajectories import HumanTrajectory
+    from mrba_tune.ident.experiment import ExperimentDesign
     from mrba_tune.ident.fit import FitResult
     from mrba_tune.ident.motor_model import MotorModel
     from mrba_tune.ident.validation import ValidationResult
@@ -28,6 +29,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "analyse",
+    "design_experiment",
     "identify",
     "load_model",
     "paper_gains",
@@ -152,6 +154,68 @@ def identify(
         track_width_m=track_width_m,
     )
     return fit
+
+
+def design_experiment(
+    model: Any,
+    duration_s: float,
+    *,
+    max_voltage_V: float,
+    max_speed: float,
+    max_travel_m: float | None = None,
+    rate_hz: float | None = None,
+    criterion: str = "d",
+    hold_s: float | None = None,
+    margin: float = 0.1,
+    noise: float | None = None,
+    fix: Sequence[str] | None = None,
+    seed: int = 0,
+    out: PathLike | None = None,
+) -> ExperimentDesign:
+    """Design an identification experiment: an optimal voltage schedule for a prior model.
+
+    Parameters
+    ----------
+    model : MotorModel, FitResult or path
+        The prior (a first identification makes the design sequential).
+    duration_s : float
+        Length of the experiment [s].
+    max_voltage_V, max_speed, max_travel_m
+        Voltage bound [V], predicted speed bound [rad/s; m/s for a linear axis], optional bound
+        on each wheel's net rolled distance [m].
+    rate_hz, criterion, hold_s, margin, noise, fix, seed
+        As :func:`mrba_tune.ident.experiment.design_experiment` (``fix``: the parameters the
+        fit will fix; default input_gain, and base_mass for coupled).
+    out : path, optional
+        Schedule CSV to write (``time``, ``voltage_left``, ``voltage_right`` or ``voltage``).
+
+    Returns
+    -------
+    ExperimentDesign
+        ``voltage_V`` (N, C), ``predicted_speed``, the predicted standard errors
+        (``designed.stderr``) and those of a PRBS, a chirp and steps (``baselines``).
+
+    Examples
+    --------
+    >>> design = mt.design_experiment(fit, 60.0, max_voltage_V=20, max_speed=8)  # doctest: +SKIP
+    """
+    from mrba_tune.ident.experiment_stage import design_experiment_stage
+
+    return design_experiment_stage(
+        model,
+        duration_s=duration_s,
+        max_voltage_V=max_voltage_V,
+        max_speed=max_speed,
+        max_travel_m=max_travel_m,
+        rate_hz=rate_hz,
+        criterion=criterion,
+        hold_s=hold_s,
+        margin=margin,
+        noise=noise,
+        fixed=fix,
+        seed=seed,
+        out=out,
+    ).design
 
 
 def save_model(model: Any, path: PathLike) -> Path:

@@ -31,6 +31,7 @@ from mrba_tune.errors import EXIT_OTHER, EXIT_USAGE, MrbaTuneError
 
 # Order of the commands in --help: the order of the pipeline.
 _ORDER = (
+    "design_experiment",
     "identify",
     "validate",
     "simulate",
