@@ -58,7 +58,7 @@ __all__ = [
     "BASELINE_KINDS",
     "baseline_schedule",
     "design_experiment",
-    "evaluate_schedule",
+    "predicted_errors",
     "free_parameters",
     "schedule_columns",
     "schedule_log",
@@ -1064,24 +1064,42 @@ def design_experiment(
     )
 
 
-def evaluate_schedule(
-    design: ExperimentDesign, model: MotorModel, voltage_V: NDArray[np.float64], label: str
+def predicted_errors(
+    model: MotorModel,
+    voltage_V: NDArray[np.float64],
+    rate_hz: float,
+    *,
+    noise: float = DEFAULT_NOISE,
+    fixed: Sequence[str] | None = None,
+    max_voltage_V: float | None = None,
+    wheel_radius_m: float | None = None,
+    label: str = "schedule",
 ) -> ScheduleEvaluation:
-    """Predicted errors of another schedule (N, C) on ``model`` with ``design``'s settings."""
-    free = design.designed.parameter_names
-    dt_s = 1.0 / design.sample_rate_hz
-    radius = _geometry(model, None)["wheel_radius_m"]
+    """Information and predicted standard errors of any schedule (N, C) on ``model``.
+
+    The schedule starts from rest at ``rate_hz``; ``fixed`` as in :func:`free_parameters`;
+    ``max_voltage_V`` (default: the schedule's peak) only sets the scale of a parameter whose
+    prior is zero.
+    """
+    voltage = np.asarray(voltage_V, dtype=float)
+    if voltage.ndim != 2 or voltage.shape[1] != len(model.channel_names):
+        raise ConfigError(
+            f"the schedule has shape {voltage.shape}; expected (samples, "
+            f"{len(model.channel_names)}) for channels {list(model.channel_names)}"
+        )
+    peak = float(max_voltage_V or np.max(np.abs(voltage)) or 1.0)
+    radius = _geometry(model, wheel_radius_m)["wheel_radius_m"]
     problem = _Problem(
         model,
-        free,
-        voltage_V.shape[0],
-        dt_s,
-        max(int(round(design.hold_s / dt_s)), 1),
-        design.limits["max_voltage_V"],
-        design.noise,
+        free_parameters(model, fixed),
+        voltage.shape[0],
+        1.0 / rate_hz,
+        1,
+        peak,
+        noise,
         radius,
     )
-    return problem.evaluate(label, voltage_V)
+    return problem.evaluate(label, voltage)
 
 
 def schedule_log(
