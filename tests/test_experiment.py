@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, Phase, example, given, settings
 from hypothesis import strategies as st
 
 from mrba_tune.cli import main
@@ -92,6 +92,7 @@ def test_predicted_errors_match_the_fits_covariance_on_a_replayed_log() -> None:
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow],
     derandomize=True,
+    phases=[Phase.explicit, Phase.generate],
 )
 @given(
     inertia=st.floats(0.2, 1.0),
@@ -100,6 +101,9 @@ def test_predicted_errors_match_the_fits_covariance_on_a_replayed_log() -> None:
     offset=st.floats(-0.3, 0.3),
     max_voltage=st.floats(6.0, 24.0),
     max_speed=st.floats(1.0, 6.0),
+)
+@example(  # a Coulomb friction of ~0 once made the relative scaling divide by zero
+    inertia=1.0, viscous=1.0, coulomb=5.6e-288, offset=0.0, max_voltage=6.0, max_speed=1.0
 )
 def test_the_schedule_keeps_the_voltage_and_speed_bounds(
     inertia: float,

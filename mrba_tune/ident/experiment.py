@@ -391,17 +391,20 @@ def _stderr(model: MotorModel, qualified: str) -> float:
 
 
 def _scales(model: MotorModel, names: Sequence[str], max_voltage_V: float) -> NDArray[np.float64]:
-    """|value| per parameter for relative errors; a zero prior uses 1 % of the drive torque."""
+    """|value| per parameter for relative errors; a prior of (near) zero, where a relative error
+    means nothing, uses 1 % of the channel's drive torque at the voltage bound (1 % of the bound
+    for a dead-zone)."""
     out = []
     for q in names:
+        owner = q.split(".", 1)[0]
         value = abs(_value(model, q))
-        if value <= 0.0:
-            owner = q.split(".", 1)[0]
-            if q.endswith(".dead_zone"):
-                value = 0.01 * max_voltage_V
-            elif owner != SHARED_SECTION:
-                value = 0.01 * abs(model.channels[owner].value("input_gain")) * max_voltage_V
-        out.append(value or 1.0)
+        if owner == SHARED_SECTION:
+            out.append(value or 1.0)
+            continue
+        reference = 0.01 * abs(model.channels[owner].value("input_gain")) * max_voltage_V
+        if q.endswith(".dead_zone"):
+            reference = 0.01 * max_voltage_V
+        out.append(value if value > 1e-6 * reference else reference)
     return np.array(out)
 
 
