@@ -339,3 +339,24 @@ def test_cli_a_negative_bound_is_a_usage_error(prior_file: Path, tmp_path: Path)
         str(tmp_path / "s.csv"),
     ]
     assert main(argv) == 2
+
+
+def test_a_coupled_design_includes_the_yaw_inertia_and_keeps_the_bounds() -> None:
+    model = reference_model("coupled")
+    design = design_experiment(
+        model,
+        3.0,
+        max_voltage_V=20.0,
+        max_speed=6.0,
+        rate_hz=50.0,
+        hold_s=0.1,
+        iterations=10,
+        baselines=("prbs",),
+    )
+    assert "coupling.yaw_inertia" in design.designed.parameter_names
+    assert "coupling.base_mass" not in design.designed.parameter_names
+    assert 0 < design.designed.stderr["coupling.yaw_inertia"] < 12.0
+    assert list(design.columns()) == ["voltage_left", "voltage_right"]
+    speed, _ = simulate_truth(design.time_s, design.voltage_V, model, substeps=10)
+    assert np.max(np.abs(speed)) <= 6.0
+    assert np.max(np.abs(design.voltage_V)) <= 20.0
