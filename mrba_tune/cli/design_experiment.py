@@ -32,6 +32,14 @@ def _positive(text: str) -> float:
     return value
 
 
+def _fixed_name(text: str) -> str:
+    """argparse type for ``--fix NAME`` (or identify's ``NAME=VALUE``: the name is kept)."""
+    name = text.partition("=")[0].strip()
+    if not name:
+        raise argparse.ArgumentTypeError(f"expected NAME or NAME=VALUE, got {text!r}")
+    return name
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", required=True, metavar="PRIOR.yaml", help="prior model file")
     parser.add_argument(
@@ -96,9 +104,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--fix",
         action="append",
         default=None,
+        type=_fixed_name,
         metavar="NAME",
-        help="a parameter the fit will fix (NAME or CHANNEL.NAME; repeatable); default: "
-        "input_gain (and base_mass for coupled), as identify does",
+        help="a parameter the fit will fix (NAME or CHANNEL.NAME; NAME=VALUE as for identify "
+        "is accepted, the prior's value is used; repeatable); default: input_gain (and "
+        "base_mass for coupled), as identify does",
     )
     parser.add_argument(
         "--wheel-radius",
