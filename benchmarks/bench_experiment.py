@@ -74,7 +74,7 @@ def measure(duration_s: float, seeds: int, rate_hz: float = 200.0) -> dict[str, 
     gains = {f"{c}.input_gain": truth.channels[c].value("input_gain") for c in truth.channels}
     results: dict[str, Any] = {}
     for label, voltage in schedules.items():
-        speed, _ = simulate_truth(time_s, voltage, truth, substeps=10)
+        speed, _ = simulate_truth(time_s, voltage, truth, substeps=1)
         errors, stderrs, covered, correlations = [], [], [], []
         for seed in range(seeds):
             log = schedule_log(truth, time_s, voltage, NOISE_RAD_S, 1000 + seed, label)

@@ -1115,8 +1115,10 @@ def schedule_log(
 ) -> Any:
     """A synthetic velocity log of ``model`` (the truth) replaying a schedule (N, C).
 
-    The truth is simulated with :func:`mrba_tune.ident.synthetic.simulate_truth` (the exact step,
-    ten substeps a sample) from rest; white Gaussian noise of ``noise`` [rad/s or m/s] is added
+    The truth is simulated with :func:`mrba_tune.ident.synthetic.simulate_truth` from rest, one
+    step a sample as in the shipped velocity logs (the first-order step of a held voltage is
+    exact; the coupled structure's trapezoidal step is within 5e-5 relative at 200 Hz); white
+    Gaussian noise of ``noise`` [rad/s or m/s] is added
     to the speed. Returns a :class:`~mrba_tune.data.logs.DriveLog` for
     :func:`mrba_tune.ident.fit.identify`.
     """
@@ -1124,7 +1126,7 @@ def schedule_log(
 
     rng = np.random.default_rng(seed)
     voltage = np.asarray(voltage_V, dtype=float)
-    speed, _ = simulate_truth(np.asarray(time_s, dtype=float), voltage, model, substeps=10)
+    speed, _ = simulate_truth(np.asarray(time_s, dtype=float), voltage, model, substeps=1)
     names = model.channel_names
     columns = schedule_columns(voltage, names)
     for k, c in enumerate(names):
