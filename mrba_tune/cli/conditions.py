@@ -1,4 +1,4 @@
-"""Reproduce the paper's conditions, then change one assumption at a time (README table).
+"""Reproduce the paper's conditions, then change one assumption at a time (a Markdown table).
 
 Runs the paper's gains and a PID (--pid: one gain file for every row, e.g. a tuned PID; or
 --pid-training: the baseline procedure, tuned per row on walks that are not evaluated) under
@@ -15,27 +15,36 @@ from __future__ import annotations
 import argparse
 import sys
 
-HELP = "paper's conditions, then one change at a time: paper gains and PID (README table)"
+HELP = "paper's conditions, then one change at a time: paper gains and PID"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", required=True, metavar="MODEL.yaml", help="motor model file")
     parser.add_argument(
         "--stepping",
+        action="extend",
         nargs="+",
         required=True,
         metavar="TRAJ",
-        help="walks that start stepping in place (the paper's scenario), e.g. the generated ones",
+        help="walks that start stepping in place (the paper's scenario), e.g. the generated ones; "
+        "repeating the flag adds to the list",
     )
     parser.add_argument(
-        "--mid-stride", nargs="*", default=[], metavar="TRAJ", help="walks that begin mid-stride"
+        "--mid-stride",
+        action="extend",
+        nargs="*",
+        default=[],
+        metavar="TRAJ",
+        help="walks that begin mid-stride; repeating the flag adds to the list",
     )
     pid = parser.add_mutually_exclusive_group(required=True)
     pid.add_argument(
         "--pid-training",
+        action="extend",
         nargs="+",
         metavar="TRAJ",
-        help="walks the PID baseline procedure is tuned on, per row (not evaluated)",
+        help="walks the PID baseline procedure is tuned on, per row (not evaluated); repeating the "
+        "flag adds to the list",
     )
     pid.add_argument(
         "--pid", metavar="GAINS.yaml", help="a PID gain file used in every row (e.g. a tuned one)"

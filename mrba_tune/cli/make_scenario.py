@@ -22,10 +22,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument(
         "--modes",
+        action="extend",
         nargs="+",
         metavar="MODE",
         default=None,
-        help="walking modes in order (default: all, starting with stepping_in_place)",
+        help="walking modes in order (default: all, starting with stepping_in_place); repeating "
+        "the flag adds to the list",
     )
     parser.add_argument(
         "--sample-rate", type=float, default=200.0, help="sample rate of the CSV [Hz]"

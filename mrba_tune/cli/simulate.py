@@ -39,19 +39,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--trajectory",
         required=True,
+        action="extend",
         nargs="+",
         metavar="TRAJ",
-        help="human trajectories (CSV, C3D, BVH, TRC)",
+        help="human trajectories (CSV, C3D, BVH, TRC); repeating the flag adds to the list",
     )
     add_trajectory_arguments(parser)
     parser.add_argument("--gains", metavar="GAINS.yaml", help="gain file (default: paper gains)")
     baseline = parser.add_mutually_exclusive_group()
     baseline.add_argument(
         "--pid-training",
+        action="extend",
         nargs="+",
         metavar="TRAJ",
         help="walks the PID baseline is tuned on, once for all reported walks (default: "
-        "leave-one-out over the --trajectory walks: each walk's PID tuned on the others)",
+        "leave-one-out over the --trajectory walks: each walk's PID tuned on the others); "
+        "repeating the flag adds to the list",
     )
     baseline.add_argument(
         "--pid-gains",

@@ -39,10 +39,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``mrba-tune tune``."""
     parser.add_argument("--model", required=True, metavar="MODEL.yaml", help="motor model file")
     parser.add_argument(
-        "--trajectory", required=True, nargs="+", metavar="TRAJ", help="training trajectories"
+        "--trajectory",
+        required=True,
+        action="extend",
+        nargs="+",
+        metavar="TRAJ",
+        help="training trajectories; repeating the flag adds to the list",
     )
     parser.add_argument(
-        "--holdout", nargs="+", default=[], metavar="TRAJ", help="held-out trajectories"
+        "--holdout",
+        action="extend",
+        nargs="+",
+        default=[],
+        metavar="TRAJ",
+        help="held-out trajectories; repeating the flag adds to the list",
     )
     add_trajectory_arguments(parser)
     parser.add_argument(
