@@ -55,7 +55,7 @@ for channel in check.channels:
 # The paper's gains (Q = diag(200, 200), R = I, discrete LESO at 200 Hz) on a generated
 # 30 s walk, on the built-in robot (the `default` drive: 60 rad/s speed loop, 24 V). The LESO
 # is fed the command the base was given (`applied`): fed the computed v, as the paper reads
-# literally, it winds up when the 24 V drive saturates (README, "The paper's conditions").
+# literally, it winds up when the 24 V drive saturates (docs/results.md, "The paper's conditions").
 # `compare=True` would run the PID baseline procedure next to it (a grid search: minutes).
 
 # %%

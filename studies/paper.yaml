@@ -68,7 +68,7 @@ tuning:
 export:
   node: mrba_user_following
 
-# The paper's conditions, then one change at a time (the README's table): the paper's gains and
+# The paper's conditions, then one change at a time (the table of docs/results.md): the paper's gains and
 # the tuned PID on walks that start stepping in place, and on walks that begin mid-stride.
 conditions:
   stepping:

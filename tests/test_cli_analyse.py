@@ -116,8 +116,8 @@ def test_the_settings_drive_and_observer_input_change_the_analysis(tmp_path: Pat
     assert content["delay_samples"] == 2
     assert content["spectral_radius"] == pytest.approx(command_radius(2), abs=1e-9)
     assert content["max_stable_delay"] == 2
-    # The first release's 200 Hz, 30 rad/s drive loop: the README's 0.9976 at 0 delay (stable),
-    # no sample of delay margin.
+    # The first release's 200 Hz, 30 rad/s drive loop: the results page's 0.9976 at 0 delay
+    # (stable), no sample of delay margin.
     first = settings_file(tmp_path, "robot:\n  drive: pi-200hz\n")
     assert main(["analyse", "paper", "--settings", str(first), "--json", str(out)]) == 0
     content = json.loads(out.read_text())

@@ -49,7 +49,7 @@ def test_paper_settings_reproduce_table_1(tmp_path: Path) -> None:
 def test_default_drive_is_not_the_paper_drive(tmp_path: Path) -> None:
     # The same walks on the default drive (24 V, 60 rad/s, encoder speed) with the paper's
     # literal observer input: the voltage limit binds and the paper's numbers are not reached,
-    # which is what the README's one-change table separates.
+    # which is what the one-change table of docs/results.md separates.
     model = tmp_path / "model.yaml"
     reference_model().save(model)
     out = tmp_path / "metrics.json"

@@ -1,6 +1,6 @@
 """Identify a wheel-motor model from drive logs (output-error least squares).
 
-Each LOG is one experiment (CSV or Parquet, columns as in INTERFACES.md); the parameters are
+Each LOG is one experiment (CSV or Parquet, columns as in the drive-log format); the parameters are
 shared, the initial state is estimated per log. From voltage and speed alone only ratios are
 identifiable: fix one parameter (e.g. --fix input_gain=1.42) for physical units. Without such a
 fix the first-order structures fix input_gain = 1 N m/V (a voltage-normalised model) and say so;

@@ -3,7 +3,7 @@
 Symbols keep the paper's meaning: ``k_x, k_y`` the diagonal LQR gain K = R^-1 B^T P, and
 ``beta_1 .. beta_4`` the LESO gains (beta_1, beta_2 on the x axis; beta_3, beta_4 on y).
 
-Observer forms (DESIGN.md):
+Observer forms:
 
 - ``discrete`` (Han's per-step reading, the default for the paper's numbers)::
 

@@ -1,6 +1,6 @@
 """The controller kinds, registered in one place: what each provides to the rest of the toolkit.
 
-Two kinds (INTERFACES.md: ``controller: proposed | pid``):
+Two kinds (the gain file's ``controller: proposed | pid``):
 
 - ``proposed``: the paper's law, feedback linearisation + LQR on the tracking error + a linear
   extended state observer (LESO) estimating the human's velocity ``d_hat``;

@@ -248,7 +248,7 @@ class ObserverAnalysis:
     """Observer poles of both axes under both readings of the gains.
 
     ``form`` is the reading the gain set declares (the one the controller runs); the other
-    reading is reported for comparison (DESIGN.md: the paper's numbers read as continuous-time
+    reading is reported for comparison (the paper's numbers read as continuous-time
     gains give damping 0.06).
     """
 

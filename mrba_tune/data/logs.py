@@ -1,6 +1,6 @@
 """Drive logs: reading voltage and wheel-motion records (CSV or Parquet) and checking them.
 
-A drive log has one row a sample, SI units and named columns (INTERFACES.md):
+A drive log has one row a sample, SI units and named columns:
 
 - ``time`` [s], strictly increasing at a steady rate;
 - per wheel ``<ch>`` in ``left``, ``right``: ``voltage_<ch>`` [V] and one of ``velocity_<ch>``
@@ -490,9 +490,10 @@ def read_drive_log(
 
     Parameters
     ----------
-    path : path or pandas.DataFrame
+    path : path, pandas.DataFrame or DriveLog
         The ``.csv`` or ``.parquet`` file, or a table in memory with the same columns; a
-        DataFrame gets exactly the checks a file gets (it is not modified).
+        DataFrame gets exactly the checks a file gets (it is not modified). A
+        :class:`DriveLog` is returned as it is (it was checked when read).
     column_map : mapping, optional
         Logical column name -> column in the file, e.g. ``{"voltage": "vir", "position": "qm"}``.
     counts_per_rev : int
@@ -503,11 +504,8 @@ def read_drive_log(
         Unit of the time column: ``s`` (default), ``ms``, ``us`` or ``ns``. A time column
         whose sample rate is implausible in the declared unit is refused, naming the unit that
         fits.
-
     name : str, optional
         What messages call a DataFrame (default ``DataFrame``); ignored for files.
-
-    A :class:`DriveLog` given as ``path`` is returned as it is (it was checked when read).
 
     Returns
     -------

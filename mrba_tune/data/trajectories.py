@@ -198,7 +198,7 @@ class HumanTrajectory:
         )
 
     def to_csv(self, path: str | Path, decimals: int | None = None) -> None:
-        """Write the INTERFACES.md trajectory CSV (``time,x,y,heading``) atomically.
+        """Write the trajectory CSV (``time,x,y,heading``) atomically.
 
         Parameters
         ----------
@@ -1296,7 +1296,7 @@ def detect_walking_onset_with_note(
 
 
 def path_length_m(trajectory: HumanTrajectory, smoothing_hz: float = PATH_SMOOTHING_HZ) -> float:
-    """Horizontal distance the pelvis travelled [m] (INTERFACES.md ``human_path_m``).
+    """Horizontal distance the pelvis travelled [m] (the metrics file's ``human_path_m``).
 
     The position is first low-pass filtered, zero phase (4th-order Butterworth forwards and
     backwards) at ``smoothing_hz``, below the stride frequency (0.7-1 Hz), so marker jitter and

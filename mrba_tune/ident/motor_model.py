@@ -1,6 +1,6 @@
 """The wheel-motor model: parameters, the model file, and the one-sample simulation step.
 
-First-order structure (INTERFACES.md), per wheel::
+First-order structure (the model file's equation), per wheel::
 
     inertia * w' = input_gain * V - viscous_friction * w - coulomb_friction * sgn(w) - torque_offset
 

@@ -35,7 +35,8 @@ Presets (``DRIVE_PRESETS``; any field can be overridden):
   battery but describes neither a drive nor a voltage limit in its simulation; we read it as a
   velocity-controlled base that responds within one controller sample: 1 kHz speed loop on an
   exact speed estimate, 200 rad/s bandwidth (time constant 5 ms), feed-forward, and no voltage
-  saturation. Turning saturation on is one of the changes the README's one-change table shows.
+  saturation. Turning saturation on is one of the changes the one-change table of the results
+  page shows.
 - ``default``: a plausible commercial powered-wheelchair drive (our assumption, replace it with a
   fitted bandwidth from your own step logs, see :func:`fit_speed_step`): 1 kHz speed loop (the
   low end of the 1-20 kHz of common motor drivers), encoder difference over one drive period

@@ -1,4 +1,4 @@
-"""Metrics of closed-loop runs, per run and aggregated (INTERFACES.md, ``mrba-tune/metrics/1``).
+"""Metrics of closed-loop runs, per run and aggregated (the metrics file, ``mrba-tune/metrics/1``).
 
 Tracking errors use the TRUE relative pose, e = (x - x_d, y - y_d), over the samples at or after
 the walking onset, in centimetres, as in the paper's Table 1. Everything else (control effort,

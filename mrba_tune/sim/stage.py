@@ -397,7 +397,7 @@ class ConditionsStageResult:
 
     @property
     def markdown(self) -> str:
-        """The README's conditions table (Markdown)."""
+        """The conditions table of the documentation's results page (Markdown)."""
         from mrba_tune.sim.conditions import condition_markdown
 
         return condition_markdown(list(self.rows), self.pid_label)

@@ -1,6 +1,6 @@
 """The first-order structure: independent wheels with viscous and Coulomb friction.
 
-Per channel (INTERFACES.md)::
+Per channel (the motor model file's first-order equation)::
 
     inertia * w' = input_gain * V - viscous_friction * w - coulomb_friction * sgn(w) - torque_offset
 
