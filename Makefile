@@ -16,14 +16,14 @@ demo: $(STAMP)
 	$(BIN)/mrba-tune study studies/paper.yaml
 
 test: $(STAMP)
-	$(BIN)/ruff check mrba_tune tests benchmarks
-	$(BIN)/ruff format --check mrba_tune tests benchmarks
+	$(BIN)/ruff check mrba_tune tests benchmarks docs
+	$(BIN)/ruff format --check mrba_tune tests benchmarks docs
 	$(BIN)/mypy
 	$(BIN)/pytest -q
 
 lint: $(STAMP)
-	$(BIN)/ruff check --fix mrba_tune tests benchmarks
-	$(BIN)/ruff format mrba_tune tests benchmarks
+	$(BIN)/ruff check --fix mrba_tune tests benchmarks docs
+	$(BIN)/ruff format mrba_tune tests benchmarks docs
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py
