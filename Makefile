@@ -16,14 +16,14 @@ demo: $(STAMP)
 	$(BIN)/mrba-tune study studies/paper.yaml
 
 test: $(STAMP)
-	$(BIN)/ruff check mrba_tune tests benchmarks docs
-	$(BIN)/ruff format --check mrba_tune tests benchmarks docs
+	$(BIN)/ruff check mrba_tune tests benchmarks docs/hooks
+	$(BIN)/ruff format --check mrba_tune tests benchmarks docs/hooks
 	$(BIN)/mypy
 	$(BIN)/pytest -q
 
 lint: $(STAMP)
-	$(BIN)/ruff check --fix mrba_tune tests benchmarks docs
-	$(BIN)/ruff format mrba_tune tests benchmarks docs
+	$(BIN)/ruff check --fix mrba_tune tests benchmarks docs/hooks
+	$(BIN)/ruff format mrba_tune tests benchmarks docs/hooks
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py

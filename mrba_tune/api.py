@@ -117,10 +117,25 @@ def identify(
         ``{"input_gain": 1.2}``; voltage and speed identify only ratios, so fix one.
     column_map : mapping, optional
         Logical column -> column in the logs, e.g. ``{"voltage": "vir"}``.
-    counts_per_rev, battery_voltage_V, time_unit
-        How the logs are read (:func:`mrba_tune.data.logs.read_drive_log`).
-    loss, starts, seed, axis, wheel_radius_m, track_width_m
-        Options of :func:`mrba_tune.ident.fit.identify` (``axis`` None: from the columns).
+    counts_per_rev : int
+        Encoder counts per revolution of ``counts`` columns (how the logs are read, as in
+        :func:`mrba_tune.data.logs.read_drive_log`).
+    battery_voltage_V : float
+        Voltages beyond +/- this value are flagged in the logs' warnings.
+    time_unit : str
+        Unit of the logs' time column: ``s``, ``ms``, ``us`` or ``ns``.
+    loss : str
+        Least-squares loss: ``linear``, ``soft_l1`` or ``huber``.
+    starts : int
+        Number of starts (the equation-error start plus seeded random starts).
+    seed : int
+        Seed of the random starts.
+    axis : str, optional
+        ``rotary`` or ``linear`` (default None: from the columns).
+    wheel_radius_m : float, optional
+        Wheel radius of the coupled structure [m] (default: the robot's).
+    track_width_m : float, optional
+        Track width of the coupled structure [m] (default: the robot's).
 
     Returns
     -------
@@ -291,10 +306,20 @@ def simulate(
         Also simulate the other controller (the PID baseline next to the proposed one).
     settings : path, optional
         A settings file (``robot``, ``arm``, ``simulation``); ``robot`` and ``arm`` override it.
-    robot, arm : optional
-        :class:`~mrba_tune.plant.robot.RobotConfig`, :class:`~mrba_tune.plant.arm.ArmGeometry`.
-    delay_samples, start, observer_input, ideal_sensors, substeps
-        As the flags of ``mrba-tune simulate``.
+    robot : RobotConfig, optional
+        The base (:class:`~mrba_tune.plant.robot.RobotConfig`).
+    arm : ArmGeometry, optional
+        The arm (:class:`~mrba_tune.plant.arm.ArmGeometry`).
+    delay_samples : int, optional
+        Computation delay [controller samples], as ``--delay-samples``.
+    start : str, optional
+        ``rest`` or ``walking``, as ``--start``.
+    observer_input : str, optional
+        ``applied``, ``command`` or ``measured``, as ``--observer-input``.
+    ideal_sensors : bool
+        No encoder quantisation, as ``--ideal-sensors``.
+    substeps : int
+        Plant integration substeps a drive period, as ``--substeps``.
     pid_training : list of HumanTrajectory or path
         Walks the PID baseline is tuned on (never the reported ones; default leave-one-out
         over ``trajectories``, which needs two walks or more).
@@ -370,16 +395,24 @@ def tune(
     ----------
     model : MotorModel, FitResult or path
         The identified wheels.
-    trajectories, holdout : lists of HumanTrajectory or path
-        Training walks (at least one) and held-out walks, with distinct names.
+    trajectories : list of HumanTrajectory or path
+        Training walks (at least one), with distinct names.
+    holdout : list of HumanTrajectory or path
+        Held-out walks, with names distinct from the training walks'.
     config : mapping or path, optional
         Tuning settings (a study's ``tuning`` section: ``sweep``, ``optimiser``, ...).
     settings : path, optional
         A settings file; ``robot``, ``arm`` and ``observer_input`` override it.
-    robot, arm, observer_input : optional
-        The plant the gains are tuned and checked on.
-    budget, seed : int, optional
-        IPOPT iterations per start; the seed of the sweep.
+    robot : RobotConfig, optional
+        The base the gains are tuned and checked on.
+    arm : ArmGeometry, optional
+        The arm the gains are tuned and checked on.
+    observer_input : str, optional
+        What the tuned gains' LESO is fed (``applied``, ``command`` or ``measured``).
+    budget : int, optional
+        IPOPT iterations per start.
+    seed : int, optional
+        The seed of the sweep.
     progress : bool
         Progress lines on stderr.
 
@@ -419,8 +452,10 @@ def paper_gains(
 
     Parameters
     ----------
-    setpoint_x_m, setpoint_y_m : float
-        The wanted pelvis position in the robot frame [m].
+    setpoint_x_m : float
+        The wanted pelvis position in the robot frame, x (ahead of the base, > 0) [m].
+    setpoint_y_m : float
+        The wanted pelvis position in the robot frame, y (lateral) [m].
     observer_input : str
         What the LESO is fed: ``command`` (the paper read literally; default), ``applied``
         (the toolkit's default reading) or ``measured``.
@@ -454,8 +489,12 @@ def analyse(
         The wheels (default: the reference wheels of the synthetic drive logs).
     settings : path, optional
         A settings file; ``robot``, ``arm`` and ``observer_input`` override it.
-    robot, arm, observer_input : optional
-        The plant and the LESO's input.
+    robot : RobotConfig, optional
+        The base.
+    arm : ArmGeometry, optional
+        The arm.
+    observer_input : str, optional
+        The LESO's input (``applied``, ``command`` or ``measured``).
 
     Returns
     -------
