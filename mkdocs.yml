@@ -19,6 +19,7 @@ theme:
     - content.code.copy
 hooks:
   - docs/hooks/cli_reference.py
+  - docs/hooks/docstring_roles.py
 markdown_extensions:
   - tables
   - toc:

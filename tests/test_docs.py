@@ -243,8 +243,13 @@ def test_the_api_reference_documents_every_public_name(site: Path) -> None:
     assert len(public) >= 13
     for name in public:
         assert f'id="mrba_tune.{name}"' in page, name
-    # the docstrings are rendered, not just the names
+    # the docstrings are rendered, not just the names, and Sphinx roles read as plain code
     assert "Parameters" in page and "Returns" in page
+    assert (
+        "<code>read_drive_log</code>" in page or "<code>mrba_tune.data.logs.read_drive_log" in page
+    )
+    assert not re.search(r":(?:class|func|meth|mod|attr|data):<code>", page)
+    assert "<code>~" not in page
 
 
 def test_the_built_site_cites_no_file_users_do_not_have(site: Path) -> None:
