@@ -363,6 +363,7 @@ def tune(
     budget: int | None = None,
     seed: int | None = None,
     progress: bool = False,
+    start: str | Mapping[str, str] | None = None,
 ) -> TuningOutcome:
     """Tune Q, R and the observer gains (and a PID for comparison) on walks.
 
@@ -382,6 +383,11 @@ def tune(
         IPOPT iterations per start; the seed of the sweep.
     progress : bool
         Progress lines on stderr.
+    start : str or mapping, optional
+        How the loop starts on every walk, training and held-out: ``rest`` or ``walking``
+        (steady following of a person already walking: recordings that begin mid-stride), or a
+        mapping walk name -> start (unnamed walks at rest). Default: the settings'
+        ``simulation.start``, else ``rest``. The result's ``starts`` records each walk's.
 
     Returns
     -------
@@ -393,10 +399,6 @@ def tune(
     from mrba_tune.tuner.stage import tune_gains
 
     robot, arm, simulation = _robot_and_arm(settings, robot, arm)
-    if simulation.start not in (None, "rest"):
-        from mrba_tune.errors import ConfigError
-
-        raise ConfigError(f"{settings}: simulation.start: the tuner's loop starts at rest")
     rate_hz = robot.controller_rate_hz
     return tune_gains(
         _model(model),
@@ -409,6 +411,8 @@ def tune(
         budget=budget,
         seed=seed,
         progress=progress,
+        start=start if start is not None else simulation.start,
+        saturation_budget=simulation.saturation_budget,
     )
 
 

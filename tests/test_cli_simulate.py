@@ -270,3 +270,43 @@ def test_the_summary_says_when_errors_stop_with_a_stopped_run() -> None:
     assert proposed_line.endswith(
         "0/1 runs stable (errors only up to where the stopped runs stopped: not comparable)"
     )
+
+
+def test_the_summary_names_the_saturated_runs_not_just_stable() -> None:
+    from types import SimpleNamespace
+
+    from mrba_tune.plant.drive import DRIVE_PRESETS
+    from mrba_tune.sim.stage import SimulateStageResult
+
+    row = {"mean_abs_ex_cm": 0.08, "mean_abs_ey_cm": 0.06, "max_abs_ex_cm": 1.7}
+    counts = {"kept_runs": 1, "saturated_runs": 2, "stopped_runs": 0, "stable_runs": 3}
+    summary = {
+        "proposed": {
+            **row,
+            **counts,
+            "max_abs_ey_cm": 1.4,
+            "runs": 3,
+            "saturated_trajectories": ["walk_b", "walk_c"],
+            "stopped_trajectories": [],
+            "saturation_budget": 0.1,
+        }
+    }
+    study = SimpleNamespace(
+        gains_source="paper gains",
+        controller="proposed",
+        observer_input="command",
+        comparison_source="none",
+        delay_samples=0,
+    )
+    done = SimulateStageResult(
+        study,  # type: ignore[arg-type]
+        SimpleNamespace(summary=summary),  # type: ignore[arg-type]
+        SimpleNamespace(drive=DRIVE_PRESETS["default"]),  # type: ignore[arg-type]
+        "walking",
+        (),
+    )
+    line = done.summary_lines[1]
+    assert line.endswith(
+        "1 kept, 2 saturated (walk_b, walk_c), 0 stopped of 3 runs (saturation budget 10 %)"
+    )
+    assert "stable" not in line

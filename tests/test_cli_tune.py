@@ -101,14 +101,86 @@ def test_holdout_equal_to_training_exits_3(
     assert "both as --trajectory and --holdout" in capsys.readouterr().err
 
 
-def test_settings_that_start_walking_exit_3_naming_the_key(
+def test_tune_start_walking_end_to_end_records_every_walks_start(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``tune --start walking`` on walks that begin mid-stride: both controllers tuned and
+    every walk (training and held-out) evaluated from steady following; the tuning JSON, the
+    gain files' provenance and the report say so, with every held-out walk's status."""
+    from test_tuning_start import mid_stride
+
+    model = tmp_path / "model.yaml"
+    reference_model().save(model)
+    paths = {}
+    for name, duration, speed in (("a", 1.4, 0.9), ("b", 1.6, 0.7), ("c", 1.5, 0.8)):
+        paths[name] = tmp_path / f"{name}.csv"
+        mid_stride(duration, name, speed).to_csv(paths[name])
+    config = tmp_path / "tuning.yaml"
+    config.write_text(yaml.safe_dump(SMALL))
+    out = tmp_path / "out"
+    code = main(
+        [
+            "tune",
+            "--model",
+            str(model),
+            "--trajectory",
+            str(paths["a"]),
+            str(paths["b"]),
+            "--holdout",
+            str(paths["c"]),
+            "--start",
+            "walking",
+            "--config",
+            str(config),
+            "--out",
+            str(out / "gains.yaml"),
+            "--report",
+            str(tmp_path / "report"),
+            "--no-progress",
+        ]
+    )
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    tuning = json.loads((out / "gains.tuning.json").read_text())
+    assert tuning["starts"] == {"a": "walking", "b": "walking", "c": "walking"}
+    assert tuning["saturation_budget"] == 0.1
+    rows = tuning["per_trajectory"]
+    assert rows and all(r["start"] == "walking" for r in rows)
+    assert all(r["status"] in ("kept", "saturated", "stopped") for r in rows)
+    held = {r["controller"]: r for r in rows if r["set"] == "holdout"}
+    assert set(held) == {"paper", "tuned", "tuned_pid"} and held["tuned"]["trajectory"] == "c"
+    for label in ("tuned", "tuned_pid"):
+        summary = tuning["summary"][f"holdout/{label}"]
+        assert summary["kept_runs"] + summary["saturated_runs"] + summary["stopped_runs"] == 1
+    expected = {str(paths[n]): "walking" for n in ("a", "b", "c")}
+    for name, label in (("gains.yaml", "tuned"), ("gains_pid.yaml", "tuned_pid")):
+        provenance = load_gains(out / name).provenance
+        assert provenance["walk_starts"] == expected
+        assert provenance["holdout_status"] == {"c": held[label]["status"]}
+        assert provenance["saturation_budget"] == 0.1
+    page = (tmp_path / "report" / "tuning.html").read_text(encoding="utf-8")
+    assert "tuning-walk-status" in page and "walking" in page
+    assert "walks: " in captured.out  # the summary counts kept / saturated / stopped walks
+
+
+def test_a_start_for_a_file_that_is_no_walk_exits_3_naming_it(
     files: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    settings = tmp_path / "walking.yaml"
-    settings.write_text(yaml.safe_dump({"simulation": {"start": "walking"}}))
+    from mrba_tune.errors import ConfigError
+    from mrba_tune.tuner.tuning import run_tuning
+
+    with pytest.raises(ConfigError, match="is none of the walks given") as error:
+        run_tuning(
+            str(files["model"]),
+            [str(files["a"]), str(files["b"])],
+            config=SMALL,
+            start={str(tmp_path / "other.csv"): "walking"},
+        )
+    assert "other.csv" in str(error.value)
+    settings = tmp_path / "walkng.yaml"
+    settings.write_text(yaml.safe_dump({"simulation": {"start": "walkng"}}))
     assert main(arguments(files, tmp_path, "--settings", str(settings))) == 3
-    error = capsys.readouterr().err
-    assert str(settings) in error and "simulation.start" in error and "Traceback" not in error
+    assert "did you mean 'walking'" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
 
 

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from mrba_tune.cli import main
 from mrba_tune.errors import ConfigError
@@ -125,3 +127,98 @@ def test_fit_drive_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     log.write_text("time,ref,velocity\n0,0,0\n")
     assert main(["fit-drive", str(log)]) == 3
     assert "column(s) ['reference'] missing" in capsys.readouterr().err
+
+
+# ---- the battery clamp of the drive's PI, alone -------------------------------------------
+
+
+def _hand_pi_plant(feedforward: bool = False) -> Plant:
+    """The nominal plant with the PI gains set by hand: kp = 2 V s/rad, ki = 10 V/rad."""
+    from mrba_tune.plant.model import Plant
+
+    drive = DriveModel(feedforward=feedforward, preset="custom")
+    plant = Plant.build(nominal_motor_model(), RobotConfig(battery_voltage_V=24.0, drive=drive))
+    return dataclasses.replace(
+        plant, drive_kp_V_s_rad=np.array([2.0, 2.0]), drive_ki_V_rad=np.array([10.0, 10.0])
+    )
+
+
+def test_battery_clamp_on_a_hand_computed_tick() -> None:
+    from mrba_tune.plant.model import drive_voltage
+
+    plant = _hand_pi_plant()
+    period = plant.drive_period_s
+    # left: 2 * (20 - 5) + 10 * 0.5 = 35 V asked, right: -35 V asked; the battery gives 24 V
+    # and the integral is held; a second row asks 2 * 1 + 10 * 0.1 = 3 V and -3 V: given as asked
+    reference = np.array([[20.0, -20.0], [6.0, -6.0]])
+    estimate = np.array([[5.0, -5.0], [5.0, -5.0]])
+    integral = np.array([[0.5, -0.5], [0.1, -0.1]])
+    voltage, saturated, next_integral = drive_voltage(reference, estimate, integral, plant)
+    np.testing.assert_allclose(voltage, [[24.0, -24.0], [3.0, -3.0]], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(saturated, [[True, True], [False, False]])
+    np.testing.assert_allclose(
+        next_integral, [[0.5, -0.5], [0.1 + period, -0.1 - period]], rtol=0, atol=1e-15
+    )
+    # exactly at the battery: not beyond it, so not saturated, and the integral advances
+    voltage, saturated, _ = drive_voltage(
+        np.array([[12.0, 0.0]]), np.zeros((1, 2)), np.zeros((1, 2)), plant
+    )
+    assert voltage[0, 0] == pytest.approx(24.0) and not saturated.any()
+
+
+def test_without_saturation_the_pi_is_not_clamped() -> None:
+    from mrba_tune.plant.model import drive_voltage
+
+    plant = _hand_pi_plant()
+    plant = dataclasses.replace(plant, drive=dataclasses.replace(plant.drive, saturation=False))
+    voltage, saturated, _ = drive_voltage(
+        np.array([[20.0, 0.0]]), np.array([[5.0, 0.0]]), np.array([[0.5, 0.0]]), plant
+    )
+    assert voltage[0, 0] == pytest.approx(35.0) and not saturated.any()
+
+
+@given(
+    st.lists(st.floats(-500.0, 500.0), min_size=6, max_size=6),
+    st.booleans(),
+)
+@settings(max_examples=200, deadline=None)
+def test_applied_voltage_never_exceeds_the_battery(values: list[float], feedforward: bool) -> None:
+    from mrba_tune.plant.model import drive_voltage, steady_voltage
+
+    plant = _hand_pi_plant(feedforward)
+    reference = np.array([values[0:2]])
+    estimate = np.array([values[2:4]])
+    integral = np.array([values[4:6]]) / 10.0
+    voltage, saturated, _ = drive_voltage(reference, estimate, integral, plant)
+    asked = 2.0 * (reference - estimate) + 10.0 * integral
+    if feedforward:
+        asked = asked + steady_voltage(reference, plant)
+    assert np.all(np.abs(voltage) <= 24.0)
+    # the voltage is what the PI asks while it can be given, the battery's (same sign) beyond
+    expected = np.where(np.abs(asked) > 24.0, 24.0 * np.sign(asked), asked)
+    np.testing.assert_allclose(voltage, expected, rtol=1e-12, atol=1e-9)
+    np.testing.assert_array_equal(saturated, np.abs(asked) > 24.0)
+
+
+@pytest.mark.parametrize("engine", ["compiled", "reference"])
+def test_each_loop_holds_the_battery_voltage_when_the_pi_asks_for_more(engine: str) -> None:
+    # a person speeding up to 1 m/s in 0.5 s, a 6 V battery: the drive's PI asks for more than
+    # the battery has until the person leaves the robot behind (the run diverges, as it must)
+    from mrba_tune.control.gains import paper_gains
+    from mrba_tune.data.trajectories import HumanTrajectory
+    from mrba_tune.sim.closed_loop import simulate
+
+    rate = 200.0
+    time_s = np.arange(400) / rate
+    zeros = np.zeros_like(time_s)
+    x_m = 0.6 + np.cumsum(np.minimum(time_s / 0.5, 1.0)) / rate
+    walk = HumanTrajectory("speeding up", time_s, x_m, zeros, zeros, rate, 0.0)
+    robot = RobotConfig(battery_voltage_V=6.0, drive=DRIVE_PRESETS["default"])
+    run = simulate(
+        walk, nominal_motor_model(), paper_gains(), robot, engine=engine, observer_input="measured"
+    )
+    magnitude = np.abs(run.voltage_V)
+    assert run.samples > 100 and np.all(run.voltage_saturated.any(axis=1)[5:])
+    assert np.all(magnitude <= 6.0 + 1e-12)  # never beyond the battery ...
+    # ... and at it: the PI asked for more on every drive tick of most samples
+    assert np.count_nonzero(np.abs(magnitude - 6.0) < 1e-9) >= 0.9 * magnitude.size

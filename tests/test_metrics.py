@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 
 from mrba_tune.control.gains import paper_gains
 from mrba_tune.data.trajectories import HumanTrajectory
+from mrba_tune.errors import ConfigError
 from mrba_tune.plant.robot import nominal_motor_model
 from mrba_tune.sim.closed_loop import SERIES, SimulationResult, simulate_batch
 from mrba_tune.sim.metrics import (
@@ -163,3 +164,107 @@ def test_metrics_are_invariant_to_moving_the_walk_in_the_world(
             assert moved[key] == pytest.approx(value, rel=1e-6, abs=1e-8), key
         else:
             assert moved[key] == value, key
+
+
+# ---- what a run was: kept, saturated or stopped -------------------------------------------
+
+
+def _saturating(samples: int, voltage_at_battery: int, limit_binding: int) -> SimulationResult:
+    """A run of ``samples`` whose first ``voltage_at_battery`` samples have one wheel at the
+    battery and whose last ``limit_binding`` samples had the speed limit scale the command."""
+    saturated = np.zeros((samples, 2), dtype=bool)
+    saturated[:voltage_at_battery, 1] = True
+    clipped = np.zeros(samples, dtype=bool)
+    clipped[samples - limit_binding :] = True
+    return synthetic_result(
+        np.zeros((samples, 2)), 0.0, voltage_saturated=saturated, command_clipped=clipped
+    )
+
+
+@pytest.mark.parametrize(
+    ("voltage", "limit", "budget", "status"),
+    [
+        (0, 0, 0.10, "kept"),
+        (2, 0, 0.10, "kept"),  # 10 % is within a 10 % budget
+        (3, 0, 0.10, "saturated"),  # 15 %
+        (0, 2, 0.10, "kept"),
+        (0, 3, 0.10, "saturated"),  # the speed limit alone
+        (3, 3, 0.20, "kept"),  # 15 % each, within a 20 % budget
+        (5, 0, 0.20, "saturated"),  # 25 %
+        (1, 0, 0.0, "saturated"),  # a zero budget: one sample is too many
+    ],
+)
+def test_status_from_hand_counted_saturation(
+    voltage: int, limit: int, budget: float, status: str
+) -> None:
+    metrics = run_metrics(_saturating(20, voltage, limit), budget)
+    assert metrics.voltage_saturation_fraction == pytest.approx(voltage / 20)
+    assert metrics.limit_active_fraction == pytest.approx(limit / 20)
+    assert metrics.status == status and metrics.saturation_budget == budget
+    assert metrics.stable  # the old key stays: it ran to the end
+
+
+def test_default_budget_is_ten_percent_on_both_sides() -> None:
+    # 10 % of a 100-sample run is kept, 11 % is not (the default budget, not a parameter)
+    assert run_metrics(_saturating(100, 10, 0)).status == "kept"
+    assert run_metrics(_saturating(100, 11, 0)).status == "saturated"
+    assert run_metrics(_saturating(100, 0, 11)).status == "saturated"
+
+
+def test_a_stopped_run_is_stopped_whatever_its_saturation() -> None:
+    run = dataclasses.replace(_saturating(20, 0, 0), stable=False, stop_reason="x below min_x")
+    metrics = run_metrics(run)
+    assert metrics.status == "stopped" and metrics.stop_reason == "x below min_x"
+
+
+def test_summary_counts_and_names_each_status() -> None:
+    kept = dataclasses.replace(_saturating(20, 1, 0), trajectory="walk_a")
+    saturated = dataclasses.replace(_saturating(20, 8, 0), trajectory="walk_b")
+    stopped = dataclasses.replace(
+        _saturating(20, 0, 0), trajectory="walk_c", stable=False, stop_reason="d_hat clamp"
+    )
+    summary = summarise([kept, saturated, stopped])["proposed"]
+    assert (summary["kept_runs"], summary["saturated_runs"], summary["stopped_runs"]) == (1, 1, 1)
+    assert summary["saturated_trajectories"] == ["walk_b"]
+    assert summary["stopped_trajectories"] == ["walk_c"]
+    from mrba_tune.sim.metrics import status_counts
+
+    assert status_counts(summary) == (
+        "1 kept, 1 saturated (walk_b), 1 stopped (walk_c) of 3 runs (saturation budget 10 %)"
+    )
+    # with a 40 % budget the 8-sample run (40 %) is kept
+    loose = summarise([kept, saturated, stopped], 0.4)["proposed"]
+    assert (loose["kept_runs"], loose["saturated_runs"]) == (2, 0)
+
+
+def test_status_round_trips_and_old_files_get_one() -> None:
+    report = metrics_report([_saturating(20, 8, 0)])
+    data = json.loads(json.dumps(report.to_dict()))
+    run = data["runs"][0]
+    assert run["status"] == "saturated" and run["limit_active_fraction"] == 0.0
+    assert MetricsReport.from_dict(data) == report
+    for key in ("status", "limit_active_fraction", "saturation_budget"):
+        del run[key]  # a file written before runs had a status
+    assert MetricsReport.from_dict(data).runs[0].status == "saturated"
+    run["voltage_saturation_fraction"] = 0.05
+    assert MetricsReport.from_dict(data).runs[0].status == "kept"
+    run["status"] = "fine"
+    with pytest.raises(ConfigError, match="status 'fine' unknown"):
+        MetricsReport.from_dict(data)
+
+
+@pytest.mark.parametrize("budget", [-0.1, 1.5, math.nan, True])
+def test_budget_outside_zero_to_one_is_refused(budget: float) -> None:
+    with pytest.raises(ConfigError, match="saturation budget"):
+        run_metrics(_saturating(20, 0, 0), budget)
+
+
+def test_a_walking_start_has_no_acceleration_before_its_first_sample() -> None:
+    # steady at 1 m/s, then +0.01 m/s: from rest the first sample is a 200 m/s^2 jump
+    velocity = np.zeros((4, 2))
+    velocity[:, 0] = [1.0, 1.0, 1.01, 1.01]
+    result = synthetic_result(np.zeros((4, 2)), 0.0, robot_velocity=velocity)
+    assert run_metrics(result).max_abs_linear_acceleration_m_s2 == pytest.approx(200.0)
+    walking = run_metrics(result, start="walking")
+    assert walking.max_abs_linear_acceleration_m_s2 == pytest.approx(2.0)
+    assert walking.max_abs_linear_jerk_m_s3 == pytest.approx(400.0)  # 0, 0, 2, 0 m/s^2

@@ -525,3 +525,38 @@ def test_table_1_names_how_the_pid_was_kept_off_the_walks_it_reports(tmp_path: P
         in (lines[1])
     )
     assert lines[2].startswith("paper gains, all walks") and lines[2].endswith("  3/3")
+
+
+def test_walking_start_is_global_or_per_walk_and_checked(tmp_path: Path) -> None:
+    import yaml
+
+    from mrba_tune.errors import ConfigError
+
+    log = tmp_path / "drive.csv"
+    shutil.copy(DATA / "drive/synthetic/validation_1.csv", log)
+    path = _study_text(tmp_path, "starts", log, {})
+    data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    walk = (tmp_path / "walk_12s.csv").resolve()
+    holdout = (tmp_path / data["walking"]["holdout"][0]).resolve()
+
+    def load(start: Any, simulation: dict[str, Any] | None = None) -> Any:
+        data["walking"]["start"] = start
+        data["simulation"] = simulation or {}
+        path.write_text(dump_yaml(data), encoding="utf-8")
+        return load_study(path)
+
+    per_walk = load({data["walking"]["holdout"][0]: "walking"})
+    assert per_walk.tune_starts == {str(walk): "rest", str(holdout): "walking"}
+    everywhere = load("walking")
+    assert everywhere.tune_starts == {str(walk): "walking", str(holdout): "walking"}
+    assert everywhere.simulation["start"] == "walking"  # the simulate stages start so too
+    assert load({"walk_12s.csv": "rest"}, {"start": "walking"}).tune_starts == {
+        str(walk): "rest",
+        str(holdout): "walking",
+    }
+    with pytest.raises(ConfigError, match=r"walking\.start: 'other\.csv' is none of the"):
+        load({"other.csv": "walking"})
+    with pytest.raises(ConfigError, match="did you mean 'walking'"):
+        load({"walk_12s.csv": "walkng"})
+    with pytest.raises(ConfigError, match="but simulation.start is 'rest'; give the start once"):
+        load("walking", {"start": "rest"})

@@ -13,8 +13,15 @@ walks; needs two walks or more), or tuned once on --pid-training walks, or read 
 --pid-gains. The metrics file's provenance.pid_baseline.per_walk and the report say which walks
 each PID was tuned on, and mark a walk that is also a training walk as in-sample.
 
-Exit codes: 0 also when a run goes unstable (the metrics say "stable": false); 3 for a bad
-model, gain or trajectory file, or a set-point outside the arm's reach.
+Each run says what happened (``status`` in the metrics file, and the summary lines):
+``kept`` (followed within the saturation budget), ``saturated`` (the wheel voltage at the
+battery limit or the speed limit binding for more than the budget of its samples, 10 % unless
+--saturation-budget or the settings' ``simulation.saturation_budget`` say otherwise; its
+``voltage_saturation_fraction`` and ``limit_active_fraction`` say how long) or ``stopped``
+(``stop_reason`` says why). The summary names the saturated runs.
+
+Exit codes: 0 also when a run stops or saturates (the metrics say so); 3 for a bad model, gain
+or trajectory file, or a set-point outside the arm's reach.
 """
 
 from __future__ import annotations
@@ -121,6 +128,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "measured = the base velocity from the wheel encoders",
     )
     parser.add_argument(
+        "--saturation-budget",
+        type=float,
+        default=None,
+        metavar="FRACTION",
+        help="share of a run's samples the voltage or a speed limit may bind before the run is "
+        "'saturated', not 'kept' (default: the settings' simulation.saturation_budget, 0.10)",
+    )
+    parser.add_argument(
         "--engine",
         choices=("compiled", "reference"),
         default="compiled",
@@ -159,6 +174,7 @@ def run(args: argparse.Namespace) -> int:
             pid_training=args.pid_training or (),
             pid_gains=args.pid_gains,
             engine=args.engine,
+            saturation_budget=args.saturation_budget,
         )
     for line in done.summary_lines:
         print(line, file=sys.stderr)

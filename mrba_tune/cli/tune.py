@@ -10,6 +10,20 @@ and ``delay_samples``, its ``arm`` section, and ``simulation.observer_input`` fo
 gains unless the tuning config's ``loop.observer_input`` says otherwise; default ``applied``).
 The tuned gain sets carry the observer input, the delay and the drive they were tuned for.
 
+--start walking tunes and checks every walk (training and held-out, both controllers) from
+steady following of the person at the walk's initial velocity, as ``simulate --start walking``
+runs it: for recordings that begin mid-stride, where a start at rest behind a person already
+walking is a step in their speed, not a test of following. The default is the settings'
+``simulation.start``, else rest. The tuning JSON (``starts``, and ``start`` in every per-walk
+row) and the gain files' provenance (``walk_starts``) record each walk's start.
+
+The saturation budget (the settings' ``simulation.saturation_budget``, default 10 %) is a
+constraint on every training walk: gains whose wheel voltage sits at the battery limit, or
+whose speed limit scales the command, for more than that share of a walk's samples rank below
+every gain set within it. Every held-out walk is checked against it: its status (``kept``,
+``saturated`` or ``stopped``) is in the tuning JSON, the report and the gain files' provenance
+(``holdout_status``).
+
 Outcome (``tuning_status`` in the gain files' provenance, ``status`` in the tuning JSON, and the
 last line printed): ``converged``; ``budget-exhausted`` (IPOPT used the iteration budget,
 ``--budget`` or ``optimiser.max_iterations``, without converging: the best stable point found
@@ -66,6 +80,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             "'simulation.observer_input' (default: built-in robot and arm)"
         ),
     )
+    parser.add_argument(
+        "--start",
+        choices=("rest", "walking"),
+        default=None,
+        help="initial state of every walk: the robot at rest, or already following a person "
+        "who walks at the walk's initial velocity (recordings that begin mid-stride); default: "
+        "the settings' simulation.start, else rest",
+    )
     parser.add_argument("--seed", type=int, help="random seed of the sweep and the draws")
     parser.add_argument(
         "--compiler",
@@ -104,6 +126,7 @@ def run(args: argparse.Namespace) -> int:
         report_dir=args.report,
         command=command_line(),
         compiler=args.compiler,
+        start=args.start,
     )
     *summary, status = done.summary_lines
     for line in summary:

@@ -6,7 +6,8 @@ optional sections::
 
     robot: {wheel_radius_m: 0.17, delay_samples: 0, drive: default, ...}   # RobotConfig
     arm:   {joint_spacing_m: 0.60, belt_width_m: 0.36, ...}                # ArmGeometry
-    simulation: {observer_input: applied, start: rest}                     # SimulationSettings
+    simulation: {observer_input: applied, start: rest, saturation_budget: 0.10}
+                                                     # SimulationSettings
 
 Every key is a field of :class:`mrba_tune.plant.robot.RobotConfig`,
 :class:`mrba_tune.plant.arm.ArmGeometry`
@@ -61,23 +62,45 @@ def dataclass_from_dict(cls: type, data: Any, where: str) -> Any:
 
 START_MODES = ("rest", "walking")
 
+#: The saturation budget: a run whose wheel voltage sits at the battery limit, or whose speed
+#: limit scales the command, for more than this fraction of its samples is ``saturated``, not
+#: ``kept`` (the metrics' run status), and a tuning candidate beyond it on some training walk
+#: ranks below every candidate within it. Walks that start at speed saturate any useful gains a
+#: little, so "never saturates" would judge by a few samples instead of the following.
+SATURATION_BUDGET = 0.10
+
 
 @dataclass(frozen=True)
 class SimulationSettings:
     """Loop options of a settings file; None keeps the command's own default.
 
     ``observer_input`` overrides the gain set's ``observer.input`` (what the LESO is fed) for a
-    study of the variants; ``start`` is ``rest`` or ``walking``.
+    study of the variants; ``start`` is ``rest`` or ``walking``; ``saturation_budget`` (a
+    fraction in [0, 1], default :data:`SATURATION_BUDGET`) is the share of a run's samples the
+    voltage or a speed limit may bind before the run is ``saturated`` (and the tuner's
+    constraint on every training walk).
     """
 
     observer_input: str | None = None
     start: str | None = None
+    saturation_budget: float = SATURATION_BUDGET
 
     def __post_init__(self) -> None:
         for name, allowed in (("observer_input", OBSERVER_INPUTS), ("start", START_MODES)):
             value = getattr(self, name)
             if value is not None:
                 checks.choice(value, allowed, name)
+        check_saturation_budget(self.saturation_budget, "saturation_budget")
+
+
+def check_saturation_budget(value: float, where: str) -> float:
+    """``value`` as a float if it is a fraction in [0, 1], else a :class:`ConfigError`."""
+    budget = checks.number(value, where)
+    if not 0.0 <= budget <= 1.0:
+        raise ConfigError(
+            f"{where}: a fraction of the run's samples in [0, 1] (0.10 is 10 %), found {value!r}"
+        )
+    return float(budget)
 
 
 @dataclass(frozen=True)

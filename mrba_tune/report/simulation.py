@@ -4,7 +4,9 @@ Reads a :class:`mrba_tune.sim.closed_loop.SimulationStudy` (never simulates) and
 
 - Table 1: mean and max |e_x|, |e_y| after the walking onset [cm] for the PID baseline and the
   proposed controller, with percentage reductions, next to the paper's own numbers;
-- a table of every run (RMS, 95th percentile, saturation, travel-limit events, stability);
+- a table of every run (its status: kept, saturated or stopped; RMS, 95th percentile, the
+  shares of samples with the voltage at the battery and with the speed limit binding,
+  travel-limit events), the saturated and stopped runs named above Table 1;
 - for every trajectory: Fig. 5 (human and robot in the world frame, with zooms at equal scale
   around the walking onset and the largest error), Fig. 6 (errors over time, PID against
   proposed), the observer's estimate against the true human velocity, and the wheel voltages
@@ -16,11 +18,12 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from mrba_tune.plant.settings import SATURATION_BUDGET
 from mrba_tune.report.document import Report
 from mrba_tune.report.table_1 import PAPER_TABLE_1 as PAPER_TABLE_1  # its old home, kept
 from mrba_tune.report.table_1 import table_1_rows as rows_from_summary
 from mrba_tune.sim.closed_loop import SimulationResult, SimulationStudy
-from mrba_tune.sim.metrics import run_metrics, summarise
+from mrba_tune.sim.metrics import STATUS_SATURATED, run_metrics, status_counts, summarise
 
 TABLE_1_ID = "table-1"
 RUNS_TABLE_ID = "simulation-runs"
@@ -43,19 +46,28 @@ def table_1_rows(study: SimulationStudy) -> list[list[str]]:
     return rows_from_summary(summarise([r for results in runs.values() for r in results]))
 
 
+def _percent(value: float | None) -> str:
+    return "n/a" if value is None else f"{100 * value:.1f}"
+
+
 def simulation_report(
     study: SimulationStudy,
     inputs: Mapping[str, Any] | None = None,
     command: str | None = None,
+    saturation_budget: float = SATURATION_BUDGET,
     title: str = "Closed-loop simulation",
 ) -> Report:
-    """The report page of a simulation study (see the module docstring)."""
+    """The report page of a simulation study (see the module docstring); each run's status is
+    judged against ``saturation_budget``."""
     from mrba_tune.report.provenance import add_provenance
 
     report = Report(title)
     runs = _runs_by_controller(study)
     all_results = [r for results in runs.values() for r in results]
     unstable = [r for r in all_results if not r.stable]
+    metrics = [run_metrics(r, saturation_budget, study.start) for r in all_results]
+    saturated = [m for m in metrics if m.status == STATUS_SATURATED]
+    summary = summarise(all_results, saturation_budget, study.start)
     report.heading("Set-up")
     report.paragraph(
         f"Chosen controller: {study.controller} ({study.gains_source}). "
@@ -131,6 +143,26 @@ def simulation_report(
             + "; ".join(f"{r.controller} on {r.trajectory}: {r.stop_reason}" for r in unstable),
             "fail",
         )
+    report.paragraph(
+        "What the runs were: "
+        + "; ".join(f"{controller}: {status_counts(s)}" for controller, s in summary.items())
+        + ". A run is saturated when the wheel voltage sat at the battery limit or the speed "
+        "limit scaled the command for more than the budget of its samples: it was dragged by "
+        "the drive's limits, not followed.",
+        "fail" if saturated or unstable else "",
+    )
+    if saturated:
+        report.paragraph(
+            f"{len(saturated)} of {len(all_results)} runs are saturated (budget "
+            f"{100 * saturation_budget:.0f} %); their errors are in the pooled numbers below: "
+            + "; ".join(
+                f"{m.controller} on {m.trajectory}: voltage at the battery "
+                f"{_percent(m.voltage_saturation_fraction)} %, speed limit "
+                f"{_percent(m.limit_active_fraction)} % of the samples"
+                for m in saturated
+            ),
+            "fail",
+        )
 
     report.heading("Table 1: tracking errors after the walking onset")
     report.table(
@@ -152,13 +184,12 @@ def simulation_report(
         table_id=TABLE_1_ID,
     )
     rows = []
-    for result in all_results:
-        m = run_metrics(result)
+    for result, m in zip(all_results, metrics, strict=True):
         rows.append(
             [
                 result.trajectory,
                 result.controller,
-                "yes" if m.stable else "NO",
+                m.status if m.status != STATUS_SATURATED else m.status.upper(),
                 _cm(m.mean_abs_ex_cm),
                 _cm(m.mean_abs_ey_cm),
                 _cm(m.max_abs_ex_cm),
@@ -166,7 +197,8 @@ def simulation_report(
                 _cm(m.rms_error_cm),
                 _cm(m.p95_abs_ex_cm),
                 _cm(m.p95_abs_ey_cm),
-                f"{m.voltage_saturation_s:.2f}",
+                _percent(m.voltage_saturation_fraction),
+                _percent(m.limit_active_fraction),
                 str(m.travel_limit_events),
                 f"{m.duration_s:.1f}",
                 f"{m.human_path_m:.2f}",
@@ -176,7 +208,7 @@ def simulation_report(
         [
             "trajectory",
             "controller",
-            "stable",
+            "status",
             "mean |e_x| [cm]",
             "mean |e_y| [cm]",
             "max |e_x| [cm]",
@@ -184,14 +216,17 @@ def simulation_report(
             "RMS |e| [cm]",
             "p95 |e_x| [cm]",
             "p95 |e_y| [cm]",
-            "saturated [s]",
+            "voltage at battery [%]",
+            "speed limit [%]",
             "arm limit events",
             "simulated [s]",
             "human path [m]",
         ],
         rows,
-        caption="Every run. Errors after the walking onset; saturation and arm-limit events over "
-        "the whole run.",
+        caption="Every run: kept (followed within the saturation budget of "
+        f"{100 * saturation_budget:.0f} %), SATURATED (the voltage or the speed limit bound "
+        "longer) or stopped. Errors after the walking onset; saturation shares and arm-limit "
+        "events over the whole run.",
         table_id=RUNS_TABLE_ID,
     )
 

@@ -543,13 +543,18 @@ def metrics_section(report: Report, metrics: Any, source: str) -> None:
         table_1_rows(metrics.summary),
         caption=f"Table 1 (paper layout) from {source}: pooled over all samples after the walking "
         "onset of every trajectory; reductions are 100 (PID - proposed) / PID as in the paper. "
-        "The paper's numbers come from its own, unpublished recordings and robot.",
+        "The paper's numbers come from its own, unpublished recordings and robot. Runs: "
+        + "; ".join(
+            f"{controller}: {status_counts(summary)}"
+            for controller, summary in sorted(metrics.summary.items())
+        )
+        + ".",
         table_id=TABLE_1_ID,
     )
     run_header = [
         "trajectory",
         "controller",
-        "stable",
+        "status",
         "duration [s]",
         "path [m]",
         "mean |e_x| [cm]",
@@ -557,14 +562,15 @@ def metrics_section(report: Report, metrics: Any, source: str) -> None:
         "max |e_x| [cm]",
         "max |e_y| [cm]",
         "RMS error [cm]",
-        "saturated [s]",
+        "voltage at battery [%]",
+        "speed limit [%]",
         "arm limit events",
     ]
     run_rows = [
         [
             run.trajectory,
             run.controller,
-            "yes" if run.stable else f"no ({run.stop_reason})",
+            _status_cell(run),
             f"{run.duration_s:.2f}",
             f"{run.human_path_m:.2f}",
             _cm(run.mean_abs_ex_cm),
@@ -572,7 +578,8 @@ def metrics_section(report: Report, metrics: Any, source: str) -> None:
             _cm(run.max_abs_ex_cm),
             _cm(run.max_abs_ey_cm),
             _cm(run.rms_error_cm),
-            f"{run.voltage_saturation_s:.2f}",
+            _fraction_percent(run.voltage_saturation_fraction),
+            _fraction_percent(run.limit_active_fraction),
             str(run.travel_limit_events),
         ]
         for run in (*metrics.runs, *metrics.comparison_runs)
@@ -619,6 +626,41 @@ def metrics_section(report: Report, metrics: Any, source: str) -> None:
             "pooled numbers.",
             "fail",
         )
+    saturated = [
+        run for run in (*metrics.runs, *metrics.comparison_runs) if run.status == "saturated"
+    ]
+    if saturated:
+        report.paragraph(
+            "Saturated runs (the voltage at the battery or the speed limit binding for more than "
+            "the saturation budget of their samples: dragged by the drive's limits, not "
+            "followed; their errors are in the pooled numbers): "
+            + "; ".join(
+                f"{run.controller} on {run.trajectory} (voltage "
+                f"{_fraction_percent(run.voltage_saturation_fraction)} %, speed limit "
+                f"{_fraction_percent(run.limit_active_fraction)} %)"
+                for run in saturated
+            )
+            + ".",
+            "fail",
+        )
+
+
+def status_counts(summary: Mapping[str, Any]) -> str:
+    """:func:`mrba_tune.sim.metrics.status_counts` (imported when needed)."""
+    from mrba_tune.sim.metrics import status_counts as counts
+
+    return counts(dict(summary))
+
+
+def _fraction_percent(value: float | None) -> str:
+    return "n/a" if value is None else f"{100 * value:.1f}"
+
+
+def _status_cell(run: Any) -> str:
+    """A run's status for a table: ``kept``, ``SATURATED`` or ``stopped (reason)``."""
+    if run.status == "stopped":
+        return f"stopped ({run.stop_reason})"
+    return "SATURATED" if run.status == "saturated" else str(run.status)
 
 
 def gains_section(
@@ -1192,13 +1234,13 @@ def _study_summary(loaded: LoadedResults) -> list[tuple[str, str]]:
     for path, metrics in zip(loaded.files.metrics, loaded.metrics, strict=True):
         for controller, summary in sorted(metrics.summary.items()):
             stable = bool(summary.get("all_stable"))
+            kept = summary.get("kept_runs", summary.get("runs")) == summary.get("runs")
             lines.append(
                 (
-                    f"Closed loop {loaded.name(path)}, {controller}: {summary.get('runs')} run(s), "
-                    f"{'all stable' if stable else 'NOT all stable'}, mean |e_x| "
-                    f"{_cm(summary.get('mean_abs_ex_cm'))} cm, mean |e_y| "
+                    f"Closed loop {loaded.name(path)}, {controller}: {status_counts(summary)}, "
+                    f"mean |e_x| {_cm(summary.get('mean_abs_ex_cm'))} cm, mean |e_y| "
                     f"{_cm(summary.get('mean_abs_ey_cm'))} cm.",
-                    "" if stable else "fail",
+                    "" if stable and kept else "fail",
                 )
             )
     if loaded.tuning is not None:

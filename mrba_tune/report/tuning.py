@@ -213,6 +213,66 @@ def _pareto_section(report: Report, result: TuningResult) -> None:
     report.figure(pareto_figure(complete, chosen), caption=caption, figure_id="pareto-front")
 
 
+def _walk_status_section(report: Report, result: TuningResult) -> None:
+    """One row per walk and gain set: its start, its status against the saturation budget, the
+    saturation shares and the tracking; held-out walks first."""
+    rows = []
+    for subset in ("holdout", "training"):
+        for row in result.per_trajectory:
+            if row.get("set") != subset:
+                continue
+            status = str(row.get("status", "n/a"))
+            rows.append(
+                [
+                    "held-out" if subset == "holdout" else "training",
+                    str(row["trajectory"]),
+                    _LABELS.get(row["controller"], row["controller"]),
+                    str(row.get("start", result.starts.get(str(row["trajectory"]), "rest"))),
+                    status.upper() if status == "saturated" else status,
+                    f"{100 * row['voltage_saturated_fraction']:.1f}",
+                    f"{100 * row.get('limit_active_fraction', 0.0):.1f}",
+                    _number(row["max_abs_ex_cm"], 3),
+                    _number(row["max_abs_ey_cm"], 3),
+                ]
+            )
+    if not rows:
+        return
+    saturated = sorted(
+        {
+            f"{r['trajectory']} ({_LABELS.get(r['controller'], r['controller'])})"
+            for r in result.per_trajectory
+            if r.get("set") == "holdout" and r.get("status") == "saturated"
+        }
+    )
+    report.paragraph(
+        (
+            "Held-out walks over the saturation budget: " + "; ".join(saturated) + "."
+            if saturated
+            else "Every held-out walk of every gain set is within the saturation budget or "
+            "stopped (see the table)."
+        ),
+        "fail" if saturated else "",
+    )
+    report.table(
+        [
+            "set",
+            "walk",
+            "gains",
+            "start",
+            "status",
+            "voltage at battery [%]",
+            "speed limit [%]",
+            "max |e_x| [cm]",
+            "max |e_y| [cm]",
+        ],
+        rows,
+        caption="Every walk: how the loop started on it (rest, or walking: in steady following "
+        "of the person at their initial velocity), and its status: kept (within the saturation "
+        f"budget of {100 * result.saturation_budget:.0f} %), SATURATED or stopped.",
+        table_id="tuning-walk-status",
+    )
+
+
 def tuning_report(result: TuningResult, extra: Mapping[str, Any] | None = None) -> Report:
     """The report document of a tuning run (write it with ``Report.write(dir, stem)``).
 
@@ -238,8 +298,8 @@ def tuning_report(result: TuningResult, extra: Mapping[str, Any] | None = None) 
         "mean |e_y| [cm]",
         "max |e_x| [cm]",
         "max |e_y| [cm]",
-        "voltage saturated",
-        "all stable",
+        "voltage saturated (worst walk)",
+        "walks kept / saturated / stopped",
     ]
     rows = []
     for key, row in result.summary.items():
@@ -253,10 +313,23 @@ def tuning_report(result: TuningResult, extra: Mapping[str, Any] | None = None) 
                 _number(row["max_abs_ex_cm"], 3),
                 _number(row["max_abs_ey_cm"], 3),
                 f"{100 * row['voltage_saturated_fraction']:.1f} %",
-                "yes" if row["all_stable"] else "no",
+                (
+                    f"{row['kept_runs']} / {row['saturated_runs']} / {row['stopped_runs']}"
+                    if "kept_runs" in row
+                    else ("all stable" if row["all_stable"] else "not all stable")
+                ),
             ]
         )
-    report.table(header, rows, caption="Errors after walking onset (worst trajectory for max).")
+    budget = 100 * result.saturation_budget
+    report.table(
+        header,
+        rows,
+        caption="Errors after walking onset (worst trajectory for max). A walk is saturated "
+        f"when the voltage or a speed limit bound for more than {budget:.0f} % of its samples "
+        "(the saturation budget: a constraint on every training walk, checked on every "
+        "held-out walk).",
+    )
+    _walk_status_section(report, result)
     report.heading("Gains and stability")
     gain_rows = []
     for label, gains in result.gains.items():

@@ -8,11 +8,24 @@ one while walking.
 
 - control effort: RMS of the applied voltages (both wheels) and of the commanded (v_r, w_r);
 - acceleration and jerk of the base ("graceful"): backward first and second differences of the
-  base speed (v, w) at t_k computed from the wheel speeds, starting from rest;
+  base speed (v, w) at t_k computed from the wheel speeds, starting from rest (a run started
+  ``walking`` starts in steady motion: its first speed, no acceleration before it);
 - observer error: RMS of d_hat - d, with d the true human velocity in the robot frame.
 
 A value that cannot be computed (no sample after the onset, in a run that stopped early) is
 ``None`` (JSON null), never NaN.
+
+Each run says what happened (``status``), over all its samples:
+
+- ``stopped``: the run ended early (the controller stopped the base or the run diverged);
+  ``stop_reason`` says why;
+- ``saturated``: it ran to the end, but the wheel voltage sat at the battery limit
+  (``voltage_saturation_fraction``) or the controller's speed limit scaled the command
+  (``limit_active_fraction``) for more than the saturation budget of its samples (10 % unless
+  the settings' ``simulation.saturation_budget`` says otherwise): it was dragged, not followed;
+- ``kept``: it ran to the end within the budget.
+
+``stable`` (it ran to the end) stays for old readers; it is never the headline.
 """
 
 from __future__ import annotations
@@ -26,10 +39,17 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mrba_tune.errors import ConfigError
+from mrba_tune.plant.settings import SATURATION_BUDGET, check_saturation_budget
 from mrba_tune.sim.closed_loop import SimulationResult
 
 SCHEMA = "mrba-tune/metrics/1"
 CM_PER_M = 100.0
+
+STATUS_KEPT = "kept"
+STATUS_SATURATED = "saturated"
+STATUS_STOPPED = "stopped"
+#: The run statuses, in the order a summary counts them.
+RUN_STATUSES = (STATUS_KEPT, STATUS_SATURATED, STATUS_STOPPED)
 
 Array = NDArray[np.float64]
 
@@ -69,17 +89,37 @@ class RunMetrics:
     rms_observer_error_y_m_s: float | None
     travel_limit_events: int  # times an arm encoder reached a travel limit
     travel_limit_s: float
+    # what happened (module docstring): kept, saturated or stopped
+    status: str = STATUS_KEPT
+    limit_active_fraction: float | None = None  # samples whose command the speed limit scaled
+    saturation_budget: float = SATURATION_BUDGET
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> RunMetrics:
+        """The run from its JSON; a file written before runs had a status gets one from its
+        stop and its voltage saturation (the speed limit's share was not recorded: null)."""
+        optional = ("status", "limit_active_fraction", "saturation_budget")
         names = [f.name for f in fields(cls)]
-        missing = [n for n in names if n not in data]
+        missing = [n for n in names if n not in data and n not in optional]
         if missing:
             raise ConfigError(f"metrics run: keys {missing} missing")
-        return cls(**{n: data[n] for n in names})
+        values = {n: data[n] for n in names if n in data}
+        if "status" not in data:
+            values["status"] = run_status(
+                bool(data["stable"]),
+                data["voltage_saturation_fraction"],
+                data.get("limit_active_fraction"),
+                data.get("saturation_budget", SATURATION_BUDGET),
+            )
+        elif data["status"] not in RUN_STATUSES:
+            raise ConfigError(
+                f"metrics run: status {data['status']!r} unknown; expected one of "
+                f"{list(RUN_STATUSES)}"
+            )
+        return cls(**values)
 
 
 @dataclass(frozen=True)
@@ -140,25 +180,66 @@ def _onset_errors_cm(result: SimulationResult) -> Array:
     return np.asarray(result.error_m[after] * CM_PER_M)
 
 
-def _differences(values: Array, h: float) -> tuple[Array, Array]:
-    """Backward first and second differences of (N, 2) values from rest."""
-    speed = np.vstack([np.zeros((1, values.shape[1])), values])
+def _differences(values: Array, h: float, start: str = "rest") -> tuple[Array, Array]:
+    """Backward first and second differences of (N, 2) values from rest (``start="rest"``)
+    or from steady motion at the first value (``"walking"``)."""
+    before = values[:1] if start == "walking" and len(values) else np.zeros((1, values.shape[1]))
+    speed = np.vstack([before, values])
     acceleration = np.diff(speed, axis=0) / h
     padded = np.vstack([np.zeros((1, values.shape[1])), acceleration])
     return acceleration, np.diff(padded, axis=0) / h
 
 
-def run_metrics(result: SimulationResult) -> RunMetrics:
-    """All metrics of one run (see the module docstring for definitions)."""
+def run_status(
+    stable: bool,
+    voltage_saturation_fraction: float | None,
+    limit_active_fraction: float | None,
+    saturation_budget: float = SATURATION_BUDGET,
+) -> str:
+    """``stopped``, ``saturated`` or ``kept`` (module docstring).
+
+    Parameters
+    ----------
+    stable : bool
+        The run went to the end (False: it stopped).
+    voltage_saturation_fraction, limit_active_fraction : float or None
+        Shares of the run's samples with the voltage at the battery limit and with the speed
+        limit scaling the command (None: unknown, counts as 0).
+    saturation_budget : float
+        The largest share within which the run is ``kept`` (a share equal to it is kept).
+
+    Returns
+    -------
+    str
+        One of :data:`RUN_STATUSES`.
+    """
+    if not stable:
+        return STATUS_STOPPED
+    worst = max(voltage_saturation_fraction or 0.0, limit_active_fraction or 0.0)
+    return STATUS_SATURATED if worst > saturation_budget else STATUS_KEPT
+
+
+def run_metrics(
+    result: SimulationResult, saturation_budget: float = SATURATION_BUDGET, start: str = "rest"
+) -> RunMetrics:
+    """All metrics of one run (see the module docstring for definitions).
+
+    ``saturation_budget`` (a fraction in [0, 1]) decides ``kept`` against ``saturated``;
+    ``start`` (``rest`` or ``walking``) is how the run began (the base's acceleration before
+    its first sample).
+    """
+    saturation_budget = check_saturation_budget(saturation_budget, "saturation budget")
     h = 1.0 / result.sample_rate_hz
     error = _onset_errors_cm(result)
     abs_error = np.abs(error)
     samples = result.samples
-    acceleration, jerk = _differences(result.robot_velocity, h)
+    acceleration, jerk = _differences(result.robot_velocity, h, start)
     observer_error = result.d_hat_m_s - result.disturbance_m_s
     saturated = np.any(result.voltage_saturated, axis=-1)
     limit = result.travel_limit.astype(bool)
     events = int(np.count_nonzero(limit[1:] & ~limit[:-1]) + (1 if limit[:1].any() else 0))
+    voltage_fraction = _mean(saturated.astype(float))
+    limit_fraction = _mean(np.asarray(result.command_clipped, dtype=float).reshape(-1))
     return RunMetrics(
         trajectory=result.trajectory,
         controller=result.controller,
@@ -182,7 +263,7 @@ def run_metrics(result: SimulationResult) -> RunMetrics:
         rms_linear_command_m_s=_rms(result.command[:, 0]),
         rms_angular_command_rad_s=_rms(result.command[:, 1]),
         voltage_saturation_s=float(np.count_nonzero(saturated) * h),
-        voltage_saturation_fraction=_mean(saturated.astype(float)),
+        voltage_saturation_fraction=voltage_fraction,
         rms_linear_acceleration_m_s2=_rms(acceleration[:, 0]),
         max_abs_linear_acceleration_m_s2=_max(np.abs(acceleration[:, 0])),
         rms_linear_jerk_m_s3=_rms(jerk[:, 0]),
@@ -193,23 +274,40 @@ def run_metrics(result: SimulationResult) -> RunMetrics:
         rms_observer_error_y_m_s=_rms(observer_error[:, 1]),
         travel_limit_events=events,
         travel_limit_s=float(np.count_nonzero(limit) * h),
+        status=run_status(bool(result.stable), voltage_fraction, limit_fraction, saturation_budget),
+        limit_active_fraction=limit_fraction,
+        saturation_budget=saturation_budget,
     )
 
 
-def summarise(results: Sequence[SimulationResult]) -> dict[str, dict[str, Any]]:
+def summarise(
+    results: Sequence[SimulationResult],
+    saturation_budget: float = SATURATION_BUDGET,
+    start: str = "rest",
+) -> dict[str, dict[str, Any]]:
     """Aggregate metrics per controller over all its runs.
 
     Errors are pooled over every sample after onset of every run (so a long trial weighs more,
-    as when the paper pools its recording); maxima are over all runs.
+    as when the paper pools its recording); maxima are over all runs. ``kept_runs``,
+    ``saturated_runs`` and ``stopped_runs`` count the runs of each status, and
+    ``saturated_trajectories`` / ``stopped_trajectories`` name them.
     """
     summary: dict[str, dict[str, Any]] = {}
     for controller in sorted({r.controller for r in results}):
         runs = [r for r in results if r.controller == controller]
         errors = np.vstack([_onset_errors_cm(r) for r in runs] + [np.zeros((0, 2))])
         abs_error = np.abs(errors)
-        per_run = [run_metrics(r) for r in runs]
+        per_run = [run_metrics(r, saturation_budget, start) for r in runs]
         summary[controller] = {
             "runs": len(runs),
+            "kept_runs": sum(1 for m in per_run if m.status == STATUS_KEPT),
+            "saturated_runs": sum(1 for m in per_run if m.status == STATUS_SATURATED),
+            "stopped_runs": sum(1 for m in per_run if m.status == STATUS_STOPPED),
+            "saturated_trajectories": [
+                m.trajectory for m in per_run if m.status == STATUS_SATURATED
+            ],
+            "stopped_trajectories": [m.trajectory for m in per_run if m.status == STATUS_STOPPED],
+            "saturation_budget": float(saturation_budget),
             "stable_runs": sum(1 for r in runs if r.stable),
             "all_stable": all(r.stable for r in runs),
             "mean_abs_ex_cm": _mean(abs_error[:, 0]),
@@ -235,14 +333,31 @@ def metrics_report(
     results: Sequence[SimulationResult],
     comparison: Sequence[SimulationResult] = (),
     provenance: dict[str, Any] | None = None,
+    saturation_budget: float = SATURATION_BUDGET,
+    start: str = "rest",
 ) -> MetricsReport:
-    """The metrics file content for ``results`` (and optional comparison runs)."""
+    """The metrics file content for ``results`` (and optional comparison runs); each run's
+    status is judged against ``saturation_budget``; ``start`` is how the runs began."""
     return MetricsReport(
-        tuple(run_metrics(r) for r in results),
-        summarise(list(results) + list(comparison)),
-        tuple(run_metrics(r) for r in comparison),
+        tuple(run_metrics(r, saturation_budget, start) for r in results),
+        summarise(list(results) + list(comparison), saturation_budget, start),
+        tuple(run_metrics(r, saturation_budget, start) for r in comparison),
         dict(provenance or {}),
     )
+
+
+def status_counts(summary: dict[str, Any]) -> str:
+    """``3 kept, 1 saturated (walk_b), 0 stopped of 4 runs`` from a controller's summary; a
+    summary written before runs had a status says ``N/M runs stable`` instead."""
+    if "kept_runs" not in summary:
+        return f"{summary.get('stable_runs')}/{summary.get('runs')} runs stable"
+    parts = [f"{summary['kept_runs']} kept"]
+    for status in (STATUS_SATURATED, STATUS_STOPPED):
+        count = summary[f"{status}_runs"]
+        names = summary.get(f"{status}_trajectories") or []
+        parts.append(f"{count} {status}" + (f" ({', '.join(names)})" if names else ""))
+    budget = summary.get("saturation_budget", SATURATION_BUDGET)
+    return ", ".join(parts) + f" of {summary['runs']} runs (saturation budget {100 * budget:.0f} %)"
 
 
 def reduction_percent(baseline: float | None, improved: float | None) -> float | None:

@@ -81,12 +81,13 @@ class SimulateStageResult:
             f"{self.robot.drive.label()}; delay {study.delay_samples} sample(s); start "
             f"{self.start}"
         ]
+        from mrba_tune.sim.metrics import status_counts
+
         for controller, summary in self.metrics.summary.items():
             lines.append(
                 f"{controller}: mean |e_x| {_cm(summary['mean_abs_ex_cm'])}, |e_y| "
                 f"{_cm(summary['mean_abs_ey_cm'])}; max |e_x| {_cm(summary['max_abs_ex_cm'])}, "
-                f"|e_y| {_cm(summary['max_abs_ey_cm'])} cm; "
-                f"{summary['stable_runs']}/{summary['runs']} runs stable"
+                f"|e_y| {_cm(summary['max_abs_ey_cm'])} cm; {status_counts(summary)}"
                 + (
                     ""
                     if summary["stable_runs"] == summary["runs"]
@@ -120,6 +121,7 @@ def simulate_stage(
     pid_training: Sequence[PathLike] = (),
     pid_gains: PathLike | None = None,
     engine: str = "compiled",
+    saturation_budget: float | None = None,
 ) -> SimulateStageResult:
     """Simulate the closed loop on walks from files; write metrics, series and report page.
 
@@ -162,6 +164,9 @@ def simulate_stage(
         A PID gain file to compare with instead of tuning one.
     engine : {"compiled", "reference"}
         The simulator's loop (:func:`mrba_tune.sim.closed_loop.simulate`).
+    saturation_budget : float, optional
+        Share of a run's samples the voltage or a speed limit may bind before the run is
+        ``saturated`` (default: the settings' ``simulation.saturation_budget``, 10 %).
 
     Returns
     -------
@@ -186,6 +191,12 @@ def simulate_stage(
         robot = dataclasses.replace(robot, drive=drive_from_setting(drive, "--drive"))
     start = start or chosen.simulation.start or "rest"
     observer_input = observer_input or chosen.simulation.observer_input
+    if saturation_budget is None:
+        saturation_budget = chosen.simulation.saturation_budget
+    else:
+        from mrba_tune.plant.settings import check_saturation_budget
+
+        saturation_budget = check_saturation_budget(saturation_budget, "--saturation-budget")
     rate_hz = loaded_gains.sample_rate_hz if loaded_gains is not None else robot.controller_rate_hz
     options = dict(trajectory_options or {})
     walks = [
@@ -260,6 +271,7 @@ def simulate_stage(
         "engine": engine_used(engine),
         "drive": robot.drive.to_dict(),
         "settings": None if settings is None else str(settings),
+        "saturation_budget": saturation_budget,
     }
     if settings:
         provenance["settings_sha256"] = sha256_file(settings)
@@ -272,7 +284,7 @@ def simulate_stage(
         provenance["pid_training"] = {str(path): sha256_file(path) for path in pid_training}
     if study.baseline is not None:
         provenance["pid_baseline"] = study.baseline
-    metrics = metrics_report(study.results, study.comparison, provenance)
+    metrics = metrics_report(study.results, study.comparison, provenance, saturation_budget, start)
     report = None
     if report_dir:
         from mrba_tune.report.simulation import simulation_report
@@ -287,7 +299,7 @@ def simulate_stage(
             inputs["PID gain file"] = str(pid_gains)
         if pid_training:
             inputs["PID training walk"] = [str(path) for path in pid_training]
-        report = simulation_report(study, inputs, command)
+        report = simulation_report(study, inputs, command, saturation_budget)
     out_path = series_path = None
     if out:
         write_json_atomic(out, metrics.to_dict())

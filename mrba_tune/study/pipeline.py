@@ -71,6 +71,7 @@ _WALKING_KEYS = (
     "pelvis_joint",
     "pelvis_markers",
     "length_unit",
+    "start",
 )
 _SIMULATION_KEYS = ("substeps", "ideal_sensors", "start", "observer_input")
 _EXPORT_KEYS = ("node", "layout")
@@ -130,6 +131,19 @@ class Study:
     # place and walks that begin mid-stride; empty: no conditions stage.
     conditions_stepping: tuple[Path, ...] = ()
     conditions_mid_stride: tuple[Path, ...] = ()
+    # walking.start: how the tuner starts on each walk, (walk file, start) of the walks not at
+    # the global start (simulation.start, else rest)
+    walk_starts: tuple[tuple[Path, str], ...] = ()
+
+    @property
+    def tune_starts(self) -> dict[str, str]:
+        """Each training and held-out walk's start in the tuner (file -> ``rest`` or
+        ``walking``): ``walking.start``'s per walk, else the global ``simulation.start``
+        (which ``walking.start: walking`` sets), else rest."""
+        chosen = self.simulation.get("start") or "rest"
+        starts = dict.fromkeys([str(p) for p in (*self.training, *self.holdout)], chosen)
+        starts.update({str(path): start for path, start in self.walk_starts})
+        return starts
 
     @property
     def trajectory_options(self) -> dict[str, Any]:
@@ -205,6 +219,38 @@ def _paths(
         if not path.is_file():
             raise ConfigError(f"{where}: data file '{given}' not found (looked for {path})")
     return paths
+
+
+def _walk_starts(
+    value: Any, base: Path, walks: Sequence[Path], simulation: dict[str, Any], where: str
+) -> tuple[tuple[Path, str], ...]:
+    """``walking.start``: one start for every walk (it then sets ``simulation.start`` too) or a
+    mapping FILE -> start (files relative to the study, each a training or held-out walk)."""
+    from mrba_tune.plant.settings import START_MODES
+
+    here = f"{where}: walking.start"
+    if value is None:
+        return ()
+    if isinstance(value, str):
+        checks.choice(value, START_MODES, here)
+        given = simulation.get("start")
+        if given is not None and given != value:
+            raise ConfigError(
+                f"{here}: {value!r} but simulation.start is {given!r}; give the start once"
+            )
+        simulation["start"] = value
+        return ()
+    mapping = _mapping(value, here)
+    out = []
+    for name, start in mapping.items():
+        path = (base / str(name)).resolve()
+        if path not in walks:
+            raise ConfigError(
+                f"{here}: '{name}' is none of the training or held-out walks (looked for "
+                f"{path}); name a file of walking.training or walking.holdout"
+            )
+        out.append((path, checks.choice(start, START_MODES, f"{here}.{name}")))
+    return tuple(out)
 
 
 def _refuse_non_finite(value: Any, where: str) -> None:
@@ -303,6 +349,7 @@ def load_study(path: str | os.PathLike[str], output: str | os.PathLike[str] | No
     holdout = _paths(walking.get("holdout"), base, f"{where}: walking.holdout", False, *walks)
     if set(training) & set(holdout):
         raise ConfigError(f"{where}: walking: a trajectory is both in training and holdout")
+    walk_starts = _walk_starts(walking.get("start"), base, (*training, *holdout), simulation, where)
     conditions = _mapping(data.get("conditions"), f"{where}: conditions")
     checks.check_keys(conditions, ("stepping", "mid_stride"), f"{where}: conditions")
     stepping = _paths(
@@ -355,6 +402,7 @@ def load_study(path: str | os.PathLike[str], output: str | os.PathLike[str] | No
         trajectory_flags=_trajectory_flags(walking, where),
         conditions_stepping=stepping,
         conditions_mid_stride=mid_stride,
+        walk_starts=walk_starts,
         robot=robot,
         arm=arm,
         simulation=simulation,
@@ -746,6 +794,7 @@ def _run_stages(
             "trajectory_options": study.trajectory_options,
             "out": str(gains),
             "report_dir": str(out),
+            "start": study.tune_starts,
         },
         [model, settings_file, tuning_file, *trajectories],
         [gains, gains_pid, tuning_json],
@@ -886,7 +935,7 @@ def table_1_summary(result: StudyResult) -> str:
 
     lines = [
         "Table 1 (errors after walking onset, cm)   mean|e_x|  mean|e_y|   max|e_x|   max|e_y|"
-        "  stable runs"
+        "  runs"
     ]
     names = {"pid": "PID baseline", "proposed": "paper gains"}
     files = (("all walks", "metrics_paper.json", names), ("held-out", "metrics_tuned.json", None))
@@ -908,9 +957,17 @@ def table_1_summary(result: StudyResult) -> str:
             if key == "pid" and labels and method:  # how the PID was kept off the walks shown
                 label = f"PID baseline ({method}), {where}"
             stable, runs = row.get("stable_runs"), row.get("runs")
-            note = f"  {stable}/{runs}"
-            if stable != runs:
-                note += " (errors up to where runs stopped)"
+            if "kept_runs" in row:  # what the runs were: kept, saturated (named), stopped
+                note = f"  {row['kept_runs']}/{runs} kept"
+                if row.get("saturated_runs"):
+                    walks = ", ".join(row.get("saturated_trajectories") or [])
+                    note += f", {row['saturated_runs']} SATURATED ({walks})"
+                if row.get("stopped_runs"):
+                    note += f", {row['stopped_runs']} stopped (errors up to where runs stopped)"
+            else:  # a metrics file written before runs had a status
+                note = f"  {stable}/{runs}"
+                if stable != runs:
+                    note += " (errors up to where runs stopped)"
             lines.append(f"{label[:40]:40s} {cells}{note}")
     return "\n".join(lines)
 

@@ -173,6 +173,11 @@ def summary_lines(summary: Mapping[str, Mapping[str, Any]]) -> list[str]:
     lines = []
     for key, row in summary.items():
         stable = "" if row.get("all_stable", 1.0) else "  (not every walk stable)"
+        if "kept_runs" in row:  # what the walks were against the saturation budget
+            stable = (
+                f"  walks: {row['kept_runs']} kept, {row['saturated_runs']} saturated, "
+                f"{row['stopped_runs']} stopped"
+            )
         lines.append(
             f"{key:20s} objective {_objective(row['objective'])}  "
             f"mean |e_x| {_centimetres(row['mean_abs_ex_cm'])}, "
@@ -233,16 +238,6 @@ def _checked_gains(
     return tuned, tuned_pid, analysis.safety_arguments()
 
 
-def _refuse_walking_start(start: str | None, where: str) -> None:
-    if start not in (None, "rest"):
-        from mrba_tune.errors import ConfigError
-
-        raise ConfigError(
-            f"{where}: simulation.start {start!r}: the tuner's loop starts at rest; remove the "
-            "key (or set it to rest) to tune"
-        )
-
-
 def tune_stage(
     model: PathLike,
     trajectories: Sequence[PathLike],
@@ -259,6 +254,7 @@ def tune_stage(
     report_dir: PathLike | None = None,
     command: str = "",
     compiler: str | None = "auto",
+    start: str | Mapping[str, str] | None = None,
 ) -> TuningOutcome:
     """Tune from files; write ``out``, ``<stem>_pid.yaml``, ``<stem>.tuning.json``, the report.
 
@@ -271,7 +267,8 @@ def tune_stage(
     config : path or mapping, optional
         Tuning settings (a study's ``tuning`` section, or a YAML file holding it).
     settings : path, optional
-        Settings file: ``robot`` (drive, delay), ``arm``, ``simulation.observer_input``.
+        Settings file: ``robot`` (drive, delay), ``arm``, ``simulation.observer_input``,
+        ``simulation.start`` and ``simulation.saturation_budget``.
     budget, seed, scheduler, progress
         IPOPT iterations per start, the seed, a Dask scheduler, progress lines on stderr.
     trajectory_options : mapping, optional
@@ -285,6 +282,10 @@ def tune_stage(
     compiler : str, optional
         C compiler for the tuning objective: ``"auto"`` (the first found), a name or path, or
         ``"none"`` for CasADi's interpreter (same gains, slower).
+    start : str or mapping, optional
+        How the loop starts on the walks: ``rest`` or ``walking`` for all, or a mapping FILE ->
+        start (default: the settings' ``simulation.start``, else ``rest``). Recorded in the
+        tuning JSON (``starts``) and in the gain files' provenance (``walk_starts``).
 
     Returns
     -------
@@ -299,7 +300,6 @@ def tune_stage(
     from mrba_tune.tuner.tuning import run_tuning
 
     chosen = load_settings_file(settings)
-    _refuse_walking_start(chosen.simulation.start, str(settings))
     job = run_tuning(
         str(model),
         [str(p) for p in trajectories],
@@ -314,6 +314,8 @@ def tune_stage(
         arm=chosen.arm,
         observer_input=chosen.simulation.observer_input,
         compiler=compiler,
+        start=start if start is not None else chosen.simulation.start,
+        saturation_budget=chosen.simulation.saturation_budget,
     )
     gains_path = Path(out)
     json_path = gains_path.with_name(gains_path.stem + ".tuning.json")
@@ -367,6 +369,8 @@ def tune_gains(
     budget: int | None = None,
     seed: int | None = None,
     progress: bool = False,
+    start: str | Mapping[str, str] | None = None,
+    saturation_budget: float | None = None,
 ) -> TuningOutcome:
     """Tune both controllers on walks in memory (nothing is written).
 
@@ -387,6 +391,10 @@ def tune_gains(
         IPOPT iterations per start, and the seed of the sweep.
     progress : bool
         Progress lines on stderr.
+    start : str or mapping, optional
+        ``rest`` (default) or ``walking`` for every walk, or a mapping walk name -> start.
+    saturation_budget : float, optional
+        The saturation budget (default 10 %).
 
     Returns
     -------
@@ -415,6 +423,8 @@ def tune_gains(
         raise ConfigError(f"tune: {clash[0]!r} is both a training and a held-out walk")
     motor = model.to_motor_model() if hasattr(model, "to_motor_model") else model
     robot = robot if robot is not None else RobotConfig()
+    from mrba_tune.plant.settings import SATURATION_BUDGET
+
     result, tuned, tuned_pid = tune(
         motor,
         list(trajectories),
@@ -424,6 +434,8 @@ def tune_gains(
         progress=progress,
         arm=arm,
         observer_input=observer_input,
+        start=start,
+        saturation_budget=SATURATION_BUDGET if saturation_budget is None else saturation_budget,
     )
     job = TuningJob(result, tuned, tuned_pid, motor, robot, "", (), (), arm)
     tuned, tuned_pid, _ = _checked_gains(job, "", files=False)
@@ -433,6 +445,7 @@ def tune_gains(
 def _memory_provenance(result: TuningResult, controller: str) -> dict[str, Any]:
     """The provenance of gains tuned on objects in memory: no input files to hash."""
     from mrba_tune.control.gains import make_provenance
+    from mrba_tune.tuner.tuning import holdout_status
 
     label = "tuned" if controller == "proposed" else "tuned_pid"
     training = result.summary.get(f"training/{label}", {})
@@ -447,5 +460,8 @@ def _memory_provenance(result: TuningResult, controller: str) -> dict[str, Any]:
             "tuning_status": result.status,
             "tuning_message": result.message,
             "paper_holdout_metrics": result.summary.get("holdout/paper"),
+            "walk_starts": dict(result.starts),
+            "saturation_budget": result.saturation_budget,
+            "holdout_status": holdout_status(result, label),
         },
     )

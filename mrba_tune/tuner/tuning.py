@@ -18,7 +18,18 @@ feed-forward, saturation), delay and geometry, and the arm's geometry::
     -> TuningResult (frozen, to_dict/from_dict)
 
 The PID baseline is tuned by the same code with the same objective, data and budget (sweep
-points, starts and IPOPT iterations). The tuned gain sets record what they are for: the
+points, starts and IPOPT iterations, the saturation budget).
+
+Saturation budget (the settings' ``simulation.saturation_budget``, default 10 %): a constraint
+on every training walk. A candidate whose wheel voltage sits at the battery limit or whose speed
+limit scales the command for more than the budget of some training walk's samples ranks below
+every candidate within it (:func:`keep_best`); every held-out walk is checked against it and
+gets a status (``kept``, ``saturated``, ``stopped``, as the metrics' runs).
+
+Start of each walk (``rest`` or ``walking``, per walk): a walk that begins mid-stride is tuned
+and evaluated from steady following of the person at their initial velocity (the start of
+:func:`mrba_tune.sim.closed_loop.simulate`), in the exact simulator and in the smooth loop
+alike (:func:`walking_initial_state`). The tuned gain sets record what they are for: the
 observer input they were tuned with (``loop.observer_input``, default ``applied``), the robot's
 ``delay_samples`` and ``drive``. Outcome: ``converged``, ``budget-exhausted`` (IPOPT stopped at
 the iteration budget; the best stable point is kept) or ``failed-best-stable-kept``.
@@ -48,7 +59,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -59,6 +70,8 @@ from mrba_tune import checks
 from mrba_tune.control.gains import OBSERVER_INPUTS, GainSet, PidGains, paper_gains
 from mrba_tune.errors import ConfigError, closest_match, reject_unknown_keys
 from mrba_tune.plant.model import Plant
+from mrba_tune.plant.settings import SATURATION_BUDGET as SATURATION_BUDGET
+from mrba_tune.plant.settings import START_MODES, check_saturation_budget
 from mrba_tune.progress import Progress
 from mrba_tune.sim.casadi_loop import (
     OUTPUT_INDEX,
@@ -114,12 +127,10 @@ STATUS_BUDGET = "budget-exhausted"
 STATUS_FAILED = "failed-best-stable-kept"
 # IPOPT return statuses that mean "stopped at the budget" (iterations or time).
 _BUDGET_STATUSES = ("Maximum_Iterations_Exceeded", "Maximum_CpuTime_Exceeded")
-#: A candidate (sweep point or IPOPT optimum) whose wheel voltage saturates longer than this
-#: fraction of some walk ranks below every candidate within it; within it, the exact cost
-#: decides. The documented PID baseline procedure allows the same 10 %
-#: (mrba_tune.tuner.pid_baseline): walks that start at speed saturate any useful gains a little,
-#: so "never saturates" would rank by a few samples of saturation instead of the tracking.
-SATURATION_BUDGET = 0.10
+# SATURATION_BUDGET (mrba_tune.plant.settings, imported above): a candidate (sweep point or
+# IPOPT optimum) whose voltage or speed limit binds longer than this fraction of some training
+# walk ranks below every candidate within it; within it, the exact cost decides. The documented
+# PID baseline procedure allows the same 10 % (mrba_tune.tuner.pid_baseline).
 
 
 # --------------------------------------------------------------------------------------------
@@ -369,15 +380,20 @@ class TuningConfig:
 
 @dataclass(frozen=True)
 class TrajectoryData:
-    """One trajectory on the controller grid: pose (N, 3) [m, m, rad] and the onset index."""
+    """One trajectory on the controller grid: pose (N, 3) [m, m, rad], the onset index, how the
+    loop starts on it (``rest`` or ``walking``) and the person's initial velocity in the world
+    frame (2,) [m/s] (what a ``walking`` start follows)."""
 
     name: str
     pose: Array
     onset_index: int
+    start: str = "rest"
+    initial_velocity_m_s: Array = field(default_factory=lambda: np.zeros(2))
 
 
-def trajectory_data(trajectory: Any, sample_rate_hz: float) -> TrajectoryData:
-    """Convert a :class:`mrba_tune.data.trajectories.HumanTrajectory` (or alike) for the tuner."""
+def trajectory_data(trajectory: Any, sample_rate_hz: float, start: str = "rest") -> TrajectoryData:
+    """Convert a :class:`mrba_tune.data.trajectories.HumanTrajectory` (or alike) for the tuner;
+    ``start`` is how the loop starts on it."""
     rate = float(trajectory.sample_rate_hz)
     if abs(rate - sample_rate_hz) > 1e-9 * sample_rate_hz:
         raise ConfigError(
@@ -388,7 +404,124 @@ def trajectory_data(trajectory: Any, sample_rate_hz: float) -> TrajectoryData:
     if len(pose) < 2 or not np.all(np.isfinite(pose)):
         raise ConfigError(f"trajectory {trajectory.name!r}: empty or not finite")
     onset = int(round(float(trajectory.walking_onset_s) * rate))
-    return TrajectoryData(str(trajectory.name), pose, min(max(onset, 0), len(pose) - 1))
+    velocity = np.zeros(2)
+    if start == "walking":
+        velocity = np.asarray(trajectory.velocity_m_s(), dtype=float)[0, :2]
+    return TrajectoryData(
+        str(trajectory.name), pose, min(max(onset, 0), len(pose) - 1), start, velocity
+    )
+
+
+def check_start(start: Any, where: str) -> str:
+    """``start`` if it is ``rest`` or ``walking``, else a :class:`ConfigError` naming ``where``."""
+    if start not in START_MODES:
+        raise ConfigError(
+            f"{where}: start {start!r} unknown{closest_match(str(start), START_MODES)}; "
+            f"expected one of {list(START_MODES)}"
+        )
+    return str(start)
+
+
+def walk_starts(
+    trajectories: Sequence[Any], start: str | Any = None, where: str = "start"
+) -> dict[str, str]:
+    """Each walk's start by name: ``start`` is one start for all (``rest`` or ``walking``;
+    None: ``rest``) or a mapping walk name -> start (walks it does not name start at rest;
+    a name that is no walk's is an error)."""
+    names = [str(t.name) for t in trajectories]
+    if start is None or isinstance(start, str):
+        chosen = check_start(start or "rest", where)
+        return dict.fromkeys(names, chosen)
+    if not isinstance(start, Mapping):
+        raise ConfigError(
+            f"{where}: expected rest, walking or a mapping walk -> start, found "
+            f"{checks.type_name(start)}"
+        )
+    unknown = [str(name) for name in start if str(name) not in names]
+    if unknown:
+        raise ConfigError(
+            f"{where}: {unknown[0]!r} is none of the walks{closest_match(unknown[0], names)}; "
+            f"walks: {names}"
+        )
+    out = dict.fromkeys(names, "rest")
+    for name, value in start.items():
+        out[str(name)] = check_start(value, f"{where}.{name}")
+    return out
+
+
+def walking_initial_state(
+    loop: LoopPlant, human_pose: Array, human_velocity_m_s: Array
+) -> tuple[Array, Array]:
+    """The smooth loop's start in steady following of a person walking at
+    ``human_velocity_m_s`` (world frame, (2,)) from ``human_pose`` (3,).
+
+    The ``walking`` start of :func:`mrba_tune.sim.closed_loop.simulate` (its ``_start_state``):
+    the person at the set-point, the base already moving with them, w_0 = d_y / x_d,
+    v_0 = d_x + y_d w_0 (d_0 the person's velocity in the robot frame; scaled into the speed
+    limits); wheels at those speeds with the drive in steady state, the last sample's encoder
+    speeds equal to them, no acceleration before the start; d_hat = d_0; the command history
+    full of the steady command. Returns (state (nx,), pid_hold (2,)): the PID integrator must
+    hold v = -d_0 (ki I = d_0), which depends on the tuned ki, so it is set inside the problem
+    function (:func:`terms_function`) from ``pid_hold`` = d_0.
+    """
+    from mrba_tune.control.controller import limit_command
+    from mrba_tune.plant.model import steady_voltage, wheel_references
+    from mrba_tune.sim.casadi_loop import initial_state, state_layout
+
+    plant = loop.plant
+    state = initial_state(loop, human_pose)
+    index = {name: i for i, name in enumerate(state_layout(plant.delay_samples))}
+    heading = float(human_pose[2])
+    c, s = math.cos(heading), math.sin(heading)
+    vx, vy = float(human_velocity_m_s[0]), float(human_velocity_m_s[1])
+    d0 = np.array([c * vx + s * vy, -s * vx + c * vy])
+    angular = d0[1] / loop.setpoint_x_m
+    command, _ = limit_command(
+        np.array([[d0[0] + loop.setpoint_y_m * angular, angular]]),
+        np.array([loop.max_linear_speed_m_s]),
+        np.array([loop.max_angular_speed_rad_s]),
+    )
+    wheel = wheel_references(command, plant)[0]
+    for i, side in enumerate(("left", "right")):
+        for name in ("wheel_speed_*_rad_s", "last_tick_speed_*_rad_s", "speed_filter_*_rad_s"):
+            state[index[name.replace("*", side)]] = wheel[i]
+        state[index[f"measured_speed_{side}_rad_s"]] = wheel[i]
+    if not (plant.drive.ideal or plant.drive.feedforward):
+        integral = steady_voltage(wheel[None, :], plant)[0] / plant.drive_ki_V_rad
+        state[index["drive_integral_left"]] = integral[0]
+        state[index["drive_integral_right"]] = integral[1]
+    state[index["d_hat_x"]], state[index["d_hat_y"]] = d0
+    r = plant.wheel_radius_m
+    state[index["previous_linear_speed"]] = r * (wheel[0] + wheel[1]) / 2
+    state[index["previous_angular_speed"]] = r * (wheel[1] - wheel[0]) / plant.track_width_m
+    for i in range(plant.delay_samples):
+        state[index[f"history_linear_{i}"]] = command[0, 0]
+        state[index[f"history_angular_{i}"]] = command[0, 1]
+    return state, d0
+
+
+@dataclass(frozen=True)
+class TuningWalks:
+    """The padded walks of the smooth loop and each one's PID hold (M, 2) [m/s] (the
+    velocity a ``walking`` start's PID integrator holds; zeros for a start at rest)."""
+
+    padded: PaddedTrajectories
+    pid_hold: Array
+
+
+def tuning_walks(loop: LoopPlant, data: Sequence[TrajectoryData]) -> TuningWalks:
+    """Pad the walks for the smooth loop, each from its own start."""
+    padded = pad_trajectories(
+        loop, [d.name for d in data], [d.pose for d in data], [d.onset_index for d in data]
+    )
+    initial = padded.initial.copy()
+    hold = np.zeros((len(data), 2))
+    for i, walk in enumerate(data):
+        if walk.start == "walking":
+            initial[i], hold[i] = walking_initial_state(
+                loop, walk.pose[0], walk.initial_velocity_m_s
+            )
+    return TuningWalks(dataclasses.replace(padded, initial=initial), hold)
 
 
 def loop_plant(plant: Plant, base: GainSet, controller: str, config: TuningConfig) -> LoopPlant:
@@ -588,10 +721,16 @@ def cost_expressions(
     )
 
 
-def exact_cost_terms(run: Any, onset_s: float, plant: LoopPlant) -> tuple[dict[str, Any], bool]:
+def exact_cost_terms(
+    run: Any, onset_s: float, plant: LoopPlant, start: str = "rest"
+) -> tuple[dict[str, Any], bool]:
     """Objective terms and Table-1 metrics of one exact-simulator run (``SimulationResult``).
 
-    Returns (terms, stable). An unstable or truncated run has infinite cost.
+    ``start`` is how the run began: from rest the base's speed before the first sample is 0,
+    from ``walking`` it is the first sample's (steady motion). Returns (terms, stable). An
+    unstable or truncated run has infinite cost. ``voltage_saturated_fraction`` and
+    ``limit_active_fraction`` are the shares of the run's samples with the voltage at the
+    battery and with the speed limit scaling the command; ``saturation_fraction`` the larger.
     """
     time_s = np.asarray(run.time_s)
     walking = time_s >= onset_s - 1e-12
@@ -599,7 +738,8 @@ def exact_cost_terms(run: Any, onset_s: float, plant: LoopPlant) -> tuple[dict[s
     voltage = np.asarray(run.voltage_V)
     velocity = np.asarray(run.robot_velocity)
     h = plant.sample_period_s
-    previous = np.vstack([np.zeros((1, 2)), velocity[:-1]])
+    before = velocity[:1] if start == "walking" and len(velocity) else np.zeros((1, 2))
+    previous = np.vstack([before, velocity[:-1]])
     acceleration = (velocity - previous) / h
     previous_acc = np.vstack([np.zeros((1, 2)), acceleration[:-1]])
     jerk = (acceleration - previous_acc) / h
@@ -618,9 +758,13 @@ def exact_cost_terms(run: Any, onset_s: float, plant: LoopPlant) -> tuple[dict[s
         "max_abs_ex_cm": float(100 * np.max(np.abs(e[:, 0]))),
         "max_abs_ey_cm": float(100 * np.max(np.abs(e[:, 1]))),
         "voltage_saturated_fraction": float(np.mean(np.any(run.voltage_saturated, axis=1))),
+        "limit_active_fraction": float(np.mean(np.asarray(run.command_clipped, dtype=float))),
         "travel_limit_fraction": float(np.mean(run.travel_limit)),
         "max_abs_voltage_V": float(np.max(np.abs(voltage))),
     }
+    terms["saturation_fraction"] = max(
+        terms["voltage_saturated_fraction"], terms["limit_active_fraction"]
+    )
     return terms, stable
 
 
@@ -646,25 +790,51 @@ class EvaluationSetup:
     config: TuningConfig
     ideal_sensors: bool = False
     arm: Any = None
+    #: (walk name, start) of the walks that do not start at rest (rest for every other walk)
+    starts: tuple[tuple[str, str], ...] = ()
+    saturation_budget: float = SATURATION_BUDGET
+
+    def start_of(self, trajectory: Any) -> str:
+        """How the loop starts on ``trajectory`` (``rest`` or ``walking``)."""
+        return dict(self.starts).get(str(trajectory.name), "rest")
 
 
 def _evaluate_chunk(setup: EvaluationSetup, gain_sets: list[GainSet]) -> list[list[dict[str, Any]]]:
     from mrba_tune.sim.closed_loop import simulate_batch
+    from mrba_tune.sim.metrics import run_status
 
-    batch = simulate_batch(
-        list(setup.trajectories),
-        setup.model,
-        gain_sets,
-        setup.robot,
-        setup.arm,
-        ideal_sensors=setup.ideal_sensors,
-        substeps=setup.plant.substeps,
-    )
+    # one batch per start (each walk from its own start), put back in the walks' order
+    starts = [setup.start_of(t) for t in setup.trajectories]
+    runs_of: dict[int, list[Any]] = {}  # walk index -> its run of each gain set
+    for start in dict.fromkeys(starts):
+        chosen = [i for i, s in enumerate(starts) if s == start]
+        batch = simulate_batch(
+            [setup.trajectories[i] for i in chosen],
+            setup.model,
+            gain_sets,
+            setup.robot,
+            setup.arm,
+            ideal_sensors=setup.ideal_sensors,
+            substeps=setup.plant.substeps,
+            start=start,
+        )
+        for position, i in enumerate(chosen):
+            runs_of[i] = [runs[position] for runs in batch.runs]
     rows = []
-    for runs in batch.runs:
+    for g in range(len(gain_sets)):
         row = []
-        for trajectory, run in zip(setup.trajectories, runs, strict=True):
-            terms, stable = exact_cost_terms(run, float(trajectory.walking_onset_s), setup.plant)
+        for i, trajectory in enumerate(setup.trajectories):
+            run = runs_of[i][g]
+            terms, stable = exact_cost_terms(
+                run, float(trajectory.walking_onset_s), setup.plant, starts[i]
+            )
+            terms["start"] = starts[i]
+            terms["status"] = run_status(
+                stable,
+                terms["voltage_saturated_fraction"],
+                terms["limit_active_fraction"],
+                setup.saturation_budget,
+            )
             total = (
                 setup.config.tracking_weight * terms["tracking_cm2"]
                 + setup.config.effort_weight * terms["effort"]
@@ -946,6 +1116,7 @@ class SmoothObjective:
     _walks: list[tuple[int, Any, tuple[Any, ...]]]  # walk index, function, its data arguments
     _last: tuple[bytes, Array, Array] | None = None
     evaluations: int = 0
+    pid_hold: Array | None = None  # (M, 2) each walk's PID hold (TuningWalks); None: zeros
 
     def evaluate(self, z: Sequence[float] | Array) -> tuple[Array, Array]:
         """(terms (M, 5), d terms / d z (M, 5, n)) at ``z``; the last point is remembered."""
@@ -989,16 +1160,20 @@ class SmoothObjective:
 
 def terms_function(plant: LoopPlant, steps: int, count: int, directions: int) -> Any:
     """The problem function of one walk of ``steps`` samples, the trajectory data as inputs (so
-    it is built and compiled once per shape)::
+        it is built and compiled once per shape)::
 
-        (theta (6,), seeds (6, d), initial (nx,), human (3, steps), walking (1, steps),
-         valid (1, steps))
-          -> (terms (5, 1), d terms / d theta @ seeds (5, d))
+            (theta (6,), seeds (6, d), initial (nx,), pid_hold (2,), human (3, steps),
+             walking (1, steps), valid (1, steps))
+              -> (terms (5, 1), d terms / d theta @ seeds (5, d))
 
-    One pass over the walk carries the loop state, its forward sensitivities along the ``d``
-    seed directions (d theta / d z) and the running sums of the cost integrands and their
-    sensitivities (a ``fold``: nothing per step is stored). ``count`` must be 1 (one walk a
-    call; the walks of a bucket share the function).
+    ``pid_hold`` is the velocity d_0 the PID integrator holds at a ``walking`` start (zeros at
+    rest): the PID loop starts with the integral at d_0 / ki, a function of the tuned ki, so its
+    initial sensitivity is not zero (:func:`walking_initial_state`).
+
+        One pass over the walk carries the loop state, its forward sensitivities along the ``d``
+        seed directions (d theta / d z) and the running sums of the cost integrands and their
+        sensitivities (a ``fold``: nothing per step is stored). ``count`` must be 1 (one walk a
+        call; the walks of a bucket share the function).
     """
     import casadi as ca
 
@@ -1040,12 +1215,24 @@ def terms_function(plant: LoopPlant, steps: int, count: int, directions: int) ->
     )
     folded = one_step.fold(steps)
     initial_in = ca.MX.sym("initial", nx)
+    hold_in = ca.MX.sym("pid_hold", 2)
     human_in = ca.MX.sym("human", 3, steps)
     walking_in = ca.MX.sym("walking", 1, steps)
     valid_in = ca.MX.sym("valid", 1, steps)
     theta_in = ca.MX.sym("theta", 6)
     seeds_in = ca.MX.sym("seeds", 6, d)
-    start = ca.vertcat(initial_in, ca.MX.zeros(nx * d + 5 + 5 * d))
+    x0 = initial_in
+    if plant.controller == "pid":
+        from mrba_tune.sim.casadi_loop import state_layout
+
+        layout = state_layout(plant.delay_samples)
+        select = np.zeros((nx, 2))
+        select[layout.index("pid_integral_x"), 0] = 1.0
+        select[layout.index("pid_integral_y"), 1] = 1.0
+        ki = theta_in[2:4]
+        held = ca.if_else(ki > 0, hold_in / ca.fmax(ki, 1e-300), 0)
+        x0 = initial_in + ca.mtimes(ca.DM(select), held)
+    start = ca.vertcat(x0, ca.vec(ca.jtimes(x0, theta_in, seeds_in)), ca.MX.zeros(5 + 5 * d))
     final = folded(
         start,
         ca.vertcat(human_in, walking_in, valid_in),
@@ -1058,7 +1245,7 @@ def terms_function(plant: LoopPlant, steps: int, count: int, directions: int) ->
     name = f"mrba_tuning_terms_{plant.controller}_{steps}_d{directions}"
     return ca.Function(
         name,
-        [theta_in, seeds_in, initial_in, human_in, walking_in, valid_in],
+        [theta_in, seeds_in, initial_in, hold_in, human_in, walking_in, valid_in],
         [terms, derivative],
     )
 
@@ -1069,8 +1256,12 @@ def build_objective(
     config: TuningConfig,
     padded: PaddedTrajectories,
     compiler: str | None = "auto",
+    pid_hold: Array | None = None,
 ) -> SmoothObjective:
     """The smooth per-trajectory costs and their Jacobian, as one function call per point.
+
+    ``pid_hold`` (M, 2) is each walk's PID hold (:class:`TuningWalks`; None: zeros, every walk
+    at rest or the proposed controller).
 
     Trajectories are grouped into buckets of similar length (within 25 %); each bucket is padded
     to its longest member, so a long walk does not make every short one as expensive as itself,
@@ -1100,6 +1291,7 @@ def build_objective(
         for i in bucket:
             data = (
                 ca.DM(padded.initial[i]),
+                ca.DM(np.zeros(2) if pid_hold is None else pid_hold[i]),
                 ca.DM(padded.human[i, :n].T),
                 ca.DM(padded.mask[i, :n][None, :]),
                 ca.DM((np.arange(n) < padded.lengths[i]).astype(float)[None, :]),
@@ -1107,7 +1299,9 @@ def build_objective(
             walks.append((i, evaluator.function, data))
     backend = "compiled" if all(b.backend == "compiled" for b in backends) else "interpreted"
     detail = "; ".join(dict.fromkeys(b.detail for b in backends))
-    return SmoothObjective(vmap, plant, config, padded, backend, detail, theta_fn, walks)
+    return SmoothObjective(
+        vmap, plant, config, padded, backend, detail, theta_fn, walks, pid_hold=pid_hold
+    )
 
 
 # Problem functions by (loop, steps, walks, directions, compiler): building and loading one
@@ -1289,6 +1483,7 @@ def optimise(
             scale,
             analysis,
             radius,
+            objective.pid_hold,
         )
         with ProcessPoolExecutor(max_workers=min(workers, len(starts))) as pool:
             futures = [pool.submit(_solve_in_worker, *arguments, start) for start in starts]
@@ -1311,9 +1506,10 @@ def _solve_in_worker(
     scale: float,
     analysis: LinearAnalysis,
     radius: float,
+    pid_hold: Array | None,
     start: Array,
 ) -> StartResult:
-    objective = build_objective(vmap, plant, config, padded, compiler)
+    objective = build_objective(vmap, plant, config, padded, compiler, pid_hold)
     return _solve(objective, start, scale, analysis, radius, None)
 
 
@@ -1496,6 +1692,10 @@ class TuningResult:
     #: how the smooth objective was evaluated: {"kind": "compiled" | "interpreted",
     #: "proposed": "...", "pid": "..."} (the C compiler and cached library, or why not)
     backend: dict[str, str] = dataclasses.field(default_factory=dict)
+    #: walk name -> how the loop started on it (rest or walking), training and held-out
+    starts: dict[str, str] = dataclasses.field(default_factory=dict)
+    #: the saturation budget: the constraint on every training walk, the held-out walks' check
+    saturation_budget: float = SATURATION_BUDGET
 
     def to_dict(self) -> dict[str, Any]:
         return {"schema": "mrba-tune/tuning/1", **dataclasses.asdict(self)}
@@ -1503,7 +1703,7 @@ class TuningResult:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TuningResult:
         names = [f.name for f in dataclasses.fields(cls)]
-        optional = {"robustness_map", "backend"}
+        optional = {"robustness_map", "backend", "starts", "saturation_budget"}
         missing = [n for n in names if n not in data and n not in optional]
         if missing:
             raise ConfigError(f"tuning result: keys {missing} missing")
@@ -1531,7 +1731,13 @@ def _summaries(rows: list[dict[str, Any]], config: TuningConfig) -> dict[str, di
                 "voltage_saturated_fraction": float(
                     np.max([r["voltage_saturated_fraction"] for r in chosen])
                 ),
+                "limit_active_fraction": float(
+                    np.max([r.get("limit_active_fraction", 0.0) for r in chosen])
+                ),
                 "all_stable": float(all(r["stable"] for r in chosen)),
+                "kept_runs": sum(1 for r in chosen if r.get("status") == "kept"),
+                "saturated_runs": sum(1 for r in chosen if r.get("status") == "saturated"),
+                "stopped_runs": sum(1 for r in chosen if r.get("status") == "stopped"),
             }
     return out
 
@@ -1556,12 +1762,78 @@ class _ControllerOutcome:
     timing_s: dict[str, float] = field(default_factory=dict)  # sweep, build, ipopt, resimulate
 
 
+@dataclass(frozen=True)
+class Candidate:
+    """A tuning candidate as the choice of the point kept sees it: its exact objective over the
+    training walks (inf: unstable), its worst saturation share over them (the larger of the
+    voltage's and the speed limit's, on the walk where it is largest) and whether it passes the
+    linear checks."""
+
+    cost: float
+    saturation: float
+    linear_ok: bool
+
+
+def _worst_saturation(row: Sequence[dict[str, Any]]) -> float:
+    """The largest saturation share of one candidate over its walks (1 without walks)."""
+    return max((r["saturation_fraction"] for r in row), default=1.0)
+
+
+def keep_best(
+    start: Candidate, optima: Sequence[Candidate], budget: float = SATURATION_BUDGET
+) -> tuple[int, list[str]]:
+    """Which point the tuner keeps: the best start (index -1) or an IPOPT optimum.
+
+    Candidates within the saturation ``budget`` on every training walk rank above every
+    candidate beyond it; among equals the exact objective decides; an optimum that fails the
+    linear checks or is unstable is never kept. The saturation budget is a constraint, not a
+    preference: an optimum saturating 5 % of a walk beats a start that never saturates when it
+    tracks better, and one saturating 20 % loses to it however well it tracks.
+
+    Parameters
+    ----------
+    start : Candidate
+        The best sweep point (stable and passing the linear checks).
+    optima : sequence of Candidate
+        The IPOPT optima, re-simulated exactly.
+    budget : float
+        Saturation budget, a fraction of the samples (default 10 %).
+
+    Returns
+    -------
+    (int, list of str)
+        The index of the optimum kept (-1: the start) and, per optimum, why it could not be
+        kept ("" when nothing was wrong with it).
+    """
+    budget = check_saturation_budget(budget, "saturation budget")
+    best_key = (start.saturation > budget, start.cost)
+    kept = -1
+    reasons = []
+    for i, candidate in enumerate(optima):
+        saturates = candidate.saturation > budget
+        reason = ""
+        if not candidate.linear_ok:
+            reason = "fails the linear stability check"
+        elif not math.isfinite(candidate.cost):
+            reason = "unstable in the exact simulator"
+        elif saturates:
+            reason = (
+                f"saturates the voltage or a speed limit {100 * candidate.saturation:.1f} % of a "
+                f"walk (budget {100 * budget:.0f} %)"
+            )
+        reasons.append(reason)
+        usable = candidate.linear_ok and math.isfinite(candidate.cost)
+        if usable and (saturates, candidate.cost) < best_key:
+            kept, best_key = i, (saturates, candidate.cost)
+    return kept, reasons
+
+
 def _tune_controller(
     controller: str,
     base: GainSet,
     config: TuningConfig,
     setup: EvaluationSetup,
-    padded: PaddedTrajectories,
+    walks: TuningWalks,
     analysis: LinearAnalysis,
     radius: float,
     rng: np.random.Generator,
@@ -1603,12 +1875,12 @@ def _tune_controller(
     exact = np.array([aggregate([r["cost"] for r in row], config) for row in rows])
     linear = [linear_ok(p) for p in points]
     # Starts must be stable (exact run and linear checks); voltage saturation is left to the
-    # NLP's voltage constraint, and a point saturating longer than SATURATION_BUDGET on some
-    # walk ranks below any point within it (within the budget, the cost decides).
-    saturation = np.array(
-        [max(r["voltage_saturated_fraction"] for r in row) if row else 1.0 for row in rows]
-    )
-    over_budget = saturation > SATURATION_BUDGET
+    # NLP's voltage constraint, and a point whose voltage or speed limit binds longer than the
+    # saturation budget on some training walk ranks below any point within it (within the
+    # budget, the cost decides).
+    budget = setup.saturation_budget
+    saturation = np.array([_worst_saturation(row) for row in rows])
+    over_budget = saturation > budget
     feasible = np.array(
         [ok and math.isfinite(c) for (ok, _), c in zip(linear, exact, strict=True)], dtype=bool
     )
@@ -1632,9 +1904,11 @@ def _tune_controller(
         )
     starts = [points[i] for i in order[: config.starts]]
     if progress is not None:
-        progress.phase(f"{controller}: building the CasADi loop over {len(padded.names)} walks")
+        progress.phase(
+            f"{controller}: building the CasADi loop over {len(walks.padded.names)} walks"
+        )
     timing["sweep"], clock = time.perf_counter() - clock, time.perf_counter()
-    objective = build_objective(vmap, plant, config, padded, compiler)
+    objective = build_objective(vmap, plant, config, walks.padded, compiler, walks.pid_hold)
     timing["build"], clock = time.perf_counter() - clock, time.perf_counter()
     if progress is not None:
         progress.phase(f"{controller}: objective {objective.backend} ({objective.backend_detail})")
@@ -1661,31 +1935,21 @@ def _tune_controller(
     timing["ipopt"], clock = time.perf_counter() - clock, time.perf_counter()
     candidate_rows = evaluate_exact(setup, [gain_set(c) for c in candidates], 1, None)
     timing["resimulate"] = time.perf_counter() - clock
-    best_z, best_cost = starts[0], float(exact[order[0]])
-    best_key = (bool(over_budget[order[0]]), best_cost)
-    kept = -1  # index of the IPOPT optimum kept (-1: the best sweep point)
-    converged = False
-    verdicts = []
-    for i, (result, z, row) in enumerate(zip(results, candidates, candidate_rows, strict=True)):
+    optima = []
+    for z, row in zip(candidates, candidate_rows, strict=True):
         cost = aggregate([r["cost"] for r in row], config)
         ok, _ = linear_ok(z)
-        fraction = max((r["voltage_saturated_fraction"] for r in row), default=1.0)
-        saturates = fraction > SATURATION_BUDGET
-        reason = ""
-        if not ok:
-            reason = "fails the linear stability check"
-        elif not math.isfinite(cost):
-            reason = "unstable in the exact simulator"
-        elif saturates:
-            reason = (
-                f"saturates the voltage {100 * fraction:.1f} % of a walk "
-                f"(budget {100 * SATURATION_BUDGET:.0f} %)"
-            )
-        verdicts.append((_finite(cost), reason))
-        if ok and math.isfinite(cost) and (saturates, cost) < best_key:
-            best_z, best_cost, best_key, kept = z, cost, (saturates, cost), i
-        if ok and math.isfinite(cost) and result.success:
-            converged = True
+        optima.append(Candidate(cost, _worst_saturation(row), ok))
+    start = Candidate(float(exact[order[0]]), float(saturation[order[0]]), True)
+    kept, reasons = keep_best(start, optima, budget)
+    best_z, best_cost = (
+        (starts[0], start.cost) if kept < 0 else (candidates[kept], optima[kept].cost)
+    )
+    verdicts = [(_finite(o.cost), reason) for o, reason in zip(optima, reasons, strict=True)]
+    converged = any(
+        o.linear_ok and math.isfinite(o.cost) and r.success
+        for o, r in zip(optima, results, strict=True)
+    )
     budget_exhausted = not converged and any(r.return_status in _BUDGET_STATUSES for r in results)
     history = [
         {
@@ -1697,6 +1961,7 @@ def _tune_controller(
             "iterations": r.iterations,
             "smooth_objective": r.smooth_objective,
             "exact_objective": verdict[0],
+            "saturation_fraction": optima[i].saturation,  # worst training walk's share
             "rejected": verdict[1],  # why the optimum could not be kept ("" if it could)
             "kept": i == kept,  # this optimum is the point kept (else a better one, or a start)
             "trace": list(r.history),
@@ -1738,6 +2003,8 @@ def tune(
     arm: Any = None,
     observer_input: str | None = None,
     compiler: str | None = "auto",
+    start: str | Mapping[str, str] | None = None,
+    saturation_budget: float = SATURATION_BUDGET,
 ) -> tuple[TuningResult, GainSet, GainSet]:
     """Tune the proposed controller and the PID baseline; evaluate both honestly.
 
@@ -1770,6 +2037,14 @@ def tune(
         C compiler of the smooth objective: ``"auto"`` (``$CC``, gcc, cc or clang if present),
         a name or path, or ``"none"`` for CasADi's interpreter. The result's ``backend`` says
         which evaluated it.
+    start : {"rest", "walking"} or mapping, optional
+        How the loop starts on the walks (training and held-out): one start for all (default
+        ``rest``) or a mapping walk name -> start (unnamed walks start at rest). ``walking``:
+        in steady following of the person at their initial velocity (recordings that begin
+        mid-stride). Recorded in the result's ``starts`` and in every per-walk row.
+    saturation_budget : float
+        Share of a walk's samples the voltage or a speed limit may bind: a constraint on every
+        training walk, checked on every held-out walk (its row's ``status``).
 
     Returns
     -------
@@ -1808,6 +2083,8 @@ def tune(
     overlap = sorted(set(names) & set(held_names))
     if overlap:
         raise ConfigError(f"trajectories {overlap} are in both the training and held-out sets")
+    saturation_budget = check_saturation_budget(saturation_budget, "saturation budget")
+    starts = walk_starts([*trajectories, *holdout], start)
     started = time.perf_counter()
     timing: dict[str, float] = {}
     rng = np.random.default_rng(config.seed)
@@ -1815,12 +2092,18 @@ def tune(
     one_plant = Plant.build(model, robot, arm, substeps=config.substeps)
     plant = loop_plant(one_plant, template, "proposed", config)
     analysis = linear_analysis(one_plant)
-    data = [trajectory_data(t, robot.controller_rate_hz) for t in trajectories]
-    padded = pad_trajectories(
-        plant, [d.name for d in data], [d.pose for d in data], [d.onset_index for d in data]
-    )
+    data = [trajectory_data(t, robot.controller_rate_hz, starts[str(t.name)]) for t in trajectories]
+    walks = tuning_walks(plant, data)
     setup = EvaluationSetup(
-        model, robot, plant, tuple(trajectories), config, config.ideal_sensors, arm
+        model,
+        robot,
+        plant,
+        tuple(trajectories),
+        config,
+        config.ideal_sensors,
+        arm,
+        tuple((name, s) for name, s in starts.items() if s != "rest"),
+        saturation_budget,
     )
     paper_radius = analysis.ideal_radius(base)
     if config.stability_margin == "paper":
@@ -1841,7 +2124,7 @@ def tune(
                 template,
                 config,
                 setup,
-                padded,
+                walks,
                 analysis,
                 radius if controller == "proposed" else pid_radius,
                 rng,
@@ -1952,6 +2235,8 @@ def tune(
         timing_s=timing,
         robustness_map=maps,
         backend=_backend_summary(outcomes),
+        starts=starts,
+        saturation_budget=saturation_budget,
     )
     return result, tuned_gains, pid_gains
 
@@ -2020,10 +2305,8 @@ def _cross_validate(
     for fold in range(folds):
         test = [t for i, t in enumerate(trajectories) if i % folds == fold]
         train = [t for i, t in enumerate(trajectories) if i % folds != fold]
-        data = [trajectory_data(t, 1.0 / plant.sample_period_s) for t in train]
-        padded = pad_trajectories(
-            plant, [d.name for d in data], [d.pose for d in data], [d.onset_index for d in data]
-        )
+        data = [trajectory_data(t, 1.0 / plant.sample_period_s, setup.start_of(t)) for t in train]
+        walks = tuning_walks(plant, data)
         row: dict[str, Any] = {"fold": fold, "test": [str(t.name) for t in test]}
         for controller, label in (("proposed", "tuned"), ("pid", "tuned_pid")):
             outcome = _tune_controller(
@@ -2031,7 +2314,7 @@ def _cross_validate(
                 base,
                 fold_config,
                 dataclasses.replace(setup, trajectories=tuple(train)),
-                padded,
+                walks,
                 analysis,
                 radii[controller],
                 np.random.default_rng(config.seed + fold),
@@ -2153,6 +2436,8 @@ class TuningJob:
     trajectory_paths: tuple[str, ...]
     holdout_paths: tuple[str, ...]
     arm: Any = None
+    trajectory_names: tuple[str, ...] = ()  # the walks' names, in the order of the paths
+    holdout_names: tuple[str, ...] = ()
 
     def linear_analysis(self) -> LinearAnalysis:
         """The linear analysis the tuner used (for the gain files' safety check)."""
@@ -2180,8 +2465,61 @@ class TuningJob:
                 "tuning_json": json_name,
                 "holdout_trajectories": list(self.holdout_paths),
                 "paper_holdout_metrics": summary.get("holdout/paper"),
+                "walk_starts": self.walk_starts(),
+                "saturation_budget": self.result.saturation_budget,
+                "holdout_status": holdout_status(self.result, label),
             },
         )
+
+    def walk_starts(self) -> dict[str, str]:
+        """Each walk's start (``rest`` or ``walking``) by its file, training then held-out."""
+        starts = self.result.starts
+        names = [*self.trajectory_names, *self.holdout_names]
+        paths = [*self.trajectory_paths, *self.holdout_paths]
+        if len(names) != len(paths):  # walks given as objects: by name
+            return dict(starts)
+        return {path: starts.get(name, "rest") for name, path in zip(names, paths, strict=True)}
+
+
+def holdout_status(result: TuningResult, label: str = "tuned") -> dict[str, str]:
+    """Held-out walk name -> status (``kept``, ``saturated``, ``stopped``) of gain set
+    ``label`` (``paper``, ``tuned`` or ``tuned_pid``), checked against the saturation budget."""
+    return {
+        str(row["trajectory"]): str(row.get("status", ""))
+        for row in result.per_trajectory
+        if row.get("set") == "holdout" and row.get("controller") == label
+    }
+
+
+def _path_starts(
+    start: str | Mapping[str, str] | None, paths: Sequence[str], names: Sequence[str]
+) -> str | dict[str, str] | None:
+    """A start per walk name from one start or a mapping FILE -> start (the path as given, or
+    the same file); a file that is none of the walks is an error naming it."""
+    from pathlib import Path
+
+    if start is None or isinstance(start, str):
+        return start
+    if not isinstance(start, Mapping):
+        raise ConfigError(
+            f"start: expected rest, walking or a mapping FILE -> start, found "
+            f"{checks.type_name(start)}"
+        )
+    resolved = [str(Path(p).resolve()) for p in paths]
+    out: dict[str, str] = {}
+    for key, value in start.items():
+        where = f"start.{key}"
+        if str(key) in paths:
+            index = list(paths).index(str(key))
+        elif str(Path(str(key)).resolve()) in resolved:
+            index = resolved.index(str(Path(str(key)).resolve()))
+        else:
+            raise ConfigError(
+                f"{where}: {key!r} is none of the walks given{closest_match(str(key), paths)}; "
+                "name a --trajectory or --holdout file"
+            )
+        out[str(names[index])] = check_start(value, where)
+    return out
 
 
 def _unique_names(trajectories: list[Any], paths: Sequence[str]) -> list[Any]:
@@ -2210,6 +2548,8 @@ def run_tuning(
     arm: Any = None,
     observer_input: str | None = None,
     compiler: str | None = "auto",
+    start: str | Mapping[str, str] | None = None,
+    saturation_budget: float = SATURATION_BUDGET,
 ) -> TuningJob:
     """Load the model, trajectories and tuning config from files and run :func:`tune`.
 
@@ -2217,7 +2557,9 @@ def run_tuning(
     path of a YAML file holding that mapping. ``trajectory_options`` are passed to
     :func:`mrba_tune.data.trajectories.load_trajectory` (pelvis joint or markers, length unit).
     ``robot``, ``arm`` and ``observer_input`` are a settings file's (``robot``, ``arm``,
-    ``simulation.observer_input``).
+    ``simulation.observer_input``). ``start`` is one start for every walk (``rest``, the
+    default, or ``walking``) or a mapping FILE -> start (files it does not name start at
+    rest); ``saturation_budget`` as in :func:`tune`.
     """
     from pathlib import Path
 
@@ -2257,6 +2599,8 @@ def run_tuning(
     holdout = _unique_names(
         [load_trajectory(p, sample_rate_hz=rate, **options) for p in holdout_paths], holdout_paths
     )
+    paths = [str(p) for p in (*trajectory_paths, *holdout_paths)]
+    names = [str(t.name) for t in (*training, *holdout)]
     result, tuned, tuned_pid = tune(
         model,
         training,
@@ -2268,6 +2612,8 @@ def run_tuning(
         arm=arm,
         observer_input=observer_input,
         compiler=compiler,
+        start=_path_starts(start, paths, names),
+        saturation_budget=saturation_budget,
     )
     return TuningJob(
         result,
@@ -2279,4 +2625,6 @@ def run_tuning(
         tuple(str(p) for p in trajectory_paths),
         tuple(str(p) for p in holdout_paths),
         arm,
+        tuple(str(t.name) for t in training),
+        tuple(str(t.name) for t in holdout),
     )
