@@ -1664,6 +1664,21 @@ def _walk_names(loaded: LoadedResults) -> list[str]:
 _LABEL_ORDER = ("paper gains", "PID baseline", "tuned gains", "tuned PID", "proposed", "PID")
 
 
+def _run_status_note(run: Any) -> str:
+    """``, stopped (reason)`` or ``, SATURATED (voltage x %, speed limit y %)`` of a run
+    against the default saturation budget; nothing for a kept run."""
+    if not run.stable:
+        return f", UNSTABLE: stopped ({run.stop_reason})"
+    from mrba_tune.sim.metrics import STATUS_SATURATED, run_metrics
+
+    metrics = run_metrics(run)
+    if metrics.status != STATUS_SATURATED:
+        return ""
+    voltage = _fraction_percent(metrics.voltage_saturation_fraction)
+    limit = _fraction_percent(metrics.limit_active_fraction)
+    return f", SATURATED (voltage at the battery {voltage} %, speed limit {limit} % of the samples)"
+
+
 def _runs_of_walk(loaded: LoadedResults, walk: str) -> list[tuple[str, Any]]:
     runs: dict[str, Any] = {}
     for label, run in _labelled_runs(loaded):
@@ -1696,8 +1711,7 @@ def _study_walks(report: Report, loaded: LoadedResults) -> None:
         report.heading(f"Walk {index}: {walk}", 3)
         stats = "; ".join(
             f"{label}: max |e_x| {100 * float(abs(run.error_m[:, 0]).max()):.1f} cm, "
-            f"max |e_y| {100 * float(abs(run.error_m[:, 1]).max()):.1f} cm"
-            + ("" if run.stable else f", UNSTABLE ({run.stop_reason})")
+            f"max |e_y| {100 * float(abs(run.error_m[:, 1]).max()):.1f} cm" + _run_status_note(run)
             for label, run in runs
         )
         report.figure(

@@ -174,8 +174,8 @@ def condition_table(
             }
             outcome[condition.name] = ConditionRow(
                 condition,
-                summarise(runs[i])["proposed"],
-                summarise(runs[-1])["pid"],
+                summarise(runs[i], start=start)["proposed"],
+                summarise(runs[-1], start=start)["pid"],
                 pid_gains.pid.to_dict() if pid_gains.pid is not None else {},
                 stops,
                 {"paper": _limited_percent(runs[i]), "pid": _limited_percent(runs[-1])},
@@ -191,7 +191,7 @@ TABLE_HEADER = (
     "max |e_x| [cm]",
     "max |e_y| [cm]",
     "limit active",
-    "stable runs",
+    "runs kept / saturated / stopped",
 )
 
 
@@ -207,7 +207,12 @@ def table_cells(rows: Sequence[dict[str, Any]], pid_label: str = "PID baseline")
         for key, label in (("paper", "paper gains"), ("pid", pid_label)):
             summary = row[key]
             first = f"{condition['name']}: {condition['description']}" if key == "paper" else ""
-            stable = f"{summary['stable_runs']}/{summary['runs']}"
+            # what the runs were (a file from before runs had a status: how many were stable)
+            stable = (
+                f"{summary['kept_runs']} / {summary['saturated_runs']} / {summary['stopped_runs']}"
+                if "kept_runs" in summary
+                else f"{summary['stable_runs']}/{summary['runs']} stable"
+            )
             limited = f"{row.get('limited_percent', {}).get(key, 0.0):.0f} %"
             stops = row.get("stops", {}).get(key, [])
             if stops:
@@ -225,7 +230,8 @@ def table_cells(rows: Sequence[dict[str, Any]], pid_label: str = "PID baseline")
 
 
 def condition_markdown(rows: Sequence[ConditionRow], pid_label: str = "PID baseline") -> str:
-    """The rows as a Markdown table (pooled mean / max |e_x|, |e_y| in cm, stable runs)."""
+    """The rows as a Markdown table (pooled mean / max |e_x|, |e_y| in cm; runs kept,
+    saturated and stopped)."""
     header = [h.replace("|", "\\|").replace(" [cm]", "") for h in TABLE_HEADER]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for cells in table_cells([row.to_dict() for row in rows], pid_label):

@@ -73,7 +73,7 @@ _WALKING_KEYS = (
     "length_unit",
     "start",
 )
-_SIMULATION_KEYS = ("substeps", "ideal_sensors", "start", "observer_input")
+_SIMULATION_KEYS = ("substeps", "ideal_sensors", "start", "observer_input", "saturation_budget")
 _EXPORT_KEYS = ("node", "layout")
 # The extensions the readers take (mrba_tune.data.logs, mrba_tune.data.trajectories), checked at
 # load so a
@@ -275,6 +275,10 @@ def _check_simulation(section: dict[str, Any], where: str) -> None:
     checks.choice(
         section.get("observer_input", "applied"), OBSERVER_INPUTS, f"{where}.observer_input"
     )
+    if "saturation_budget" in section:
+        from mrba_tune.plant.settings import check_saturation_budget
+
+        check_saturation_budget(section["saturation_budget"], f"{where}.saturation_budget")
 
 
 def _check_export(section: dict[str, Any], where: str) -> None:
@@ -681,7 +685,12 @@ def _run_stages(
 
     # The robot, arm and tuning sections become files the stages read, so they are hashed
     # like any other input and a change reruns exactly the stages that read them.
-    write_if_changed(settings_file, dump_yaml({"robot": study.robot, "arm": study.arm}))
+    settings_content: dict[str, Any] = {"robot": study.robot, "arm": study.arm}
+    if "saturation_budget" in study.simulation:  # the stages read it from the settings file
+        settings_content["simulation"] = {
+            "saturation_budget": study.simulation["saturation_budget"]
+        }
+    write_if_changed(settings_file, dump_yaml(settings_content))
     write_if_changed(tuning_file, dump_yaml(study.tuning))
     reading = {
         "column_map": dict(study.column_map),

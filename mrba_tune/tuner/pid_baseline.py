@@ -48,6 +48,7 @@ from mrba_tune.errors import BadInputError, ConfigError, NumericalError
 from mrba_tune.ident.motor_model import MotorModel
 from mrba_tune.plant.arm import ArmGeometry
 from mrba_tune.plant.robot import RobotConfig
+from mrba_tune.plant.settings import SATURATION_BUDGET
 from mrba_tune.sim.closed_loop import (
     DEFAULT_SUBSTEPS,
     PidBaseline,
@@ -161,7 +162,7 @@ def tune_pid_baseline(
     ideal_sensors: bool = False,
     substeps: int = DEFAULT_SUBSTEPS,
     start: str = "rest",
-    max_saturation_fraction: float = 0.10,
+    max_saturation_fraction: float = SATURATION_BUDGET,
     chunk_size: int = 20,
     progress: Callable[[int], None] | None = None,
 ) -> BaselineResult:
@@ -372,7 +373,7 @@ def held_out_pid_baseline(
     ideal_sensors: bool = False,
     substeps: int = DEFAULT_SUBSTEPS,
     start: str = "rest",
-    max_saturation_fraction: float = 0.10,
+    max_saturation_fraction: float = SATURATION_BUDGET,
     progress: Callable[[int], None] | None = None,
 ) -> PidBaseline:
     """The PID baseline for the walks in ``reported``, tuned on walks that are not reported.

@@ -1833,7 +1833,7 @@ def _tune_controller(
     base: GainSet,
     config: TuningConfig,
     setup: EvaluationSetup,
-    walks: TuningWalks,
+    walks: TuningWalks | PaddedTrajectories,
     analysis: LinearAnalysis,
     radius: float,
     rng: np.random.Generator,
@@ -1847,6 +1847,8 @@ def _tune_controller(
     vmap = variable_map(config, controller, base)
     plant = setup.plant.replace(controller=controller)
     setup = dataclasses.replace(setup, plant=plant)
+    if isinstance(walks, PaddedTrajectories):  # every walk at rest: no PID hold
+        walks = TuningWalks(walks, np.zeros((len(walks.names), 2)))
 
     def gain_set(z: Sequence[float] | Array) -> GainSet:
         return vmap.gain_set(vmap.natural(z), base, {})
