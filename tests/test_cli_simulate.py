@@ -310,3 +310,35 @@ def test_the_summary_names_the_saturated_runs_not_just_stable() -> None:
         "1 kept, 2 saturated (walk_b, walk_c), 0 stopped of 3 runs (saturation budget 10 %)"
     )
     assert "stable" not in line
+
+
+def test_a_stable_run_that_lives_in_saturation_is_saturated_not_kept(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The shipped Kinetics Toolkit walk from a walking start with the paper's gains on the
+    default 24 V drive runs to the end ("stable": true) with the voltage at the battery about a
+    fifth of the time: saturated against the 10 % budget, kept against a 25 % one; the summary,
+    the metrics file and the report page say so."""
+    root = Path(__file__).resolve().parents[1]
+    model = root / "datasets/drive/synthetic/reference_wheels.yaml"
+    walk = root / "datasets/walking/kineticstoolkit_c3d/walk.c3d"
+    out, report = tmp_path / "metrics.json", tmp_path / "report"
+    argv = ["simulate", "--model", str(model), "--trajectory", str(walk), "--no-compare"]
+    argv += ["--start", "walking", "--out", str(out)]
+    assert main([*argv, "--report", str(report)]) == 0
+    err = capsys.readouterr().err
+    (run,) = json.loads(out.read_text())["runs"]
+    assert run["stable"] is True and run["status"] == "saturated"
+    assert 0.12 < run["voltage_saturation_fraction"] < 0.3
+    assert run["limit_active_fraction"] is not None
+    assert "0 kept, 1 saturated (walk), 0 stopped of 1 runs (saturation budget 10 %)" in err
+    page = (report / "simulation.html").read_text(encoding="utf-8")
+    assert "SATURATED" in page and "1 of 1 runs are saturated (budget 10 %)" in page
+    assert main([*argv, "--saturation-budget", "0.25"]) == 0
+    assert "1 kept, 0 saturated, 0 stopped of 1 runs (saturation budget 25 %)" in (
+        capsys.readouterr().err
+    )
+    assert json.loads(out.read_text())["runs"][0]["status"] == "kept"
+    assert main([*argv, "--saturation-budget", "1.5"]) == 3
+    error = capsys.readouterr().err
+    assert "--saturation-budget" in error and "[0, 1]" in error and "Traceback" not in error

@@ -77,7 +77,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help=(
             "settings file as for simulate: 'robot' (incl. drive, delay_samples), 'arm', "
-            "'simulation.observer_input' (default: built-in robot and arm)"
+            "'simulation.observer_input', 'simulation.start', 'simulation.saturation_budget' "
+            "(default: built-in robot and arm, start at rest, budget 0.10)"
         ),
     )
     parser.add_argument(
