@@ -204,8 +204,8 @@ def test_the_budget_ranks_before_the_cost_and_never_keeps_what_fails() -> None:
     # a start over the budget loses to any optimum within it, even a costlier one
     over = Candidate(cost=1.0, saturation=0.30, linear_ok=True)
     assert keep_best(over, [Candidate(5.0, 0.02, True)])[0] == 0
-    # both over the budget: the cost decides
-    assert keep_best(over, [Candidate(0.5, 0.40, True)])[0] == 0
+    # both over the budget: the cost decides, and the one kept is not called rejected
+    assert keep_best(over, [Candidate(0.5, 0.40, True)]) == (0, [""])
     assert keep_best(over, [Candidate(2.0, 0.40, True)])[0] == -1
     # unstable or failing the linear check: never kept, and said why
     start = Candidate(10.0, 0.0, True)

@@ -1803,7 +1803,8 @@ def keep_best(
     -------
     (int, list of str)
         The index of the optimum kept (-1: the start) and, per optimum, why it could not be
-        kept ("" when nothing was wrong with it).
+        kept ("" when nothing was wrong with it, and for the one kept: when no candidate is
+        within the budget, the best beyond it is kept, and the caller says so).
     """
     budget = check_saturation_budget(budget, "saturation budget")
     best_key = (start.saturation > budget, start.cost)
@@ -1825,6 +1826,8 @@ def keep_best(
         usable = candidate.linear_ok and math.isfinite(candidate.cost)
         if usable and (saturates, candidate.cost) < best_key:
             kept, best_key = i, (saturates, candidate.cost)
+    if kept >= 0:  # kept, though over the budget when nothing is within it: not "rejected"
+        reasons[kept] = ""
     return kept, reasons
 
 
@@ -1977,6 +1980,13 @@ def _tune_controller(
         message += (
             "; the best sweep point was kept: no IPOPT optimum was better in the exact simulator "
             "within the saturation budget (see history[].rejected and exact_objective)"
+        )
+    kept_saturation = start.saturation if kept < 0 else optima[kept].saturation
+    if kept_saturation > budget:
+        message += (
+            f"; no candidate keeps every training walk within the saturation budget "
+            f"({100 * budget:.0f} %): the gains kept saturate {100 * kept_saturation:.1f} % of "
+            "a training walk"
         )
     return _ControllerOutcome(
         vmap,
