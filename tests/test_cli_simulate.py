@@ -270,3 +270,75 @@ def test_the_summary_says_when_errors_stop_with_a_stopped_run() -> None:
     assert proposed_line.endswith(
         "0/1 runs stable (errors only up to where the stopped runs stopped: not comparable)"
     )
+
+
+def test_the_summary_names_the_saturated_runs_not_just_stable() -> None:
+    from types import SimpleNamespace
+
+    from mrba_tune.plant.drive import DRIVE_PRESETS
+    from mrba_tune.sim.stage import SimulateStageResult
+
+    row = {"mean_abs_ex_cm": 0.08, "mean_abs_ey_cm": 0.06, "max_abs_ex_cm": 1.7}
+    counts = {"kept_runs": 1, "saturated_runs": 2, "stopped_runs": 0, "stable_runs": 3}
+    summary = {
+        "proposed": {
+            **row,
+            **counts,
+            "max_abs_ey_cm": 1.4,
+            "runs": 3,
+            "saturated_trajectories": ["walk_b", "walk_c"],
+            "stopped_trajectories": [],
+            "saturation_budget": 0.1,
+        }
+    }
+    study = SimpleNamespace(
+        gains_source="paper gains",
+        controller="proposed",
+        observer_input="command",
+        comparison_source="none",
+        delay_samples=0,
+    )
+    done = SimulateStageResult(
+        study,  # type: ignore[arg-type]
+        SimpleNamespace(summary=summary),  # type: ignore[arg-type]
+        SimpleNamespace(drive=DRIVE_PRESETS["default"]),  # type: ignore[arg-type]
+        "walking",
+        (),
+    )
+    line = done.summary_lines[1]
+    assert line.endswith(
+        "1 kept, 2 saturated (walk_b, walk_c), 0 stopped of 3 runs (saturation budget 10 %)"
+    )
+    assert "stable" not in line
+
+
+def test_a_stable_run_that_lives_in_saturation_is_saturated_not_kept(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The shipped Kinetics Toolkit walk from a walking start with the paper's gains on the
+    default 24 V drive runs to the end ("stable": true) with the voltage at the battery about a
+    fifth of the time: saturated against the 10 % budget, kept against a 25 % one; the summary,
+    the metrics file and the report page say so."""
+    root = Path(__file__).resolve().parents[1]
+    model = root / "datasets/drive/synthetic/reference_wheels.yaml"
+    walk = root / "datasets/walking/kineticstoolkit_c3d/walk.c3d"
+    out, report = tmp_path / "metrics.json", tmp_path / "report"
+    argv = ["simulate", "--model", str(model), "--trajectory", str(walk), "--no-compare"]
+    argv += ["--start", "walking", "--out", str(out)]
+    assert main([*argv, "--report", str(report)]) == 0
+    err = capsys.readouterr().err
+    (run,) = json.loads(out.read_text())["runs"]
+    assert run["stable"] is True and run["status"] == "saturated"
+    assert 0.12 < run["voltage_saturation_fraction"] < 0.3
+    assert run["limit_active_fraction"] is not None
+    assert "0 kept, 1 saturated (walk), 0 stopped of 1 runs (saturation budget 10 %)" in err
+    page = (report / "simulation.html").read_text(encoding="utf-8")
+    assert "SATURATED" in page and "1 of 1 runs are saturated (budget 10 %)" in page
+    assert main([*argv, "--saturation-budget", "0.25"]) == 0
+    assert "1 kept, 0 saturated, 0 stopped of 1 runs (saturation budget 25 %)" in (
+        capsys.readouterr().err
+    )
+    assert json.loads(out.read_text())["runs"][0]["status"] == "kept"
+    assert main([*argv, "--saturation-budget", "1.5"]) == 3
+    error = capsys.readouterr().err
+    assert "--saturation-budget" in error and "[0, 1]" in error and "Traceback" not in error

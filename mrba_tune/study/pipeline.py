@@ -71,8 +71,9 @@ _WALKING_KEYS = (
     "pelvis_joint",
     "pelvis_markers",
     "length_unit",
+    "start",
 )
-_SIMULATION_KEYS = ("substeps", "ideal_sensors", "start", "observer_input")
+_SIMULATION_KEYS = ("substeps", "ideal_sensors", "start", "observer_input", "saturation_budget")
 _EXPORT_KEYS = ("node", "layout")
 # The extensions the readers take (mrba_tune.data.logs, mrba_tune.data.trajectories), checked at
 # load so a
@@ -130,6 +131,19 @@ class Study:
     # place and walks that begin mid-stride; empty: no conditions stage.
     conditions_stepping: tuple[Path, ...] = ()
     conditions_mid_stride: tuple[Path, ...] = ()
+    # walking.start: how the tuner starts on each walk, (walk file, start) of the walks not at
+    # the global start (simulation.start, else rest)
+    walk_starts: tuple[tuple[Path, str], ...] = ()
+
+    @property
+    def tune_starts(self) -> dict[str, str]:
+        """Each training and held-out walk's start in the tuner (file -> ``rest`` or
+        ``walking``): ``walking.start``'s per walk, else the global ``simulation.start``
+        (which ``walking.start: walking`` sets), else rest."""
+        chosen = self.simulation.get("start") or "rest"
+        starts = dict.fromkeys([str(p) for p in (*self.training, *self.holdout)], chosen)
+        starts.update({str(path): start for path, start in self.walk_starts})
+        return starts
 
     @property
     def trajectory_options(self) -> dict[str, Any]:
@@ -207,6 +221,38 @@ def _paths(
     return paths
 
 
+def _walk_starts(
+    value: Any, base: Path, walks: Sequence[Path], simulation: dict[str, Any], where: str
+) -> tuple[tuple[Path, str], ...]:
+    """``walking.start``: one start for every walk (it then sets ``simulation.start`` too) or a
+    mapping FILE -> start (files relative to the study, each a training or held-out walk)."""
+    from mrba_tune.plant.settings import START_MODES
+
+    here = f"{where}: walking.start"
+    if value is None:
+        return ()
+    if isinstance(value, str):
+        checks.choice(value, START_MODES, here)
+        given = simulation.get("start")
+        if given is not None and given != value:
+            raise ConfigError(
+                f"{here}: {value!r} but simulation.start is {given!r}; give the start once"
+            )
+        simulation["start"] = value
+        return ()
+    mapping = _mapping(value, here)
+    out = []
+    for name, start in mapping.items():
+        path = (base / str(name)).resolve()
+        if path not in walks:
+            raise ConfigError(
+                f"{here}: '{name}' is none of the training or held-out walks (looked for "
+                f"{path}); name a file of walking.training or walking.holdout"
+            )
+        out.append((path, checks.choice(start, START_MODES, f"{here}.{name}")))
+    return tuple(out)
+
+
 def _refuse_non_finite(value: Any, where: str) -> None:
     """Refuse NaN and infinity anywhere in a section (``.nan`` is valid YAML, not a setting)."""
     if isinstance(value, float) and not math.isfinite(value):
@@ -229,6 +275,10 @@ def _check_simulation(section: dict[str, Any], where: str) -> None:
     checks.choice(
         section.get("observer_input", "applied"), OBSERVER_INPUTS, f"{where}.observer_input"
     )
+    if "saturation_budget" in section:
+        from mrba_tune.plant.settings import check_saturation_budget
+
+        check_saturation_budget(section["saturation_budget"], f"{where}.saturation_budget")
 
 
 def _check_export(section: dict[str, Any], where: str) -> None:
@@ -303,6 +353,7 @@ def load_study(path: str | os.PathLike[str], output: str | os.PathLike[str] | No
     holdout = _paths(walking.get("holdout"), base, f"{where}: walking.holdout", False, *walks)
     if set(training) & set(holdout):
         raise ConfigError(f"{where}: walking: a trajectory is both in training and holdout")
+    walk_starts = _walk_starts(walking.get("start"), base, (*training, *holdout), simulation, where)
     conditions = _mapping(data.get("conditions"), f"{where}: conditions")
     checks.check_keys(conditions, ("stepping", "mid_stride"), f"{where}: conditions")
     stepping = _paths(
@@ -355,6 +406,7 @@ def load_study(path: str | os.PathLike[str], output: str | os.PathLike[str] | No
         trajectory_flags=_trajectory_flags(walking, where),
         conditions_stepping=stepping,
         conditions_mid_stride=mid_stride,
+        walk_starts=walk_starts,
         robot=robot,
         arm=arm,
         simulation=simulation,
@@ -633,7 +685,12 @@ def _run_stages(
 
     # The robot, arm and tuning sections become files the stages read, so they are hashed
     # like any other input and a change reruns exactly the stages that read them.
-    write_if_changed(settings_file, dump_yaml({"robot": study.robot, "arm": study.arm}))
+    settings_content: dict[str, Any] = {"robot": study.robot, "arm": study.arm}
+    if "saturation_budget" in study.simulation:  # the stages read it from the settings file
+        settings_content["simulation"] = {
+            "saturation_budget": study.simulation["saturation_budget"]
+        }
+    write_if_changed(settings_file, dump_yaml(settings_content))
     write_if_changed(tuning_file, dump_yaml(study.tuning))
     reading = {
         "column_map": dict(study.column_map),
@@ -746,6 +803,7 @@ def _run_stages(
             "trajectory_options": study.trajectory_options,
             "out": str(gains),
             "report_dir": str(out),
+            "start": study.tune_starts,
         },
         [model, settings_file, tuning_file, *trajectories],
         [gains, gains_pid, tuning_json],
@@ -886,7 +944,7 @@ def table_1_summary(result: StudyResult) -> str:
 
     lines = [
         "Table 1 (errors after walking onset, cm)   mean|e_x|  mean|e_y|   max|e_x|   max|e_y|"
-        "  stable runs"
+        "  runs"
     ]
     names = {"pid": "PID baseline", "proposed": "paper gains"}
     files = (("all walks", "metrics_paper.json", names), ("held-out", "metrics_tuned.json", None))
@@ -908,9 +966,17 @@ def table_1_summary(result: StudyResult) -> str:
             if key == "pid" and labels and method:  # how the PID was kept off the walks shown
                 label = f"PID baseline ({method}), {where}"
             stable, runs = row.get("stable_runs"), row.get("runs")
-            note = f"  {stable}/{runs}"
-            if stable != runs:
-                note += " (errors up to where runs stopped)"
+            if "kept_runs" in row:  # what the runs were: kept, saturated (named), stopped
+                note = f"  {row['kept_runs']}/{runs} kept"
+                if row.get("saturated_runs"):
+                    walks = ", ".join(row.get("saturated_trajectories") or [])
+                    note += f", {row['saturated_runs']} SATURATED ({walks})"
+                if row.get("stopped_runs"):
+                    note += f", {row['stopped_runs']} stopped (errors up to where runs stopped)"
+            else:  # a metrics file written before runs had a status
+                note = f"  {stable}/{runs}"
+                if stable != runs:
+                    note += " (errors up to where runs stopped)"
             lines.append(f"{label[:40]:40s} {cells}{note}")
     return "\n".join(lines)
 
