@@ -37,9 +37,23 @@ __all__ = [
     "number_list",
     "plain",
     "require_keys",
+    "shown",
     "text",
     "type_name",
 ]
+
+
+#: Integers longer than this many decimal digits are named by their length in messages (Python
+#: refuses to print integers of more than 4300 digits; no value in these files needs 30).
+_SHOWN_DIGITS = 30
+
+
+def shown(value: Any) -> str:
+    """``repr(value)``, except an integer of more than 30 digits, named by its length."""
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) >= 10**_SHOWN_DIGITS:
+        digits = int(abs(value).bit_length() * math.log10(2)) + 1
+        return f"an integer of about {digits} digits"
+    return repr(value)
 
 
 def type_name(value: Any) -> str:
@@ -48,6 +62,8 @@ def type_name(value: Any) -> str:
         return "a boolean"
     if value is None:
         return "nothing (null)"
+    if isinstance(value, int) and abs(value) >= 10**_SHOWN_DIGITS:
+        return shown(value)
     return f"{type(value).__name__} {value!r}"
 
 
@@ -106,7 +122,10 @@ def number(
     """
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ConfigError(f"{where}: expected a number, found {type_name(value)}")
-    found = float(value)
+    try:
+        found = float(value)
+    except OverflowError:  # an integer beyond the float range
+        raise ConfigError(f"{where}: must be finite, found {shown(value)}") from None
     if not math.isfinite(found):
         raise ConfigError(f"{where}: must be finite, found {found}")
     if minimum is not None and found < minimum:
@@ -129,9 +148,9 @@ def integer(
             f"{where}: expected an integer, found {type_name(value)}; give a whole number"
         )
     if minimum is not None and value < minimum:
-        raise ConfigError(f"{where}: must be >= {minimum}, found {value}")
+        raise ConfigError(f"{where}: must be >= {minimum}, found {shown(value)}")
     if maximum is not None and value > maximum:
-        raise ConfigError(f"{where}: must be <= {maximum}, found {value}")
+        raise ConfigError(f"{where}: must be <= {maximum}, found {shown(value)}")
     return int(value)
 
 

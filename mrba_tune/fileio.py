@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import functools
 import hashlib
 import json
 import os
@@ -242,12 +243,55 @@ def _size(size: int) -> str:
     return f"{size / (1 << 20):.3g} MB" if size >= 1 << 20 else f"{size / (1 << 10):.3g} kB"
 
 
-def _yaml_loader(text: str) -> Any:
+#: The longest integer a YAML file may hold [decimal digits]. No count, delay or rate in these
+#: files needs more than a few; Python itself refuses to convert more than 4300 digits, and the
+#: conversion of a long one is quadratic in its length.
+MAX_YAML_INTEGER_DIGITS = 30
+
+# YAML 1.2 core-schema floats with an exponent and no '.', or no exponent sign ('8.0e1', '1e6',
+# '2.5E3'): PyYAML resolves YAML 1.1, where these are strings. Read as numbers here, so a value
+# a YAML 1.2 writer emits means what it says ('.5', '1.0e+3' and '1.5' already are floats).
+_YAML12_FLOAT = r"^[-+]?(?:\.[0-9]+|[0-9][0-9_]*(?:\.[0-9_]*)?)[eE][-+]?[0-9]+$"
+
+
+@functools.lru_cache(maxsize=1)
+def strict_safe_loader() -> Any:
+    """The ``yaml.SafeLoader`` subclass every toolkit file is read with (built on first use).
+
+    Two changes to PyYAML's safe loader: YAML 1.2 exponent floats (``8.0e1``, ``1e6``) are
+    numbers, not strings; and an integer of more than :data:`MAX_YAML_INTEGER_DIGITS` digits is
+    refused (a ``yaml.constructor.ConstructorError``, reported as invalid YAML) before Python
+    converts it.
+    """
+    import re
+
     import yaml
 
+    class StrictSafeLoader(yaml.SafeLoader):
+        """``yaml.SafeLoader`` with YAML 1.2 exponent floats and bounded integers."""
+
+        def construct_yaml_int(self, node: Any) -> Any:
+            digits = sum(ch.isdigit() for ch in str(node.value))
+            if digits > MAX_YAML_INTEGER_DIGITS:
+                raise yaml.constructor.ConstructorError(
+                    None,
+                    None,
+                    f"an integer of {digits} digits (at most {MAX_YAML_INTEGER_DIGITS} are read)",
+                    node.start_mark,
+                )
+            return super().construct_yaml_int(node)
+
+    StrictSafeLoader.add_constructor("tag:yaml.org,2002:int", StrictSafeLoader.construct_yaml_int)
+    StrictSafeLoader.add_implicit_resolver(
+        "tag:yaml.org,2002:float", re.compile(_YAML12_FLOAT), list("-+0123456789.")
+    )
+    return StrictSafeLoader
+
+
+def _yaml_loader(text: str) -> Any:
     # The pure-Python loader, not libyaml's CSafeLoader: the two disagree on corner cases (tabs
     # before a colon), and the gain-file reader re-scans with the pure-Python parser.
-    return yaml.SafeLoader(text)
+    return strict_safe_loader()(text)
 
 
 def _check_nodes(loader: Any, root: Any, target: Path) -> None:

@@ -248,13 +248,14 @@ def test_runtime_controller_from_gain_file_steps_like_the_gain_set(tmp_path) -> 
     from mrba_tune.control.gains import save_gains
 
     path = tmp_path / "gains.yaml"
-    written = save_gains(paper_gains(), path)
+    written = save_gains(paper_gains(observer_input="applied"), path, actuator=_nominal_plant())
     from_file = Controller.from_gain_file(path)
     direct = Controller.from_gains(written)
     for reading in [(0.52, 0.01), (0.5, 0.03), (0.49, -0.02)]:
         assert from_file.step(reading) == direct.step(reading)
     # A hand edit (a valid value, so only the checksum can catch it) is the checksum error.
-    path.write_text(path.read_text().replace("sample_rate_hz: 200.0", "sample_rate_hz: 201.0"))
+    edited = path.read_text().replace("max_linear_speed_m_s: 2.0", "max_linear_speed_m_s: 1.9")
+    path.write_text(edited)
     with pytest.raises(GainFileChecksumError, match=r"checksum mismatch \(stored sha256:"):
         Controller.from_gain_file(path)
 
@@ -566,6 +567,14 @@ def test_the_runtime_controller_never_raises_on_any_numbers(
 # --- from_gain_file refuses a file whose claims, limits or keys are wrong ---------------------
 
 
+def _nominal_plant() -> Any:
+    """The nominal wheels behind the default drive: a real actuator for the files to record."""
+    from mrba_tune.plant.model import Plant
+    from mrba_tune.plant.robot import RobotConfig, nominal_motor_model
+
+    return Plant.build(nominal_motor_model(), RobotConfig())
+
+
 def _resign(path: Path, content: dict[str, Any]) -> Path:
     """Re-sign ``content`` by hand: SHA-256 of its key-sorted compact JSON (no checksum key)."""
     body = {key: value for key, value in content.items() if key != "checksum"}
@@ -593,8 +602,8 @@ def _resign(path: Path, content: dict[str, Any]) -> Path:
         # claims passed at a delay the gains do not survive
         (
             lambda c: (
-                c["actuator"].update(delay_samples=3),
-                c["safety"].update(delay_samples=3),
+                c["actuator"].update(delay_samples=20),  # the 'applied' input tolerates 19
+                c["safety"].update(delay_samples=20),
             ),
             UnsafeGainsError,
             "safety.passed",
@@ -605,7 +614,7 @@ def test_from_gain_file_refuses_re_signed_claims_and_limits(
     tmp_path: Path, edit: Any, error: type[Exception], field: str
 ) -> None:
     path = tmp_path / "gains.yaml"
-    save_gains(paper_gains(), path)
+    save_gains(paper_gains(observer_input="applied"), path, actuator=_nominal_plant())
     content = yaml.safe_load(path.read_text())
     edit(content)
     with pytest.raises(error, match=re.escape(field)) as caught:
@@ -616,13 +625,13 @@ def test_from_gain_file_refuses_re_signed_claims_and_limits(
 
 def test_from_gain_file_refuses_a_duplicated_key_and_forced_gains(tmp_path: Path) -> None:
     path = tmp_path / "gains.yaml"
-    save_gains(paper_gains(), path)
+    save_gains(paper_gains(observer_input="applied"), path, actuator=_nominal_plant())
     text = path.read_text()
     path.write_text(text.replace("  min_x_m: 0.15\n", "  min_x_m: 0.15\n  min_x_m: 0.05\n"))
     with pytest.raises(ConfigError, match="duplicated key 'limits.min_x_m' at line"):
         Controller.from_gain_file(path)
     unsafe = dataclasses.replace(paper_gains(), observer_form="continuous")
-    save_gains(unsafe, path, force=True, reason="bench")
+    save_gains(unsafe, path, force=True, reason="bench", actuator=_nominal_plant())
     with pytest.raises(UnsafeGainsError, match="safety.forced: .*allow_forced=True"):
         Controller.from_gain_file(path)
     with pytest.warns(ForcedGainsWarning):

@@ -24,6 +24,7 @@ from mrba_tune.control.gains import (
     GainSet,
     LegacyGainFileWarning,
     PidGains,
+    UnverifiedActuatorWarning,
     WheelParameters,
     load_gains,
     paper_gains,
@@ -42,6 +43,8 @@ from mrba_tune.export.ros2 import (
 )
 from mrba_tune.ident.motor_model import ChannelModel, MotorModel, Parameter
 from mrba_tune.plant.drive import DRIVE_PRESETS
+from mrba_tune.plant.model import Plant
+from mrba_tune.plant.robot import RobotConfig, nominal_motor_model
 
 WHEELS = WheelParameters((0.5, 0.55), (0.925, 1.0), (2.0, 0.5))
 positive = st.floats(min_value=1e-6, max_value=1e6, allow_nan=False, allow_infinity=False)
@@ -182,9 +185,24 @@ def test_strings_that_look_like_numbers_or_booleans_stay_strings(tmp_path: Path)
         assert gains_from_ros2(path).provenance["study"] == study
 
 
+def _nominal_plant() -> Plant:
+    """The nominal wheels behind the default drive: a real actuator for the files to record."""
+    return Plant.build(nominal_motor_model(), RobotConfig())
+
+
+def _bare_load(path: Path) -> GainSet:
+    """Load a file that records no real actuator, forced past the rule (tested in
+    test_gain_loader.py)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UnverifiedActuatorWarning)
+        return load_gains(path, force=True, reason="format test")
+
+
 def test_export_of_a_saved_gain_file_matches_it(tmp_path: Path) -> None:
     gains_path = tmp_path / "gains.yaml"
-    written = save_gains(paper_gains(), gains_path)
+    written = save_gains(
+        paper_gains(observer_input="applied"), gains_path, actuator=_nominal_plant()
+    )
     out = tmp_path / "params.yaml"
     result = write_ros2_parameter_file(load_gains(gains_path), out, "mrba")
     assert result.safety_summary == "passed" and not result.forced
@@ -250,7 +268,15 @@ def test_the_reader_refuses_malformed_parameter_files(tmp_path: Path) -> None:
 @pytest.fixture
 def gain_file(tmp_path: Path) -> Path:
     path = tmp_path / "gains.yaml"
-    save_gains(paper_gains(), path)
+    save_gains(paper_gains(observer_input="applied"), path, actuator=_nominal_plant())
+    return path
+
+
+@pytest.fixture
+def bare_gain_file(tmp_path: Path) -> Path:
+    """A gain file that records no drive and no wheels."""
+    path = tmp_path / "bare_gains.yaml"
+    save_gains(paper_gains(observer_input="applied"), path)
     return path
 
 
@@ -301,8 +327,9 @@ def test_cli_exit_code_4_for_unsafe_gains_and_force_with_reason(
 
 
 def test_cli_includes_the_wheel_speed_loop_of_a_motor_model(
-    gain_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    bare_gain_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
+    gain_file = bare_gain_file
     wheel = ChannelModel(
         {
             "inertia": Parameter(0.5),
@@ -343,7 +370,11 @@ def test_cli_passes_on_the_warning_of_a_forced_gain_file(
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ForcedGainsWarning)
         save_gains(
-            replace(paper_gains(), observer_form="continuous"), path, force=True, reason="r1"
+            replace(paper_gains(observer_input="applied"), observer_form="continuous"),
+            path,
+            force=True,
+            reason="r1",
+            actuator=_nominal_plant(),
         )
     out = tmp_path / "params.yaml"
     args = ["export", str(path), "--format", "ros2", "--out", str(out)]
@@ -403,7 +434,8 @@ def test_the_ros2_file_carries_the_observer_input_and_the_actuator(tmp_path: Pat
     _same_numbers(gains_from_ros2(out), load_gains(gains_path))
     # Without a recorded drive or wheels, those parameters are absent (ROS 2 has no null).
     save_gains(paper_gains(), gains_path)
-    assert main(["export", str(gains_path), "--format", "ros2", "--out", str(out)]) == 0
+    args = ["export", str(gains_path), "--format", "ros2", "--out", str(out)]
+    assert main([*args, "--force", "--reason", "format test"]) == 0
     plain = yaml.safe_load(out.read_text())["mrba_user_following"]["ros__parameters"]
     assert plain["actuator"] == {"delay_samples": 0}
     assert gains_from_ros2(out).drive is None and gains_from_ros2(out).wheels is None
@@ -427,8 +459,8 @@ def _resign(path: Path, content: dict[str, Any]) -> Path:
         (lambda c: c["limits"].update(max_angular_speed_rad_s=9.0), 3, "max_angular_speed_rad_s"),
         (
             lambda c: (
-                c["actuator"].update(delay_samples=3),
-                c["safety"].update(delay_samples=3),
+                c["actuator"].update(delay_samples=20),  # the 'applied' input tolerates 19
+                c["safety"].update(delay_samples=20),
             ),
             4,
             "safety.passed",
@@ -476,7 +508,7 @@ def test_cli_refuses_a_duplicated_key(
     assert not out.exists()
 
 
-def test_cli_writes_a_version_1_file_as_version_2(
+def test_cli_writes_a_version_1_file_as_version_3(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     gains_path = tmp_path / "gains.yaml"
@@ -484,18 +516,27 @@ def test_cli_writes_a_version_1_file_as_version_2(
     content = yaml.safe_load(gains_path.read_text())
     # The same gains as the first release laid them out.
     content["schema"] = "mrba-tune/gains/1"
-    del content["observer"]["input"], content["actuator"]
+    del content["observer"]["input"], content["actuator"], content["arm"]
+    for name in (
+        "min_distance_m",
+        "max_linear_deceleration_m_s2",
+        "max_angular_deceleration_rad_s2",
+    ):
+        del content["limits"][name]
     del (
         content["safety"]["actuator_spectral_radius"],
         content["safety"]["actuator_max_stable_delay"],
     )
     _resign(tmp_path / "v1.yaml", content)
-    out = tmp_path / "v2.yaml"
-    assert main(["export", str(tmp_path / "v1.yaml"), "--format", "gains", "--out", str(out)]) == 0
+    out = tmp_path / "v3.yaml"
+    args = ["export", str(tmp_path / "v1.yaml"), "--format", "gains", "--out", str(out)]
+    assert main(args) == 3  # no actuator given: the downgrade is not trusted
+    assert "--model" in capsys.readouterr().err and not out.exists()
+    assert main([*args, "--force", "--reason", "legacy conversion"]) == 0
     assert "mrba-tune/gains/1 gain file" in capsys.readouterr().err
     with warnings.catch_warnings():
-        warnings.simplefilter("error", LegacyGainFileWarning)  # v2 now: no warning
-        converted = load_gains(out)
-    assert yaml.safe_load(out.read_text())["schema"] == "mrba-tune/gains/2"
+        warnings.simplefilter("error", LegacyGainFileWarning)  # v3 now: no warning
+        converted = _bare_load(out)
+    assert yaml.safe_load(out.read_text())["schema"] == "mrba-tune/gains/3"
     assert converted.observer_input == "command" and converted.drive is None
     assert converted.safety.spectral_radius == content["safety"]["spectral_radius"]

@@ -26,6 +26,7 @@ from mrba_tune.control.gains import (
     LegacyGainFileWarning,
     PidGains,
     SafetyRecord,
+    UnverifiedActuatorWarning,
     WheelParameters,
     canonical_json,
     gains_checksum,
@@ -64,7 +65,8 @@ provenance_values = st.recursive(
 def gain_sets(draw: st.DrawFn) -> GainSet:
     """Any gain set the file format accepts (safe or not)."""
     rate = draw(st.sampled_from([50.0, 100.0, 200.0, 500.0, 1000.0]))
-    setpoint_x = draw(st.floats(min_value=0.2, max_value=1.5))
+    # inside the default arm's workspace, with the default protected distance above its floor
+    setpoint_x = draw(st.floats(min_value=0.46, max_value=0.8))
     controller = draw(st.sampled_from(["proposed", "pid"]))
     pid = None
     if controller == "pid":
@@ -79,7 +81,7 @@ def gain_sets(draw: st.DrawFn) -> GainSet:
         controller=controller,
         sample_rate_hz=rate,
         setpoint_x_m=setpoint_x,
-        setpoint_y_m=draw(st.floats(min_value=-0.5, max_value=0.5)),
+        setpoint_y_m=draw(st.floats(min_value=-0.15, max_value=0.15)),
         q=draw(pairs),
         r=draw(pairs),
         observer_form=draw(st.sampled_from(["discrete", "continuous"])),
@@ -88,7 +90,10 @@ def gain_sets(draw: st.DrawFn) -> GainSet:
         limits=ControllerLimits(
             draw(st.floats(min_value=0.1, max_value=2.0)),  # the hard ceilings
             draw(st.floats(min_value=0.1, max_value=3.0)),
-            draw(st.floats(min_value=0.01, max_value=setpoint_x * 0.9)),
+            draw(st.floats(min_value=0.1, max_value=0.3)),  # the floor of min_x_m
+            None,  # the default protected distance
+            draw(st.floats(min_value=0.1, max_value=3.0)),  # the deceleration ceilings
+            draw(st.floats(min_value=0.1, max_value=6.0)),
         ),
         provenance=draw(st.dictionaries(plain_text, provenance_values, max_size=4)),
         observer_input=draw(st.sampled_from(OBSERVER_INPUTS)),
@@ -103,10 +108,21 @@ def gain_sets(draw: st.DrawFn) -> GainSet:
     )
 
 
+def _load(path: Path, **kwargs: Any) -> GainSet:
+    """``load_gains`` for the tests of this file, whose files record the ideal actuator (or none):
+    forced past the actuator rule with a reason (its own tests are below)."""
+    if "actuator" not in kwargs:
+        kwargs.setdefault("force", True)
+        kwargs.setdefault("reason", "test of the file format on the ideal actuator")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UnverifiedActuatorWarning)
+        return load_gains(path, **kwargs)
+
+
 def _quiet_load(path: Path, **kwargs: Any) -> GainSet:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ForcedGainsWarning)
-        return load_gains(path, **kwargs)
+        return _load(path, **kwargs)
 
 
 @pytest.fixture
@@ -127,9 +143,9 @@ def _write(path: Path, content: dict[str, Any]) -> Path:
 def test_paper_gains_round_trip_and_read_as_the_interface_says(tmp_path: Path) -> None:
     path = tmp_path / "gains.yaml"
     written = save_gains(paper_gains(), path)
-    assert load_gains(path) == written
+    assert _load(path) == written
     content = yaml.safe_load(path.read_text())
-    assert content["schema"] == "mrba-tune/gains/2"
+    assert content["schema"] == "mrba-tune/gains/3"
     assert content["controller"] == "proposed"
     assert content["sample_rate_hz"] == 200.0
     assert content["setpoint"] == {"x_m": 0.5, "y_m": 0.0}
@@ -175,7 +191,7 @@ def test_checksum_is_the_sha256_of_the_canonical_json(saved: tuple[Path, dict[st
     path, content = saved
     stored = content.pop("checksum")
     digest = hashlib.sha256(canonical_json(content).encode()).hexdigest()
-    assert stored == "sha256:" + digest == gains_checksum(load_gains(path))
+    assert stored == "sha256:" + digest == gains_checksum(_load(path))
 
 
 @settings(max_examples=60, deadline=None)
@@ -211,7 +227,7 @@ def test_make_provenance_hashes_the_inputs(tmp_path: Path) -> None:
     assert provenance["created_utc"].endswith("Z")
     path = tmp_path / "gains.yaml"
     save_gains(replace(paper_gains(), provenance=provenance), path)
-    assert load_gains(path).provenance == provenance
+    assert _load(path).provenance == provenance
     with pytest.raises(ConfigError, match="cannot hash"):
         make_provenance(model_path=tmp_path / "missing.yaml")
 
@@ -275,8 +291,8 @@ def test_make_provenance_hashes_the_inputs(tmp_path: Path) -> None:
         ),
         (lambda c: c.update(controller="mpc"), r"controller 'mpc' is unknown"),
         (
-            lambda c: c.update(schema="mrba-tune/gains/3"),
-            r"schema is 'mrba-tune/gains/3'; this toolkit reads 'mrba-tune/gains/2'",
+            lambda c: c.update(schema="mrba-tune/gains/4"),
+            r"schema is 'mrba-tune/gains/4'; this toolkit reads 'mrba-tune/gains/3'",
         ),
         (
             lambda c: c["observer"].update(input="applyed"),
@@ -354,7 +370,7 @@ def test_each_malformed_gain_file_is_refused_with_its_reason(
     edit(content)
     _write(path, content)
     with pytest.raises(ConfigError, match=message) as caught:
-        load_gains(path)
+        _load(path)
     assert str(path) in str(caught.value)
     assert "\n" not in str(caught.value)
 
@@ -366,11 +382,11 @@ def test_pid_filter_above_nyquist_and_negative_gains_are_refused(tmp_path: Path)
     content = yaml.safe_load(path.read_text())
     content["pid"]["derivative_filter_hz"] = 100.0
     with pytest.raises(ConfigError, match=r"below the Nyquist frequency 100.0 Hz"):
-        load_gains(_write(path, content))
+        _load(_write(path, content))
     content["pid"]["derivative_filter_hz"] = 20.0
     content["pid"]["ki"] = [-1.0, 0.0]
     with pytest.raises(ConfigError, match=r"pid.ki\[0\]: must be >= 0, found -1"):
-        load_gains(_write(path, content))
+        _load(_write(path, content))
 
 
 def test_a_hand_edited_file_fails_its_checksum_and_says_how_to_fix_it(
@@ -380,11 +396,11 @@ def test_a_hand_edited_file_fails_its_checksum_and_says_how_to_fix_it(
     text = path.read_text().replace("max_linear_speed_m_s: 2.0", "max_linear_speed_m_s: 1.5")
     path.write_text(text)
     with pytest.raises(GainFileChecksumError, match="checksum mismatch") as caught:
-        load_gains(path)
+        _load(path)
     assert "mrba-tune tune" in str(caught.value)
     assert "--accept-edits" in str(caught.value)
     # Re-reading without the checksum shows the edit is otherwise valid.
-    assert load_gains(path, verify_checksum=False).limits.max_linear_speed_m_s == 1.5
+    assert _load(path, verify_checksum=False).limits.max_linear_speed_m_s == 1.5
 
 
 def test_an_equal_value_written_differently_keeps_the_checksum(
@@ -392,7 +408,7 @@ def test_an_equal_value_written_differently_keeps_the_checksum(
 ) -> None:
     path, _ = saved
     path.write_text(path.read_text().replace("sample_rate_hz: 200.0", "sample_rate_hz: 200"))
-    assert load_gains(path).sample_rate_hz == 200.0
+    assert _load(path).sample_rate_hz == 200.0
 
 
 @pytest.mark.parametrize(
@@ -416,7 +432,7 @@ def test_yaml_tags_and_anchors_are_refused(
     path, _ = saved
     path.write_text(path.read_text().replace("sample_rate_hz: 200.0", replacement))
     with pytest.raises(ConfigError, match=message):
-        load_gains(path)
+        _load(path)
 
 
 def test_yaml_aliases_are_refused(saved: tuple[Path, dict[str, Any]]) -> None:
@@ -424,15 +440,15 @@ def test_yaml_aliases_are_refused(saved: tuple[Path, dict[str, Any]]) -> None:
     text = path.read_text().replace("x_m: 0.5", "x_m: &x 0.5").replace("y_m: 0.0", "y_m: *x")
     path.write_text(text)
     with pytest.raises(ConfigError, match="aliases/anchors are not allowed"):
-        load_gains(path)
+        _load(path)
 
 
 def test_a_missing_or_non_mapping_file_is_a_config_error(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="file not found"):
-        load_gains(tmp_path / "none.yaml")
+        _load(tmp_path / "none.yaml")
     (tmp_path / "list.yaml").write_text("- 1\n")
     with pytest.raises(ConfigError, match="expected a mapping, found list"):
-        load_gains(tmp_path / "list.yaml")
+        _load(tmp_path / "list.yaml")
 
 
 # --- safety: refusal, --force and its record ----------------------------------------------------
@@ -467,7 +483,7 @@ def test_forced_gains_are_recorded_and_load_with_a_loud_warning(tmp_path: Path) 
     assert content["safety"]["passed"] is False
     assert content["safety"]["reason"] == "bench test without a user"
     with pytest.warns(ForcedGainsWarning, match="FAILED the safety check.*bench test"):
-        loaded = load_gains(path)
+        loaded = _load(path)
     assert loaded == written and loaded.observer_form == "continuous"
 
 
@@ -475,7 +491,7 @@ def test_force_on_safe_gains_records_nothing_forced(tmp_path: Path) -> None:
     path = tmp_path / "gains.yaml"
     written = save_gains(paper_gains(), path, force=True, reason="habit")
     assert written.safety == replace(written.safety, forced=False, passed=True, reason="")
-    assert load_gains(path) == written
+    assert _load(path) == written
 
 
 def test_a_file_claiming_to_be_safe_but_failing_the_check_is_refused(tmp_path: Path) -> None:
@@ -485,7 +501,7 @@ def test_a_file_claiming_to_be_safe_but_failing_the_check_is_refused(tmp_path: P
     )
     write_gain_file(replace(unsafe, safety=SafetyRecord()), path)
     with pytest.raises(UnsafeGainsError, match="says its gains passed.*fails"):
-        load_gains(path)
+        _load(path)
 
 
 def test_malformed_in_memory_gains_are_a_config_error_before_any_check(tmp_path: Path) -> None:
@@ -548,7 +564,7 @@ def test_the_actuator_section_round_trips_and_the_check_uses_it(tmp_path: Path) 
     assert safety["delay_samples"] == 0 and safety["actuator_included"] is True
     assert safety["spectral_radius"] == pytest.approx(_paper_loop_radius(0), abs=1e-12)
     assert isinstance(safety["actuator_spectral_radius"], float)
-    loaded = load_gains(path)
+    loaded = _load(path)
     assert loaded == written
     assert (loaded.drive, loaded.wheels, loaded.delay_samples) == (
         DRIVE_PRESETS["paper"],
@@ -580,11 +596,11 @@ def test_the_margin_floor_cannot_be_lowered(tmp_path: Path) -> None:
     assert content["safety"]["margin"] == SAFETY_MARGIN_FLOOR == 0.005
     content["safety"]["margin"] = 0.0001
     with pytest.raises(ConfigError, match=r"safety.margin = 0.0001 is below the floor 0.005"):
-        load_gains(_resign(path, content))
+        _load(_resign(path, content))
     # A file may raise it: at 0.08 the paper's radius 0.9293 > 0.92 fails, so the file is unsafe.
     content["safety"]["margin"] = 0.08
     with pytest.raises(UnsafeGainsError, match=r"0.9293 > 0.9200"):
-        load_gains(_resign(path, content))
+        _load(_resign(path, content))
 
 
 @pytest.mark.parametrize(
@@ -640,7 +656,7 @@ def test_edited_and_re_signed_safety_claims_are_refused(
     edit(content)
     _resign(path, content)
     with pytest.raises(error, match=message) as caught:
-        load_gains(path)
+        _load(path)
     assert not isinstance(caught.value, GainFileChecksumError)
     assert str(path) in str(caught.value) and "\n" not in str(caught.value)
 
@@ -652,13 +668,13 @@ def test_a_forced_file_re_signed_as_passed_is_refused_as_unsafe(tmp_path: Path) 
     content["safety"].update(passed=True, forced=False)
     del content["safety"]["reason"]
     with pytest.raises(UnsafeGainsError, match=r"safety.passed: .*observer \(continuous form\)"):
-        load_gains(_resign(path, content))
+        _load(_resign(path, content))
     # ... and a file whose gains pass cannot claim to have failed either.
     save_gains(paper_gains(), path)
     content = yaml.safe_load(path.read_text())
     content["safety"].update(passed=False, forced=True, reason="r")
     with pytest.raises(ConfigError, match=r"says its gains failed .* recomputed check passes"):
-        load_gains(_resign(path, content))
+        _load(_resign(path, content))
 
 
 def test_an_edited_recorded_drive_is_caught_by_the_recomputed_check(tmp_path: Path) -> None:
@@ -667,10 +683,10 @@ def test_an_edited_recorded_drive_is_caught_by_the_recomputed_check(tmp_path: Pa
     content = yaml.safe_load(path.read_text())
     content["actuator"]["drive"]["bandwidth_rad_s"] = 30.0  # what the file was not checked for
     with pytest.raises(UnsafeGainsError, match="wheel-speed loop"):
-        load_gains(_resign(path, content))
+        _load(_resign(path, content))
     content["actuator"]["drive"]["bandwidth_rad_s"] = 100.0  # safe, but not what was claimed
     with pytest.raises(ConfigError, match=r"safety.actuator_spectral_radius = .* differs"):
-        load_gains(_resign(path, content))
+        _load(_resign(path, content))
 
 
 @pytest.mark.parametrize(
@@ -692,7 +708,7 @@ def test_a_duplicated_key_is_refused_naming_the_key(
     path.write_text(edited)
     pattern = rf"duplicated key '([a-z_]+\.)?{key}' at line {line + 1}"
     with pytest.raises(ConfigError, match=pattern) as caught:
-        load_gains(path)
+        _load(path)
     assert "\n" not in str(caught.value) and str(path) in str(caught.value)
 
 
@@ -711,7 +727,7 @@ def test_the_gain_file_loader_refuses_duplicated_keys_on_its_own(
     path.write_text(text.replace("  y_m: 0.0\n", "  y_m: 0.0\n  y_m: 0.3\n", 1))
     line = path.read_text().splitlines().index("  y_m: 0.3") + 1
     with pytest.raises(ConfigError, match=rf"duplicated key 'y_m' at line {line}: a gain file"):
-        load_gains(path)
+        _load(path)
 
 
 def _v1_content() -> dict[str, Any]:
@@ -740,8 +756,8 @@ def _v1_content() -> dict[str, Any]:
 
 def test_a_version_1_file_loads_by_the_documented_rule(tmp_path: Path) -> None:
     path = _resign(tmp_path / "v1.yaml", _v1_content())
-    with pytest.warns(LegacyGainFileWarning, match="observer.input = command.*ideal actuator"):
-        gains = load_gains(path)
+    with pytest.warns(LegacyGainFileWarning, match="observer.input = command.*no actuator recorded"):
+        gains = _load(path)
     assert gains.observer_input == "command"
     assert (gains.delay_samples, gains.drive, gains.wheels) == (1, None, None)
     assert gains.q == (200.0, 200.0) and gains.safety.spectral_radius == _paper_loop_radius(1)
@@ -752,11 +768,11 @@ def test_a_version_1_file_loads_by_the_documented_rule(tmp_path: Path) -> None:
         pytest.raises(ConfigError, match="safety.spectral_radius = 0.8 differs"),
         pytest.warns(LegacyGainFileWarning),
     ):
-        load_gains(_resign(path, content))
+        _load(_resign(path, content))
     path.write_text(path.read_text().replace("min_x_m: 0.15", "min_x_m: 0.2"))
     with pytest.raises(GainFileChecksumError, match="checksum mismatch"):
-        load_gains(path)
+        _load(path)
     content = _v1_content()
     content["observer"]["input"] = "applied"  # v1 had no such key
     with pytest.raises(ConfigError, match="observer: unknown key 'input'"):
-        load_gains(_resign(path, content))
+        _load(_resign(path, content))

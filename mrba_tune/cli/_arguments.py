@@ -170,3 +170,25 @@ def add_time_unit_argument(parser: argparse.ArgumentParser) -> None:
         help="unit of the drive logs' time column (default %(default)s); a log whose sample "
         "rate is implausible in this unit is refused, naming the unit that fits",
     )
+
+
+def add_gain_force_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--force --reason TEXT``: load a gain file that records no real actuator without
+    ``--model`` (the load rule of :func:`mrba_tune.control.gains.load_gains`)."""
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="load a gain file that records no real drive and wheels (or a mrba-tune/gains/1 or "
+        "/2 file) without --model; its safety check then runs on the ideal actuator only",
+    )
+    parser.add_argument("--reason", metavar="TEXT", help="why --force (shown in the warning)")
+
+
+def force_reason_error(args: argparse.Namespace, command: str) -> str | None:
+    """The usage error of an inconsistent ``--force``/``--reason`` pair, or None."""
+    force, reason = getattr(args, "force", False), getattr(args, "reason", None)
+    if force and not (reason and reason.strip()):
+        return f"{command}: --force needs --reason TEXT"
+    if reason and not force:
+        return f"{command}: --reason is only used with --force"
+    return None

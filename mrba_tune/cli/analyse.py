@@ -35,6 +35,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from mrba_tune.cli._arguments import add_gain_force_arguments, force_reason_error
+
 HELP = "linear stability analysis: observer poles, spectral radius, delay margin, robustness map"
 
 
@@ -55,16 +57,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--json", metavar="OUT", help="write the analysis as JSON here")
     parser.add_argument("--report", metavar="DIR", help="write analysis.html/.pdf here")
+    add_gain_force_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
     """Parse -> :func:`mrba_tune.control.stage.analyse_stage` -> print the analysis."""
+    from mrba_tune.cli import usage_error
     from mrba_tune.control.stage import analyse_stage
     from mrba_tune.report.provenance import command_line
 
+    problem = force_reason_error(args, "analyse")
+    if problem:
+        return usage_error(problem)
     done = analyse_stage(
         args.gains,
         model=args.model,
+        force=args.force,
+        reason=args.reason,
         settings=args.settings,
         json_path=args.json,
         report_dir=args.report,

@@ -15,6 +15,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from mrba_tune.cli._arguments import add_gain_force_arguments, force_reason_error
+
 HELP = "paper's conditions, then one change at a time: paper gains and PID (README table)"
 
 
@@ -42,12 +44,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--settings", metavar="FILE", help="robot and arm settings (YAML)")
     parser.add_argument("--json", metavar="OUT.json", help="write the rows as JSON")
+    add_gain_force_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
     """Parse -> :func:`mrba_tune.sim.stage.conditions_stage` -> print the table."""
+    from mrba_tune.cli import usage_error
     from mrba_tune.sim.stage import conditions_stage
 
+    problem = force_reason_error(args, "conditions")
+    if problem:
+        return usage_error(problem)
     done = conditions_stage(
         args.model,
         args.stepping,
@@ -57,6 +64,8 @@ def run(args: argparse.Namespace) -> int:
         settings=args.settings,
         json_path=args.json,
         progress=lambda name: print(f"conditions: {name}", file=sys.stderr, flush=True),
+        force=args.force,
+        reason=args.reason,
     )
     print(done.markdown)
     if done.json_path is not None:

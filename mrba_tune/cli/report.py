@@ -28,7 +28,11 @@ import argparse
 import shlex
 import sys
 
-from mrba_tune.cli._arguments import add_log_arguments
+from mrba_tune.cli._arguments import (
+    add_gain_force_arguments,
+    add_log_arguments,
+    force_reason_error,
+)
 
 HELP = "rebuild HTML and PDF reports from result files (no recomputation)"
 
@@ -55,6 +59,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--stem", metavar="NAME", help="output file name without extension")
     add_log_arguments(parser)
+    add_gain_force_arguments(parser)
 
 
 def _command(args: argparse.Namespace) -> str:
@@ -75,8 +80,12 @@ def _command(args: argparse.Namespace) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Parse -> :func:`mrba_tune.report.stage.report_stage` -> print where the report went."""
+    from mrba_tune.cli import usage_error
     from mrba_tune.report.stage import report_stage
 
+    problem = force_reason_error(args, "report")
+    if problem:
+        return usage_error(problem)
     done = report_stage(
         args.files,
         args.out,
@@ -86,6 +95,8 @@ def run(args: argparse.Namespace) -> int:
         stem=args.stem,
         column_map=dict(args.map),
         counts_per_rev=args.counts_per_rev,
+        force=args.force,
+        reason=args.reason,
     )
     for message in done.warnings:
         print(f"mrba-tune report: {message}", file=sys.stderr)

@@ -24,7 +24,9 @@ import json
 import sys
 
 from mrba_tune.cli._arguments import (
+    add_gain_force_arguments,
     add_trajectory_arguments,
+    force_reason_error,
     non_negative_int,
     positive_int,
     trajectory_options,
@@ -127,14 +129,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="closed-loop implementation: compiled (numba; default) or reference (the numpy "
         "loop it is tested against; same results, a few hundred times slower)",
     )
+    add_gain_force_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
     """Parse -> :func:`mrba_tune.sim.stage.simulate_stage` -> print what it wrote."""
+    from mrba_tune.cli import usage_error
     from mrba_tune.progress import Progress
     from mrba_tune.report.provenance import command_line
     from mrba_tune.sim.stage import simulate_stage
 
+    problem = force_reason_error(args, "simulate")
+    if problem:
+        return usage_error(problem)
     with Progress("simulate") as progress:
         done = simulate_stage(
             args.model,
@@ -159,6 +166,8 @@ def run(args: argparse.Namespace) -> int:
             pid_training=args.pid_training or (),
             pid_gains=args.pid_gains,
             engine=args.engine,
+            force=args.force,
+            reason=args.reason,
         )
     for line in done.summary_lines:
         print(line, file=sys.stderr)

@@ -559,6 +559,9 @@ class Controller:
         arm: ArmGeometry | None = None,
         *,
         allow_forced: bool = False,
+        actuator: Any = None,
+        force: bool = False,
+        reason: str | None = None,
     ) -> Controller:
         """Load a gain file, recompute its safety check, then build the controller.
 
@@ -569,6 +572,11 @@ class Controller:
         differ from the recomputation is refused (``ConfigError``, exit code 3), one that
         claims to pass but fails (``UnsafeGainsError``, exit code 4). Gains that were forced
         past the check are refused too (``UnsafeGainsError``) unless ``allow_forced``.
+
+        ``actuator``, ``force`` and ``reason`` are :func:`~mrba_tune.control.gains.load_gains`'s:
+        a file that records no real drive and wheels (or a version 1 or 2 file) loads only with
+        the robot's actual actuator, or forced with a reason. ``arm`` defaults to the geometry
+        the gain file records.
         """
         import warnings
 
@@ -577,7 +585,7 @@ class Controller:
 
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            gains = load_gains(path)
+            gains = load_gains(path, actuator=actuator, force=force, reason=reason)
         if gains.safety.forced and not allow_forced:
             raise UnsafeGainsError(
                 f"{path}: safety.forced: these gains failed the safety check and were written "
@@ -587,7 +595,7 @@ class Controller:
         for item in caught:
             if not issubclass(item.category, ForcedGainsWarning) or allow_forced:
                 warnings.warn_explicit(item.message, item.category, item.filename, item.lineno)
-        return cls(gains, arm)
+        return cls(gains, arm if arm is not None else gains.arm)
 
     @property
     def sample_period_s(self) -> float:

@@ -16,7 +16,7 @@ Observer forms (DESIGN.md):
 
 with e = x_hat - x (the paper's e_1, e_2).
 
-The gain file (schema ``mrba-tune/gains/2``, YAML) is the one artefact that reaches the robot.
+The gain file (schema ``mrba-tune/gains/3``, YAML) is the one artefact that reaches the robot.
 :func:`save_gains` writes it atomically, only after the gain set passed the safety check
 (:func:`recheck_safety`; or was forced, with a reason recorded in the file), with a SHA-256
 checksum over its canonical content; :func:`load_gains` validates every key, type, range and the
@@ -24,14 +24,18 @@ checksum, so a hand-edited or corrupted file is refused, and then recomputes the
 from the gains and the actuator the file records: the file's own claims are checked, never
 trusted. Layout::
 
-    schema: mrba-tune/gains/2
+    schema: mrba-tune/gains/3
     controller: proposed                 # or pid
     sample_rate_hz: 200.0
     setpoint: {x_m: 0.5, y_m: 0.0}
     lqr: {Q: [q_x, q_y], R: [r_x, r_y], K: [k_x, k_y]}      # K = sqrt(Q / R) per axis
     observer: {form: discrete, beta: [beta_1, beta_2, beta_3, beta_4], input: applied}
     pid: {kp: [..], ki: [..], kd: [..], derivative_filter_hz: ..}   # only when controller: pid
-    limits: {max_linear_speed_m_s: .., max_angular_speed_rad_s: .., min_x_m: ..}
+    limits: {max_linear_speed_m_s: .., max_angular_speed_rad_s: .., min_x_m: ..,
+             min_distance_m: ..,                 # protected distance |p| [m]
+             max_linear_deceleration_m_s2: .., max_angular_deceleration_rad_s2: ..}
+             # (+ min_distance_reason when min_distance_m is below its floor, with --force)
+    arm: {joint_spacing_m: .., belt_width_m: .., min_slider_m: .., ...}  # ArmGeometry
     actuator:                            # what the gains were checked against
       delay_samples: 0                   # computation delay; 'applied' is delayed by it
       drive: {preset: .., kind: .., rate_hz: .., bandwidth_rad_s: .., speed_estimate: ..,
@@ -45,7 +49,16 @@ trusted. Layout::
 
 What the loader refuses (exit code 3, one line naming the field): duplicated YAML keys (this
 module's own loader checks them, whatever the shared YAML reader does), tags, anchors, unknown
-or missing keys, speed limits above the hard ceilings
+or missing keys, integers of more than 30 digits, values above their documented maxima
+(:data:`mrba_tune.plant.robot.MAX_DELAY_SAMPLES`, the controller rate range
+:data:`~mrba_tune.plant.robot.MIN_CONTROLLER_RATE_HZ`-
+:data:`~mrba_tune.plant.robot.MAX_CONTROLLER_RATE_HZ`,
+:data:`mrba_tune.plant.drive.MAX_DRIVE_RATE_HZ`,
+:data:`~mrba_tune.plant.drive.MAX_DRIVE_PERIODS_PER_SAMPLE`, :data:`MAX_EXTRA_DELAY_SAMPLES`),
+a set-point outside the arm's workspace, ``min_x_m`` below :data:`MIN_X_FLOOR_M`,
+``min_distance_m`` below :data:`MIN_DISTANCE_FLOOR_M` without a recorded reason,
+deceleration limits above :data:`MAX_LINEAR_DECELERATION_CEILING_M_S2` and
+:data:`MAX_ANGULAR_DECELERATION_CEILING_RAD_S2`, speed limits above the hard ceilings
 :data:`mrba_tune.plant.robot.MAX_LINEAR_SPEED_CEILING_M_S` and
 :data:`~mrba_tune.plant.robot.MAX_ANGULAR_SPEED_CEILING_RAD_S`, a ``safety.margin`` below
 :data:`SAFETY_MARGIN_FLOOR`, and safety claims (``spectral_radius``, ``max_stable_delay`` and
@@ -53,13 +66,21 @@ their actuator counterparts, ``actuator_included``, ``delay_samples``) that diff
 recomputed check. A file that claims ``passed`` but fails the recomputed check is refused with
 exit code 4.
 
-Version 1 files (``mrba-tune/gains/1``) still load, by this rule (with a
-:class:`LegacyGainFileWarning`): v1 controllers fed the LESO the computed v, so
-``observer.input`` is ``command``; no actuator was recorded, so ``drive`` and ``wheels`` are
-None and the safety check is recomputed with the ideal actuator at the safety record's
-``delay_samples`` (which becomes the controller's delay). Their checksum is verified over the
-file's content as written. ``mrba-tune export OLD.yaml --format gains --out NEW.yaml`` writes
-them as version 2.
+**The loader trusts no downgrade.** A file without a real recorded actuator (``actuator.drive``
+or ``actuator.wheels`` null, or an ``ideal`` drive), and any version 1 or 2 file, loads only
+with the robot's actual actuator (``--model MODEL.yaml`` on every command that loads gains,
+``actuator=`` in :func:`load_gains`) or with ``--force --reason TEXT``; otherwise exit code 3
+naming what is missing. Where the file records an actuator and one is given, they must agree,
+and the check is recomputed with the given one (:func:`load_gains`).
+
+Version 1 and 2 files (``mrba-tune/gains/1``, ``/2``) still load by that rule, with a
+:class:`LegacyGainFileWarning`. Version 2 has no ``arm`` (the default
+:class:`~mrba_tune.plant.arm.ArmGeometry` is used) and only the first three limits (the others
+take their defaults). Version 1 controllers fed the LESO the computed v, so
+``observer.input`` is ``command``; no actuator was recorded, so the safety record's
+``delay_samples`` becomes the controller's delay. Their checksum is verified over the file's
+content as written. ``mrba-tune export OLD.yaml --format gains --model MODEL.yaml --out
+NEW.yaml`` writes them as version 3, with that actuator recorded.
 """
 
 from __future__ import annotations
@@ -82,7 +103,9 @@ from mrba_tune.control.kinds import OBSERVER_INPUTS as OBSERVER_INPUTS
 from mrba_tune.control.pid_section import PidGains as PidGains
 from mrba_tune.control.stability import check_gains
 from mrba_tune.errors import ConfigError, UnsafeGainsError, reject_unknown_keys
+from mrba_tune.plant.arm import ArmGeometry
 from mrba_tune.plant.drive import DriveModel
+from mrba_tune.plant.robot import check_controller_rate, check_delay_samples
 
 if TYPE_CHECKING:
     from collections.abc import Iterable, Mapping, Sequence
@@ -90,9 +113,44 @@ if TYPE_CHECKING:
     from mrba_tune.control.stability import SafetyReport
     from mrba_tune.plant.model import Plant
 
-SCHEMA = "mrba-tune/gains/2"
-#: The first gain-file version, still read (module docstring: the load rule).
+SCHEMA = "mrba-tune/gains/3"
+#: The earlier gain-file versions, still read (module docstring: the load rule).
+SCHEMA_V2 = "mrba-tune/gains/2"
 SCHEMA_V1 = "mrba-tune/gains/1"
+#: The floor of ``limits.min_x_m`` [m]. Feedback linearisation divides by x (w_r = (k_y e_y +
+#: d_hat_y) / x): at 0.10 m a 1 cm lateral error already asks 1.4 rad/s of the paper's gains,
+#: and the default arm (sliders >= 0.25 m at most 1.1 rad off axis) cannot place the pelvis
+#: closer than 0.25 cos(1.1) = 0.11 m ahead of its joints.
+MIN_X_FLOOR_M = 0.10
+#: The floor of ``limits.min_distance_m`` [m] (the protected distance): below it only with
+#: ``--force --reason``. 0.35 m is the belt width of the default arm (0.36 m) less a centimetre:
+#: closer than that the base's front is at the person's legs.
+MIN_DISTANCE_FLOOR_M = 0.35
+#: The default protected distance is the set-point distance less this clearance [m].
+MIN_DISTANCE_CLEARANCE_M = 0.1
+#: Controlled-stop decelerations: the ceilings a gain file may set [m/s^2, rad/s^2] and the
+#: defaults. Powered-wheelchair practice (ISO 7176-3 braking tests, ISO 7176-14 control
+#: systems) and ISO 13482 for personal-care robots leave the figure to the risk assessment; we
+#: choose conservatively: 1.0 m/s^2 (about 0.1 g, the braking of a comfortable wheelchair stop
+#: and below the 1.5-2 m/s^2 fore-aft pelvis accelerations of a person's own gait, so a
+#: stop never pulls harder than walking does; from 1 m/s the base is at rest in 1 s and 0.5 m),
+#: and 2.0 rad/s^2 (0.56 m/s^2 at the 0.28 m half-track: the wheels then decelerate less than in
+#: the linear stop). The ceilings 3 m/s^2 and 6 rad/s^2 are the issue's hard limits.
+MAX_LINEAR_DECELERATION_CEILING_M_S2 = 3.0
+MAX_ANGULAR_DECELERATION_CEILING_RAD_S2 = 6.0
+DEFAULT_LINEAR_DECELERATION_M_S2 = 1.0
+DEFAULT_ANGULAR_DECELERATION_RAD_S2 = 2.0
+#: The largest extra delay [samples] the safety record may ask the loop to tolerate (the
+#: ``delay_robustness`` check runs one analysis per sample of it).
+MAX_EXTRA_DELAY_SAMPLES = 50
+#: Relative tolerance of a given actuator's wheel parameters against the recorded ones: the
+#: same model file reproduces them to the last digit; a re-identified one differs by far more.
+WHEEL_MATCH_TOLERANCE = 1e-9
+_NEW_LIMITS = (
+    "min_distance_m",
+    "max_linear_deceleration_m_s2",
+    "max_angular_deceleration_rad_s2",
+)
 OBSERVER_KEYS = ("form", "beta", "input")
 CHECKSUM_PREFIX = "sha256:"
 #: Relative tolerance of the stored K against sqrt(Q / R).
@@ -124,7 +182,11 @@ class ForcedGainsWarning(UserWarning):
 
 
 class LegacyGainFileWarning(UserWarning):
-    """Loading a version 1 gain file, read by the documented rule (module docstring)."""
+    """Loading a version 1 or 2 gain file, read by the documented rule (module docstring)."""
+
+
+class UnverifiedActuatorWarning(UserWarning):
+    """Loading, with ``force`` and a reason, a gain file that records no real actuator."""
 
 
 class GainFileChecksumError(ConfigError):
@@ -138,32 +200,63 @@ def lqr_gain(q: float, r: float) -> float:
 
 @dataclass(frozen=True)
 class ControllerLimits:
-    """Limits the runtime controller enforces on its output and input."""
+    """Limits the runtime controller enforces on its output and input.
+
+    ``min_distance_m`` is the protected distance |p| [m] inside which the base must not close on
+    the person (None: the default from the set-point, :func:`default_min_distance`, filled in
+    by :class:`GainSet`). A value below :data:`MIN_DISTANCE_FLOOR_M` needs
+    ``min_distance_reason`` (written by ``--force --reason``). The decelerations [m/s^2, rad/s^2]
+    bound a controlled stop; defaults :data:`DEFAULT_LINEAR_DECELERATION_M_S2` and
+    :data:`DEFAULT_ANGULAR_DECELERATION_RAD_S2`, ceilings
+    :data:`MAX_LINEAR_DECELERATION_CEILING_M_S2` and
+    :data:`MAX_ANGULAR_DECELERATION_CEILING_RAD_S2`.
+    """
 
     max_linear_speed_m_s: float = 2.0
     max_angular_speed_rad_s: float = 3.0
     min_x_m: float = 0.15  # feedback linearisation divides by x; refuse to act below this
+    min_distance_m: float | None = None
+    max_linear_deceleration_m_s2: float = DEFAULT_LINEAR_DECELERATION_M_S2
+    max_angular_deceleration_rad_s2: float = DEFAULT_ANGULAR_DECELERATION_RAD_S2
+    min_distance_reason: str = ""
 
     def to_dict(self) -> dict[str, Any]:
-        return {
+        out: dict[str, Any] = {
             "max_linear_speed_m_s": float(self.max_linear_speed_m_s),
             "max_angular_speed_rad_s": float(self.max_angular_speed_rad_s),
             "min_x_m": float(self.min_x_m),
+            "min_distance_m": None if self.min_distance_m is None else float(self.min_distance_m),
+            "max_linear_deceleration_m_s2": float(self.max_linear_deceleration_m_s2),
+            "max_angular_deceleration_rad_s2": float(self.max_angular_deceleration_rad_s2),
         }
+        if self.min_distance_reason:
+            out["min_distance_reason"] = self.min_distance_reason
+        return out
 
     @classmethod
-    def from_dict(cls, data: Any, where: str) -> ControllerLimits:
+    def from_dict(cls, data: Any, where: str, schema: str = SCHEMA) -> ControllerLimits:
+        """Validate a limits section (v1 and v2 files have the first three limits only; the
+        others then take their defaults)."""
         mapping = checks.mapping(data, where)
-        names = ("max_linear_speed_m_s", "max_angular_speed_rad_s", "min_x_m")
-        checks.exact_keys(mapping, names, where)
-        values = [checks.number(mapping[name], f"{where}.{name}", above=0.0) for name in names]
-        limits = cls(*values)
+        names: tuple[str, ...] = ("max_linear_speed_m_s", "max_angular_speed_rad_s", "min_x_m")
+        if schema == SCHEMA:
+            names = (*names, *_NEW_LIMITS)
+            checks.check_keys(mapping, (*names, "min_distance_reason"), where, required=names)
+        else:
+            checks.exact_keys(mapping, names, where)
+        values = {
+            name: checks.number(mapping[name], f"{where}.{name}", above=0.0) for name in names
+        }
+        reason = mapping.get("min_distance_reason", "")
+        if "min_distance_reason" in mapping:
+            reason = checks.text(reason, f"{where}.min_distance_reason").strip()
+        limits = cls(**values, min_distance_reason=reason)
         limits.check_ceilings(where)
         return limits
 
     def check_ceilings(self, where: str) -> None:
-        """Refuse speed limits above the hard ceilings of :mod:`mrba_tune.plant.robot`
-        (:class:`ConfigError` naming the field)."""
+        """Refuse speed and deceleration limits above their hard ceilings, and ``min_x_m``
+        below :data:`MIN_X_FLOOR_M` (:class:`ConfigError` naming the field)."""
         from mrba_tune.plant.robot import (
             MAX_ANGULAR_SPEED_CEILING_RAD_S,
             MAX_LINEAR_SPEED_CEILING_M_S,
@@ -176,6 +269,16 @@ class ControllerLimits:
                 self.max_angular_speed_rad_s,
                 MAX_ANGULAR_SPEED_CEILING_RAD_S,
             ),
+            (
+                "max_linear_deceleration_m_s2",
+                self.max_linear_deceleration_m_s2,
+                MAX_LINEAR_DECELERATION_CEILING_M_S2,
+            ),
+            (
+                "max_angular_deceleration_rad_s2",
+                self.max_angular_deceleration_rad_s2,
+                MAX_ANGULAR_DECELERATION_CEILING_RAD_S2,
+            ),
         )
         for name, value, ceiling in ceilings:
             if not value <= ceiling:
@@ -183,6 +286,23 @@ class ControllerLimits:
                     f"{where}.{name} = {value} is above the hard ceiling {ceiling} that the "
                     "toolkit enforces behind a person with poor balance; lower it"
                 )
+        for name, value in (
+            ("max_linear_deceleration_m_s2", self.max_linear_deceleration_m_s2),
+            ("max_angular_deceleration_rad_s2", self.max_angular_deceleration_rad_s2),
+        ):
+            if not value > 0:
+                raise ConfigError(f"{where}.{name} = {value} must be > 0")
+        if not self.min_x_m >= MIN_X_FLOOR_M:
+            raise ConfigError(
+                f"{where}.min_x_m = {self.min_x_m} is below the floor {MIN_X_FLOOR_M} m "
+                "(feedback linearisation divides by x, and the arm cannot reach closer); raise it"
+            )
+
+
+def default_min_distance(setpoint_x_m: float, setpoint_y_m: float, min_x_m: float) -> float:
+    """The default protected distance [m]: the set-point distance |(x_d, y_d)| minus
+    :data:`MIN_DISTANCE_CLEARANCE_M`, never below ``min_x_m``."""
+    return max(math.hypot(setpoint_x_m, setpoint_y_m) - MIN_DISTANCE_CLEARANCE_M, min_x_m)
 
 
 @dataclass(frozen=True)
@@ -268,12 +388,13 @@ class SafetyRecord:
             passed=passed,
             forced=forced,
             reason=str(reason) if forced else "",
-            delay_samples=checks.integer(
-                mapping["delay_samples"], f"{where}.delay_samples", minimum=0
-            ),
+            delay_samples=check_delay_samples(mapping["delay_samples"], f"{where}.delay_samples"),
             margin=_margin(mapping["margin"], f"{where}.margin"),
             extra_delay_samples=checks.integer(
-                mapping["extra_delay_samples"], f"{where}.extra_delay_samples", minimum=0
+                mapping["extra_delay_samples"],
+                f"{where}.extra_delay_samples",
+                minimum=0,
+                maximum=MAX_EXTRA_DELAY_SAMPLES,
             ),
             actuator_included=checks.boolean(
                 mapping["actuator_included"], f"{where}.actuator_included"
@@ -324,7 +445,8 @@ _TOP_LEVEL_KEYS_V1 = (
     "provenance",
     "checksum",
 )
-_TOP_LEVEL_KEYS = (*_TOP_LEVEL_KEYS_V1[:8], "actuator", *_TOP_LEVEL_KEYS_V1[8:])
+_TOP_LEVEL_KEYS_V2 = (*_TOP_LEVEL_KEYS_V1[:8], "actuator", *_TOP_LEVEL_KEYS_V1[8:])
+_TOP_LEVEL_KEYS = (*_TOP_LEVEL_KEYS_V1[:8], "arm", "actuator", *_TOP_LEVEL_KEYS_V1[8:])
 _WHEEL_NAMES = ("inertia", "input_gain", "viscous_friction")
 
 
@@ -410,6 +532,19 @@ class GainSet:
     drive: DriveModel | None = None
     # The linear wheel parameters the drive analysis needs (None: made without a motor model).
     wheels: WheelParameters | None = None
+    # The arm the set-point must be reachable with (v1/v2 files: the default geometry).
+    arm: ArmGeometry = field(default_factory=ArmGeometry)
+
+    def __post_init__(self) -> None:
+        # The protected distance defaults from the set-point (ControllerLimits cannot know it).
+        if isinstance(self.limits, ControllerLimits) and self.limits.min_distance_m is None:
+            try:
+                distance = default_min_distance(
+                    float(self.setpoint_x_m), float(self.setpoint_y_m), float(self.limits.min_x_m)
+                )
+            except (TypeError, ValueError):
+                return  # not numbers: check_gain_set names the field
+            object.__setattr__(self, "limits", replace(self.limits, min_distance_m=distance))
 
     @property
     def k(self) -> tuple[float, float]:
@@ -442,6 +577,7 @@ class GainSet:
         if self.pid is not None:
             out["pid"] = self.pid.to_dict()
         out["limits"] = self.limits.to_dict()
+        out["arm"] = self.arm.to_dict()
         out["actuator"] = {
             "delay_samples": int(self.delay_samples),
             "drive": None if self.drive is None else self.drive.to_dict(),
@@ -462,13 +598,14 @@ class GainSet:
         """
         mapping = checks.mapping(data, where)
         version = mapping.get("schema")
-        if version not in (SCHEMA, SCHEMA_V1):
+        if version not in (SCHEMA, SCHEMA_V2, SCHEMA_V1):
             raise ConfigError(
                 f"{where}: schema is {version!r}; this toolkit reads {SCHEMA!r} (and "
-                f"{SCHEMA_V1!r}) gain files"
+                f"{SCHEMA_V2!r}, {SCHEMA_V1!r}) gain files"
             )
         legacy = version == SCHEMA_V1
-        reject_unknown_keys(mapping, _TOP_LEVEL_KEYS_V1 if legacy else _TOP_LEVEL_KEYS, where)
+        allowed = {SCHEMA: _TOP_LEVEL_KEYS, SCHEMA_V2: _TOP_LEVEL_KEYS_V2}
+        reject_unknown_keys(mapping, allowed.get(str(version), _TOP_LEVEL_KEYS_V1), where)
         required: tuple[str, ...] = (
             "controller",
             "sample_rate_hz",
@@ -479,10 +616,12 @@ class GainSet:
         )
         if not legacy:
             required = (*required, "actuator")
+        if version == SCHEMA:
+            required = (*required, "arm")
         checks.require_keys(mapping, (*required, "safety", "provenance"), where)
         controller = checks.choice(mapping["controller"], CONTROLLERS, f"{where}: controller")
         kind = CONTROLLER_KINDS[controller]
-        rate = checks.number(mapping["sample_rate_hz"], f"{where}.sample_rate_hz", above=0.0)
+        rate = check_controller_rate(mapping["sample_rate_hz"], f"{where}.sample_rate_hz")
 
         setpoint = checks.mapping(mapping["setpoint"], f"{where}.setpoint")
         checks.exact_keys(setpoint, ("x_m", "y_m"), f"{where}.setpoint")
@@ -532,11 +671,10 @@ class GainSet:
                     f"{controller!r}; remove it or set controller: {other.name}"
                 )
         pid: PidGains | None = sections.get("pid")
-        limits = ControllerLimits.from_dict(mapping["limits"], f"{where}.limits")
-        if limits.min_x_m >= x_m:
-            raise ConfigError(
-                f"{where}.limits.min_x_m = {limits.min_x_m} must be below setpoint.x_m = {x_m}"
-            )
+        limits = ControllerLimits.from_dict(mapping["limits"], f"{where}.limits", str(version))
+        arm = ArmGeometry()
+        if version == SCHEMA:
+            arm = _arm(mapping["arm"], f"{where}.arm")
         safety = SafetyRecord.from_dict(mapping["safety"], f"{where}.safety", str(version))
         drive: DriveModel | None = None
         wheels: WheelParameters | None = None
@@ -545,8 +683,8 @@ class GainSet:
         else:
             actuator = checks.mapping(mapping["actuator"], f"{where}.actuator")
             checks.exact_keys(actuator, ("delay_samples", "drive", "wheels"), f"{where}.actuator")
-            delay_samples = checks.integer(
-                actuator["delay_samples"], f"{where}.actuator.delay_samples", minimum=0
+            delay_samples = check_delay_samples(
+                actuator["delay_samples"], f"{where}.actuator.delay_samples"
             )
             if actuator["drive"] is not None:
                 drive = _drive(actuator["drive"], f"{where}.actuator.drive", rate)
@@ -556,7 +694,7 @@ class GainSet:
         checks.plain(provenance, f"{where}.provenance")
         if "checksum" in mapping:
             _checksum_format(mapping["checksum"], where)
-        return cls(
+        gains = cls(
             controller=str(controller),
             sample_rate_hz=rate,
             setpoint_x_m=x_m,
@@ -573,7 +711,82 @@ class GainSet:
             delay_samples=delay_samples,
             drive=drive,
             wheels=wheels,
+            arm=arm,
         )
+        check_gain_set(gains, where)
+        return gains
+
+
+def check_gain_set(gains: GainSet, where: str) -> None:
+    """The checks that relate a gain set's fields to each other and to its arm (one line
+    naming the field, :class:`ConfigError`).
+
+    - ``setpoint``: (x_d, y_d) with the pelvis facing forward must lie in the arm's reachable
+      workspace (:func:`mrba_tune.plant.arm.in_workspace` with ``arm``: slider points ahead of
+      the joints, every encoder within its travel);
+    - ``limits.min_x_m``: at least :data:`MIN_X_FLOOR_M`, below ``setpoint.x_m``;
+    - ``limits.min_distance_m``: at least ``min_x_m``, below the set-point distance, and at
+      least :data:`MIN_DISTANCE_FLOOR_M` unless ``limits.min_distance_reason`` says why not;
+    - the speed and deceleration ceilings.
+    """
+    import numpy as np
+
+    from mrba_tune.plant.arm import in_workspace, inverse_kinematics
+
+    limits, arm = gains.limits, gains.arm
+    limits.check_ceilings(f"{where}.limits")
+    x_m, y_m = float(gains.setpoint_x_m), float(gains.setpoint_y_m)
+    pose = np.array([x_m, y_m, 0.0])
+    if not bool(in_workspace(pose, arm)):
+        d_left, d_right, a_left, a_right = (float(v) for v in inverse_kinematics(pose, arm))
+        raise ConfigError(
+            f"{where}.setpoint = ({x_m:g}, {y_m:g}) m is outside the arm's reachable workspace "
+            f"(it needs sliders {d_left:.3f}, {d_right:.3f} m and angles {a_left:.3f}, "
+            f"{a_right:.3f} rad; travel {arm.min_slider_m:g}-{arm.max_slider_m:g} m, "
+            f"{arm.min_angle_rad:g}..{arm.max_angle_rad:g} rad); choose a reachable set-point"
+        )
+    if limits.min_x_m >= x_m:
+        raise ConfigError(
+            f"{where}.limits.min_x_m = {limits.min_x_m} must be below setpoint.x_m = {x_m}"
+        )
+    distance = math.hypot(x_m, y_m)
+    protected = limits.min_distance_m
+    if protected is None:
+        return
+    if protected < limits.min_x_m:
+        raise ConfigError(
+            f"{where}.limits.min_distance_m = {protected} must be at least limits.min_x_m = "
+            f"{limits.min_x_m}"
+        )
+    if protected >= distance:
+        raise ConfigError(
+            f"{where}.limits.min_distance_m = {protected} must be below the set-point distance "
+            f"|(x_d, y_d)| = {distance:.4g} m (the base would refuse to close to its own "
+            "set-point)"
+        )
+    if protected < MIN_DISTANCE_FLOOR_M and not limits.min_distance_reason:
+        raise ConfigError(
+            f"{where}.limits.min_distance_m = {protected} is below the floor "
+            f"{MIN_DISTANCE_FLOOR_M} m; raise it, or override with --force --reason TEXT "
+            "(recorded as limits.min_distance_reason)"
+        )
+    if protected >= MIN_DISTANCE_FLOOR_M and limits.min_distance_reason:
+        raise ConfigError(
+            f"{where}.limits.min_distance_reason is only allowed with min_distance_m below "
+            f"the floor {MIN_DISTANCE_FLOOR_M} m; remove it"
+        )
+
+
+def _arm(value: Any, where: str) -> ArmGeometry:
+    """A recorded arm geometry: every :class:`~mrba_tune.plant.arm.ArmGeometry` field, a number."""
+    mapping = checks.mapping(value, where)
+    names = list(ArmGeometry().to_dict())
+    checks.exact_keys(mapping, names, where)
+    values = {name: checks.number(mapping[name], f"{where}.{name}") for name in names}
+    try:
+        return ArmGeometry(**values)
+    except ConfigError as error:
+        raise ConfigError(f"{where}: {error}") from None
 
 
 def paper_gains(
@@ -809,11 +1022,7 @@ def with_actuator(
 
     changes: dict[str, Any] = {}
     if delay_samples is not None:
-        if isinstance(delay_samples, bool) or int(delay_samples) != delay_samples:
-            raise ConfigError(f"{where}: delay_samples must be an integer >= 0")
-        if delay_samples < 0:
-            raise ConfigError(f"{where}: delay_samples must be >= 0, found {delay_samples}")
-        changes["delay_samples"] = int(delay_samples)
+        changes["delay_samples"] = check_delay_samples(delay_samples, f"{where}: delay_samples")
     chosen_drive = drive if drive is not None else gains.drive
     if actuator is not None:
         units = (actuator,) if isinstance(actuator, Plant) else tuple(actuator)
@@ -842,6 +1051,7 @@ def save_gains(
     delay_samples: int | None = None,
     actuator: Plant | Sequence[Plant] | None = None,
     margin: float | None = None,
+    arm: ArmGeometry | None = None,
 ) -> GainSet:
     """Check a gain set, then write the gain file atomically; return the gain set as written.
 
@@ -866,6 +1076,8 @@ def save_gains(
         The plant(s) whose wheels and drive to record (see :func:`with_actuator`).
     margin : float, optional
         Stability margin (default and minimum :data:`SAFETY_MARGIN_FLOOR`).
+    arm : ArmGeometry, optional
+        The arm geometry to record (replaces ``gains.arm``); the set-point must be reachable.
 
     Raises
     ------
@@ -883,6 +1095,7 @@ def save_gains(
         delay_samples=delay_samples,
         actuator=actuator,
         margin=margin,
+        arm=arm,
     )
     write_gain_file(written, path)
     return written
@@ -898,6 +1111,7 @@ def prepare_gains(
     actuator: Plant | Sequence[Plant] | None = None,
     margin: float | None = None,
     report_out: list[Any] | None = None,
+    arm: ArmGeometry | None = None,
 ) -> GainSet:
     """Validate and safety-check a gain set and attach its safety record (see :func:`save_gains`).
 
@@ -912,6 +1126,13 @@ def prepare_gains(
             f"{where}: margin = {chosen_margin} is below the floor {SAFETY_MARGIN_FLOOR}"
         )
     gains = with_actuator(gains, delay_samples=delay_samples, actuator=actuator, where=where)
+    if arm is not None:
+        gains = replace(gains, arm=arm)
+    protected = gains.limits.min_distance_m
+    if force and protected is not None and protected < MIN_DISTANCE_FLOOR_M:
+        # --force --reason also records why the protected distance is below its floor.
+        limits = replace(gains.limits, min_distance_reason=(reason or "").strip())
+        gains = replace(gains, limits=limits)
     provenance = dict(gains.provenance)
     if "toolkit_version" not in provenance:
         from mrba_tune import __version__
@@ -1013,32 +1234,69 @@ def read_gain_yaml(path: str | os.PathLike[str]) -> Any:
         raise ConfigError(f"{target}: invalid YAML{where}: {problem}") from None
 
 
-def load_gains(path: str | os.PathLike[str], *, verify_checksum: bool = True) -> GainSet:
+def load_gains(
+    path: str | os.PathLike[str],
+    *,
+    actuator: Any = None,
+    force: bool = False,
+    reason: str | None = None,
+    verify_checksum: bool = True,
+) -> GainSet:
     """Read and validate a gain file, and recompute its safety check.
 
     Refuses (``ConfigError``, exit code 3): duplicated keys, YAML tags and anchors, unknown keys
     (with the closest match), missing keys, wrong types (a boolean is not a number),
-    non-finite values, values out of range, speed limits above the hard ceilings, K
-    inconsistent with sqrt(Q / R), an unknown observer form, input or controller, a missing
-    checksum, a mismatching one (:class:`GainFileChecksumError`: a hand-edited file), and
-    safety claims that differ from the check recomputed from the gains and the recorded
-    actuator (:func:`check_safety_claims`). A file that claims to have passed but fails the
-    recomputed check is refused with ``UnsafeGainsError`` (exit code 4). A file whose gains
-    were forced past the check loads with a :class:`ForcedGainsWarning`; a version 1 file
-    with a :class:`LegacyGainFileWarning` (module docstring: the load rule).
+    non-finite values, values out of range or above their documented maxima, speed and
+    deceleration limits above the hard ceilings, a set-point outside the arm's workspace
+    (:func:`check_gain_set`), K inconsistent with sqrt(Q / R), an unknown observer form, input
+    or controller, a missing checksum, a mismatching one (:class:`GainFileChecksumError`: a
+    hand-edited file), and safety claims that differ from the check recomputed from the gains
+    and the actuator (:func:`check_safety_claims`). A file that claims to have passed but fails
+    the recomputed check is refused with ``UnsafeGainsError`` (exit code 4). A file whose gains
+    were forced past the check loads with a :class:`ForcedGainsWarning`; a version 1 or 2 file
+    with a :class:`LegacyGainFileWarning`.
+
+    **No downgrade is trusted.** A file that does not record a real actuator (``actuator.drive``
+    or ``actuator.wheels`` null, an ``ideal`` drive, or a version 1 or 2 file, whose records
+    cannot be held to this version's rules) would have its safety check recomputed on the ideal
+    actuator, where forged gains pass. It loads only with ``actuator`` (the robot's actual
+    wheels, and drive) or with ``force`` and a ``reason`` (:class:`UnverifiedActuatorWarning`);
+    otherwise ``ConfigError`` naming what is missing. When the file records an actuator and
+    ``actuator`` is given, the two must agree (wheel parameters to
+    :data:`WHEEL_MATCH_TOLERANCE`, every drive field but its ``preset`` label), and the check is
+    recomputed with the given one.
 
     Parameters
     ----------
     path : path
         The gain file.
+    actuator : Plant, sequence of Plants, MotorModel or path, optional
+        The robot's actual actuator: a :class:`~mrba_tune.plant.model.Plant` (its wheels and
+        drive), the per-wheel plants of
+        :func:`mrba_tune.control.stability.single_wheel_plants`, or a motor model (a
+        :class:`~mrba_tune.ident.motor_model.MotorModel` or the path of a model file: its
+        wheels, with the file's speed-loop drive, or the default preset when the file records
+        none or the ideal drive). The returned gain set carries it.
+    force : bool
+        Load a file that records no real actuator without one; needs ``reason``.
+    reason : str, optional
+        Why (shown in the warning).
     verify_checksum : bool
         Only for re-signing an intended hand edit (``export --accept-edits``): skips the
         checksum and the safety re-check (the re-signing write runs the full check).
+
+    Returns
+    -------
+    GainSet
+        The validated gains, with the given actuator where one was given.
     """
     where = str(path)
+    if force and (reason is None or not str(reason).strip()):
+        raise ConfigError(f"{where}: --force needs --reason TEXT (why the actuator is not given)")
     data = read_gain_yaml(path)
     gains = GainSet.from_dict(data, where)
-    legacy = data.get("schema") == SCHEMA_V1
+    version = data.get("schema")
+    legacy = version == SCHEMA_V1
     if "checksum" not in data:
         raise ConfigError(
             f"{where}: 'checksum' missing; gain files are written by 'mrba-tune tune' or "
@@ -1046,8 +1304,8 @@ def load_gains(path: str | os.PathLike[str], *, verify_checksum: bool = True) ->
         )
     if verify_checksum:
         stored = data["checksum"]
-        # v1 content is checked as written (its layout is no longer GainSet.to_dict()'s).
-        if legacy:
+        # Earlier versions are checked as written (their layout is not GainSet.to_dict()'s).
+        if version != SCHEMA:
             from mrba_tune.fileio import sha256_text
 
             body = {key: value for key, value in data.items() if key != "checksum"}
@@ -1061,19 +1319,55 @@ def load_gains(path: str | os.PathLike[str], *, verify_checksum: bool = True) ->
                 "with 'mrba-tune tune', or if the edit is intended re-sign it with "
                 f"'mrba-tune export {where} --format gains --accept-edits --out {where}'"
             )
-    if legacy:
+    if version != SCHEMA:
         warnings.warn(
-            f"{where}: a {SCHEMA_V1} gain file, read as observer.input = command (what v1 "
-            "controllers fed the LESO) with no actuator recorded: the safety check is "
-            f"recomputed with the ideal actuator at the recorded {gains.delay_samples} "
-            f"sample(s) of delay. Write it as {SCHEMA} with 'mrba-tune export {where} "
-            "--format gains --out NEW.yaml'.",
+            f"{where}: a {version} gain file, read by the rule of its version "
+            + (
+                "(observer.input = command, what v1 controllers fed the LESO; no actuator "
+                "recorded) "
+                if legacy
+                else "(no protected distance or deceleration limits: the defaults; the "
+                "default arm) "
+            )
+            + f"Write it as {SCHEMA} with 'mrba-tune export {where} --format gains --model "
+            "MODEL.yaml --out NEW.yaml'.",
             LegacyGainFileWarning,
+            stacklevel=2,
+        )
+    missing = _unrecorded_actuator(gains, str(version))
+    filled_in = False
+    if actuator is not None:
+        given_drive, given_wheels = _given_actuator(actuator, gains, where)
+        _refuse_actuator_mismatch(gains, given_drive, given_wheels, where)
+        filled_in = bool(missing)
+        gains = replace(gains, drive=given_drive, wheels=given_wheels)
+    elif missing:
+        if not force:
+            raise ConfigError(
+                f"{where}: {missing}, so its safety check would run on the ideal actuator, "
+                "where forged gains pass; give the robot's actual actuator (--model "
+                "MODEL.yaml; actuator= in load_gains), or --force --reason TEXT"
+            )
+        warnings.warn(
+            f"{where}: WARNING: {missing}; loaded with --force (reason: {str(reason).strip()!r}) "
+            "and checked on the ideal actuator only. Do not run these gains with a person "
+            "attached until they pass with the robot's actuator (--model MODEL.yaml).",
+            UnverifiedActuatorWarning,
             stacklevel=2,
         )
     if verify_checksum:
         # Re-signing (verify_checksum=False) re-runs the full check when it writes the file.
-        check_safety_claims(gains, recheck_safety(gains), where, legacy=legacy)
+        report = recheck_safety(gains)
+        if filled_in:
+            # The file's claims were computed without this actuator: only 'passed' is held.
+            if not report.passed and not gains.safety.forced:
+                raise UnsafeGainsError(
+                    f"{where}: safety.passed: the file says its gains passed the safety check, "
+                    f"but with the given actuator they fail: {report.summary()}; do not run "
+                    "them on this robot (re-tune with 'mrba-tune tune --model MODEL.yaml')"
+                )
+        else:
+            check_safety_claims(gains, report, where, legacy=legacy)
     if gains.safety.forced:
         warnings.warn(
             f"{where}: WARNING: these gains FAILED the safety check and were written with "
@@ -1082,7 +1376,89 @@ def load_gains(path: str | os.PathLike[str], *, verify_checksum: bool = True) ->
             ForcedGainsWarning,
             stacklevel=2,
         )
+    if gains.limits.min_distance_reason:
+        warnings.warn(
+            f"{where}: WARNING: limits.min_distance_m = {gains.limits.min_distance_m} is below "
+            f"the floor {MIN_DISTANCE_FLOOR_M} m, written with --force (reason: "
+            f"{gains.limits.min_distance_reason!r})",
+            ForcedGainsWarning,
+            stacklevel=2,
+        )
     return gains
+
+
+def _unrecorded_actuator(gains: GainSet, version: str) -> str:
+    """What the file does not record of a real actuator ('' when drive and wheels are there)."""
+    if version != SCHEMA:
+        return f"it is a {version} file, whose actuator record this version does not trust"
+    missing = []
+    if gains.drive is None:
+        missing.append("actuator.drive is null")
+    elif gains.drive.ideal:
+        missing.append("actuator.drive is the ideal drive")
+    if gains.wheels is None:
+        missing.append("actuator.wheels is null")
+    return " and ".join(missing)
+
+
+def _given_actuator(
+    actuator: Any, gains: GainSet, where: str
+) -> tuple[DriveModel, WheelParameters]:
+    """(drive, wheels) of the ``actuator`` argument of :func:`load_gains`."""
+    from mrba_tune.ident.motor_model import MotorModel
+    from mrba_tune.plant.drive import DEFAULT_DRIVE
+    from mrba_tune.plant.model import Plant
+
+    if isinstance(actuator, (str, os.PathLike)):
+        actuator = MotorModel.load(actuator)
+    if isinstance(actuator, MotorModel):
+        recorded = gains.drive
+        drive = recorded if recorded is not None and not recorded.ideal else DEFAULT_DRIVE
+        return drive, WheelParameters.from_model(actuator)
+    units = (actuator,) if isinstance(actuator, Plant) else tuple(actuator)
+    if not units or not all(isinstance(unit, Plant) for unit in units):
+        raise ConfigError(
+            f"{where}: actuator must be a Plant, a sequence of Plants, a MotorModel or the path "
+            f"of a motor model file, found {type(actuator).__name__}"
+        )
+    given = with_actuator(gains, actuator=units, where=where)
+    assert given.drive is not None and given.wheels is not None  # set from the plants
+    return given.drive, given.wheels
+
+
+def _refuse_actuator_mismatch(
+    gains: GainSet, drive: DriveModel, wheels: WheelParameters, where: str
+) -> None:
+    """Refuse a given actuator that differs from the one the file records (one line, the
+    field named)."""
+    from dataclasses import fields
+
+    fix = (
+        "the gains were checked for another robot; re-tune for this one ('mrba-tune tune "
+        "--model MODEL.yaml') or give the actuator the file was made for"
+    )
+    recorded_wheels = gains.wheels
+    if recorded_wheels is not None:
+        for name in _WHEEL_NAMES:
+            for index, (mine, theirs) in enumerate(
+                zip(getattr(recorded_wheels, name), getattr(wheels, name), strict=True)
+            ):
+                if not math.isclose(mine, theirs, rel_tol=WHEEL_MATCH_TOLERANCE, abs_tol=0.0):
+                    raise ConfigError(
+                        f"{where}: actuator.wheels.{name}[{index}] = {mine:.9g} differs from "
+                        f"the given actuator's {theirs:.9g}; {fix}"
+                    )
+    recorded_drive = gains.drive
+    if recorded_drive is not None and not recorded_drive.ideal:
+        for item in fields(DriveModel):
+            if item.name == "preset":
+                continue
+            mine, theirs = getattr(recorded_drive, item.name), getattr(drive, item.name)
+            if mine != theirs:
+                raise ConfigError(
+                    f"{where}: actuator.drive.{item.name} = {mine!r} differs from the given "
+                    f"actuator's {theirs!r}; {fix}"
+                )
 
 
 class _DuplicateKeyError(Exception):
@@ -1097,8 +1473,10 @@ def _unique_key_loader() -> Any:
     importing this module does not import yaml)."""
     import yaml
 
-    class UniqueKeyLoader(yaml.SafeLoader):
-        """``yaml.SafeLoader`` that refuses a key given twice in one mapping."""
+    from mrba_tune.fileio import strict_safe_loader
+
+    class UniqueKeyLoader(strict_safe_loader()):  # type: ignore[misc]
+        """The toolkit's safe loader, refusing a key given twice in one mapping."""
 
         def construct_mapping(self, node: Any, deep: bool = False) -> Any:
             if isinstance(node, yaml.MappingNode):

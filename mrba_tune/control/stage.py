@@ -54,6 +54,8 @@ def analyse_stage(
     json_path: PathLike | None = None,
     report_dir: PathLike | None = None,
     command: str = "",
+    force: bool = False,
+    reason: str | None = None,
 ) -> AnalyseStageResult:
     """Analyse a gain file (or ``"paper"``: the paper's gains) on the settings' plant.
 
@@ -71,6 +73,9 @@ def analyse_stage(
         Folder for ``analysis.html`` and ``analysis.pdf``.
     command : str
         The command line recorded in the provenance.
+    force, reason
+        Load a gain file that records no real actuator without ``model``
+        (:func:`mrba_tune.control.gains.load_gains`; ``model`` is its actuator when given).
 
     Returns
     -------
@@ -97,7 +102,7 @@ def analyse_stage(
         gain_set = paper_gains()
         gains_source = "the paper's gains"
     else:
-        gain_set = load_gains(gains)
+        gain_set = load_gains(gains, actuator=model or None, force=force, reason=reason)
         gains_source = f"gain file {gains}"
     if model:
         from mrba_tune.ident.motor_model import MotorModel

@@ -12,7 +12,10 @@ Parameters, nested (``layout="nested"``, ROS 2 reads nested mappings as dotted n
 
     gain_schema, controller, sample_rate_hz, setpoint.{x_m, y_m}, lqr.{Q, R, K},
     observer.{form, beta, input}, pid.{kp, ki, kd, derivative_filter_hz} (PID only),
-    limits.{max_linear_speed_m_s, max_angular_speed_rad_s, min_x_m},
+    limits.{max_linear_speed_m_s, max_angular_speed_rad_s, min_x_m, min_distance_m,
+    max_linear_deceleration_m_s2, max_angular_deceleration_rad_s2} (doubles; and
+    min_distance_reason, a string, when the protected distance was forced below its floor),
+    arm.{joint_spacing_m, belt_width_m, min_slider_m, max_slider_m, ...} (doubles),
     actuator.delay_samples (integer), actuator.drive.{preset, kind, rate_hz, bandwidth_rad_s,
     speed_estimate, speed_filter_hz, feedforward, saturation} (absent when the gain file records
     no drive), actuator.wheels.{inertia, input_gain, viscous_friction} ([left, right]; absent
@@ -47,6 +50,7 @@ from mrba_tune.control.gains import (
     with_actuator,
 )
 from mrba_tune.errors import ConfigError, UnsafeGainsError
+from mrba_tune.plant.arm import ArmGeometry
 
 if TYPE_CHECKING:
     from mrba_tune.plant.model import Plant
@@ -295,7 +299,12 @@ def gains_from_ros2(path: str | os.PathLike[str], node_name: str | None = None) 
             get("limits.max_linear_speed_m_s", float),
             get("limits.max_angular_speed_rad_s", float),
             get("limits.min_x_m", float),
+            get("limits.min_distance_m", float),
+            get("limits.max_linear_deceleration_m_s2", float),
+            get("limits.max_angular_deceleration_rad_s2", float),
+            get("limits.min_distance_reason", str) if "limits.min_distance_reason" in flat else "",
         ),
+        arm=ArmGeometry(**{name: get(f"arm.{name}", float) for name in ArmGeometry().to_dict()}),
         provenance=provenance,
         safety=SafetyRecord(
             passed=get("safety.passed", bool),
@@ -354,7 +363,13 @@ def export_gains(
         raise ConfigError("--accept-edits re-signs a gain file: use it with --format gains")
     with warnings_module.catch_warnings(record=True) as caught:
         warnings_module.simplefilter("always")
-        gains = load_gains(gains_path, verify_checksum=not accept_edits)
+        gains = load_gains(
+            gains_path,
+            actuator=model_path,
+            force=force,
+            reason=reason,
+            verify_checksum=not accept_edits,
+        )
     messages = tuple(str(item.message) for item in caught)
     where = str(gains_path)
     drive, wheels = None, None

@@ -988,6 +988,14 @@ def _fit_group(
     for channel in rollout.channels:
         y = np.concatenate(speeds_meas[channel])
         y_hat = np.concatenate(speeds_sim[channel])
+        if not np.ptp(y) > 0.0:
+            # A speed that never changes (an all-zero log) carries no dynamics: any inertia fits.
+            files = ", ".join(str(log.path) for log in logs)
+            raise NumericalError(
+                f"{files}: channel {channel}: the measured speed is constant ({float(y[0]):g}) "
+                "in every log, so no model is identifiable from them (the fit would be "
+                "arbitrary); record a log in which the voltage steps and the wheel moves"
+            )
         fit[channel] = {
             "fit_percent": fit_percent(y, y_hat),
             "rmse": float(np.sqrt(np.mean((y - y_hat) ** 2))),

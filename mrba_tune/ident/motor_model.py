@@ -147,17 +147,18 @@ class Parameter:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], where: str) -> Parameter:
-        if not isinstance(data, dict):
-            raise ConfigError(f"{where}: expected a mapping with 'value', found {data!r}")
-        reject_unknown_keys(data, ("value", "stderr", "unit", "fixed"), where)
-        try:
-            value = float(data["value"])
-            stderr = float(data.get("stderr", 0.0))
-        except (KeyError, TypeError, ValueError):
-            raise ConfigError(f"{where}: 'value' and 'stderr' must be numbers") from None
-        if not (np.isfinite(value) and np.isfinite(stderr)) or stderr < 0:
-            raise ConfigError(f"{where}: value and stderr must be finite, stderr >= 0")
-        return cls(value, stderr, str(data.get("unit", "")), bool(data.get("fixed", False)))
+        """Validate one parameter entry in the toolkit's one dialect (:mod:`mrba_tune.checks`):
+        ``value`` and ``stderr`` numbers (never booleans or text), finite, ``stderr >= 0``;
+        ``unit`` text; ``fixed`` true or false."""
+        from mrba_tune import checks
+
+        mapping = checks.mapping(data, where)
+        checks.check_keys(mapping, ("value", "stderr", "unit", "fixed"), where, required=("value",))
+        value = checks.number(mapping["value"], f"{where}.value")
+        stderr = checks.number(mapping.get("stderr", 0.0), f"{where}.stderr", minimum=0.0)
+        unit = checks.text(mapping.get("unit", ""), f"{where}.unit", empty=True)
+        fixed = checks.boolean(mapping.get("fixed", False), f"{where}.fixed")
+        return cls(value, stderr, unit, fixed)
 
 
 @dataclass(frozen=True)
@@ -501,10 +502,17 @@ class MotorModel:
                 covariance_names=tuple(cov.get("names", ())),
                 covariance=tuple(tuple(float(x) for x in row) for row in cov.get("matrix", ())),
             )
-        try:
-            rate = float(data["sample_rate_hz"])
-        except (KeyError, TypeError, ValueError):
-            raise ConfigError(f"{where}: 'sample_rate_hz' missing or not a number") from None
+        from mrba_tune import checks
+
+        if "sample_rate_hz" not in data:
+            raise ConfigError(f"{where}: required key 'sample_rate_hz' missing")
+        low, high = SAMPLE_RATE_RANGE_HZ
+        rate = checks.number(data["sample_rate_hz"], f"{where}: sample_rate_hz", above=0.0)
+        if not low <= rate <= high:
+            raise ConfigError(
+                f"{where}: sample_rate_hz = {rate:g} is outside the documented range "
+                f"{low:g}-{high:g} Hz of drive logs"
+            )
         structure = data.get("structure")
         if not isinstance(structure, str) or structure not in _REGISTRY:
             from mrba_tune.errors import closest_match
@@ -517,6 +525,21 @@ class MotorModel:
             axis = check_axis(str(data.get("axis", "rotary")), structure)
         except ConfigError as error:
             raise ConfigError(f"{where}: axis: {error}") from None
+        expected = get_structure(structure).channel_parameter_units(axis)
+        for name, channel in channels.items():
+            here = f"{where}: channels.{name}.parameters"
+            reject_unknown_keys(channel.parameters, expected, here)
+            checks.require_keys(channel.parameters, tuple(expected), here)
+            for parameter, (lowest, highest) in PARAMETER_RANGES.items():
+                if parameter not in channel.parameters:
+                    continue
+                value = channel.parameters[parameter].value
+                if not lowest <= value <= highest:
+                    raise ConfigError(
+                        f"{here}.{parameter}.value = {value:g} is outside the plausible range "
+                        f"{lowest:g}..{highest:g} {expected[parameter]}; check the units of the "
+                        "model (or the fit it came from)"
+                    )
         return cls(structure, rate, channels, extra, axis)
 
     def save(self, path: str | os.PathLike[str]) -> None:
@@ -532,6 +555,22 @@ class MotorModel:
 
         return cls.from_dict(read_yaml(path), where=str(path))
 
+
+#: Plausible ranges of the first-order parameters of a model file, in the file's SI units
+#: (rotary: kg m^2, N m/V, N m s/rad, N m; a linear axis reads the same numbers in kg, N/V, N s/m,
+#: N). From a small hobby motor's rotor (about 1e-6 kg m^2) to a loaded base's equivalent
+#: inertia or mass (hundreds), with two decades of margin each side; the gains and frictions
+#: are bounded where a 24 V drive would deliver absurd torques (1e4 N m/V is 2.4e5 N m). A value
+#: outside is a units mistake or an unidentifiable fit, never a wheel.
+PARAMETER_RANGES: dict[str, tuple[float, float]] = {
+    "inertia": (1e-8, 1e5),
+    "input_gain": (1e-8, 1e4),
+    "viscous_friction": (0.0, 1e6),
+    "coulomb_friction": (0.0, 1e6),
+    "torque_offset": (-1e6, 1e6),
+}
+#: The sample-rate range of a model file [Hz]: drive logs are sampled at 1 Hz-100 kHz.
+SAMPLE_RATE_RANGE_HZ = (1e-3, 1e6)
 
 _POSITIVE = ("inertia", "viscous_friction", "base_mass", "yaw_inertia")
 _NON_NEGATIVE = ("coulomb_friction", "dead_zone")

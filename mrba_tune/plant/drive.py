@@ -61,6 +61,13 @@ Array = NDArray[np.float64]
 
 DRIVE_KINDS = ("ideal", "speed-loop")
 SPEED_ESTIMATES = ("difference", "exact")
+#: The fastest drive speed loop accepted [Hz]. Commercial motor drivers close their speed loops
+#: at 1-20 kHz; 100 kHz is five times the fastest, and bounds the simulated drive periods.
+MAX_DRIVE_RATE_HZ = 100_000.0
+#: The most drive periods a controller sample may hold: 100 kHz under a 200 Hz follower. The
+#: simulators step the drive once a period, so this bounds their work per sample (a 2e8 Hz
+#: drive under a 1e-6 Hz controller would otherwise ask for 2e14 steps a sample).
+MAX_DRIVE_PERIODS_PER_SAMPLE = 500
 
 
 @dataclass(frozen=True)
@@ -90,8 +97,24 @@ class DriveModel:
             )
         for name in ("rate_hz", "bandwidth_rad_s"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not (math.isfinite(value) and value > 0):
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not (math.isfinite(value) and value > 0)
+            ):
                 raise ConfigError(f"drive {name} must be a finite number > 0, found {value!r}")
+        if self.rate_hz > MAX_DRIVE_RATE_HZ:
+            raise ConfigError(
+                f"drive rate_hz = {self.rate_hz:g} is above the documented maximum "
+                f"{MAX_DRIVE_RATE_HZ:g} Hz (motor drivers run their speed loops at 1-20 kHz)"
+            )
+        # A loop sampled at f_d cannot be faster than its Nyquist frequency pi f_d [rad/s].
+        if self.bandwidth_rad_s > math.pi * self.rate_hz:
+            raise ConfigError(
+                f"drive bandwidth_rad_s = {self.bandwidth_rad_s:g} is above pi * rate_hz = "
+                f"{math.pi * self.rate_hz:g} rad/s, the Nyquist frequency of the drive's own "
+                "sampling; lower it or raise rate_hz"
+            )
         filter_hz = self.speed_filter_hz
         if isinstance(filter_hz, bool) or not (math.isfinite(filter_hz) and filter_hz >= 0):
             raise ConfigError(f"drive speed_filter_hz must be >= 0 (0: none), found {filter_hz!r}")
@@ -115,6 +138,12 @@ class DriveModel:
         if self.ideal:
             return 1
         ratio = self.rate_hz / controller_rate_hz
+        if not math.isfinite(ratio) or ratio > MAX_DRIVE_PERIODS_PER_SAMPLE + 0.5:
+            raise ConfigError(
+                f"drive rate_hz = {self.rate_hz:g} over the controller rate "
+                f"{controller_rate_hz:g} Hz is {ratio:g} drive periods a sample, above the "
+                f"documented maximum {MAX_DRIVE_PERIODS_PER_SAMPLE}"
+            )
         count = round(ratio)
         if count < 1 or abs(ratio - count) > 1e-9 * ratio:
             raise ConfigError(

@@ -8,8 +8,9 @@ encoders, 200 Hz controller).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
+from mrba_tune.errors import ConfigError
 from mrba_tune.plant.drive import DEFAULT_DRIVE, DriveModel
 
 if TYPE_CHECKING:
@@ -20,6 +21,15 @@ if TYPE_CHECKING:
 #: more than 2 m/s or 3 rad/s behind a person with poor balance is refused, whatever its file says.
 MAX_LINEAR_SPEED_CEILING_M_S = 2.0
 MAX_ANGULAR_SPEED_CEILING_RAD_S = 3.0
+#: The slowest and fastest follower rates accepted [Hz]. The paper runs at 200 Hz; below 10 Hz a
+#: walking person (steps at about 2 Hz, pelvis sway at about 1 Hz) is sampled too coarsely to
+#: follow, and above 2 kHz no arm encoder bus or base controller of this class runs.
+MIN_CONTROLLER_RATE_HZ = 10.0
+MAX_CONTROLLER_RATE_HZ = 2000.0
+#: The largest computation delay accepted [controller samples]: 50 samples are 0.25 s at 200 Hz,
+#: far beyond any loop that can still follow a person (the paper's gains tolerate a few
+#: samples); the stability analysis and the simulators hold a buffer of this length.
+MAX_DELAY_SAMPLES = 50
 
 
 @dataclass(frozen=True)
@@ -36,6 +46,43 @@ class RobotConfig:
     # The motor driver's wheel-speed loop (mrba_tune.plant.drive: presets ideal, paper, default,
     # ...).
     drive: DriveModel = DEFAULT_DRIVE
+
+    def __post_init__(self) -> None:
+        check_controller_rate(self.controller_rate_hz, "robot.controller_rate_hz")
+        check_delay_samples(self.delay_samples, "robot.delay_samples")
+        if isinstance(self.drive, DriveModel):
+            try:
+                self.drive.periods_per_sample(float(self.controller_rate_hz))
+            except ConfigError as error:
+                raise ConfigError(f"robot.drive: {error}") from None
+
+
+def check_controller_rate(value: Any, where: str) -> float:
+    """A follower rate within [:data:`MIN_CONTROLLER_RATE_HZ`, :data:`MAX_CONTROLLER_RATE_HZ`]
+    (:class:`~mrba_tune.errors.ConfigError` naming ``where`` otherwise)."""
+    from mrba_tune import checks
+
+    rate = checks.number(value, where, above=0.0)
+    if not MIN_CONTROLLER_RATE_HZ <= rate <= MAX_CONTROLLER_RATE_HZ:
+        raise ConfigError(
+            f"{where} = {rate:g} Hz is outside the documented range {MIN_CONTROLLER_RATE_HZ:g}-"
+            f"{MAX_CONTROLLER_RATE_HZ:g} Hz of a follower's rate (the paper's is 200 Hz)"
+        )
+    return rate
+
+
+def check_delay_samples(value: Any, where: str) -> int:
+    """A computation delay in 0..:data:`MAX_DELAY_SAMPLES` samples (``ConfigError`` otherwise)."""
+    from mrba_tune import checks
+
+    delay = checks.integer(value, where, minimum=0)
+    if delay > MAX_DELAY_SAMPLES:
+        raise ConfigError(
+            f"{where} = {checks.shown(delay)} is above the documented maximum "
+            f"{MAX_DELAY_SAMPLES} samples "
+            "(0.25 s at 200 Hz, beyond any loop that can still follow a person)"
+        )
+    return delay
 
 
 # Nominal first-order wheel of a 24 V powered-wheelchair base (per wheel, at the wheel shaft):

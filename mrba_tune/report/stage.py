@@ -34,13 +34,24 @@ class ReportStageResult:
     warnings: tuple[str, ...] = ()
 
 
-def check_gain_files(paths: Sequence[PathLike]) -> list[str]:
+def check_gain_files(
+    paths: Sequence[PathLike],
+    *,
+    actuator: PathLike | None = None,
+    force: bool = False,
+    reason: str | None = None,
+) -> list[str]:
     """Load every gain file with its full checks; return its warnings (forced gains).
 
     Parameters
     ----------
     paths : sequence of path
         Gain files.
+    actuator : path, optional
+        The motor model file among the results: the actuator the gains are loaded with.
+    force, reason
+        Load gain files that record no real actuator without one
+        (:func:`mrba_tune.control.gains.load_gains`).
 
     Returns
     -------
@@ -61,7 +72,7 @@ def check_gain_files(paths: Sequence[PathLike]) -> list[str]:
     for path in paths:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            load_gains(path)
+            load_gains(path, actuator=actuator, force=force, reason=reason)
         messages += [str(w.message) for w in caught]
     return messages
 
@@ -76,6 +87,8 @@ def report_stage(
     stem: str | None = None,
     column_map: Mapping[str, str] | None = None,
     counts_per_rev: int = 4096,
+    force: bool = False,
+    reason: str | None = None,
 ) -> ReportStageResult:
     """Check the result files against each other and write ``OUT/KIND.html`` and ``.pdf``.
 
@@ -95,6 +108,8 @@ def report_stage(
         Output file name without extension (default: the kind).
     column_map, counts_per_rev
         How the drive logs are read.
+    force, reason
+        Load gain files that record no real actuator when no model file is among ``files``.
 
     Returns
     -------
@@ -104,7 +119,9 @@ def report_stage(
     from mrba_tune.report.study import classify_result_files, rebuild_report
 
     classified = classify_result_files(list(files), study)
-    warnings = check_gain_files(list(classified.gains))
+    warnings = check_gain_files(
+        list(classified.gains), actuator=classified.model, force=force, reason=reason
+    )
     html, pdf = rebuild_report(
         list(files),
         out,

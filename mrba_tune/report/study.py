@@ -58,6 +58,7 @@ _SCHEMA_KINDS = {
     "mrba-tune/tuning/1": "tuning",
     "mrba-tune/gains/1": "gains",
     "mrba-tune/gains/2": "gains",
+    "mrba-tune/gains/3": "gains",
     "mrba-tune/simulation/1": "simulation",
 }
 #: Schema of the simulation series file (:func:`write_simulation_series`).

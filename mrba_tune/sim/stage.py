@@ -120,6 +120,8 @@ def simulate_stage(
     pid_training: Sequence[PathLike] = (),
     pid_gains: PathLike | None = None,
     engine: str = "compiled",
+    force: bool = False,
+    reason: str | None = None,
 ) -> SimulateStageResult:
     """Simulate the closed loop on walks from files; write metrics, series and report page.
 
@@ -162,6 +164,9 @@ def simulate_stage(
         A PID gain file to compare with instead of tuning one.
     engine : {"compiled", "reference"}
         The simulator's loop (:func:`mrba_tune.sim.closed_loop.simulate`).
+    force, reason
+        Load gain files that record no real actuator (:func:`mrba_tune.control.gains.load_gains`;
+        ``model`` is given to it as the actuator, so only needed where it cannot be).
 
     Returns
     -------
@@ -179,7 +184,8 @@ def simulate_stage(
     from mrba_tune.sim.metrics import metrics_report
 
     loaded_model = MotorModel.load(model)
-    loaded_gains = load_gains(gains) if gains else None
+    load_options: dict[str, Any] = {"actuator": loaded_model, "force": force, "reason": reason}
+    loaded_gains = load_gains(gains, **load_options) if gains else None
     chosen = load_settings_file(settings)
     robot, arm = chosen.robot, chosen.arm
     if drive:
@@ -217,6 +223,7 @@ def simulate_stage(
             compare=compare,
             pid_training=pid_training,
             pid_gains=pid_gains,
+            load_options=load_options,
             trajectory_options=options,
             delay_samples=delay_samples,
             ideal_sensors=ideal_sensors,
@@ -320,6 +327,7 @@ def _pid_baseline(
     compare: bool,
     pid_training: Sequence[PathLike],
     pid_gains: PathLike | None,
+    load_options: Mapping[str, Any],
     trajectory_options: Mapping[str, Any],
     delay_samples: int | None,
     ideal_sensors: bool,
@@ -338,7 +346,7 @@ def _pid_baseline(
             f"{pid_gains}: give either PID gains or PID training walks, not both "
             "(--pid-gains or --pid-training)"
         )
-    pid = load_gains(pid_gains) if pid_gains else None
+    pid = load_gains(pid_gains, **load_options) if pid_gains else None
     training = None
     if pid_training:
         rate_hz = gains.sample_rate_hz if gains is not None else robot.controller_rate_hz
@@ -422,6 +430,8 @@ def conditions_stage(
     settings: PathLike | None = None,
     json_path: PathLike | None = None,
     progress: Callable[[str], None] | None = None,
+    force: bool = False,
+    reason: str | None = None,
 ) -> ConditionsStageResult:
     """The paper's conditions, then one change at a time, for the paper's gains and a PID.
 
@@ -470,7 +480,7 @@ def conditions_stage(
         load(pid_training),
         chosen.robot,
         chosen.arm,
-        pid=load_gains(pid) if pid else None,
+        pid=load_gains(pid, actuator=loaded, force=force, reason=reason) if pid else None,
         progress=progress,
     )
     pid_label = f"PID ({Path(pid).name})" if pid else "PID baseline"

@@ -319,6 +319,7 @@ def tune_stage(
     json_path = gains_path.with_name(gains_path.stem + ".tuning.json")
     pid_path = gains_path.with_name(gains_path.stem + "_pid" + gains_path.suffix)
     tuned, tuned_pid, safety = _checked_gains(job, json_path.name)
+    safety = {**safety, "arm": chosen.arm}  # the arm the set-point must be reachable with
     # Check both before writing either, so no half set of outputs is left behind.
     prepare_gains(tuned, str(gains_path), **safety)
     prepare_gains(tuned_pid, str(pid_path), **safety)

@@ -142,6 +142,20 @@ def _names(value: Any, allowed: Sequence[str], where: str) -> tuple[str, ...]:
     return tuple(str(name) for name in value)
 
 
+#: Documented maxima of the tuning counts, checked on load. Each sweep point and each optimiser
+#: iteration is a closed-loop simulation of every tuning walk (tens of milliseconds to a second
+#: each), so 10 000 sweep points or iterations are already hours; more is a typo, not a study.
+TUNING_COUNT_MAXIMA: dict[str, int] = {
+    "sweep_points": 10_000,
+    "starts": 100,
+    "max_iterations": 10_000,
+    "folds": 50,
+    "robustness_samples": 1_000,
+    "substeps": 100,
+    "workers": 1_024,
+}
+
+
 @dataclass(frozen=True)
 class TuningConfig:
     """Everything the study file's ``tuning`` section sets; see :meth:`from_dict` for the keys.
@@ -248,7 +262,9 @@ class TuningConfig:
             return checks.number(given(name), path[name], above=0.0)
 
         def count(name: str, minimum: int = 1) -> int:
-            return checks.integer(given(name), path[name], minimum=minimum)
+            return checks.integer(
+                given(name), path[name], minimum=minimum, maximum=TUNING_COUNT_MAXIMA.get(name)
+            )
 
         form = checks.choice(
             given("observer_parameterisation"),
@@ -289,8 +305,10 @@ class TuningConfig:
                 f"{path['delays']}: expected a list of whole numbers, found "
                 f"{checks.type_name(delays_in)}"
             )
+        from mrba_tune.plant.robot import check_delay_samples
+
         delays = tuple(
-            checks.integer(d, f"{path['delays']}[{i}]", minimum=0) for i, d in enumerate(delays_in)
+            check_delay_samples(d, f"{path['delays']}[{i}]") for i, d in enumerate(delays_in)
         )
         smoothing_in = checks.mapping(
             values.get("smoothing"), path["smoothing"], none_is_empty=True
