@@ -51,6 +51,11 @@ class UnsafeGainsError(NumericalError):
     """A gain set that fails the stability or margin checks."""
 
 
+class ToolkitWarning(UserWarning):
+    """A warning meant for the user (a forced or legacy gain file, ...); the CLI prints each
+    as one line on stderr."""
+
+
 def closest_match(name: str, candidates: Iterable[str]) -> str:
     """Return ``" (did you mean 'x'?)"`` for the closest candidate, or ``""`` if none is close."""
     matches = difflib.get_close_matches(name, list(candidates), n=1, cutoff=0.6)

@@ -20,14 +20,17 @@ anticipated, which is a bug.
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import pkgutil
 import sys
+import warnings
 from collections.abc import Sequence
+from typing import Any
 
 from mrba_tune import __version__
 from mrba_tune.cli._arguments import check_output_arguments, output_arguments
-from mrba_tune.errors import EXIT_OTHER, EXIT_USAGE, MrbaTuneError
+from mrba_tune.errors import EXIT_OTHER, EXIT_USAGE, MrbaTuneError, ToolkitWarning
 
 # Order of the commands in --help: the order of the pipeline.
 _ORDER = (
@@ -93,7 +96,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         # Output paths are checked before any work, so a bad --out fails at once, not after a fit.
         check_output_arguments(args)
-        return int(args._run(args))
+        with warnings.catch_warnings():
+            # The toolkit's own warnings (a forced or legacy gain file) are one line each.
+            warnings.simplefilter("always", ToolkitWarning)
+            warnings.showwarning = functools.partial(_show_warning, args.command)
+            return int(args._run(args))
     except MrbaTuneError as error:
         print(f"mrba-tune {args.command}: error: {error}", file=sys.stderr)
         return error.exit_code
@@ -109,6 +116,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_OTHER
     finally:
         progress.QUIET = quiet_before
+
+
+def _show_warning(
+    command: str,
+    message: Warning | str,
+    category: type[Warning],
+    filename: str,
+    lineno: int,
+    file: Any = None,
+    line: str | None = None,
+) -> None:
+    if issubclass(category, ToolkitWarning):
+        print(f"mrba-tune {command}: {message}", file=sys.stderr)
+    else:
+        print(warnings.formatwarning(message, category, filename, lineno, line), file=sys.stderr)
 
 
 def usage_error(message: str) -> int:

@@ -102,7 +102,7 @@ from mrba_tune.control.kinds import OBSERVER_FORMS as OBSERVER_FORMS
 from mrba_tune.control.kinds import OBSERVER_INPUTS as OBSERVER_INPUTS
 from mrba_tune.control.pid_section import PidGains as PidGains
 from mrba_tune.control.stability import check_gains
-from mrba_tune.errors import ConfigError, UnsafeGainsError, reject_unknown_keys
+from mrba_tune.errors import ConfigError, ToolkitWarning, UnsafeGainsError, reject_unknown_keys
 from mrba_tune.plant.arm import ArmGeometry
 from mrba_tune.plant.drive import DriveModel
 from mrba_tune.plant.robot import check_controller_rate, check_delay_samples
@@ -177,15 +177,15 @@ _HEADER = (
 )
 
 
-class ForcedGainsWarning(UserWarning):
+class ForcedGainsWarning(ToolkitWarning):
     """Loading a gain file whose gains failed the safety check and were written with force."""
 
 
-class LegacyGainFileWarning(UserWarning):
+class LegacyGainFileWarning(ToolkitWarning):
     """Loading a version 1 or 2 gain file, read by the documented rule (module docstring)."""
 
 
-class UnverifiedActuatorWarning(UserWarning):
+class UnverifiedActuatorWarning(ToolkitWarning):
     """Loading, with ``force`` and a reason, a gain file that records no real actuator."""
 
 
@@ -1415,7 +1415,10 @@ def _given_actuator(
         recorded = gains.drive
         drive = recorded if recorded is not None and not recorded.ideal else DEFAULT_DRIVE
         return drive, WheelParameters.from_model(actuator)
-    units = (actuator,) if isinstance(actuator, Plant) else tuple(actuator)
+    if isinstance(actuator, Plant):
+        units: tuple[Any, ...] = (actuator,)
+    else:
+        units = tuple(actuator) if isinstance(actuator, (list, tuple)) else ()
     if not units or not all(isinstance(unit, Plant) for unit in units):
         raise ConfigError(
             f"{where}: actuator must be a Plant, a sequence of Plants, a MotorModel or the path "

@@ -48,13 +48,13 @@ class RobotConfig:
     drive: DriveModel = DEFAULT_DRIVE
 
     def __post_init__(self) -> None:
-        check_controller_rate(self.controller_rate_hz, "robot.controller_rate_hz")
-        check_delay_samples(self.delay_samples, "robot.delay_samples")
+        check_controller_rate(self.controller_rate_hz, "controller_rate_hz")
+        check_delay_samples(self.delay_samples, "delay_samples")
         if isinstance(self.drive, DriveModel):
             try:
                 self.drive.periods_per_sample(float(self.controller_rate_hz))
             except ConfigError as error:
-                raise ConfigError(f"robot.drive: {error}") from None
+                raise ConfigError(f"drive: {error}") from None
 
 
 def check_controller_rate(value: Any, where: str) -> float:
