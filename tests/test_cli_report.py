@@ -105,7 +105,12 @@ def results(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
 
     gains_path = folder / "gains.yaml"
     provenance = make_provenance(model_path=model_path)
-    gains = save_gains(dataclasses.replace(paper_gains(), provenance=provenance), gains_path)
+    # The LESO fed the applied command: safe on the default drive with these wheels (the model
+    # among the report's files is the actuator the gain file is checked with).
+    gains = save_gains(
+        dataclasses.replace(paper_gains(observer_input="applied"), provenance=provenance),
+        gains_path,
+    )
     pid = GainSet(controller="pid", pid=PidGains(kp=(4.0, 4.0), ki=(2.0, 2.0), kd=(0.05, 0.05)))
     walk = _walk(1.6)
     study = SimulationStudy(
@@ -303,7 +308,10 @@ def test_gain_file_tuned_on_another_model_is_refused(
     shutil.copy(DATA / "reference_axis.yaml", other_model)
     gains = tmp_path / "gains_other.yaml"
     save_gains(
-        dataclasses.replace(paper_gains(), provenance=make_provenance(model_path=other_model)),
+        dataclasses.replace(
+            paper_gains(observer_input="applied"),
+            provenance=make_provenance(model_path=other_model),
+        ),
         gains,
     )
     error = _refused(capsys, tmp_path / "out", results["model"], gains)

@@ -13,6 +13,7 @@ import pytest
 from mrba_tune.cli import main
 from mrba_tune.control.gains import paper_gains, save_gains
 from mrba_tune.data.trajectories import HumanTrajectory
+from mrba_tune.errors import ConfigError
 from mrba_tune.plant.robot import nominal_motor_model
 
 RATE_HZ = 200.0
@@ -86,7 +87,8 @@ def test_simulate_with_a_gain_file_and_no_comparison(
     files: dict[str, Path], capsys: pytest.CaptureFixture[str]
 ) -> None:
     gains = files["dir"] / "gains.yaml"
-    save_gains(dataclasses.replace(paper_gains(), q=(100.0, 100.0)), gains)
+    # the LESO fed the applied command: safe on the default drive the model is checked with
+    save_gains(dataclasses.replace(paper_gains(observer_input="applied"), q=(100.0, 100.0)), gains)
     code = main(
         [
             "simulate",
@@ -128,7 +130,7 @@ def test_gain_file_for_another_controller_is_refused(
     files: dict[str, Path], capsys: pytest.CaptureFixture[str]
 ) -> None:
     gains = files["dir"] / "gains.yaml"
-    save_gains(paper_gains(), gains)
+    save_gains(paper_gains(observer_input="applied"), gains)
     argv = ["simulate", "--model", str(files["model"]), "--trajectory", str(files["walk"])]
     assert main([*argv, "--gains", str(gains), "--controller", "pid"]) == 3
     assert "'pid' was asked for" in capsys.readouterr().err
@@ -138,11 +140,15 @@ def test_setpoint_out_of_reach_is_bad_input(
     files: dict[str, Path], capsys: pytest.CaptureFixture[str]
 ) -> None:
     gains = files["dir"] / "far.yaml"
-    save_gains(paper_gains(setpoint_x_m=1.1), gains)
+    with pytest.raises(ConfigError, match="outside the arm's reachable workspace"):
+        save_gains(paper_gains(setpoint_x_m=1.1), gains)
+    assert not gains.exists()
+    save_gains(paper_gains(observer_input="applied"), gains)
+    gains.write_text(gains.read_text().replace("x_m: 0.5", "x_m: 1.1"))  # a hand edit
     out = files["dir"] / "metrics.json"
     argv = ["simulate", "--model", str(files["model"]), "--trajectory", str(files["walk"])]
     assert main([*argv, "--gains", str(gains), "--no-compare", "--out", str(out)]) == 3
-    assert "outside the arm's workspace" in capsys.readouterr().err
+    assert "outside the arm's reachable workspace" in capsys.readouterr().err
     assert not out.exists()
 
 
@@ -230,7 +236,7 @@ def test_pid_training_and_pid_gains(
     assert "pid_baseline" not in data["provenance"] and data["provenance"]["pid_gains_sha256"]
     assert data["comparison_runs"][0]["controller"] == "pid"
     proposed = files["dir"] / "proposed.yaml"
-    save_gains(paper_gains(), proposed)
+    save_gains(paper_gains(observer_input="applied"), proposed)
     assert main([*argv, "--pid-gains", str(proposed)]) == 3
     assert "needs a PID gain set" in capsys.readouterr().err
     both = [*argv, "--pid-gains", str(pid_file), "--pid-training", str(training)]

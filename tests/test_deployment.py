@@ -13,7 +13,8 @@ from mrba_tune.control.gains import GainSet, PidGains, load_gains, save_gains
 from mrba_tune.control.stability import bandwidth_to_beta
 from mrba_tune.data.gait import generate_scenario
 from mrba_tune.export.ros2 import export_gains, gains_from_ros2
-from mrba_tune.plant.robot import nominal_motor_model
+from mrba_tune.plant.model import Plant
+from mrba_tune.plant.robot import RobotConfig, nominal_motor_model
 from mrba_tune.sim.closed_loop import simulate
 from mrba_tune.sim.metrics import run_metrics
 
@@ -39,7 +40,8 @@ def test_gain_file_and_ros2_export_reproduce_the_simulated_metrics_exactly(
     expected = run_metrics(simulate(trajectory, model, gains)).to_dict()
 
     gain_file = tmp_path / "gains.yaml"
-    save_gains(gains, gain_file)
+    # The file records the robot's actuator (the model behind the default drive), as tune does.
+    save_gains(gains, gain_file, actuator=Plant.build(model, RobotConfig()))
     loaded = load_gains(gain_file)
     assert run_metrics(simulate(trajectory, model, loaded)).to_dict() == expected
 
@@ -52,7 +54,7 @@ def test_gain_file_and_ros2_export_reproduce_the_simulated_metrics_exactly(
 def test_runtime_controller_from_the_file_steps_like_the_in_memory_one(tmp_path: Path) -> None:
     gains = _tuned_like("proposed")
     gain_file = tmp_path / "gains.yaml"
-    save_gains(gains, gain_file)
+    save_gains(gains, gain_file, actuator=Plant.build(nominal_motor_model(), RobotConfig()))
     on_robot, in_memory = Controller.from_gain_file(gain_file), Controller.from_gains(gains)
     readings = [(0.5 + 0.01 * k, 0.02 * (-1) ** k) for k in range(50)]
     assert [on_robot.step(r) for r in readings] == [in_memory.step(r) for r in readings]

@@ -1,8 +1,11 @@
 """Fuzzing the command line with malformed inputs: the error contract holds for every one.
 
-Hypothesis generates broken drive logs, gain files and study files by mutating valid ones (one
-mutation a case, each chosen so the result cannot be valid), and runs them through the CLI
-entry point in-process (``mrba_tune.cli.main``). For every case:
+Hypothesis generates broken drive logs, gain files, model files and study files by mutating
+valid ones (one mutation a case, each chosen so the result cannot be valid), and semantic
+gain-file forgeries (well-typed values beyond the workspace, floors, ceilings and documented
+maxima, or raised gains with the actuator record dropped, claims recomputed and the file
+re-signed), and runs them through the CLI entry point in-process (``mrba_tune.cli.main``). For
+every case:
 
 - the exit code is the documented one (3 bad input; 4 is allowed only where the gain-file safety
   recheck may refuse);
@@ -90,8 +93,17 @@ def gain_text(workspace: Path) -> str:
     from mrba_tune.control.gains import paper_gains, save_gains
 
     path = workspace / "gains.yaml"
-    save_gains(paper_gains(), path)
+    # A file that records the robot's actuator (the nominal wheels behind the default drive), so
+    # a mutation is what is refused, not the missing actuator.
+    save_gains(paper_gains(observer_input="applied"), path, actuator=_nominal_plant())
     return path.read_text(encoding="utf-8")
+
+
+def _nominal_plant() -> Any:
+    from mrba_tune.plant.model import Plant
+    from mrba_tune.plant.robot import RobotConfig, nominal_motor_model
+
+    return Plant.build(nominal_motor_model(), RobotConfig())
 
 
 def _case_folder(workspace: Path) -> Path:
@@ -361,6 +373,189 @@ def test_fuzzed_gain_files_keep_the_contract(
         else ["report", str(gains), "--kind", "gains", "--out", str(out)]
     )
     _contract(capsys, argv, gains, [out], codes=(3, 4))
+
+
+# ------------------------------------------------------------------------------------------------
+# Semantic gain-file forgeries: valid YAML, valid types, re-signed, claims recomputed
+# ------------------------------------------------------------------------------------------------
+
+
+def _resign(path: Path, content: dict[str, Any]) -> Path:
+    """Re-sign ``content`` as a forger would: SHA-256 of its key-sorted compact JSON."""
+    import hashlib
+
+    body = {key: value for key, value in content.items() if key != "checksum"}
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+    content["checksum"] = "sha256:" + hashlib.sha256(text.encode("utf-8")).hexdigest()
+    path.write_text(dump_yaml(content), encoding="utf-8")
+    return path
+
+
+_FORGERIES = {
+    # (section path, key, values that must be refused)
+    "setpoint_x_near": (("setpoint",), "x_m", st.floats(1e-6, 0.2)),
+    "setpoint_x_far": (("setpoint",), "x_m", st.floats(0.9, 1e6)),
+    # |y| >= 0.6 m puts a slider beyond 0.85 m (hypot(0.5, 0.6 - 0.18 + 0.3) = 0.87)
+    "setpoint_y_far": (("setpoint",), "y_m", st.floats(0.6, 1e6) | st.floats(-1e6, -0.6)),
+    "min_x_tiny": (("limits",), "min_x_m", st.floats(1e-300, 0.0999)),
+    "min_distance_low": (("limits",), "min_distance_m", st.floats(0.15, 0.3499)),
+    "linear_deceleration": (("limits",), "max_linear_deceleration_m_s2", st.floats(3.0001, 1e300)),
+    "angular_deceleration": (
+        ("limits",),
+        "max_angular_deceleration_rad_s2",
+        st.floats(6.0001, 1e300),
+    ),
+    "delay": (("actuator",), "delay_samples", st.integers(51, 10**29)),
+    "extra_delay": (("safety",), "extra_delay_samples", st.integers(51, 10**29)),
+    "drive_rate": (("actuator", "drive"), "rate_hz", st.floats(1.0001e5, 1e300)),
+    "drive_bandwidth": (("actuator", "drive"), "bandwidth_rad_s", st.floats(3142.0, 1e300)),
+    "sample_rate": (("",), "sample_rate_hz", st.floats(1e-300, 9.99) | st.floats(2001.0, 1e300)),
+}
+
+
+@st.composite
+def gain_forgeries(draw: st.DrawFn) -> tuple[str, Any]:
+    """One semantic forgery: a field given a well-typed value the loader must refuse, or the
+    actuator record dropped from raised gains whose claims are recomputed for the ideal one."""
+    kind = draw(st.sampled_from((*_FORGERIES, "drive_null", "wheels_null", "version_2")))
+    if kind in _FORGERIES:
+        return kind, draw(_FORGERIES[kind][2])
+    return kind, None
+
+
+@FUZZ
+@given(forgery=gain_forgeries())
+def test_semantic_gain_file_forgeries_never_load(
+    workspace: Path, gain_text: str, capsys: pytest.CaptureFixture[str], forgery: tuple[str, Any]
+) -> None:
+    from dataclasses import replace
+
+    from mrba_tune.control.gains import paper_gains, save_gains
+
+    kind, value = forgery
+    folder = _case_folder(workspace)
+    path = folder / "forged.yaml"
+    if kind in _FORGERIES:
+        content = json.loads(json.dumps(_parses_to_content(gain_text, folder)))
+        section, key, _ = _FORGERIES[kind]
+        target = content
+        for name in section:
+            target = target if not name else target[name]
+        target[key] = value
+        _resign(path, content)
+    else:
+        # Raised gains (Q = 5000 I): safe on the ideal actuator, unstable on the default drive.
+        raised = replace(paper_gains(observer_input="applied"), q=(5000.0, 5000.0))
+        recorded = raised if kind != "wheels_null" else replace(raised, drive=_default_drive())
+        save_gains(recorded, path)  # claims computed for what the file records
+        content = read_yaml(path)
+        if kind == "drive_null":
+            content["actuator"]["wheels"] = {
+                "inertia": [0.5, 0.5],
+                "input_gain": [0.925, 0.925],
+                "viscous_friction": [2.0, 2.0],
+            }
+        if kind == "version_2":
+            content["schema"] = "mrba-tune/gains/2"
+            del content["arm"]
+            for name in (
+                "min_distance_m",
+                "max_linear_deceleration_m_s2",
+                "max_angular_deceleration_rad_s2",
+            ):
+                del content["limits"][name]
+        _resign(path, content)
+    out = folder / "params.yaml"
+    argv = ["export", str(path), "--format", "ros2", "--out", str(out)]
+    _contract(capsys, argv, path, [out], codes=(3, 4))
+    # With the robot's actual model given, the check runs on it: still never exit 0.
+    model = folder / "model.yaml"
+    _nominal_model().save(model)
+    _contract(capsys, [*argv, "--model", str(model)], path, [out], codes=(3, 4))
+
+
+def _parses_to_content(text: str, folder: Path) -> Any:
+    probe = folder / "valid.yaml"
+    probe.write_text(text, encoding="utf-8")
+    return read_yaml(probe)
+
+
+def _default_drive() -> Any:
+    from mrba_tune.plant.drive import DEFAULT_DRIVE
+
+    return DEFAULT_DRIVE
+
+
+def _nominal_model() -> Any:
+    from mrba_tune.plant.robot import nominal_motor_model
+
+    return nominal_motor_model()
+
+
+# ------------------------------------------------------------------------------------------------
+# Motor model files
+# ------------------------------------------------------------------------------------------------
+
+_MODEL_BAD_VALUES = st.sampled_from(
+    (True, False, "0.78", "abc", None, [], {}, 1e-300, -1.0, 0.0, 1e308, -1e308, 10**40)
+)
+_PARAMETERS = ("inertia", "input_gain", "viscous_friction", "coulomb_friction", "torque_offset")
+
+
+@st.composite
+def broken_model_files(draw: st.DrawFn) -> dict[str, Any]:
+    """The nominal model file with one mutation that makes it invalid."""
+    content = json.loads(json.dumps(_nominal_model().to_dict()))
+    channel = content["channels"][draw(st.sampled_from(("left", "right")))]["parameters"]
+    kind = draw(
+        st.sampled_from(("value", "stderr", "fixed", "unknown", "missing", "rate", "not_mapping"))
+    )
+    name = draw(st.sampled_from(_PARAMETERS))
+    if kind == "value":
+        value = draw(_MODEL_BAD_VALUES)
+        # 0 and negative values are valid for frictions and the offset: pick a refused one
+        if name in ("viscous_friction", "coulomb_friction", "torque_offset"):
+            value = draw(st.sampled_from((True, "0.78", None, [], 1e308, -1e308, 10**40)))
+        channel[name]["value"] = value
+    elif kind == "stderr":
+        channel[name]["stderr"] = draw(st.sampled_from((-1.0, True, "0.1", None, 1e400)))
+    elif kind == "fixed":
+        channel[name]["fixed"] = draw(st.sampled_from(("yes", 1, 0, None, "true")))
+    elif kind == "unknown":
+        channel[draw(st.sampled_from(("inertai", "gain", "damping", "J")))] = {"value": 1.0}
+    elif kind == "missing":
+        del channel[name]
+    elif kind == "rate":
+        content["sample_rate_hz"] = draw(st.sampled_from((0, -200.0, True, "200", 1e12, None)))
+    else:
+        channel[name] = draw(st.sampled_from((1.0, "x", [1.0], None)))
+    return content
+
+
+@FUZZ
+@given(content=broken_model_files(), command=st.sampled_from(("validate", "simulate", "export")))
+def test_fuzzed_model_files_keep_the_contract(
+    workspace: Path,
+    gain_text: str,
+    capsys: pytest.CaptureFixture[str],
+    content: dict[str, Any],
+    command: str,
+) -> None:
+    folder = _case_folder(workspace)
+    model = folder / "model.yaml"
+    model.write_text(dump_yaml(content), encoding="utf-8")
+    out = folder / "out.json"
+    if command == "validate":
+        log = _write_log(folder / "log.csv", _valid_log_rows())
+        argv = ["validate", str(model), str(log), "--out", str(out)]
+    elif command == "simulate":
+        walk = DATA / "walking/generated/scenario_30s_seed1.csv"
+        argv = ["simulate", "--model", str(model), "--trajectory", str(walk), "--out", str(out)]
+    else:
+        gains = folder / "gains.yaml"
+        gains.write_text(gain_text, encoding="utf-8")
+        argv = ["export", str(gains), "--format", "ros2", "--model", str(model), "--out", str(out)]
+    _contract(capsys, argv, model, [out])
 
 
 # ------------------------------------------------------------------------------------------------

@@ -64,7 +64,7 @@ def test_gain_file_facts_are_repeated(tmp_path: Path) -> None:
     path = tmp_path / "gains.yaml"
     written = save_gains(paper_gains(), path)
     recorded = dict(input_record("gain file", path).recorded)
-    assert recorded["schema"] == "mrba-tune/gains/2"
+    assert recorded["schema"] == "mrba-tune/gains/3"
     assert recorded["checksum"].startswith("sha256:")
     # the file's own recorded time, not the clock of the report
     assert recorded["provenance.created_utc"] == written.provenance["created_utc"]

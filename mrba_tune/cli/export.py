@@ -13,9 +13,17 @@ code 4. The exported actuator (the recorded one, or --model / --drive-bandwidth 
 --force is given with --reason TEXT, which is recorded in the output. Every real-valued ROS 2
 parameter is written as a double (50.0, never 50).
 
---format gains writes the gain file again (a mrba-tune/gains/1 file as mrba-tune/gains/2);
-with --accept-edits it re-signs a hand-edited gain file: every check runs again and a new
-checksum is written; use it only for an edit you intend.
+No downgrade is trusted: a gain file that records no real drive and wheels (actuator.drive or
+actuator.wheels null, an ideal drive), and any mrba-tune/gains/1 or /2 file, is exported only
+with --model MODEL.yaml (the robot's wheels; the check then runs on them, and a recorded
+actuator must match them) or with --force --reason TEXT; otherwise exit code 3 naming what is
+missing. The set-point must lie in the recorded arm's workspace; delays, rates and limits are
+held to their documented maxima and ceilings (exit code 3, one line naming the field).
+
+--format gains writes the gain file again (a mrba-tune/gains/1 or /2 file as
+mrba-tune/gains/3, recording the --model actuator); with --accept-edits it re-signs a
+hand-edited gain file: every check runs again and a new checksum is written; use it only for
+an edit you intend.
 """
 
 from __future__ import annotations
@@ -30,7 +38,9 @@ HELP = "export a gain file as a ROS 2 parameter file (or re-sign a gain file)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("gains", metavar="GAINS.yaml", help="gain file (mrba-tune/gains/2, or /1)")
+    parser.add_argument(
+        "gains", metavar="GAINS.yaml", help="gain file (mrba-tune/gains/3, or /2, /1)"
+    )
     parser.add_argument("--format", required=True, choices=("ros2", "gains"), help="output format")
     parser.add_argument("--out", required=True, metavar="FILE", help="file to write")
     parser.add_argument(
@@ -48,8 +58,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--model",
         metavar="MODEL.yaml",
-        help="check and export with this motor model's wheels (drive: the file's speed loop, "
-        "else the default preset)",
+        help="the robot's motor model: check and export with its wheels (drive: the file's "
+        "speed loop, else the default preset); needed for a file that records no actuator",
     )
     parser.add_argument(
         "--drive-bandwidth",
@@ -64,7 +74,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="computation delay to check [samples] (default: the gain file's)",
     )
     parser.add_argument(
-        "--force", action="store_true", help="write gains that fail the safety check"
+        "--force",
+        action="store_true",
+        help="write gains that fail the safety check, or load a file that records no actuator "
+        "without --model",
     )
     parser.add_argument("--reason", metavar="TEXT", help="why --force (recorded in the output)")
     parser.add_argument(
