@@ -144,16 +144,23 @@ def test_runtime_controller_takes_the_drive_flag_and_refuses_non_booleans() -> N
         controller.step_pose(0.52, 0.0, t_s=3 * H, drive_saturated="yes")  # type: ignore[arg-type]
 
 
-def test_gain_file_round_trip_and_a_file_without_the_key(tmp_path: Path) -> None:
-    gains = GainSet(observer_input="predicted", anti_windup="conditional")
+def test_gain_file_round_trip_and_the_key_is_required_in_v3(tmp_path: Path) -> None:
+    from mrba_tune.control.gains import with_actuator
+    from mrba_tune.plant.model import Plant
+
+    plant = Plant.build(reference_model(), RobotConfig())
+    gains = with_actuator(
+        GainSet(observer_input="predicted", anti_windup="conditional"), actuator=plant
+    )
     path = tmp_path / "gains.yaml"
     save_gains(gains, path)
     loaded = load_gains(path)
     assert (loaded.observer_input, loaded.anti_windup) == ("predicted", "conditional")
-    # written before the key existed: reads as "none", and its checksum still verifies
+    # a v3 file without the key, re-signed: refused naming it (v1/v2 files read it as "none")
     import yaml
 
     from mrba_tune.control.gains import CHECKSUM_PREFIX, canonical_json
+    from mrba_tune.errors import ConfigError
     from mrba_tune.fileio import sha256_text
 
     content = yaml.safe_load(path.read_text())
@@ -162,7 +169,8 @@ def test_gain_file_round_trip_and_a_file_without_the_key(tmp_path: Path) -> None
     content["checksum"] = CHECKSUM_PREFIX + sha256_text(canonical_json(content))
     old = tmp_path / "old.yaml"
     old.write_text(yaml.safe_dump(content, sort_keys=False))
-    assert load_gains(old).anti_windup == "none"
+    with pytest.raises(ConfigError, match="anti_windup"):
+        load_gains(old)
 
 
 def _walk(name: str) -> Any:  # HumanTrajectory

@@ -122,6 +122,8 @@ def simulate_stage(
     pid_gains: PathLike | None = None,
     engine: str = "compiled",
     saturation_budget: float | None = None,
+    force: bool = False,
+    reason: str | None = None,
 ) -> SimulateStageResult:
     """Simulate the closed loop on walks from files; write metrics, series and report page.
 
@@ -167,6 +169,9 @@ def simulate_stage(
     saturation_budget : float, optional
         Share of a run's samples the voltage or a speed limit may bind before the run is
         ``saturated`` (default: the settings' ``simulation.saturation_budget``, 10 %).
+    force, reason
+        Load gain files that record no real actuator (:func:`mrba_tune.control.gains.load_gains`;
+        ``model`` is given to it as the actuator, so only needed where it cannot be).
 
     Returns
     -------
@@ -184,7 +189,8 @@ def simulate_stage(
     from mrba_tune.sim.metrics import metrics_report
 
     loaded_model = MotorModel.load(model)
-    loaded_gains = load_gains(gains) if gains else None
+    load_options: dict[str, Any] = {"actuator": loaded_model, "force": force, "reason": reason}
+    loaded_gains = load_gains(gains, **load_options) if gains else None
     chosen = load_settings_file(settings)
     robot, arm = chosen.robot, chosen.arm
     if drive:
@@ -228,6 +234,7 @@ def simulate_stage(
             compare=compare,
             pid_training=pid_training,
             pid_gains=pid_gains,
+            load_options=load_options,
             trajectory_options=options,
             delay_samples=delay_samples,
             ideal_sensors=ideal_sensors,
@@ -332,6 +339,7 @@ def _pid_baseline(
     compare: bool,
     pid_training: Sequence[PathLike],
     pid_gains: PathLike | None,
+    load_options: Mapping[str, Any],
     trajectory_options: Mapping[str, Any],
     delay_samples: int | None,
     ideal_sensors: bool,
@@ -350,7 +358,7 @@ def _pid_baseline(
             f"{pid_gains}: give either PID gains or PID training walks, not both "
             "(--pid-gains or --pid-training)"
         )
-    pid = load_gains(pid_gains) if pid_gains else None
+    pid = load_gains(pid_gains, **load_options) if pid_gains else None
     training = None
     if pid_training:
         rate_hz = gains.sample_rate_hz if gains is not None else robot.controller_rate_hz
@@ -434,6 +442,8 @@ def conditions_stage(
     settings: PathLike | None = None,
     json_path: PathLike | None = None,
     progress: Callable[[str], None] | None = None,
+    force: bool = False,
+    reason: str | None = None,
 ) -> ConditionsStageResult:
     """The paper's conditions, then one change at a time, for the paper's gains and a PID.
 
@@ -482,7 +492,7 @@ def conditions_stage(
         load(pid_training),
         chosen.robot,
         chosen.arm,
-        pid=load_gains(pid) if pid else None,
+        pid=load_gains(pid, actuator=loaded, force=force, reason=reason) if pid else None,
         progress=progress,
     )
     pid_label = f"PID ({Path(pid).name})" if pid else "PID baseline"
