@@ -9,6 +9,7 @@ import pytest
 
 from mrba_tune.cli import main
 from mrba_tune.data.gait import (
+    DEFAULT_MODES,
     LEAD_IN_S,
     MODES,
     GaitParameters,
@@ -172,8 +173,11 @@ def test_each_mode_has_its_signature():
 
 def test_default_scenario_has_every_mode_and_starts_stepping_in_place():
     trajectory = generate_scenario()
-    for mode in MODES:
+    for mode in DEFAULT_MODES:
         assert mode in trajectory.source
+    # backward_steps came later: the default schedule (and every seed's walk) is unchanged.
+    assert set(MODES) - set(DEFAULT_MODES) == {"backward_steps"}
+    assert "backward_steps" not in trajectory.source
     assert trajectory.source.index("stepping_in_place") < trajectory.source.index("straight")
     # Walking starts at the end of stepping in place (10.83 s), found at most half a window early.
     assert 10.3 < trajectory.walking_onset_s < 10.9

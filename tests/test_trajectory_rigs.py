@@ -60,10 +60,15 @@ def _euler(matrices, order):
     return Rotation.from_matrix(matrices).as_euler(order.upper(), degrees=True)
 
 
-def write_bvh(path: Path, rig: Rig, duration_s: float = 4.0, leg_scale: float = 1.0) -> Path:
-    """A BVH file of the known pelvis path for ``rig`` (independent of the loader's code)."""
+def write_bvh(
+    path: Path, rig: Rig, duration_s: float = 4.0, leg_scale: float = 1.0, truth=pelvis_path
+) -> Path:
+    """A BVH file of the known pelvis path for ``rig`` (independent of the loader's code).
+
+    ``truth(time_s)`` gives the path: x, y, heading, height, roll (default :func:`pelvis_path`).
+    """
     time_s = np.arange(int(round(duration_s * rig.rate_hz)) + 1) / rig.rate_hz
-    x, y, heading, height, roll = pelvis_path(time_s)
+    x, y, heading, height, roll = truth(time_s)
     position = np.column_stack([x, y, height])  # world, Z up
     pelvis_rotation = Rotation.from_euler("ZX", np.column_stack([heading, roll])).as_matrix()
     C = rig.file_frame

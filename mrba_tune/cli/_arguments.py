@@ -87,7 +87,8 @@ def marker_names(text: str) -> tuple[str, ...]:
 
 
 def add_trajectory_arguments(parser: argparse.ArgumentParser) -> None:
-    """How motion-capture trajectories are read: pelvis joint or markers, length unit."""
+    """How motion-capture trajectories are read: pelvis joint or markers, length unit,
+    heading."""
     group = parser.add_argument_group("reading motion capture")
     group.add_argument(
         "--pelvis-joint",
@@ -107,6 +108,15 @@ def add_trajectory_arguments(parser: argparse.ArgumentParser) -> None:
         help="length unit of BVH/C3D/TRC files: m, cm, mm, in, cmu or metres per unit "
         "(default: BVH from the leg length, C3D/TRC as the file declares)",
     )
+    group.add_argument(
+        "--heading",
+        choices=("auto", "as-recorded", "repair"),
+        default="auto",
+        help="a heading that points against the walking direction (walking backwards, or "
+        "swapped labels): auto keeps it when the file names left and right unambiguously "
+        "(BVH hips, C3D/TRC waist markers agreeing with front/back, a CSV's heading) and turns "
+        "it by pi otherwise; as-recorded never turns it; repair always may (default %(default)s)",
+    )
 
 
 def trajectory_options(args: argparse.Namespace) -> dict[str, object]:
@@ -115,6 +125,7 @@ def trajectory_options(args: argparse.Namespace) -> dict[str, object]:
         "pelvis_joint": args.pelvis_joint,
         "markers": args.pelvis_markers,
         "length_unit_m": args.length_unit,
+        "heading": args.heading,
     }
 
 

@@ -15,6 +15,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from mrba_tune.cli._arguments import add_trajectory_arguments, trajectory_options
+
 HELP = "paper's conditions, then one change at a time: paper gains and PID (README table)"
 
 
@@ -42,6 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--settings", metavar="FILE", help="robot and arm settings (YAML)")
     parser.add_argument("--json", metavar="OUT.json", help="write the rows as JSON")
+    add_trajectory_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -56,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
         pid=args.pid,
         settings=args.settings,
         json_path=args.json,
+        trajectory_options=trajectory_options(args),
         progress=lambda name: print(f"conditions: {name}", file=sys.stderr, flush=True),
     )
     print(done.markdown)

@@ -3,7 +3,9 @@
 The scenario starts with one second standing, then walks through the modes in the order given
 (default: all of them, starting with stepping in place as in the paper's experiment). The same
 seed gives the same file. Modes: stepping_in_place, straight, turning, direction_changes,
-accelerate_decelerate, side_steps.
+accelerate_decelerate, side_steps (the default schedule), and backward_steps (a few steps
+backwards at 0.2-0.4 m/s facing forward, then stepping in place, as in balance training; only when
+named in --modes).
 
 Example:
     mrba-tune make-scenario --duration 60 --seed 0 --out datasets/walking/generated/scenario_60s.csv
@@ -25,7 +27,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         nargs="+",
         metavar="MODE",
         default=None,
-        help="walking modes in order (default: all, starting with stepping_in_place)",
+        help="walking modes in order: stepping_in_place, straight, turning, direction_changes, "
+        "accelerate_decelerate, side_steps (the default, in this order), backward_steps",
     )
     parser.add_argument(
         "--sample-rate", type=float, default=200.0, help="sample rate of the CSV [Hz]"

@@ -30,7 +30,13 @@ turning                 u in [0.6, 0.9] m/s, r = +/- [0.35, 0.6] rad/s, one way 
 direction_changes       u in [0.6, 0.9] m/s, r alternating +/- [0.8, 1.2] rad/s
 accelerate_decelerate   u alternating between [1.1, 1.4] and [0.25, 0.45] m/s
 side_steps              u = 0, s alternating +/- [0.15, 0.25] m/s, heading fixed
+backward_steps          u alternating between -[0.2, 0.4] m/s and 0 (stepping in place), heading
+                        fixed: a few steps backwards facing forward, as in balance training
 ======================  =====================================================================
+
+``backward_steps`` is not in the default schedule (:data:`DEFAULT_MODES`, the paper's modes, so a
+seed gives the same walk as before it was added); name it in ``modes``. Its backward stretches
+last 1.5-2.5 s (three to five steps), each followed by 1.5-2.5 s of stepping in place.
 
 The defaults are measured on the shipped real trials (``tests/test_gait.py`` compares them).
 Every scenario starts at rest (one second standing) and ends in the last mode.
@@ -49,9 +55,9 @@ from numpy.typing import NDArray
 from mrba_tune.data.trajectories import HumanTrajectory, detect_walking_onset
 from mrba_tune.errors import ConfigError, closest_match, reject_unknown_keys
 
-#: The walking modes, in the order of the default scenario (it starts stepping in place, as the
-#: paper's experiment did).
-MODES: tuple[str, ...] = (
+#: The paper's walking modes, in the order of the default scenario (it starts stepping in
+#: place, as the paper's experiment did).
+DEFAULT_MODES: tuple[str, ...] = (
     "stepping_in_place",
     "straight",
     "turning",
@@ -59,6 +65,10 @@ MODES: tuple[str, ...] = (
     "accelerate_decelerate",
     "side_steps",
 )
+#: Every walking mode: the default ones and ``backward_steps`` (balance training).
+MODES: tuple[str, ...] = (*DEFAULT_MODES, "backward_steps")
+#: Backward walking speed range of ``backward_steps`` [m/s] (balance training: slow steps).
+BACKWARD_SPEED_RANGE_M_S = (0.2, 0.4)
 
 #: Shortest time a mode may be given [s] (a few strides and the blends around it).
 MIN_MODE_DURATION_S = 3.0
@@ -162,6 +172,9 @@ def _mode_segments(
         sideways = float(rng.uniform(0.15, 0.25))
         side = float(rng.choice([-1.0, 1.0]))
         return alternate(1.2, 1.8, [(0.0, side * sideways, 0.0), (0.0, -side * sideways, 0.0)])
+    if mode == "backward_steps":
+        backward = float(rng.uniform(*BACKWARD_SPEED_RANGE_M_S))
+        return alternate(1.5, 2.5, [(-backward, 0.0, 0.0), (0.0, 0.0, 0.0)])
     raise ConfigError(f"unknown walking mode '{mode}'{closest_match(mode, MODES)}; use {MODES}")
 
 
@@ -197,8 +210,8 @@ def generate_scenario(
     Parameters
     ----------
     modes : sequence of str, optional
-        Walking modes from :data:`MODES`, in order; default all of them (starting stepping in
-        place). A mode may repeat.
+        Walking modes from :data:`MODES`, in order; default :data:`DEFAULT_MODES` (the paper's,
+        starting stepping in place). A mode may repeat.
     duration_s : float
         Total duration [s], split equally between the modes (the first includes the
         :data:`LEAD_IN_S` standing start). Each mode gets at least :data:`MIN_MODE_DURATION_S`.
@@ -222,7 +235,7 @@ def generate_scenario(
     """
     reject_unknown_keys(gait_parameters, GaitParameters.__dataclass_fields__, "gait parameters")
     parameters = GaitParameters(**gait_parameters)
-    chosen = list(MODES if modes is None else modes)
+    chosen = list(DEFAULT_MODES if modes is None else modes)
     if not chosen:
         raise ConfigError(f"no walking modes given; use some of {MODES}")
     for mode in chosen:

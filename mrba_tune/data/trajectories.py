@@ -35,13 +35,27 @@ Conventions, the same for every reader:
   so Z-up (C3D labs) and Y-up (OpenSim) files are both handled without a setting. The horizontal
   world frame is right-handed about that up axis; for Z-up it is (X, Y), for Y-up (X, -Z).
 - Heading is the direction perpendicular to the right-to-left marker line, pointing forward
-  (anterior), so walking along +x with the pelvis square gives heading 0. During walking the
-  heading is checked against the direction of travel; if it points backwards on average (a file
-  whose left and right labels are swapped) it is turned by pi and a note says so.
+  (anterior), so walking along +x with the pelvis square gives heading 0.
+- Heading as recorded or repaired (``heading``, :data:`HEADING_MODES`). A person may walk
+  backwards, so a heading that points against the direction of travel is not by itself an
+  error. With ``heading="auto"`` (the default) the heading a file gives is kept whenever the
+  file names the pelvis's left and right sides unambiguously: a BVH skeleton's left and right
+  hips (the reader needs them to find the pelvis), C3D/TRC waist markers whose left/right
+  labels agree with their front/back labels (the left-to-right line turned to the front points
+  within 60 degrees of the posterior-to-anterior line, on the median frame), and a CSV's own
+  ``heading`` column. Only where they are ambiguous (left/right and front/back labels
+  contradicting each other, as when one pair is swapped) is the heading checked against the
+  direction of travel while walking and, if it points backwards on average, turned by pi.
+  ``heading="repair"`` allows that turn for every file (the behaviour before backward walking
+  was recognised), ``heading="as-recorded"`` never turns. A note says what was decided and why
+  whenever the heading points against the travel direction.
 - Short marker gaps (up to ``max_gap_s``) are filled by PCHIP interpolation per marker; longer
   gaps are refused. Frames missing a marker at the start or end of a recording are trimmed.
 - Resampling to the controller rate is phase-free: optional zero-phase low-pass smoothing
   (forward-backward Butterworth) at the recording rate, then cubic-spline interpolation.
+
+Start (:func:`detect_start`): a walk whose pelvis moves faster than ``START_SPEED_M_S`` (0.3 m/s)
+on average over its first ``START_WINDOW_S`` (1 s) begins mid-stride (``walking``), else at rest.
 
 Walking onset (:func:`detect_walking_onset`): the pelvis speed after a centred moving average
 over one stride (``ONSET_WINDOW_S``) first exceeds ``ONSET_SPEED_M_S`` for at least
@@ -93,6 +107,14 @@ DEFAULT_MARKER_SETS: tuple[tuple[str, ...], ...] = (
     ("L_ASIS", "R_ASIS", "SACR"),
     ("LASI", "RASI", "SACRUM"),
 )
+
+#: How :func:`load_trajectory` treats a heading that points against the walking direction
+#: (module docstring): ``auto`` turns it by pi only when the file's left/right labels are
+#: missing or ambiguous, ``as-recorded`` never turns it, ``repair`` always may.
+HEADING_MODES: tuple[str, ...] = ("auto", "as-recorded", "repair")
+#: Left/right labels agree with front/back labels when the median cosine between the two
+#: heading estimates is above this (60 degrees).
+LABEL_AGREEMENT_COS = 0.5
 
 _LENGTH_UNITS_M = {"m": 1.0, "mm": 1e-3, "cm": 1e-2, "dm": 1e-1, "in": 0.0254, "inch": 0.0254}
 
@@ -280,6 +302,7 @@ def load_trajectory(
     smoothing_hz: float | None = None,
     length_unit_m: float | None = None,
     pelvis_joint: str | None = None,
+    heading: str = "auto",
 ) -> HumanTrajectory:
     """Read a human pelvis trajectory and resample it to the controller rate.
 
@@ -307,6 +330,12 @@ def load_trajectory(
     pelvis_joint : str, optional
         BVH pelvis joint. Default: the joint closest to the root whose children are a left and a
         right hip or upper-leg joint.
+    heading : {"auto", "as-recorded", "repair"}
+        What to do with a heading that points against the walking direction (someone walking
+        backwards, or swapped labels): ``auto`` keeps the heading of a file that names the
+        pelvis's left and right sides unambiguously and turns it by pi only where the labels
+        are ambiguous; ``as-recorded`` never turns it; ``repair`` turns it whenever it points
+        backwards on average. A note says what was decided and why.
 
     Returns
     -------
@@ -319,8 +348,17 @@ def load_trajectory(
         Missing file, unknown extension, NaN samples, non-increasing time, a trajectory shorter
         than :data:`MIN_DURATION_S`, missing waist markers, a marker gap longer than
         ``max_gap_s``, or an implausible pelvis motion (:func:`check_plausible_motion`).
+    ConfigError
+        ``heading`` not one of :data:`HEADING_MODES`.
     """
     target = Path(path)
+    if heading not in HEADING_MODES:
+        from mrba_tune.errors import ConfigError, closest_match
+
+        raise ConfigError(
+            f"{target}: heading {heading!r} unknown{closest_match(str(heading), HEADING_MODES)}; "
+            f"use one of {list(HEADING_MODES)}"
+        )
     if not (sample_rate_hz > 0 and math.isfinite(sample_rate_hz)):
         raise TrajectoryFormatError(
             f"{target}: sample rate {sample_rate_hz} Hz is not positive; pass e.g. 200"
@@ -346,7 +384,7 @@ def load_trajectory(
     if pelvis_joint is not None and not reader.takes_pelvis_joint:
         notes.append(f"pelvis joint '{pelvis_joint}' ignored: it names a BVH joint")
     options = TrajectoryReadOptions(markers, max_gap_s, length_unit_m, pelvis_joint)
-    time_s, x_m, y_m, heading_rad = reader.read(target, options, notes)
+    time_s, x_m, y_m, heading_rad, labels = reader.read(target, options, notes)
     cutoff_hz = reader.smoothing_hz if smoothing_hz is None else smoothing_hz
     return trajectory_from_samples(
         target.stem,
@@ -358,7 +396,8 @@ def load_trajectory(
         smoothing_hz=cutoff_hz,
         source=str(target),
         notes=notes,
-        check_heading=reader.check_heading,
+        heading_mode=heading,
+        heading_labels=labels,
     )
 
 
@@ -373,6 +412,8 @@ def trajectory_from_samples(
     source: str = "",
     notes: Sequence[str] = (),
     check_heading: bool = False,
+    heading_mode: str | None = None,
+    heading_labels: HeadingLabels | None = None,
 ) -> HumanTrajectory:
     """Validate raw pelvis samples, resample them phase-free and detect the walking onset.
 
@@ -389,7 +430,13 @@ def trajectory_from_samples(
     source, notes :
         Stored on the result.
     check_heading : bool
-        Turn the heading by pi if it points against the walking direction on average.
+        Turn the heading by pi if it points against the walking direction on average (the same
+        as ``heading_mode="repair"``; ignored when ``heading_mode`` is given).
+    heading_mode : {"auto", "as-recorded", "repair"}, optional
+        :data:`HEADING_MODES`; with ``auto`` the heading is turned only when
+        ``heading_labels`` says the labels are not named unambiguously.
+    heading_labels : HeadingLabels, optional
+        What the file says about left and right (default: nothing, labels missing).
 
     Returns
     -------
@@ -436,13 +483,19 @@ def trajectory_from_samples(
             _zero_phase_lowpass(time, values, smoothing_hz) for values in (x, y, heading)
         )
     out_time, (x, y, heading) = _resample(time, (x, y, heading), sample_rate_hz)
-    if check_heading:
-        heading, flipped = _check_heading_against_travel(out_time, x, y, heading, sample_rate_hz)
-        if flipped:
-            notes.append(
-                "heading pointed backwards relative to the walking direction and was turned "
-                "by pi (left/right marker labels swapped?)"
-            )
+    mode = heading_mode if heading_mode is not None else ("repair" if check_heading else None)
+    if mode is not None and mode not in HEADING_MODES:
+        from mrba_tune.errors import ConfigError, closest_match
+
+        raise ConfigError(
+            f"{where}: heading {mode!r} unknown{closest_match(str(mode), HEADING_MODES)}; "
+            f"use one of {list(HEADING_MODES)}"
+        )
+    if mode is not None:
+        labels = heading_labels if heading_labels is not None else HeadingLabels(False, "")
+        heading, note = _decide_heading(out_time, x, y, heading, sample_rate_hz, mode, labels)
+        if note:
+            notes.append(note)
     onset_s, onset_note = detect_walking_onset_with_note(out_time, x, y, sample_rate_hz)
     if onset_note:
         notes.append(onset_note)
@@ -555,25 +608,90 @@ def _zero_phase_lowpass(
     return np.asarray(line + sosfiltfilt(sos, values - line, padtype="odd", padlen=pad))
 
 
-def _check_heading_against_travel(
+@dataclass(frozen=True)
+class HeadingLabels:
+    """What a file says about the pelvis's left and right sides (for ``heading="auto"``).
+
+    Attributes
+    ----------
+    named : bool
+        True when the file names left and right unambiguously, so the heading it gives is
+        kept even when it points against the walking direction.
+    reason : str
+        Why, in words for the reader's note (``"the skeleton names its hips 'LeftUpLeg' and
+        'RightUpLeg'"``).
+    """
+
+    named: bool
+    reason: str
+
+
+#: What a reader returns: ``time_s`` [s], ``x_m`` [m], ``y_m`` [m], ``heading_rad`` [rad] at the
+#: recording's own times, each of shape (N,), and what the file says about left and right.
+PelvisSamples = tuple[
+    NDArray[np.float64],
+    NDArray[np.float64],
+    NDArray[np.float64],
+    NDArray[np.float64],
+    HeadingLabels,
+]
+
+
+def _points_backwards(
+    x_m: NDArray[np.float64],
+    y_m: NDArray[np.float64],
+    heading_rad: NDArray[np.float64],
+    sample_rate_hz: float,
+) -> bool | None:
+    """Whether the heading points against the travel direction while walking, on average.
+
+    None when there is too little walking to tell (less than ``ONSET_MIN_DURATION_S`` above
+    ``ONSET_SPEED_M_S``).
+    """
+    velocity = _smoothed_velocity(x_m, y_m, sample_rate_hz, ONSET_WINDOW_S)
+    speed = np.hypot(velocity[:, 0], velocity[:, 1])
+    walking = speed > ONSET_SPEED_M_S
+    if walking.sum() < ONSET_MIN_DURATION_S * sample_rate_hz:
+        return None
+    direction = np.arctan2(velocity[walking, 1], velocity[walking, 0])
+    # Weighted by speed so slow shuffles and side-steps count little.
+    agreement = float(np.sum(speed[walking] * np.cos(heading_rad[walking] - direction)))
+    return agreement < 0
+
+
+def _decide_heading(
     time_s: NDArray[np.float64],
     x_m: NDArray[np.float64],
     y_m: NDArray[np.float64],
     heading_rad: NDArray[np.float64],
     sample_rate_hz: float,
-) -> tuple[NDArray[np.float64], bool]:
-    """Turn the heading by pi if, while walking, it points against the travel direction."""
-    velocity = _smoothed_velocity(x_m, y_m, sample_rate_hz, ONSET_WINDOW_S)
-    speed = np.hypot(velocity[:, 0], velocity[:, 1])
-    walking = speed > ONSET_SPEED_M_S
-    if walking.sum() < ONSET_MIN_DURATION_S * sample_rate_hz:
-        return heading_rad, False
-    direction = np.arctan2(velocity[walking, 1], velocity[walking, 0])
-    # Weighted by speed so slow shuffles and side-steps count little.
-    agreement = float(np.sum(speed[walking] * np.cos(heading_rad[walking] - direction)))
-    if agreement < 0:
-        return heading_rad + math.pi, True
-    return heading_rad, False
+    mode: str,
+    labels: HeadingLabels,
+) -> tuple[NDArray[np.float64], str]:
+    """The heading as recorded or turned by pi (:data:`HEADING_MODES`), and the note saying so.
+
+    No note when the heading agrees with the walking direction or there is too little walking
+    to compare: nothing was decided.
+    """
+    del time_s  # the samples are uniform at sample_rate_hz
+    if not _points_backwards(x_m, y_m, heading_rad, sample_rate_hz):
+        return heading_rad, ""
+    against = "the heading points against the walking direction on average"
+    if mode == "as-recorded":
+        return heading_rad, f"{against}; kept as recorded (--heading as-recorded)"
+    if mode == "auto" and labels.named:
+        return heading_rad, (
+            f"{against} (walking backwards?); kept as recorded because {labels.reason} "
+            "(--heading repair turns it by pi)"
+        )
+    why = labels.reason if labels.reason else "the file does not name left and right"
+    if mode == "repair":
+        because = f"--heading repair was asked for ({why})"
+    else:
+        because = f"{why} (left/right labels swapped?)"
+    return heading_rad + math.pi, (
+        f"{against} and was turned by pi: {because}; --heading as-recorded keeps it"
+    )
 
 
 def _read_csv(
@@ -713,8 +831,12 @@ def _pelvis_from_markers(
     markers: Sequence[str] | None,
     max_gap_s: float,
     notes: list[str],
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Pelvis centroid (x, y) and heading in the horizontal world frame from waist markers."""
+) -> PelvisSamples:
+    """Pelvis centroid (x, y) and heading in the horizontal world frame from waist markers.
+
+    The heading comes from the left-to-right line; the front/back markers give a second
+    estimate, and the labels count as named (:class:`HeadingLabels`) when both agree.
+    """
     chosen = _choose_marker_set(path, labels, markers)
     if len(chosen) == 3:
         notes.append(
@@ -756,7 +878,47 @@ def _pelvis_from_markers(
     left_2d = (left - right) @ horizontal.T
     # Forward is the left direction turned by -90 degrees about the up axis.
     heading = np.unwrap(np.arctan2(-left_2d[:, 0], left_2d[:, 1]))
-    return time_s, centre_2d[:, 0], centre_2d[:, 1], heading
+    forward_2d = (anterior - posterior) @ horizontal.T
+    agreement = float(np.median(np.cos(heading - np.arctan2(forward_2d[:, 1], forward_2d[:, 0]))))
+    left_names, front_names = f"{chosen[0]}/{chosen[1]}", f"{chosen[0]}/{chosen[2]}"
+    roles = ("left", "right", "left", "right") if len(chosen) == 4 else ("left", "right")
+    if any(_marker_side(name) != role for name, role in zip(chosen, roles, strict=False)):
+        sides = HeadingLabels(
+            False, f"the waist marker labels {list(chosen)} do not say left and right"
+        )
+    elif agreement > LABEL_AGREEMENT_COS:
+        sides = HeadingLabels(
+            True,
+            f"the waist markers name left and right ({left_names}) consistently with front and "
+            f"back ({front_names})",
+        )
+    else:
+        sides = HeadingLabels(
+            False,
+            f"the left/right waist markers ({left_names}) contradict the front/back ones "
+            f"({front_names}): the heading from left and right is "
+            f"{math.degrees(math.acos(max(-1.0, min(1.0, agreement)))):.0f} degrees from the "
+            "front",
+        )
+    return time_s, centre_2d[:, 0], centre_2d[:, 1], heading, sides
+
+
+def _marker_side(label: str) -> str | None:
+    """``left`` / ``right`` when a marker label says so, else None.
+
+    A side word or letter among the label's words (``L_IAS``, ``L.ASIS``, ``LeftASIS``,
+    ``WaistLFront``), or the Plug-in Gait convention of a short label starting with L or R
+    (``LASI``, ``RPSI``, ``LFWT``).
+    """
+    sides = {_SIDE_TOKENS[t] for t in _name_tokens(label) if t in _SIDE_TOKENS}
+    if len(sides) == 1:
+        return sides.pop()
+    if sides:
+        return None
+    key = _marker_key(label)
+    if 3 <= len(key) <= 5 and key[0] in "lr":
+        return "left" if key[0] == "l" else "right"
+    return None
 
 
 def _marker_key(label: str) -> str:
@@ -1174,13 +1336,20 @@ def _read_bvh(
     length_unit_m: float | None,
     notes: list[str],
     pelvis_joint: str | None = None,
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Pelvis path and heading from a BVH file by forward kinematics (module docstring)."""
+) -> PelvisSamples:
+    """Pelvis path and heading from a BVH file by forward kinematics (module docstring).
+
+    The hips are found by their left/right names, so the labels always count as named.
+    """
     joints, frames, frame_time_s = _parse_bvh(path)
     pelvis = _bvh_pelvis(path, joints, pelvis_joint)
-    left_hip, right_hip = (
-        _bvh_hip_centre(joints, hip) for hip in _bvh_hip_children(joints, pelvis)
+    named_hips = _bvh_hip_children(joints, pelvis)
+    labels = HeadingLabels(
+        True,
+        f"the skeleton names its hips '{joints[named_hips[0]].name}' (left) and "
+        f"'{joints[named_hips[1]].name}' (right)",
     )
+    left_hip, right_hip = (_bvh_hip_centre(joints, hip) for hip in named_hips)
     if length_unit_m is None:
         leg = 0.5 * (_bvh_leg_length(joints, left_hip) + _bvh_leg_length(joints, right_hip))
         length_unit_m, unit_name = _bvh_length_unit(path, leg)
@@ -1227,7 +1396,7 @@ def _read_bvh(
         # Frame Time is written rounded (".0083333" for 120 Hz): use the whole rate it means.
         rate_hz = float(round(rate_hz))
     time_s = np.arange(frames.shape[0], dtype=float) / rate_hz
-    return time_s, centre[:, 0], centre[:, 1], np.asarray(heading, dtype=float)
+    return time_s, centre[:, 0], centre[:, 1], np.asarray(heading, dtype=float), labels
 
 
 def _bvh_ancestors(joints: list[_BvhJoint], index: int) -> list[int]:
@@ -1293,6 +1462,136 @@ def detect_walking_onset_with_note(
         f"no walking found (smoothed speed never above {ONSET_SPEED_M_S} m/s for "
         f"{ONSET_MIN_DURATION_S} s): onset set to 0, every sample counts"
     )
+
+
+#: Start detection (:func:`detect_start`): the window at the start of a walk [s] and the mean
+#: pelvis speed over it above which the walk begins mid-stride [m/s].
+START_WINDOW_S = 1.0
+START_SPEED_M_S = 0.3
+#: What :func:`detect_start` returns: the robot may start at rest, or must start following.
+START_KINDS: tuple[str, ...] = ("rest", "walking")
+
+
+@dataclass(frozen=True)
+class StartDetection:
+    """How a walk begins (:func:`detect_start`).
+
+    Attributes
+    ----------
+    start : {"rest", "walking"}
+        ``walking`` when the walk begins mid-stride (the robot should start following it,
+        ``start="walking"`` of the simulator and the tuner), ``rest`` otherwise.
+    speed_m_s : float
+        Mean pelvis speed over the window [m/s]: the distance between the pelvis positions at
+        the start and at the end of the window, divided by its duration.
+    window_s : float
+        Duration of the window measured [s] (:data:`START_WINDOW_S`, or the whole walk when
+        shorter).
+    threshold_m_s : float
+        The speed above which the walk counts as a mid-stride start [m/s].
+    """
+
+    start: str
+    speed_m_s: float
+    window_s: float
+    threshold_m_s: float = START_SPEED_M_S
+
+    @property
+    def note(self) -> str:
+        """What was decided and why, in one sentence (for a reader's or a command's notes)."""
+        comparison = "above" if self.start == "walking" else "not above"
+        begins = "begins mid-stride" if self.start == "walking" else "begins at rest"
+        return (
+            f"walk {begins}: the pelvis moves at {self.speed_m_s:.2f} m/s over its first "
+            f"{self.window_s:g} s, {comparison} {self.threshold_m_s:g} m/s (start '{self.start}')"
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain types, inverse of :meth:`from_dict`."""
+        return {
+            "start": self.start,
+            "speed_m_s": self.speed_m_s,
+            "window_s": self.window_s,
+            "threshold_m_s": self.threshold_m_s,
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> StartDetection:
+        """Inverse of :meth:`to_dict`."""
+        return cls(
+            start=str(data["start"]),
+            speed_m_s=float(data["speed_m_s"]),
+            window_s=float(data["window_s"]),
+            threshold_m_s=float(data["threshold_m_s"]),
+        )
+
+
+def detect_start(
+    trajectory: HumanTrajectory,
+    window_s: float = START_WINDOW_S,
+    threshold_m_s: float = START_SPEED_M_S,
+) -> StartDetection:
+    """Does the walk begin at rest or mid-stride?
+
+    The mean pelvis speed over the first ``window_s`` of the walk is the horizontal distance
+    between the pelvis at ``time_s = 0`` and at ``time_s = window_s`` divided by ``window_s``.
+    Above ``threshold_m_s`` the walk begins mid-stride (``walking``): a robot at rest behind it
+    would face a step in the person's speed, so it should start following
+    (``start="walking"``). At or below it the walk begins at rest (``rest``). The straight-line
+    distance is used, not the path length, so the lateral sway of stepping in place (about
+    2.5 cm, 0.1 m/s peak) does not count as walking; a walk that starts from standing and
+    reaches 0.6 m/s or more within the first second (mean above 0.3 m/s) counts as mid-stride.
+
+    Parameters
+    ----------
+    trajectory : HumanTrajectory
+        The walk, as loaded (uniform samples from ``time_s = 0``).
+    window_s : float
+        Length of the opening window [s] (default :data:`START_WINDOW_S`); the whole walk when
+        it is shorter.
+    threshold_m_s : float
+        Mean speed above which the walk begins mid-stride [m/s] (default
+        :data:`START_SPEED_M_S`).
+
+    Returns
+    -------
+    StartDetection
+        ``start`` (``rest`` or ``walking``), the measured ``speed_m_s`` and ``note``.
+
+    Raises
+    ------
+    ConfigError
+        ``window_s`` or ``threshold_m_s`` not positive and finite.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> t = np.arange(401) / 200.0
+    >>> walk = HumanTrajectory("w", t, 1.1 * t, 0 * t, 0 * t, 200.0, 0.0)
+    >>> found = detect_start(walk)
+    >>> found.start, round(found.speed_m_s, 3)
+    ('walking', 1.1)
+    """
+    from mrba_tune.errors import ConfigError
+
+    for name, value in (("window_s", window_s), ("threshold_m_s", threshold_m_s)):
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            raise ConfigError(f"detect_start: {name} = {value!r} must be positive; e.g. 1.0")
+    time_s = trajectory.time_s - trajectory.time_s[0]
+    end = int(np.searchsorted(time_s, window_s - 1e-9))
+    end = min(end, time_s.size - 1)
+    duration = float(time_s[end])
+    if duration <= 0:
+        raise ConfigError(
+            f"{trajectory.source or trajectory.name}: one sample only; cannot measure a speed"
+        )
+    distance = math.hypot(
+        float(trajectory.x_m[end] - trajectory.x_m[0]),
+        float(trajectory.y_m[end] - trajectory.y_m[0]),
+    )
+    speed = distance / duration
+    start = "walking" if speed > threshold_m_s else "rest"
+    return StartDetection(start, speed, duration, float(threshold_m_s))
 
 
 def path_length_m(trajectory: HumanTrajectory, smoothing_hz: float = PATH_SMOOTHING_HZ) -> float:
@@ -1395,9 +1694,6 @@ def gait_features(trajectory: HumanTrajectory) -> GaitFeatures:
 
 # ---------------------------------------------------------------------------------------------
 # The reader registry: one entry per file format, chosen by extension
-PelvisSamples = tuple[
-    NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]
-]
 
 
 @dataclass(frozen=True)
@@ -1416,7 +1712,8 @@ class TrajectoryReader:
 
     ``read(path, options, notes)`` returns the pelvis samples at the recording's own times:
     ``time_s`` [s], ``x_m`` [m], ``y_m`` [m], ``heading_rad`` [rad], each of shape (N,), and
-    appends anything the user should know to ``notes``.
+    :class:`HeadingLabels` (does the file name left and right unambiguously?), and appends
+    anything the user should know to ``notes``.
     """
 
     name: str
@@ -1425,15 +1722,15 @@ class TrajectoryReader:
     description: str
     #: Default zero-phase smoothing before resampling [Hz] (None: none).
     smoothing_hz: float | None = MARKER_SMOOTHING_HZ
-    #: Check the heading against the direction of travel (a derived heading can be reversed).
-    check_heading: bool = True
     takes_pelvis_joint: bool = False
 
 
 def _csv_reader(path: Path, options: TrajectoryReadOptions, notes: list[str]) -> PelvisSamples:
     if options.length_unit_m is not None:
         notes.append("length unit ignored: a trajectory CSV is in metres")
-    return _read_csv(path)
+    time_s, x_m, y_m, heading_rad = _read_csv(path)
+    labels = HeadingLabels(True, "a trajectory CSV gives the heading itself (column 'heading')")
+    return time_s, x_m, y_m, heading_rad, labels
 
 
 def _marker_reader(
@@ -1459,7 +1756,6 @@ _READERS = (
         _csv_reader,
         "time [s], x [m], y [m], heading [rad] of the pelvis",
         smoothing_hz=None,
-        check_heading=False,
     ),
     TrajectoryReader("c3d", (".c3d",), _marker_reader(_read_c3d), "C3D waist markers (ezc3d)"),
     TrajectoryReader("trc", (".trc",), _marker_reader(_read_trc), "OpenSim TRC waist markers"),

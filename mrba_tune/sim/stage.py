@@ -422,6 +422,7 @@ def conditions_stage(
     settings: PathLike | None = None,
     json_path: PathLike | None = None,
     progress: Callable[[str], None] | None = None,
+    trajectory_options: Mapping[str, Any] | None = None,
 ) -> ConditionsStageResult:
     """The paper's conditions, then one change at a time, for the paper's gains and a PID.
 
@@ -443,6 +444,9 @@ def conditions_stage(
         Where to write the rows (JSON).
     progress : callable, optional
         Called with each condition's name as it starts.
+    trajectory_options : mapping, optional
+        Keywords of :func:`mrba_tune.data.trajectories.load_trajectory` (pelvis joint or
+        markers, length unit, heading) for every walk.
 
     Returns
     -------
@@ -460,8 +464,10 @@ def conditions_stage(
     chosen = load_settings_file(settings)
     rate = chosen.robot.controller_rate_hz
 
+    options = dict(trajectory_options or {})
+
     def load(paths: Sequence[PathLike]) -> list[Any]:
-        return [load_trajectory(os.fspath(path), sample_rate_hz=rate) for path in paths]
+        return [load_trajectory(os.fspath(path), sample_rate_hz=rate, **options) for path in paths]
 
     rows = condition_table(
         loaded,

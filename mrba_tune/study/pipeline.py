@@ -38,8 +38,8 @@ from pathlib import Path
 from typing import Any
 
 from mrba_tune import checks
-from mrba_tune.data.trajectories import TRAJECTORY_EXTENSIONS
-from mrba_tune.errors import BadInputError, ConfigError
+from mrba_tune.data.trajectories import HEADING_MODES, TRAJECTORY_EXTENSIONS
+from mrba_tune.errors import BadInputError, ConfigError, closest_match
 from mrba_tune.study.stages import StageOutcome, StageRunner
 
 _TOP_KEYS = (
@@ -71,6 +71,7 @@ _WALKING_KEYS = (
     "pelvis_joint",
     "pelvis_markers",
     "length_unit",
+    "heading",
 )
 _SIMULATION_KEYS = ("substeps", "ideal_sensors", "start", "observer_input")
 _EXPORT_KEYS = ("node", "layout")
@@ -124,7 +125,7 @@ class Study:
     export_node: str = "mrba_user_following"
     export_layout: str = "nested"
     description: str = ""
-    # Flags for reading the walks (walking.pelvis_joint, pelvis_markers, length_unit).
+    # Flags for reading the walks (walking.pelvis_joint, pelvis_markers, length_unit, heading).
     trajectory_flags: tuple[str, ...] = ()
     # The one-change-at-a-time table (mrba-tune conditions): walks that start stepping in
     # place and walks that begin mid-stride; empty: no conditions stage.
@@ -134,7 +135,8 @@ class Study:
     @property
     def trajectory_options(self) -> dict[str, Any]:
         """The keywords of :func:`mrba_tune.data.trajectories.load_trajectory` the walking
-        section sets (``pelvis_joint``, ``markers``, ``length_unit_m``), as plain data."""
+        section sets (``pelvis_joint``, ``markers``, ``length_unit_m``, ``heading``), as plain
+        data."""
         from mrba_tune.data.trajectories import parse_length_unit
 
         flags = dict(zip(self.trajectory_flags[::2], self.trajectory_flags[1::2], strict=True))
@@ -145,6 +147,8 @@ class Study:
             options["markers"] = flags["--pelvis-markers"].split(",")
         if "--length-unit" in flags:
             options["length_unit_m"] = parse_length_unit(flags["--length-unit"])
+        if "--heading" in flags:
+            options["heading"] = flags["--heading"]
         return options
 
 
@@ -177,6 +181,14 @@ def _trajectory_flags(walking: dict[str, Any], where: str) -> tuple[str, ...]:
         except ValueError as error:
             raise ConfigError(f"{where}: walking.length_unit: {error}") from None
         flags += ["--length-unit", str(unit)]
+    heading = walking.get("heading")
+    if heading is not None:
+        if heading not in HEADING_MODES:
+            raise ConfigError(
+                f"{where}: walking.heading: {heading!r} unknown"
+                f"{closest_match(str(heading), HEADING_MODES)}; use one of {list(HEADING_MODES)}"
+            )
+        flags += ["--heading", heading]
     return tuple(flags)
 
 
@@ -793,6 +805,12 @@ def _run_stages(
                 "pid": str(gains_pid),
                 "settings": str(settings_file),
                 "json_path": str(conditions_json),
+                # Only when set, so studies that set none keep their stage hashes.
+                **(
+                    {"trajectory_options": study.trajectory_options}
+                    if study.trajectory_options
+                    else {}
+                ),
             },
             [model, settings_file, gains_pid, *walks],
             [conditions_json],
