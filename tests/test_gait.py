@@ -27,6 +27,7 @@ REAL_TRIALS = {
     "motion_capture_walk.trc": DATA / "opensim_trc" / "motion_capture_walk.trc",
 }
 SHIPPED_SCENARIO = DATA / "generated" / "scenario_60s.csv"
+SHIPPED_BACKWARD_SCENARIO = DATA / "generated" / "scenario_backward_37s_seed3.csv"
 
 # Agreement of generated straight walking (same mean speed) with each real trial.
 STEP_FREQUENCY_TOLERANCE_HZ = 0.2
@@ -171,6 +172,26 @@ def test_each_mode_has_its_signature():
         assert np.max(np.abs(side.heading_rad)) < 1.5 * GaitParameters().yaw_amplitude_rad
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_backward_steps_walk_backwards_slowly_facing_forward(seed):
+    """A few steps backwards at 0.2-0.4 m/s, each followed by stepping in place, heading fixed."""
+    trajectory = generate_scenario(["backward_steps"], duration_s=13.0, seed=seed)
+    forward, sideways = _body_frame_velocity(trajectory)
+    # The commanded backward speed is in [0.2, 0.4] m/s; the step ripple adds at most 13.5 %.
+    assert -0.4 * (1 + GaitParameters().ripple_per_speed) - 0.02 < np.min(forward) < -0.2
+    assert np.max(forward) < 0.4 * GaitParameters().ripple_per_speed + 0.02  # never forwards
+    # Facing forward throughout: only the stride's yaw oscillation.
+    assert np.max(np.abs(trajectory.heading_rad)) < 1.5 * GaitParameters().yaw_amplitude_rad
+    # It goes backwards: against its heading, by 0.2-0.4 m/s over about half of the 12 s.
+    assert -0.4 * 12.0 < trajectory.x_m[-1] < -0.2 * 3.0
+    assert np.max(np.abs(sideways)) < 0.15  # sway only, no side-steps
+    # Several separate backward stretches (steps back, pause, steps back ...).
+    smooth = np.convolve(forward, np.ones(101) / 101, mode="same")
+    stretches = np.sum(np.diff((smooth < -0.12).astype(int)) == 1)
+    assert 2 <= stretches <= 4
+    assert "backward_steps 1.00-13.00 s" in trajectory.source
+
+
 def test_default_scenario_has_every_mode_and_starts_stepping_in_place():
     trajectory = generate_scenario()
     for mode in DEFAULT_MODES:
@@ -195,6 +216,20 @@ def test_shipped_scenario_is_what_the_generator_makes():
     np.testing.assert_allclose(at_200.x_m, fresh_200.x_m, atol=1e-5)
     np.testing.assert_allclose(at_200.y_m, fresh_200.y_m, atol=1e-5)
     assert at_200.walking_onset_s == pytest.approx(fresh_200.walking_onset_s, abs=0.01)
+
+
+def test_shipped_backward_scenario_is_what_the_generator_makes():
+    """The command in PROVENANCE.md, rerun: the same walk, with its two backward-stepping parts."""
+    shipped = load_trajectory(SHIPPED_BACKWARD_SCENARIO, sample_rate_hz=100.0)
+    modes = ["stepping_in_place", "backward_steps", "straight", "backward_steps"]
+    fresh = generate_scenario(modes, duration_s=37.0, seed=3, sample_rate_hz=100.0)
+    for name in ("time_s", "x_m", "y_m", "heading_rad"):
+        np.testing.assert_allclose(getattr(shipped, name), getattr(fresh, name), atol=5.1e-7)
+    forward, _ = _body_frame_velocity(shipped)
+    for start_s, end_s, slowest_m_s in ((10.0, 19.0, -0.242), (28.0, 37.0, -0.331)):
+        part = (shipped.time_s >= start_s) & (shipped.time_s < end_s)
+        assert np.min(forward[part]) == pytest.approx(slowest_m_s, abs=2e-3)
+    assert shipped.walking_onset_s == pytest.approx(10.54, abs=0.01)
 
 
 def test_invalid_settings_are_refused():
@@ -232,6 +267,11 @@ def test_make_scenario_command(tmp_path, capsys):
     assert "wrote" in capsys.readouterr().out
     bad = tmp_path / "bad.csv"
     assert main(["make-scenario", "--modes", "walk", "--out", str(bad)]) == 3
+    back = tmp_path / "back.csv"
+    argv = ["make-scenario", "--duration", "7", "--modes", "backward_steps", "--out", str(back)]
+    assert main(argv) == 0
+    assert "backward_steps 1.00-7.00 s" in capsys.readouterr().out
+    assert load_trajectory(back).x_m[-1] < -0.2
     assert main(["make-scenario", "--gait", "sway_amplitude_m", "--out", str(bad)]) == 3
     assert main(["make-scenario", "--decimals", "-1", "--out", str(bad)]) == 3
     assert not bad.exists()
