@@ -94,7 +94,10 @@ def test_a_backward_bvh_is_turned_by_pi_only_when_repair_is_asked(tmp_path):
     repaired = load_trajectory(path, sample_rate_hz=200.0, smoothing_hz=0.0, heading="repair")
     _, _, heading, _, _ = backward_path(repaired.time_s)
     _assert_turned(repaired, heading)
-    assert any("turned by pi: --heading repair was asked for" in n for n in repaired.notes)
+    assert any(
+        "turned by pi: --heading repair was asked for, although the skeleton names" in n
+        for n in repaired.notes
+    )
     recorded = load_trajectory(path, sample_rate_hz=200.0, smoothing_hz=0.0, heading="as-recorded")
     _assert_kept(recorded, heading)
     assert any("kept as recorded (--heading as-recorded)" in n for n in recorded.notes)

@@ -411,7 +411,6 @@ def trajectory_from_samples(
     smoothing_hz: float | None = None,
     source: str = "",
     notes: Sequence[str] = (),
-    check_heading: bool = False,
     heading_mode: str | None = None,
     heading_labels: HeadingLabels | None = None,
 ) -> HumanTrajectory:
@@ -429,12 +428,10 @@ def trajectory_from_samples(
         Zero-phase Butterworth cut-off applied at the input rate before resampling [Hz].
     source, notes :
         Stored on the result.
-    check_heading : bool
-        Turn the heading by pi if it points against the walking direction on average (the same
-        as ``heading_mode="repair"``; ignored when ``heading_mode`` is given).
     heading_mode : {"auto", "as-recorded", "repair"}, optional
-        :data:`HEADING_MODES`; with ``auto`` the heading is turned only when
-        ``heading_labels`` says the labels are not named unambiguously.
+        Check the heading against the walking direction (:data:`HEADING_MODES`; with ``auto``
+        it is turned by pi only when ``heading_labels`` says the labels are not named
+        unambiguously). Default: not checked, the heading is taken as given.
     heading_labels : HeadingLabels, optional
         What the file says about left and right (default: nothing, labels missing).
 
@@ -483,7 +480,7 @@ def trajectory_from_samples(
             _zero_phase_lowpass(time, values, smoothing_hz) for values in (x, y, heading)
         )
     out_time, (x, y, heading) = _resample(time, (x, y, heading), sample_rate_hz)
-    mode = heading_mode if heading_mode is not None else ("repair" if check_heading else None)
+    mode = heading_mode
     if mode is not None and mode not in HEADING_MODES:
         from mrba_tune.errors import ConfigError, closest_match
 
@@ -685,12 +682,17 @@ def _decide_heading(
             "(--heading repair turns it by pi)"
         )
     why = labels.reason if labels.reason else "the file does not name left and right"
-    if mode == "repair":
+    if mode == "repair" and labels.named:
+        because = f"--heading repair was asked for, although {why}"
+        keep = "auto or as-recorded"
+    elif mode == "repair":
         because = f"--heading repair was asked for ({why})"
+        keep = "as-recorded"
     else:
         because = f"{why} (left/right labels swapped?)"
+        keep = "as-recorded"
     return heading_rad + math.pi, (
-        f"{against} and was turned by pi: {because}; --heading as-recorded keeps it"
+        f"{against} and was turned by pi: {because}; --heading {keep} keeps it"
     )
 
 
