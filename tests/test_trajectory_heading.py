@@ -232,3 +232,16 @@ def test_the_study_walking_heading_reaches_the_loader(tmp_path):
     del study["walking"]["heading"]
     path.write_text(dump_yaml(study))
     assert load_study(path).trajectory_options == {}
+
+
+def test_conditions_passes_the_reading_flags_to_its_loader(tmp_path, capsys):
+    """Refused at load, before any simulation: the flags reach the conditions walks."""
+    import mrba_tune as mt
+    from mrba_tune.cli import main
+    from mrba_tune.plant.robot import nominal_motor_model
+
+    model = mt.save_model(nominal_motor_model(), tmp_path / "model.yaml")
+    walk = write_bvh(tmp_path / "back.bvh", RIGS["hips-root-y-up-cm-120hz"], truth=backward_path)
+    argv = ["conditions", "--model", str(model), "--stepping", str(walk), "--pid", "none.yaml"]
+    assert main([*argv, "--pelvis-joint", "Hipz"]) == 3
+    assert "back.bvh: pelvis joint 'Hipz' not in the file" in capsys.readouterr().err

@@ -490,7 +490,7 @@ def trajectory_from_samples(
         )
     if mode is not None:
         labels = heading_labels if heading_labels is not None else HeadingLabels(False, "")
-        heading, note = _decide_heading(out_time, x, y, heading, sample_rate_hz, mode, labels)
+        heading, note = _decide_heading(x, y, heading, sample_rate_hz, mode, labels)
         if note:
             notes.append(note)
     onset_s, onset_note = detect_walking_onset_with_note(out_time, x, y, sample_rate_hz)
@@ -657,7 +657,6 @@ def _points_backwards(
 
 
 def _decide_heading(
-    time_s: NDArray[np.float64],
     x_m: NDArray[np.float64],
     y_m: NDArray[np.float64],
     heading_rad: NDArray[np.float64],
@@ -670,7 +669,6 @@ def _decide_heading(
     No note when the heading agrees with the walking direction or there is too little walking
     to compare: nothing was decided.
     """
-    del time_s  # the samples are uniform at sample_rate_hz
     if not _points_backwards(x_m, y_m, heading_rad, sample_rate_hz):
         return heading_rad, ""
     against = "the heading points against the walking direction on average"
