@@ -10,6 +10,7 @@ contradict its front/back labels) still gets the repair.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -245,3 +246,30 @@ def test_conditions_passes_the_reading_flags_to_its_loader(tmp_path, capsys):
     argv = ["conditions", "--model", str(model), "--stepping", str(walk), "--pid", "none.yaml"]
     assert main([*argv, "--pelvis-joint", "Hipz"]) == 3
     assert "back.bvh: pelvis joint 'Hipz' not in the file" in capsys.readouterr().err
+
+
+def test_a_bvh_whose_hip_names_contradict_its_feet_still_gets_the_repair(tmp_path):
+    """Forward walk, hips named the wrong way round: the toes point backwards for those names."""
+    import dataclasses
+
+    from test_trajectory_rigs import pelvis_path
+
+    rig = RIGS["hips-root-y-up-cm-120hz"]
+    swapped = dataclasses.replace(rig, left_hip=rig.right_hip, right_hip=rig.left_hip)
+    path = write_bvh(tmp_path / "swapped.bvh", swapped, duration_s=4.0)
+    loaded = load_trajectory(path, sample_rate_hz=200.0, smoothing_hz=0.0)
+    _, _, heading, _, _ = pelvis_path(loaded.time_s)
+    np.testing.assert_allclose(_turns(loaded.heading_rad, heading), 0.0, atol=HEADING_TOLERANCE_RAD)
+    note = next(note for note in loaded.notes if "turned by pi" in note)
+    assert "but its feet point 1" in note and "degrees from the front" in note
+    recorded = load_trajectory(path, sample_rate_hz=200.0, smoothing_hz=0.0, heading="as-recorded")
+    _assert_turned(recorded, heading)
+
+
+def test_the_shipped_cmu_skeletons_name_their_hips_consistently_with_their_feet():
+    from mrba_tune.data.trajectories import TRAJECTORY_READERS, TrajectoryReadOptions
+
+    for name in ("131_01.bvh", "131_02.bvh"):
+        path = Path(__file__).resolve().parents[1] / "datasets" / "walking" / "cmu_131" / name
+        *_, labels = TRAJECTORY_READERS[".bvh"].read(path, TrajectoryReadOptions(), [])
+        assert labels.named and "'LHipJoint' (left) and 'RHipJoint' (right)" in labels.reason

@@ -40,12 +40,14 @@ Conventions, the same for every reader:
   backwards, so a heading that points against the direction of travel is not by itself an
   error. With ``heading="auto"`` (the default) the heading a file gives is kept whenever the
   file names the pelvis's left and right sides unambiguously: a BVH skeleton's left and right
-  hips (the reader needs them to find the pelvis), C3D/TRC waist markers whose left/right
-  labels agree with their front/back labels (the left-to-right line turned to the front points
-  within 60 degrees of the posterior-to-anterior line, on the median frame), and a CSV's own
-  ``heading`` column. Only where they are ambiguous (left/right and front/back labels
-  contradicting each other, as when one pair is swapped) is the heading checked against the
-  direction of travel while walking and, if it points backwards on average, turned by pi.
+  hips (the reader needs them to find the pelvis) unless its feet (ankle to toe, when the leg
+  has such a segment) point against the front those names give; C3D/TRC waist markers whose
+  left/right labels agree with their front/back labels (the left-to-right line turned to the
+  front points within 60 degrees of the posterior-to-anterior line, on the median frame); a
+  CSV's own ``heading`` column. Only where labels are missing (markers named without a side) or
+  ambiguous (left/right contradicting front/back or the feet, as when one pair is swapped) is
+  the heading checked against the direction of travel while walking and, if it points
+  backwards on average, turned by pi.
   ``heading="repair"`` allows that turn for every file (the behaviour before backward walking
   was recognised), ``heading="as-recorded"`` never turns. A note says what was decided and why
   whenever the heading points against the travel direction.
@@ -1339,15 +1341,15 @@ def _read_bvh(
 ) -> PelvisSamples:
     """Pelvis path and heading from a BVH file by forward kinematics (module docstring).
 
-    The hips are found by their left/right names, so the labels always count as named.
+    The hips are found by their left/right names; they count as named unless the feet (the
+    last segment of each leg, ankle to toe) point against the front those names give.
     """
     joints, frames, frame_time_s = _parse_bvh(path)
     pelvis = _bvh_pelvis(path, joints, pelvis_joint)
     named_hips = _bvh_hip_children(joints, pelvis)
-    labels = HeadingLabels(
-        True,
+    hip_names = (
         f"the skeleton names its hips '{joints[named_hips[0]].name}' (left) and "
-        f"'{joints[named_hips[1]].name}' (right)",
+        f"'{joints[named_hips[1]].name}' (right)"
     )
     left_hip, right_hip = (_bvh_hip_centre(joints, hip) for hip in named_hips)
     if length_unit_m is None:
@@ -1359,7 +1361,11 @@ def _read_bvh(
         )
     # The ankle end of each leg chain gives the up axis (legs hang below the pelvis on average).
     feet = [_bvh_chain_end(joints, hip) for hip in (left_hip, right_hip)]
-    world = _bvh_world_transforms(joints, frames, {pelvis, left_hip, right_hip, *feet})
+    # The last segment of each leg (ankle to toe on most rigs) points forward: a check of the
+    # hips' names.
+    heels = [joints[foot].parent for foot in feet]
+    wanted = {pelvis, left_hip, right_hip, *feet, *heels}
+    world = _bvh_world_transforms(joints, frames, wanted)
     if not any(
         joints[j].channels and any(c.lower().endswith("position") for c in joints[j].channels)
         for j in _bvh_ancestors(joints, pelvis)
@@ -1391,12 +1397,46 @@ def _read_bvh(
     centre = (pelvis_position * length_unit_m) @ horizontal.T
     left_2d = (world[left_hip][1] - world[right_hip][1]) @ horizontal.T
     heading = np.unwrap(np.arctan2(-left_2d[:, 0], left_2d[:, 1]))
+    labels = _bvh_heading_labels(world, feet, heels, horizontal, heading, hip_names)
     rate_hz = 1.0 / frame_time_s
     if abs(rate_hz - round(rate_hz)) < 1e-4 * rate_hz:
         # Frame Time is written rounded (".0083333" for 120 Hz): use the whole rate it means.
         rate_hz = float(round(rate_hz))
     time_s = np.arange(frames.shape[0], dtype=float) / rate_hz
     return time_s, centre[:, 0], centre[:, 1], np.asarray(heading, dtype=float), labels
+
+
+#: A foot segment counts as evidence of forward when its horizontal part is at least this
+#: fraction of its length on the median frame (a toe segment; a shank pointing down is none).
+FOOT_HORIZONTAL_FRACTION = 0.3
+
+
+def _bvh_heading_labels(
+    world: Mapping[int, tuple[NDArray[np.float64], NDArray[np.float64]]],
+    feet: Sequence[int],
+    heels: Sequence[int],
+    horizontal: NDArray[np.float64],
+    heading_rad: NDArray[np.float64],
+    hip_names: str,
+) -> HeadingLabels:
+    """The hips' names, checked against the feet: named unless the feet point backwards."""
+    segment = sum(world[foot][1] - world[heel][1] for foot, heel in zip(feet, heels, strict=True))
+    length = np.linalg.norm(segment, axis=1)
+    flat = segment @ horizontal.T
+    fraction = np.divide(
+        np.hypot(flat[:, 0], flat[:, 1]), length, out=np.zeros_like(length), where=length > 0
+    )
+    if not float(np.median(fraction)) >= FOOT_HORIZONTAL_FRACTION:
+        return HeadingLabels(True, hip_names)  # no foot segment to check the names against
+    agreement = float(np.median(np.cos(heading_rad - np.arctan2(flat[:, 1], flat[:, 0]))))
+    if agreement < -LABEL_AGREEMENT_COS:
+        return HeadingLabels(
+            False,
+            f"{hip_names}, but its feet point "
+            f"{math.degrees(math.acos(max(-1.0, agreement))):.0f} degrees from the front "
+            "these names give",
+        )
+    return HeadingLabels(True, hip_names)
 
 
 def _bvh_ancestors(joints: list[_BvhJoint], index: int) -> list[int]:
