@@ -114,7 +114,8 @@ def add_trajectory_arguments(parser: argparse.ArgumentParser) -> None:
         default="auto",
         help="a heading that points against the walking direction (walking backwards, or "
         "swapped labels): auto keeps it when the file names left and right unambiguously "
-        "(BVH hips, C3D/TRC waist markers agreeing with front/back, a CSV's heading) and turns "
+        "(BVH hips agreeing with the feet, C3D/TRC waist markers agreeing with front/back, a "
+        "CSV's heading) and turns "
         "it by pi otherwise; as-recorded never turns it; repair always may (default %(default)s)",
     )
 
