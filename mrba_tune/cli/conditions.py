@@ -15,7 +15,12 @@ from __future__ import annotations
 import argparse
 import sys
 
-from mrba_tune.cli._arguments import add_gain_force_arguments, force_reason_error
+from mrba_tune.cli._arguments import (
+    add_gain_force_arguments,
+    add_trajectory_arguments,
+    force_reason_error,
+    trajectory_options,
+)
 
 HELP = "paper's conditions, then one change at a time: paper gains and PID"
 
@@ -54,6 +59,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--settings", metavar="FILE", help="robot and arm settings (YAML)")
     parser.add_argument("--json", metavar="OUT.json", help="write the rows as JSON")
     add_gain_force_arguments(parser)
+    add_trajectory_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -72,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
         pid=args.pid,
         settings=args.settings,
         json_path=args.json,
+        trajectory_options=trajectory_options(args),
         progress=lambda name: print(f"conditions: {name}", file=sys.stderr, flush=True),
         force=args.force,
         reason=args.reason,

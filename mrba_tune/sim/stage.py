@@ -444,6 +444,7 @@ def conditions_stage(
     progress: Callable[[str], None] | None = None,
     force: bool = False,
     reason: str | None = None,
+    trajectory_options: Mapping[str, Any] | None = None,
 ) -> ConditionsStageResult:
     """The paper's conditions, then one change at a time, for the paper's gains and a PID.
 
@@ -465,6 +466,9 @@ def conditions_stage(
         Where to write the rows (JSON).
     progress : callable, optional
         Called with each condition's name as it starts.
+    trajectory_options : mapping, optional
+        Keywords of :func:`mrba_tune.data.trajectories.load_trajectory` (pelvis joint or
+        markers, length unit, heading) for every walk.
 
     Returns
     -------
@@ -482,8 +486,10 @@ def conditions_stage(
     chosen = load_settings_file(settings)
     rate = chosen.robot.controller_rate_hz
 
+    options = dict(trajectory_options or {})
+
     def load(paths: Sequence[PathLike]) -> list[Any]:
-        return [load_trajectory(os.fspath(path), sample_rate_hz=rate) for path in paths]
+        return [load_trajectory(os.fspath(path), sample_rate_hz=rate, **options) for path in paths]
 
     rows = condition_table(
         loaded,
