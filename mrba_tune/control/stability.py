@@ -557,6 +557,13 @@ def closed_loop_state_names(
     return tuple(core + _delay_names(delay_samples) + extra + list(drive.names if drive else ()))
 
 
+#: Entries of the rows that are not states (``_assemble`` reads only the state names): the
+#: command the plant receives, v[k - n], as a combination of the states, and the column through
+#: which a signal at the plant input enters the state update.
+_PLANT_INPUT = "plant input"
+_PLANT_INPUT_COLUMN = "plant input column"
+
+
 def _apply_delay_and_plant(
     state: dict[str, _Linear],
     v: _Linear,
@@ -568,10 +575,12 @@ def _apply_delay_and_plant(
     h = period_s
     following: dict[str, _Linear] = {}
     applied = v if delay_samples == 0 else state[f"v_delayed_{delay_samples}"]
+    following[_PLANT_INPUT] = applied  # not a state: read by plant_input_loop, skipped by _assemble
     for j in range(delay_samples, 0, -1):
         following[f"v_delayed_{j}"] = v if j == 1 else state[f"v_delayed_{j - 1}"]
     if drive is None:
         following["x"] = state["x"] + h * applied
+        following[_PLANT_INPUT_COLUMN] = _column(state, {"x": h})
         return following, applied
 
     def combination(row: NDArray[np.float64], extra: float) -> _Linear:
@@ -584,7 +593,14 @@ def _apply_delay_and_plant(
     for i, name in enumerate(drive.names):
         following[name] = combination(drive.state_matrix[i], drive.input_vector[i])
     following["x"] = state["x"] + combination(drive.output_vector, drive.feedthrough)
+    column = {name: float(drive.input_vector[i]) for i, name in enumerate(drive.names)}
+    following[_PLANT_INPUT_COLUMN] = _column(state, {**column, "x": float(drive.feedthrough)})
     return following, applied
+
+
+def _column(state: dict[str, _Linear], entries: dict[str, float]) -> _Linear:
+    """A column over the state rows, as a _Linear {row index: coefficient}."""
+    return _Linear({next(iter(state[name].terms)): value for name, value in entries.items()})
 
 
 def _proposed_rows(
@@ -848,6 +864,19 @@ def axis_closed_loop_matrix(
     gain set's; without a plant the actuator is ideal. ``wheel`` picks the wheel that stands for
     both (see :func:`single_wheel_plants`).
     """
+    names, following = _axis_rows(gains, axis, delay_samples, plant, observer_input, wheel)
+    return np.asarray(_assemble(names, following, 0.0, np.array), dtype=float)
+
+
+def _axis_rows(
+    gains: GainSet,
+    axis: str,
+    delay_samples: int | None,
+    plant: Plant | None,
+    observer_input: str | None,
+    wheel: int,
+) -> tuple[tuple[str, ...], dict[str, _Linear]]:
+    """The state names and rows of one axis of a gain set (proposed or PID)."""
     delay, chosen, _ = _loop_settings(gains, delay_samples, plant, observer_input)
     index = AXES.index(axis)
     period = 1.0 / gains.sample_rate_hz
@@ -855,27 +884,59 @@ def axis_closed_loop_matrix(
         if gains.pid is None:
             raise ValueError("controller 'pid' needs PID gains")
         pid = gains.pid
-        return pid_closed_loop_matrix(
-            pid.kp[index],
-            pid.ki[index],
-            pid.kd[index],
-            pid.derivative_filter_hz,
+        return _pid_rows(
+            float(pid.kp[index]),
+            float(pid.ki[index]),
+            float(pid.kd[index]),
+            float(pid.derivative_filter_hz),
             period,
             delay,
             plant,
-            wheel=wheel,
+            wheel,
         )
-    beta_pair = (gains.beta[2 * index], gains.beta[2 * index + 1])
-    return closed_loop_matrix(
-        gains.k[index],
-        beta_pair,
+    return _proposed_rows(
+        float(gains.k[index]),
+        float(gains.beta[2 * index]),
+        float(gains.beta[2 * index + 1]),
         gains.observer_form,
         period,
         delay,
         plant,
-        observer_input=chosen,
-        wheel=wheel,
+        chosen,
+        wheel,
     )
+
+
+def plant_input_loop(
+    gains: GainSet,
+    axis: str = "x",
+    delay_samples: int | None = None,
+    plant: Plant | None = None,
+    *,
+    observer_input: str | None = None,
+    wheel: int = 0,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], tuple[str, ...]]:
+    """The closed loop of one axis with a signal added at the plant input, for loop margins.
+
+    Returns ``(A, b, c, names)``: A is :func:`axis_closed_loop_matrix`, b (m,) the column
+    through which a signal w added to the command the plant receives (the wheel-speed
+    reference, or the base velocity of the ideal drive) enters the state update, and c (m,) that
+    command, v[k - n], as a function of the state. With ``u = c s + w`` the plant's input,
+    ``s[k+1] = A s[k] + b w[k]``: the loop broken at the plant input is
+    ``L(z) = -c (z I - A + b c^T)^-1 b`` (:mod:`mrba_tune.control.margins`). The controller's
+    own copy of v[k - n] (the ``applied`` observer input) stays inside the loop: w is a
+    disturbance the controller does not know of. ``names`` as :func:`closed_loop_state_names`;
+    defaults as :func:`axis_closed_loop_matrix`.
+    """
+    names, following = _axis_rows(gains, axis, delay_samples, plant, observer_input, wheel)
+    a = np.asarray(_assemble(names, following, 0.0, np.array), dtype=float)
+    size = len(names)
+    b, c = np.zeros(size), np.zeros(size)
+    for index, coefficient in following[_PLANT_INPUT_COLUMN].terms.items():
+        b[index] = float(coefficient)
+    for index, coefficient in following[_PLANT_INPUT].terms.items():
+        c[index] = float(coefficient)
+    return a, b, c, names
 
 
 def closed_loop_state_space(
@@ -1257,6 +1318,9 @@ class SafetyReport:
     actuator_spectral_radius: float | None = None
     actuator_max_stable_delay: int | None = None
     observer_input: str | None = None  # what the LESO was taken to be fed
+    #: Loop margins of the checked loop (:func:`mrba_tune.control.margins.loop_margins`, the
+    #: worst plant by disk margin), as its ``to_dict``; None when the loop could not be built.
+    margins: dict[str, Any] | None = None
 
     @property
     def failures(self) -> tuple[SafetyCheck, ...]:
@@ -1284,6 +1348,7 @@ class SafetyReport:
             "actuator_spectral_radius": self.actuator_spectral_radius,
             "actuator_max_stable_delay": self.actuator_max_stable_delay,
             "observer_input": self.observer_input,
+            "margins": self.margins,
         }
 
     @classmethod
@@ -1312,6 +1377,7 @@ class SafetyReport:
             observer_input=None
             if data.get("observer_input") is None
             else str(data["observer_input"]),
+            margins=None if data.get("margins") is None else dict(data["margins"]),
         )
 
 
@@ -1365,6 +1431,13 @@ def check_gains(
       :data:`DEFAULT_ACTUATOR_MARGIN`);
     - ``delay_robustness``: the loop (with the drive if given) is still stable (radius < 1)
       with ``delay_samples + extra_delay_samples`` samples of delay.
+    - ``disk_margin``, ``gain_margin``, ``phase_margin``, ``delay_margin``: the margins of the
+      loop broken at the plant input (:mod:`mrba_tune.control.margins`, with the drive if given,
+      else the ideal actuator, at ``delay_samples``; worst axis and wheel) against the floors of
+      :data:`mrba_tune.control.margins.MARGIN_FLOORS`: disk margin >= 0.536, gain margin
+      >= 6 dB (and a low-side one <= -6 dB), phase margin >= 30 deg, and a delay margin of more
+      than ``extra_delay_samples`` samples of delay the controller does not know of. The spectral
+      radius checks above are the stability verdict; these say how far from instability.
 
     Parameters
     ----------
@@ -1550,6 +1623,12 @@ def check_gains(
             )
         )
 
+        margins_record = _margin_checks(
+            gains, delay_samples, drives, chosen_input, extra_delay_samples, checks
+        )
+    else:
+        margins_record = None
+
     return SafetyReport(
         passed=all(check.passed for check in checks),
         controller=gains.controller,
@@ -1565,7 +1644,102 @@ def check_gains(
         observer_spectral_radius=observer_radius,
         checks=tuple(checks),
         observer_input=chosen_input,
+        margins=None if margins_record is None else margins_record.to_dict(),
     )
+
+
+def _margin_checks(
+    gains: GainSet,
+    delay_samples: int,
+    drives: Sequence[Plant],
+    observer_input: str,
+    extra_delay_samples: int,
+    checks: list[SafetyCheck],
+) -> Any:
+    """Append the margin checks (see :func:`check_gains`); return the worst plant's margins."""
+    from mrba_tune.control.margins import (
+        DELAY_MARGIN_FLOOR_SAMPLES,
+        DISK_MARGIN_FLOOR,
+        GAIN_MARGIN_FLOOR_DB,
+        PHASE_MARGIN_FLOOR_DEG,
+        loop_margins,
+    )
+
+    found = [
+        loop_margins(gains, delay_samples, one, observer_input=observer_input)
+        for one in (tuple(drives) or (None,))
+    ]
+    worst = min(found, key=lambda one: one.worst("disk_margin") or 0.0)
+    where = (
+        f"at {_samples(delay_samples)} of delay, "
+        f"{'with the wheel-speed loop' if drives else 'ideal actuator'}"
+    )
+
+    def worst_of(name: str) -> float | None:
+        values = [one.worst(name) for one in found]
+        known = [v for v in values if v is not None]
+        return min(known) if known else None
+
+    disk = worst_of("disk_margin") or 0.0
+    disk_ok = disk >= DISK_MARGIN_FLOOR
+    checks.append(
+        SafetyCheck(
+            "disk_margin",
+            disk_ok,
+            f"disk margin {disk:.3f} {'>=' if disk_ok else '<'} {DISK_MARGIN_FLOOR:.3f} at the "
+            f"plant input ({where})",
+            disk,
+            DISK_MARGIN_FLOOR,
+        )
+    )
+    stable = all(one.stable for one in found)
+    upper = worst_of("gain_margin_db") if stable else 0.0
+    lows = [axis.gain_margin_low_db for one in found for axis in one.axes if stable]
+    low = max((v for v in lows if v is not None), default=None)
+    gain_ok = (upper is None or upper >= GAIN_MARGIN_FLOOR_DB) and (
+        low is None or low <= -GAIN_MARGIN_FLOOR_DB
+    )
+    shown = "no limit" if upper is None else f"{upper:.1f} dB"
+    checks.append(
+        SafetyCheck(
+            "gain_margin",
+            bool(gain_ok),
+            f"gain margin {shown}"
+            + ("" if low is None else f" (low side {low:.1f} dB)")
+            + f" {'meets' if gain_ok else 'below'} the {GAIN_MARGIN_FLOOR_DB:g} dB floor ({where})",
+            upper,
+            GAIN_MARGIN_FLOOR_DB,
+        )
+    )
+    phase = worst_of("phase_margin_deg") if stable else 0.0
+    phase_ok = phase is None or phase >= PHASE_MARGIN_FLOOR_DEG
+    checks.append(
+        SafetyCheck(
+            "phase_margin",
+            phase_ok,
+            f"phase margin {'no limit' if phase is None else f'{phase:.1f} deg'} "
+            f"{'>=' if phase_ok else '<'} {PHASE_MARGIN_FLOOR_DEG:g} deg ({where})",
+            phase,
+            PHASE_MARGIN_FLOOR_DEG,
+        )
+    )
+    floor = max(float(extra_delay_samples), DELAY_MARGIN_FLOOR_SAMPLES)
+    delay = worst_of("delay_margin_samples") if stable else 0.0
+    delay_ok = delay is None or delay > floor
+    period_ms = 1000.0 / float(gains.sample_rate_hz)
+    checks.append(
+        SafetyCheck(
+            "delay_margin",
+            delay_ok,
+            "delay margin "
+            + ("no limit" if delay is None else f"{delay:.2f} samples ({delay * period_ms:.1f} ms)")
+            + f" {'>' if delay_ok else '<='} {floor:g} sample(s) of delay the controller does not "
+            f"know of ({where})",
+            delay,
+            floor,
+        )
+    )
+    return worst
 
 
 # --------------------------------------------------------------------------------------------
