@@ -69,14 +69,10 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-
-if TYPE_CHECKING:
-    from mrba_tune.control.gains import GainSet
-    from mrba_tune.plant.model import Plant
 
 __all__ = [
     "DISK_MARGIN_FLOOR",
@@ -85,9 +81,8 @@ __all__ = [
     "PHASE_MARGIN_FLOOR_DEG",
     "AxisMargins",
     "LoopMargins",
-    "axis_margins",
-    "loop_margins",
     "margins_of_loop",
+    "worst_over_wheels",
 ]
 
 #: Classic single-loop guidance (module docstring): GM >= 6 dB, PM >= 30 deg.
@@ -333,38 +328,22 @@ def margins_of_loop(
     )
 
 
-def axis_margins(
-    gains: GainSet,
-    axis: str = "x",
-    delay_samples: int | None = None,
-    plant: Plant | None = None,
-    *,
-    observer_input: str | None = None,
-    wheel: int = 0,
-) -> AxisMargins:
-    """Margins of one axis of a gain set on one plant (one wheel on both sides).
+def worst_over_wheels(axis: str, candidates: Sequence[AxisMargins]) -> AxisMargins:
+    """One axis's margins, the worst of each figure over the wheels' loops (``candidates``).
 
-    Defaults as :func:`mrba_tune.control.stability.axis_closed_loop_matrix`: the delay is the
-    plant's (the gain set's without a plant), the observer input the gain set's; without a
-    plant the actuator is ideal.
+    An unstable candidate makes the axis unstable. The frequencies are those of the worst
+    crossover / peak found over the candidates (each taken with its own figure).
     """
-    from mrba_tune.control.stability import closed_loop_state_space, plant_input_loop
-
-    a, b, c, _ = plant_input_loop(
-        gains, axis, delay_samples, plant, observer_input=observer_input, wheel=wheel
-    )
-    system = closed_loop_state_space(
-        gains, axis, delay_samples, plant, observer_input=observer_input, wheel=wheel
-    )
-    return margins_of_loop(
-        a,
-        b,
-        c,
-        1.0 / float(gains.sample_rate_hz),
-        disturbance=np.asarray(system.B, dtype=float)[:, 0],
-        error=np.asarray(system.C, dtype=float)[0, :],
-        axis=axis,
-    )
+    if not candidates or not all(one.stable for one in candidates):
+        return _unstable(axis)
+    fields: dict[str, Any] = {
+        name: _worst([getattr(one, name) for one in candidates], name != "peak_gain_s")
+        for name in AxisMargins.__dataclass_fields__
+        if name not in ("axis", "stable")
+    }
+    extra = fields["max_extra_delay_samples"]
+    fields["max_extra_delay_samples"] = None if extra is None else int(extra)
+    return AxisMargins(axis=axis, stable=True, **fields)
 
 
 #: Keys of the worst-case summary of :class:`LoopMargins` (``margins`` in the analysis JSON
@@ -459,55 +438,7 @@ class LoopMargins:
             f"gain margin {show(summary['gain_margin_db'], ' dB')}, "
             f"phase margin {show(summary['phase_margin_deg'], ' deg')}; "
             f"delay margin {show(summary['delay_margin_samples'], ' samples', 2)} "
-            f"({show(summary['delay_margin_ms'], ' ms')}) beyond the "
-            f"{self.delay_samples} of the loop; peak gain d -> e "
+            f"({show(summary['delay_margin_ms'], ' ms')}) beyond the loop's "
+            f"{self.delay_samples}; peak gain d -> e "
             f"{show(summary['peak_gain_s'], ' s', 4)}"
         )
-
-
-def loop_margins(
-    gains: GainSet,
-    delay_samples: int | None = None,
-    plant: Plant | None = None,
-    *,
-    observer_input: str | None = None,
-) -> LoopMargins:
-    """Margins of both axes of a gain set on a plant, worst over its wheels (module docstring).
-
-    Parameters
-    ----------
-    gains : GainSet
-    delay_samples : int, optional
-        The computation delay the controller runs with [samples]; default the plant's, or the
-        gain set's without a plant. The delay margin is the extra delay beyond it.
-    plant : Plant, optional
-        The plant whose drive to include; None: the ideal actuator.
-    observer_input : {"applied", "command", "measured", ...}, optional
-        Default: the gain set's ``observer_input``.
-
-    Examples
-    --------
-    >>> from mrba_tune.control.gains import paper_gains
-    >>> margins = loop_margins(paper_gains(), 0)
-    >>> margins.stable, margins.summary()["max_extra_delay_samples"]
-    (True, 2)
-    """
-    from mrba_tune.control.stability import AXES, _loop_settings
-
-    delay, chosen, plants = _loop_settings(gains, delay_samples, plant, observer_input)
-    per_axis = []
-    for axis in AXES:
-        candidates = [
-            axis_margins(gains, axis, delay, one, observer_input=chosen) for one in plants
-        ]
-        if not all(one.stable for one in candidates):
-            per_axis.append(_unstable(axis))
-            continue
-        fields = {
-            name: _worst([getattr(one, name) for one in candidates], name != "peak_gain_s")
-            for name in AxisMargins.__dataclass_fields__
-            if name not in ("axis", "stable")
-        }
-        per_axis.append(AxisMargins(axis=axis, stable=True, **fields))  # type: ignore[arg-type]
-    label = "ideal (kinematic base)" if plant is None else plant.drive.label()
-    return LoopMargins(delay, float(gains.sample_rate_hz), label, chosen, tuple(per_axis))

@@ -95,9 +95,11 @@ from mrba_tune.control.kinds import OBSERVER_FORMS, OBSERVER_INPUTS, controller_
 
 if TYPE_CHECKING:
     from mrba_tune.control.gains import GainSet
+    from mrba_tune.control.margins import AxisMargins, LoopMargins
     from mrba_tune.ident.motor_model import MotorModel
     from mrba_tune.plant.arm import ArmGeometry
     from mrba_tune.plant.drive import DriveModel
+    from mrba_tune.plant.drive_table import SpeedStep
     from mrba_tune.plant.model import Plant
     from mrba_tune.plant.robot import RobotConfig
 
@@ -1110,6 +1112,74 @@ def delay_sweep(
     )
 
 
+def axis_margins(
+    gains: GainSet,
+    axis: str = "x",
+    delay_samples: int | None = None,
+    plant: Plant | None = None,
+    *,
+    observer_input: str | None = None,
+    wheel: int = 0,
+) -> AxisMargins:
+    """Loop margins of one axis on one plant (one wheel on both sides): the loop of
+    :func:`plant_input_loop` broken at the plant input, the peak gain on the channel of
+    :func:`closed_loop_state_space` (:mod:`mrba_tune.control.margins`). Defaults as
+    :func:`axis_closed_loop_matrix`."""
+    from mrba_tune.control.margins import margins_of_loop
+
+    delay, chosen, _ = _loop_settings(gains, delay_samples, plant, observer_input)
+    a, b, c, names = plant_input_loop(gains, axis, delay, plant, observer_input=chosen, wheel=wheel)
+    x_row = names.index("x")  # d enters and e is read as in closed_loop_state_space
+    disturbance, error = np.zeros(len(names)), np.zeros(len(names))
+    disturbance[x_row] = 1.0 / gains.sample_rate_hz
+    error[x_row] = 1.0
+    return margins_of_loop(
+        a, b, c, 1.0 / gains.sample_rate_hz, disturbance=disturbance, error=error, axis=axis
+    )
+
+
+def loop_margins(
+    gains: GainSet,
+    delay_samples: int | None = None,
+    plant: Plant | None = None,
+    *,
+    observer_input: str | None = None,
+) -> LoopMargins:
+    """Loop margins of both axes of a gain set on a plant, worst over its wheels
+    (:mod:`mrba_tune.control.margins`): the certificate beside the spectral radius.
+
+    Parameters
+    ----------
+    gains : GainSet
+    delay_samples : int, optional
+        The computation delay the controller runs with [samples]; default the plant's, or the
+        gain set's without a plant. The delay margin is the extra delay beyond it.
+    plant : Plant, optional
+        The plant whose drive to include; None or the ideal drive: the ideal actuator.
+    observer_input : {"applied", "command", "measured"}, optional
+        Default: the gain set's ``observer_input``.
+
+    Examples
+    --------
+    >>> from mrba_tune.control.gains import paper_gains
+    >>> margins = loop_margins(paper_gains(), 0)
+    >>> margins.stable, margins.summary()["max_extra_delay_samples"]
+    (True, 2)
+    """
+    from mrba_tune.control.margins import LoopMargins, worst_over_wheels
+
+    delay, chosen, plants = _loop_settings(gains, delay_samples, plant, observer_input)
+    per_axis = tuple(
+        worst_over_wheels(
+            axis,
+            [axis_margins(gains, axis, delay, one, observer_input=chosen) for one in plants],
+        )
+        for axis in AXES
+    )
+    label = "ideal (kinematic base)" if plant is None else plant.drive.label()
+    return LoopMargins(delay, float(gains.sample_rate_hz), label, chosen, per_axis)
+
+
 # --------------------------------------------------------------------------------------------
 # The robustness map and the analysis of one gain set
 # --------------------------------------------------------------------------------------------
@@ -1128,6 +1198,15 @@ DEFAULT_MAP_BANDWIDTHS_RAD_S: tuple[float | None, ...] = (
 DEFAULT_MAP_DELAYS: tuple[int, ...] = (0, 1, 2, 3)
 #: Keys of one entry of the robustness map, in this order (an outside check relies on them).
 MAP_KEYS = ("drive_bandwidth_rad_s", "delay_samples", "observer_input", "spectral_radius", "stable")
+#: Keys that follow :data:`MAP_KEYS` in an entry: the loop margins of the entry's loop (worst
+#: axis and wheel, :func:`loop_margins`; 0 and null on an unstable loop).
+MAP_MARGIN_KEYS = (
+    "disk_margin",
+    "gain_margin_db",
+    "phase_margin_deg",
+    "delay_margin_samples",
+    "peak_gain_s",
+)
 
 
 def map_drive(plant: Plant, bandwidth_rad_s: float | None) -> DriveModel:
@@ -1151,14 +1230,18 @@ def robustness_map(
     bandwidths: Sequence[float | None] = DEFAULT_MAP_BANDWIDTHS_RAD_S,
     delays: Sequence[int] = DEFAULT_MAP_DELAYS,
     inputs: Sequence[str] = OBSERVER_INPUTS,
+    *,
+    margins: bool = True,
 ) -> list[dict[str, Any]]:
     """Spectral radius of the linearised loop over drive bandwidth x delay x observer input.
 
     Each entry is ``{"drive_bandwidth_rad_s": float or None (the ideal actuator),
     "delay_samples": int, "observer_input": str, "spectral_radius": float, "stable": bool}``
-    (:data:`MAP_KEYS`), bandwidth-major, then delay, then input. The drive of a column is
-    :func:`map_drive` (the plant's speed-loop settings, the PI redesigned for the bandwidth).
-    For PID gains the observer input changes nothing (rows are still given, equal).
+    (:data:`MAP_KEYS`), then (``margins`` True) the loop margins of :data:`MAP_MARGIN_KEYS`
+    (:func:`loop_margins` of the entry's loop), bandwidth-major, then delay, then input. The
+    drive of a column is :func:`map_drive` (the plant's speed-loop settings, the PI redesigned
+    for the bandwidth). For PID gains the observer input changes nothing (rows are still given,
+    equal).
     """
     for name in inputs:
         _check_observer_input(name)
@@ -1168,15 +1251,17 @@ def robustness_map(
         for delay in delays:
             for name in inputs:
                 radius = spectral_radius(gains, int(delay), column, observer_input=name)
-                rows.append(
-                    {
-                        "drive_bandwidth_rad_s": None if bandwidth is None else float(bandwidth),
-                        "delay_samples": int(delay),
-                        "observer_input": str(name),
-                        "spectral_radius": radius,
-                        "stable": bool(radius < 1.0),
-                    }
-                )
+                entry: dict[str, Any] = {
+                    "drive_bandwidth_rad_s": None if bandwidth is None else float(bandwidth),
+                    "delay_samples": int(delay),
+                    "observer_input": str(name),
+                    "spectral_radius": radius,
+                    "stable": bool(radius < 1.0),
+                }
+                if margins:
+                    found = loop_margins(gains, int(delay), column, observer_input=name)
+                    entry.update({key: found.worst(key) for key in MAP_MARGIN_KEYS})
+                rows.append(entry)
     return rows
 
 
@@ -1205,6 +1290,13 @@ class StabilityAnalysis:
     map: tuple[dict[str, Any], ...]
     safety: SafetyReport
     delay_limit: int = DEFAULT_DELAY_LIMIT
+    #: Loop margins with the plant's drive and delay (:func:`loop_margins`), and the same with
+    #: the ideal actuator; None only for an analysis built without them.
+    margins: LoopMargins | None = None
+    margins_ideal: LoopMargins | None = None
+    #: The drive table (:func:`mrba_tune.plant.drive_table.drive_table`): speed-step overshoot
+    #: with and without feed-forward at 200 / 60 / 30 rad/s on the plant's wheels.
+    drive_table: tuple[SpeedStep, ...] = ()
 
     @property
     def stable(self) -> bool:
@@ -1226,6 +1318,9 @@ class StabilityAnalysis:
             "delay_limit": self.delay_limit,
             "map": [dict(row) for row in self.map],
             "safety": self.safety.to_dict(),
+            "margins": None if self.margins is None else self.margins.to_dict(),
+            "margins_ideal": None if self.margins_ideal is None else self.margins_ideal.to_dict(),
+            "drive_table": [row.to_dict() for row in self.drive_table],
         }
 
 
@@ -1239,8 +1334,11 @@ def analyse_gains(
     inputs: Sequence[str] = OBSERVER_INPUTS,
     delay_limit: int = DEFAULT_DELAY_LIMIT,
 ) -> StabilityAnalysis:
-    """Observer poles, spectral radius and delay margin on ``plant`` (its drive and delay), the
-    same with the ideal actuator, the robustness map and the gain-file check."""
+    """Observer poles, spectral radius, largest stable delay and loop margins on ``plant`` (its
+    drive and delay), the same with the ideal actuator, the robustness map, the gain-file check
+    and the drive table."""
+    from mrba_tune.plant.drive_table import drive_table
+
     delay, chosen, _ = _loop_settings(gains, None, plant, observer_input)
     ideal = plant.with_changes(drive=map_drive(plant, None))
     return StabilityAnalysis(
@@ -1256,6 +1354,9 @@ def analyse_gains(
         map=tuple(robustness_map(gains, plant, bandwidths, delays, inputs)),
         safety=check_gains(gains, delay, plant, observer_input=chosen, delay_limit=delay_limit),
         delay_limit=int(delay_limit),
+        margins=loop_margins(gains, delay, plant, observer_input=chosen),
+        margins_ideal=loop_margins(gains, delay, None, observer_input=chosen),
+        drive_table=drive_table(plant),
     )
 
 
@@ -1662,7 +1763,6 @@ def _margin_checks(
         DISK_MARGIN_FLOOR,
         GAIN_MARGIN_FLOOR_DB,
         PHASE_MARGIN_FLOOR_DEG,
-        loop_margins,
     )
 
     found = [
