@@ -22,7 +22,7 @@ import pytest
 
 from mrba_tune.cli import main
 from mrba_tune.control.gains import paper_gains, save_gains
-from mrba_tune.control.stability import MAP_KEYS
+from mrba_tune.control.stability import MAP_KEYS, MAP_MARGIN_KEYS
 
 H = 1.0 / 200.0
 HK = H * math.sqrt(200.0)
@@ -75,7 +75,7 @@ def test_analyse_paper_prints_and_writes_the_map(
         assert key in content
     rows = content["map"]
     assert len(rows) == 7 * 4 * 3
-    assert all(sorted(row) == sorted(MAP_KEYS) for row in rows)  # exactly these keys
+    assert all(tuple(row) == MAP_KEYS + MAP_MARGIN_KEYS for row in rows)  # these, in order
     assert sorted({row["observer_input"] for row in rows}) == ["applied", "command", "measured"]
     assert [row["drive_bandwidth_rad_s"] for row in rows[::12]] == [
         None,
@@ -144,7 +144,11 @@ def test_the_paper_settings_preset(tmp_path: Path) -> None:
     assert content["observer_input"] == "command"
     # The near-ideal paper drive keeps one of the ideal actuator's two samples of delay margin.
     assert content["stable"] and content["max_stable_delay"] == 1
-    assert content["safety"]["passed"]
+    # ... but misses the disk-margin floor (0.50 < 0.536): the one check that fails.
+    assert not content["safety"]["passed"]
+    failed = [c["name"] for c in content["safety"]["checks"] if not c["passed"]]
+    assert failed == ["disk_margin"]
+    assert 0.45 < content["margins"]["disk_margin"] < 0.536
 
 
 def test_analyse_a_gain_file_with_a_model_and_a_report(

@@ -320,7 +320,10 @@ def test_cli_includes_the_wheel_speed_loop_of_a_motor_model(
     # too slow for the paper's gains with the LESO fed the applied command.
     assert main([*args, "--drive-bandwidth", "20"]) == 4
     assert "with the wheel-speed loop" in capsys.readouterr().err
-    assert main([*args, "--drive-bandwidth", "200"]) == 0
+    # At 200 rad/s the loop is stable with a sample to spare but misses the disk-margin floor.
+    assert main([*args, "--drive-bandwidth", "200"]) == 4
+    assert "disk margin 0.519 < 0.536" in capsys.readouterr().err
+    assert main([*args, "--drive-bandwidth", "400"]) == 0
 
 
 def test_cli_re_signs_an_intended_edit(
@@ -371,9 +374,9 @@ def test_cli_usage_errors_exit_2(gain_file: Path, tmp_path: Path) -> None:
 
 def test_the_ros2_file_carries_the_observer_input_and_the_actuator(tmp_path: Path) -> None:
     gains_path = tmp_path / "gains.yaml"
-    gains = replace(
-        paper_gains(observer_input="applied"), drive=DRIVE_PRESETS["paper"], wheels=WHEELS
-    )
+    # The paper drive at 300 rad/s: at its 200 the gains miss the disk-margin floor (0.503).
+    fast = replace(DRIVE_PRESETS["paper"], bandwidth_rad_s=300.0)
+    gains = replace(paper_gains(observer_input="applied"), drive=fast, wheels=WHEELS)
     save_gains(gains, gains_path)
     out = tmp_path / "params.yaml"
     assert main(["export", str(gains_path), "--format", "ros2", "--out", str(out)]) == 0
@@ -385,7 +388,7 @@ def test_the_ros2_file_carries_the_observer_input_and_the_actuator(tmp_path: Pat
         "drive": {
             "kind": "speed-loop",
             "rate_hz": 1000.0,
-            "bandwidth_rad_s": 200.0,
+            "bandwidth_rad_s": 300.0,
             "speed_estimate": "exact",
             "speed_filter_hz": 0.0,
             "feedforward": True,

@@ -43,6 +43,9 @@ from mrba_tune.plant.drive import DRIVE_PRESETS
 
 #: Two slightly different wheels (the nominal 24 V wheelchair wheel and a 10 % heavier one).
 WHEELS = WheelParameters((0.5, 0.55), (0.925, 0.925), (2.0, 2.1))
+#: The paper drive with a 300 rad/s speed loop: at the preset's 200 rad/s the paper's gains miss
+#: the disk-margin floor of the safety check (0.503 < 0.536 on these wheels), at 300 they pass.
+FAST_DRIVE = replace(DRIVE_PRESETS["paper"], bandwidth_rad_s=300.0)
 
 positive = st.floats(min_value=1e-3, max_value=1e4, allow_nan=False, allow_infinity=False)
 pairs = st.tuples(positive, positive)
@@ -529,15 +532,15 @@ def _resign(path: Path, content: dict[str, Any]) -> Path:
 
 def test_the_actuator_section_round_trips_and_the_check_uses_it(tmp_path: Path) -> None:
     path = tmp_path / "gains.yaml"
-    gains = replace(
-        paper_gains(observer_input="applied"), drive=DRIVE_PRESETS["paper"], wheels=WHEELS
-    )
+    gains = replace(paper_gains(observer_input="applied"), drive=FAST_DRIVE, wheels=WHEELS)
+    with pytest.raises(UnsafeGainsError, match="disk margin 0.503 < 0.536"):
+        save_gains(replace(gains, drive=DRIVE_PRESETS["paper"]), path)
     written = save_gains(gains, path)
     content = yaml.safe_load(path.read_text())
     assert content["observer"]["input"] == "applied"
     assert content["actuator"] == {
         "delay_samples": 0,
-        "drive": DRIVE_PRESETS["paper"].to_dict(),
+        "drive": FAST_DRIVE.to_dict(),
         "wheels": {
             "inertia": [0.5, 0.55],
             "input_gain": [0.925, 0.925],
@@ -551,7 +554,7 @@ def test_the_actuator_section_round_trips_and_the_check_uses_it(tmp_path: Path) 
     loaded = load_gains(path)
     assert loaded == written
     assert (loaded.drive, loaded.wheels, loaded.delay_samples) == (
-        DRIVE_PRESETS["paper"],
+        FAST_DRIVE,
         WHEELS,
         0,
     )
@@ -663,12 +666,12 @@ def test_a_forced_file_re_signed_as_passed_is_refused_as_unsafe(tmp_path: Path) 
 
 def test_an_edited_recorded_drive_is_caught_by_the_recomputed_check(tmp_path: Path) -> None:
     path = tmp_path / "gains.yaml"
-    save_gains(replace(paper_gains(), drive=DRIVE_PRESETS["paper"], wheels=WHEELS), path)
+    save_gains(replace(paper_gains(), drive=FAST_DRIVE, wheels=WHEELS), path)
     content = yaml.safe_load(path.read_text())
     content["actuator"]["drive"]["bandwidth_rad_s"] = 30.0  # what the file was not checked for
     with pytest.raises(UnsafeGainsError, match="wheel-speed loop"):
         load_gains(_resign(path, content))
-    content["actuator"]["drive"]["bandwidth_rad_s"] = 100.0  # safe, but not what was claimed
+    content["actuator"]["drive"]["bandwidth_rad_s"] = 1000.0  # safe, but not what was claimed
     with pytest.raises(ConfigError, match=r"safety.actuator_spectral_radius = .* differs"):
         load_gains(_resign(path, content))
 
@@ -727,11 +730,11 @@ def _v1_content() -> dict[str, Any]:
         "safety": {
             "passed": True,
             "forced": False,
-            "delay_samples": 1,
+            "delay_samples": 0,
             "margin": 0.005,
             "extra_delay_samples": 1,
             "actuator_included": True,
-            "spectral_radius": _paper_loop_radius(1),  # 0.9305, the check value
+            "spectral_radius": _paper_loop_radius(0),  # 0.9293, the check value
             "max_stable_delay": 2,
         },
         "provenance": {"toolkit_version": "0.1.0"},
@@ -743,8 +746,17 @@ def test_a_version_1_file_loads_by_the_documented_rule(tmp_path: Path) -> None:
     with pytest.warns(LegacyGainFileWarning, match="observer.input = command.*ideal actuator"):
         gains = load_gains(path)
     assert gains.observer_input == "command"
-    assert (gains.delay_samples, gains.drive, gains.wheels) == (1, None, None)
-    assert gains.q == (200.0, 200.0) and gains.safety.spectral_radius == _paper_loop_radius(1)
+    assert (gains.delay_samples, gains.drive, gains.wheels) == (0, None, None)
+    assert gains.q == (200.0, 200.0) and gains.safety.spectral_radius == _paper_loop_radius(0)
+    # The same file at 1 sample of delay passed the first release's check; the margins refuse
+    # it (phase margin 29.2 deg, gain margin 4.3 dB, disk margin 0.383 at one sample).
+    late = _v1_content()
+    late["safety"].update(delay_samples=1, spectral_radius=_paper_loop_radius(1))
+    with (
+        pytest.raises(UnsafeGainsError, match=r"phase margin 29\.2 deg < 30 deg"),
+        pytest.warns(LegacyGainFileWarning),
+    ):
+        load_gains(_resign(tmp_path / "v1_late.yaml", late))
     # A v1 file is held to its claims too, and to its checksum.
     content = _v1_content()
     content["safety"]["spectral_radius"] = 0.8

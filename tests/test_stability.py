@@ -362,8 +362,12 @@ def test_the_paper_gains_pass_or_fail_with_each_drive() -> None:
         assert hand_max_delay("command", HAND_DRIVES.get(name), limit=4) == n
         assert max_stable_delay(paper_gains(), plant_with(name), limit=4) == n
         report = check_gains(paper_gains(), 0, plant_with(name))
-        # The gain-file check also needs one extra sample of delay: only ideal and paper pass.
-        assert report.passed == (name in ("ideal", "paper")), (name, report.summary())
+        # The gain-file check also needs one extra sample of delay (ideal and paper have it) and
+        # the margin floors: the paper drive misses the disk-margin floor (0.50 < 0.536).
+        assert report.passed == (name == "ideal"), (name, report.summary())
+        if name == "paper":
+            assert [c.name for c in report.failures] == ["disk_margin"]
+            assert 0.45 < report.failures[0].value < 0.536  # type: ignore[operator]
     # With the 100 rad/s version of the 200 Hz loop one sample of delay is tolerated.
     faster = replace(HAND_DRIVES["pi-200hz"], bandwidth_rad_s=100.0)
     assert hand_max_delay("command", faster, limit=4) == 1
@@ -671,8 +675,11 @@ def test_analyse_gains_on_the_paper_drive() -> None:
     assert analysis.max_stable_delay == 1
     assert analysis.spectral_radius_ideal == pytest.approx(_radius(_paper_matrix(0)), abs=1e-12)
     assert analysis.max_stable_delay_ideal == 2
-    assert analysis.safety.passed
+    assert [c.name for c in analysis.safety.failures] == ["disk_margin"]  # 0.50 < 0.536
+    assert analysis.margins is not None and analysis.margins_ideal is not None
+    assert analysis.margins.worst("disk_margin") < analysis.margins_ideal.worst("disk_margin")  # type: ignore[operator]
     content = analysis.to_dict()
+    assert content["margins"]["disk_margin"] == analysis.margins.worst("disk_margin")
     assert content["schema"] == "mrba-tune/analysis/1"
     assert len(content["map"]) == 2 * 2 * 3
     assert content["observer_poles"]["form"] == "discrete"
@@ -699,11 +706,15 @@ def test_safety_check_refuses_a_delay_the_loop_cannot_take() -> None:
     # Stable at 2 samples, but the check also asks for one extra: 3 is unstable (1.0324).
     report = check_gains(paper_gains(), delay_samples=2)
     assert not report.passed
-    assert [c.name for c in report.failures] == ["delay_robustness"]
+    margins = ["disk_margin", "gain_margin", "phase_margin", "delay_margin"]
+    assert [c.name for c in report.failures] == ["delay_robustness", *margins]
     late = report.failures[0].value
     assert late == pytest.approx(_radius(_paper_matrix(3)), abs=1e-12)
     assert "unstable" in report.summary()
-    assert check_gains(paper_gains(), delay_samples=1).passed
+    # At 1 sample the loop takes one more (radius 0.9798 at 2) but misses the margin floors:
+    # phase margin 29.2 deg, gain margin 4.3 dB, disk 0.383; its delay margin 1.30 > 1 passes.
+    one = check_gains(paper_gains(), delay_samples=1)
+    assert [c.name for c in one.failures] == margins[:3]
 
 
 def test_safety_check_with_the_drive() -> None:
@@ -716,7 +727,8 @@ def test_safety_check_with_the_drive() -> None:
     )
     assert round(report.actuator_spectral_radius, 4) == 0.9976
     assert report.actuator_max_stable_delay == 0  # 1.0269 at one sample
-    assert [c.name for c in report.failures] == ["delay_robustness"]
+    margins = ["disk_margin", "gain_margin", "phase_margin", "delay_margin"]
+    assert [c.name for c in report.failures] == ["delay_robustness", *margins]
     assert report.failures[0].value == pytest.approx(hand_paper(1, "command", hand), abs=1e-9)
     assert SafetyReport.from_dict(report.to_dict()) == report
     # The former keyword and a sequence of plants (one per wheel) give the same report.
@@ -724,9 +736,12 @@ def test_safety_check_with_the_drive() -> None:
     # A plant with the ideal drive adds no drive check.
     assert not check_gains(paper_gains(), plant=plant_with("ideal")).actuator_included
     # The applied input tolerates what the command input cannot on the paper drive.
+    # (Both miss the margin floors: an extra delay the controller does not know of is what
+    # the margins measure.)
     applied = check_gains(paper_gains(observer_input="applied"), 3, plant_with("paper"))
-    assert applied.passed, applied.summary()
-    assert not check_gains(paper_gains(), 3, plant_with("paper")).passed
+    assert {c.name for c in applied.failures} <= set(margins), applied.summary()
+    command = check_gains(paper_gains(), 3, plant_with("paper"))
+    assert "delay_robustness" in [c.name for c in command.failures]
 
 
 def test_safety_check_refuses_the_lightly_damped_continuous_reading() -> None:

@@ -24,6 +24,19 @@ The model, per wheel, at the drive's rate f_d (period T_d = 1 / f_d, an integer 
     design          pole-zero cancellation of the identified k_u / (J s + b):
                     kp = bandwidth J / k_u, ki = kp b / J
 
+``feedforward: true|false`` (default true in every preset). The static feed-forward is the
+inverse of the wheel's steady state, added to the PI's output. On top of a pole-zero-cancelling
+PI it is not free: the PI alone makes the speed loop first order, bandwidth / (s + bandwidth);
+with the feed-forward the linear part becomes
+bandwidth / (s + bandwidth) + b s / ((J s + b)(s + bandwidth)), whose second term lets the
+reference excite the wheel's own slow mode (time constant J / b): the speed overshoots and
+settles with that tail. On the reference wheels (J / b = 0.25 s), exact speed estimate, a 5 rad/s
+step: 1.7 / 4.6 / 7.3 % overshoot at 200 / 60 / 30 rad/s with it, none without
+(:func:`mrba_tune.plant.drive_table.drive_table`; ``mrba-tune analyse`` prints the table for the
+settings' drive). Without it the PI's integral carries the whole steady-state voltage, and the
+friction terms, which the feed-forward cancels, are rejected by the integral alone. Set it in a
+settings file as ``robot: {drive: {preset: default, feedforward: false}}``.
+
 ``ideal``: the wheels run at their references from the start of each controller sample
 (the paper's kinematic base); no voltage limit (the voltage reported is the steady-state
 voltage of that speed). ``saturation: false`` drops the battery limit of a speed loop.
