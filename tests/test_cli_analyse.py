@@ -75,7 +75,7 @@ def test_analyse_paper_prints_and_writes_the_map(
         assert key in content
     rows = content["map"]
     assert len(rows) == 7 * 4 * 3
-    assert all(tuple(row) == MAP_KEYS + MAP_MARGIN_KEYS for row in rows)  # these, in order
+    assert all(sorted(row) == sorted(MAP_KEYS + MAP_MARGIN_KEYS) for row in rows)  # just these
     assert sorted({row["observer_input"] for row in rows}) == ["applied", "command", "measured"]
     assert [row["drive_bandwidth_rad_s"] for row in rows[::12]] == [
         None,

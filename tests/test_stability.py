@@ -25,6 +25,7 @@ from hypothesis import strategies as st
 from mrba_tune.control.gains import ControllerLimits, GainSet, PidGains, paper_gains
 from mrba_tune.control.stability import (
     MAP_KEYS,
+    MAP_MARGIN_KEYS,
     LinearDrive,
     ObserverAnalysis,
     SafetyReport,
@@ -37,6 +38,7 @@ from mrba_tune.control.stability import (
     closed_loop_matrix_casadi,
     closed_loop_poles,
     closed_loop_state_names,
+    loop_margins,
     map_drive,
     max_stable_delay,
     observer_error_matrix,
@@ -630,7 +632,14 @@ def test_robustness_map_entries_and_values() -> None:
         paper_gains(), plant, (None, 30.0, 100.0), (0, 1, 2), ("command", "applied")
     )
     assert len(rows) == 3 * 3 * 2
-    assert all(tuple(row) == MAP_KEYS for row in rows)
+    assert all(tuple(row) == MAP_KEYS + MAP_MARGIN_KEYS for row in rows)
+    # The margins of an entry are those of its loop; an unstable entry has none.
+    entry = next(r for r in rows if r["drive_bandwidth_rad_s"] is None and r["delay_samples"] == 1)
+    assert entry["disk_margin"] == loop_margins(
+        paper_gains(observer_input=entry["observer_input"]), 1
+    ).worst("disk_margin")
+    unstable = [r for r in rows if not r["stable"]]
+    assert unstable and all(r["disk_margin"] == 0.0 and r["peak_gain_s"] is None for r in unstable)
     table = {(r["drive_bandwidth_rad_s"], r["delay_samples"], r["observer_input"]): r for r in rows}
     ideal = [table[(None, n, "command")]["spectral_radius"] for n in range(3)]
     np.testing.assert_allclose(ideal, [_radius(_paper_matrix(n)) for n in range(3)], atol=1e-12)
