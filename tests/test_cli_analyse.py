@@ -212,3 +212,45 @@ def test_help_explains_the_command(capsys: pytest.CaptureFixture[str]) -> None:
     text = capsys.readouterr().out
     for phrase in ("robustness map", "--settings", "--json", "drive_bandwidth_rad_s", "paper"):
         assert phrase in text
+
+
+def test_the_margins_section_and_a_certificate_that_tells_designs_apart(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The paper's gains and a tuned set (the numbers of a run of 'mrba-tune tune' on the shipped
+    training walks, default drive, LESO fed the applied command) on the default drive: the
+    spectral radii agree to 0.001 (the wheel mode), the margins do not."""
+    from dataclasses import replace
+
+    tuned = replace(
+        paper_gains(observer_input="applied"),
+        q=(5.3295120798973965**2, 39.99999939327589**2),
+        beta=(0.7869386425825413, 30.963621359482634, 0.09169421770026509, 0.4203914779831804),
+    )
+    path = tmp_path / "tuned.yaml"
+    save_gains(tuned, path)
+    found = {}
+    for name, source in (("paper", "paper"), ("tuned", str(path))):
+        out = tmp_path / f"{name}.json"
+        assert main(["analyse", source, "--json", str(out)]) == 0
+        found[name] = json.loads(out.read_text())
+    printed = capsys.readouterr().out
+    assert "loop margins at the plant input, this drive: disk margin" in printed
+    assert "drive table:" in printed
+    for content in found.values():
+        margins = content["margins"]
+        # The contract: a delay margin in samples, a disk or gain margin, a peak gain.
+        assert [k for k in margins if "delay" in k and "sample" in k and "margin" in k]
+        assert "disk_margin" in margins and "gain_margin_db" in margins
+        assert [k for k in margins if "peak" in k]
+        assert set(margins["axes"]) == {"x", "y"}
+        assert len(content["drive_table"]) == 6
+    paper, tuned_content = found["paper"], found["tuned"]
+    assert abs(paper["spectral_radius"] - tuned_content["spectral_radius"]) < 0.001
+    assert paper["margins"]["disk_margin"] < 0.25 < 0.536 < tuned_content["margins"]["disk_margin"]
+    assert (
+        paper["margins"]["delay_margin_samples"]
+        < 1.0
+        < tuned_content["margins"]["delay_margin_samples"]
+    )
+    assert not paper["safety"]["passed"] and tuned_content["safety"]["passed"]
