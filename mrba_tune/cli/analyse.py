@@ -13,14 +13,24 @@ robot with the 'default' drive); the settings' simulation.observer_input overrid
 observer input.
 
 Printed: the observer poles (both readings of the gains), the closed-loop spectral radius with
-the settings' drive and delay and with the ideal actuator, the largest stable delay, the
-gain-file safety check, and the robustness map: spectral radius over drive bandwidth (ideal,
+the settings' drive and delay and with the ideal actuator, the largest stable delay, the loop
+margins (the loop broken at the plant input, worst axis and wheel: disk margin, gain and phase
+margins, delay margin in samples and ms beyond the loop's delay, and the peak gain from the
+person's velocity to the tracking error, the H-infinity norm of that channel), the gain-file
+safety check (spectral radius for stability, the margins against their floors: disk margin
+>= 0.536, gain margin >= 6 dB, phase margin >= 30 deg, delay margin > 1 sample), the drive table
+(speed-step overshoot with and without the drive's feed-forward at 200 / 60 / 30 rad/s), and the
+robustness map: spectral radius over drive bandwidth (ideal,
 10, 20, 30, 60, 100, 200 rad/s; the other speed-loop settings as in the settings' drive, or the
 'default' preset's when that is ideal) x delay (0-3 samples) x observer input (applied,
 command, measured). --json writes {"schema": "mrba-tune/analysis/1", "gains", "observer_poles",
 "spectral_radius", "max_stable_delay", "map": [{"drive_bandwidth_rad_s" (null: ideal),
-"delay_samples", "observer_input", "spectral_radius", "stable"}, ...], ...}. --report writes
-analysis.html/.pdf with the map as a heat map.
+"delay_samples", "observer_input", "spectral_radius", "stable", "disk_margin",
+"gain_margin_db", "phase_margin_deg", "delay_margin_samples", "peak_gain_s"}, ...],
+"margins": {"disk_margin", "gain_margin_db", "phase_margin_deg", "delay_margin_samples",
+"delay_margin_ms", "max_extra_delay_samples", "peak_gain_s", "floors", "axes": {"x", "y"}},
+"margins_ideal", "drive_table", ...}. --report writes analysis.html/.pdf with the map and the
+margins as heat maps.
 
 A spectral radius below 1 is stable however close to 1; the analysis is linear and leaves out
 voltage saturation, speed limits and the d_hat clamp (see 'mrba-tune simulate' for those).
@@ -35,7 +45,10 @@ from __future__ import annotations
 import argparse
 import sys
 
-HELP = "linear stability analysis: observer poles, spectral radius, delay margin, robustness map"
+HELP = (
+    "linear stability analysis: observer poles, spectral radius, loop margins, peak gain, "
+    "robustness map, drive table"
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

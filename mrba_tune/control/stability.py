@@ -78,6 +78,12 @@ The matrix builders return plain numpy arrays; :func:`closed_loop_matrix_casadi`
 beta; the drive's part numeric) for the tuner. The gain-set functions (:func:`spectral_radius`,
 :func:`max_stable_delay`, :func:`check_gains`, :func:`robustness_map`) take the
 :class:`~mrba_tune.plant.model.Plant` the simulators use; without a plant the actuator is ideal.
+
+The spectral radius is the stability verdict only: with a speed-loop drive the wheel's mode pins
+it near exp(-h b / J). How far a loop is from instability is measured by the loop margins
+(:func:`loop_margins`: disk, gain, phase and delay margins at the plant input, and the peak gain
+from the person's velocity to the error; :mod:`mrba_tune.control.margins`), which
+:func:`check_gains` holds to documented floors.
 """
 
 from __future__ import annotations
