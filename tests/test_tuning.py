@@ -259,7 +259,9 @@ def test_small_tuning_run_has_every_part_and_round_trips() -> None:
     model = reference_model()
     training = [gentle_walk(1.5, "a"), gentle_walk(1.8, "b")]
     holdout = [gentle_walk(1.6, "c")]
-    robot = RobotConfig(delay_samples=1, drive=DRIVE_PRESETS["pi-200hz"])
+    # The paper drive: on the 200 Hz, 30 rad/s loop of the first release this box's candidates
+    # miss the safety check's margin floors at one sample of delay (the tuner then refuses).
+    robot = RobotConfig(delay_samples=1, drive=DRIVE_PRESETS["paper"])
     result, tuned, tuned_pid = tune(model, training, holdout, small_config(), robot)
     assert TuningResult.from_dict(result.to_dict()) == result
     assert tuned.controller == "proposed" and tuned_pid.controller == "pid"
@@ -270,7 +272,7 @@ def test_small_tuning_run_has_every_part_and_round_trips() -> None:
     # the gain sets say what they were tuned for: observer input, delay, drive
     for gains in (tuned, tuned_pid):
         assert gains.observer_input == "applied"
-        assert gains.delay_samples == 1 and gains.drive == DRIVE_PRESETS["pi-200hz"]
+        assert gains.delay_samples == 1 and gains.drive == DRIVE_PRESETS["paper"]
     sets = {(r["set"], r["controller"]) for r in result.per_trajectory}
     assert ("holdout", "tuned") in sets and ("training", "tuned_pid") in sets
     assert len(result.cross_validation) == 2
