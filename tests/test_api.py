@@ -28,7 +28,9 @@ DRIVE = ROOT / "datasets" / "drive" / "synthetic"
 FIX = {"left.input_gain": 1.42, "right.input_gain": 1.38}  # the reference input gains
 FREE = ("inertia", "viscous_friction", "coulomb_friction")
 TINY_TUNING: dict[str, Any] = {
-    "sweep": {"sweep_points": 8, "workers": 1},
+    # 24 points (the default): of 8, none of the PID's meets the safety check's margin floors on
+    # the default drive, and the tuner refuses.
+    "sweep": {"sweep_points": 24, "workers": 1},
     "optimiser": {"starts": 1, "max_iterations": 2},
     "evaluation": {"folds": 0, "robustness_samples": 1, "delays": [0]},
     "seed": 1,
