@@ -78,7 +78,7 @@ tuned = mt.tune(
     [training],
     holdout=[holdout],
     config={
-        "sweep": {"sweep_points": 8, "workers": 1},
+        "sweep": {"sweep_points": 24, "workers": 1},  # fewer may leave no safe PID candidate
         "optimiser": {"starts": 1, "max_iterations": 5},
         "evaluation": {"folds": 0, "robustness_samples": 1, "delays": [0]},
         "seed": 1,
