@@ -78,6 +78,12 @@ The matrix builders return plain numpy arrays; :func:`closed_loop_matrix_casadi`
 beta; the drive's part numeric) for the tuner. The gain-set functions (:func:`spectral_radius`,
 :func:`max_stable_delay`, :func:`check_gains`, :func:`robustness_map`) take the
 :class:`~mrba_tune.plant.model.Plant` the simulators use; without a plant the actuator is ideal.
+
+The spectral radius is the stability verdict only: with a speed-loop drive the wheel's mode pins
+it near exp(-h b / J). How far a loop is from instability is measured by the loop margins
+(:func:`loop_margins`: disk, gain, phase and delay margins at the plant input, and the peak gain
+from the person's velocity to the error; :mod:`mrba_tune.control.margins`), which
+:func:`check_gains` holds to documented floors.
 """
 
 from __future__ import annotations
@@ -95,9 +101,11 @@ from mrba_tune.control.kinds import OBSERVER_FORMS, OBSERVER_INPUTS, controller_
 
 if TYPE_CHECKING:
     from mrba_tune.control.gains import GainSet
+    from mrba_tune.control.margins import AxisMargins, LoopMargins
     from mrba_tune.ident.motor_model import MotorModel
     from mrba_tune.plant.arm import ArmGeometry
     from mrba_tune.plant.drive import DriveModel
+    from mrba_tune.plant.drive_table import SpeedStep
     from mrba_tune.plant.model import Plant
     from mrba_tune.plant.robot import RobotConfig
 
@@ -558,6 +566,13 @@ def closed_loop_state_names(
     return tuple(core + _delay_names(delay_samples) + extra + list(drive.names if drive else ()))
 
 
+#: Entries of the rows that are not states (``_assemble`` reads only the state names): the
+#: command the plant receives, v[k - n], as a combination of the states, and the column through
+#: which a signal at the plant input enters the state update.
+_PLANT_INPUT = "plant input"
+_PLANT_INPUT_COLUMN = "plant input column"
+
+
 def _apply_delay_and_plant(
     state: dict[str, _Linear],
     v: _Linear,
@@ -569,10 +584,12 @@ def _apply_delay_and_plant(
     h = period_s
     following: dict[str, _Linear] = {}
     applied = v if delay_samples == 0 else state[f"v_delayed_{delay_samples}"]
+    following[_PLANT_INPUT] = applied  # not a state: read by plant_input_loop, skipped by _assemble
     for j in range(delay_samples, 0, -1):
         following[f"v_delayed_{j}"] = v if j == 1 else state[f"v_delayed_{j - 1}"]
     if drive is None:
         following["x"] = state["x"] + h * applied
+        following[_PLANT_INPUT_COLUMN] = _column(state, {"x": h})
         return following, applied
 
     def combination(row: NDArray[np.float64], extra: float) -> _Linear:
@@ -585,7 +602,14 @@ def _apply_delay_and_plant(
     for i, name in enumerate(drive.names):
         following[name] = combination(drive.state_matrix[i], drive.input_vector[i])
     following["x"] = state["x"] + combination(drive.output_vector, drive.feedthrough)
+    column = {name: float(drive.input_vector[i]) for i, name in enumerate(drive.names)}
+    following[_PLANT_INPUT_COLUMN] = _column(state, {**column, "x": float(drive.feedthrough)})
     return following, applied
+
+
+def _column(state: dict[str, _Linear], entries: dict[str, float]) -> _Linear:
+    """A column over the state rows, as a _Linear {row index: coefficient}."""
+    return _Linear({next(iter(state[name].terms)): value for name, value in entries.items()})
 
 
 def _proposed_rows(
@@ -857,6 +881,19 @@ def axis_closed_loop_matrix(
     gain set's; without a plant the actuator is ideal. ``wheel`` picks the wheel that stands for
     both (see :func:`single_wheel_plants`).
     """
+    names, following = _axis_rows(gains, axis, delay_samples, plant, observer_input, wheel)
+    return np.asarray(_assemble(names, following, 0.0, np.array), dtype=float)
+
+
+def _axis_rows(
+    gains: GainSet,
+    axis: str,
+    delay_samples: int | None,
+    plant: Plant | None,
+    observer_input: str | None,
+    wheel: int,
+) -> tuple[tuple[str, ...], dict[str, _Linear]]:
+    """The state names and rows of one axis of a gain set (proposed or PID)."""
     delay, chosen, _ = _loop_settings(gains, delay_samples, plant, observer_input)
     index = AXES.index(axis)
     period = 1.0 / gains.sample_rate_hz
@@ -864,27 +901,59 @@ def axis_closed_loop_matrix(
         if gains.pid is None:
             raise ValueError("controller 'pid' needs PID gains")
         pid = gains.pid
-        return pid_closed_loop_matrix(
-            pid.kp[index],
-            pid.ki[index],
-            pid.kd[index],
-            pid.derivative_filter_hz,
+        return _pid_rows(
+            float(pid.kp[index]),
+            float(pid.ki[index]),
+            float(pid.kd[index]),
+            float(pid.derivative_filter_hz),
             period,
             delay,
             plant,
-            wheel=wheel,
+            wheel,
         )
-    beta_pair = (gains.beta[2 * index], gains.beta[2 * index + 1])
-    return closed_loop_matrix(
-        gains.k[index],
-        beta_pair,
+    return _proposed_rows(
+        float(gains.k[index]),
+        float(gains.beta[2 * index]),
+        float(gains.beta[2 * index + 1]),
         gains.observer_form,
         period,
         delay,
         plant,
-        observer_input=chosen,
-        wheel=wheel,
+        chosen,
+        wheel,
     )
+
+
+def plant_input_loop(
+    gains: GainSet,
+    axis: str = "x",
+    delay_samples: int | None = None,
+    plant: Plant | None = None,
+    *,
+    observer_input: str | None = None,
+    wheel: int = 0,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], tuple[str, ...]]:
+    """The closed loop of one axis with a signal added at the plant input, for loop margins.
+
+    Returns ``(A, b, c, names)``: A is :func:`axis_closed_loop_matrix`, b (m,) the column
+    through which a signal w added to the command the plant receives (the wheel-speed
+    reference, or the base velocity of the ideal drive) enters the state update, and c (m,) that
+    command, v[k - n], as a function of the state. With ``u = c s + w`` the plant's input,
+    ``s[k+1] = A s[k] + b w[k]``: the loop broken at the plant input is
+    ``L(z) = -c (z I - A + b c^T)^-1 b`` (:mod:`mrba_tune.control.margins`). The controller's
+    own copy of v[k - n] (the ``applied`` observer input) stays inside the loop: w is a
+    disturbance the controller does not know of. ``names`` as :func:`closed_loop_state_names`;
+    defaults as :func:`axis_closed_loop_matrix`.
+    """
+    names, following = _axis_rows(gains, axis, delay_samples, plant, observer_input, wheel)
+    a = np.asarray(_assemble(names, following, 0.0, np.array), dtype=float)
+    size = len(names)
+    b, c = np.zeros(size), np.zeros(size)
+    for index, coefficient in following[_PLANT_INPUT_COLUMN].terms.items():
+        b[index] = float(coefficient)
+    for index, coefficient in following[_PLANT_INPUT].terms.items():
+        c[index] = float(coefficient)
+    return a, b, c, names
 
 
 def closed_loop_state_space(
@@ -1058,6 +1127,74 @@ def delay_sweep(
     )
 
 
+def axis_margins(
+    gains: GainSet,
+    axis: str = "x",
+    delay_samples: int | None = None,
+    plant: Plant | None = None,
+    *,
+    observer_input: str | None = None,
+    wheel: int = 0,
+) -> AxisMargins:
+    """Loop margins of one axis on one plant (one wheel on both sides): the loop of
+    :func:`plant_input_loop` broken at the plant input, the peak gain on the channel of
+    :func:`closed_loop_state_space` (:mod:`mrba_tune.control.margins`). Defaults as
+    :func:`axis_closed_loop_matrix`."""
+    from mrba_tune.control.margins import margins_of_loop
+
+    delay, chosen, _ = _loop_settings(gains, delay_samples, plant, observer_input)
+    a, b, c, names = plant_input_loop(gains, axis, delay, plant, observer_input=chosen, wheel=wheel)
+    x_row = names.index("x")  # d enters and e is read as in closed_loop_state_space
+    disturbance, error = np.zeros(len(names)), np.zeros(len(names))
+    disturbance[x_row] = 1.0 / gains.sample_rate_hz
+    error[x_row] = 1.0
+    return margins_of_loop(
+        a, b, c, 1.0 / gains.sample_rate_hz, disturbance=disturbance, error=error, axis=axis
+    )
+
+
+def loop_margins(
+    gains: GainSet,
+    delay_samples: int | None = None,
+    plant: Plant | None = None,
+    *,
+    observer_input: str | None = None,
+) -> LoopMargins:
+    """Loop margins of both axes of a gain set on a plant, worst over its wheels
+    (:mod:`mrba_tune.control.margins`): the certificate beside the spectral radius.
+
+    Parameters
+    ----------
+    gains : GainSet
+    delay_samples : int, optional
+        The computation delay the controller runs with [samples]; default the plant's, or the
+        gain set's without a plant. The delay margin is the extra delay beyond it.
+    plant : Plant, optional
+        The plant whose drive to include; None or the ideal drive: the ideal actuator.
+    observer_input : {"applied", "command", "measured"}, optional
+        Default: the gain set's ``observer_input``.
+
+    Examples
+    --------
+    >>> from mrba_tune.control.gains import paper_gains
+    >>> margins = loop_margins(paper_gains(), 0)
+    >>> margins.stable, margins.summary()["max_extra_delay_samples"]
+    (True, 2)
+    """
+    from mrba_tune.control.margins import LoopMargins, worst_over_wheels
+
+    delay, chosen, plants = _loop_settings(gains, delay_samples, plant, observer_input)
+    per_axis = tuple(
+        worst_over_wheels(
+            axis,
+            [axis_margins(gains, axis, delay, one, observer_input=chosen) for one in plants],
+        )
+        for axis in AXES
+    )
+    label = "ideal (kinematic base)" if plant is None else plant.drive.label()
+    return LoopMargins(delay, float(gains.sample_rate_hz), label, chosen, per_axis)
+
+
 # --------------------------------------------------------------------------------------------
 # The robustness map and the analysis of one gain set
 # --------------------------------------------------------------------------------------------
@@ -1076,6 +1213,15 @@ DEFAULT_MAP_BANDWIDTHS_RAD_S: tuple[float | None, ...] = (
 DEFAULT_MAP_DELAYS: tuple[int, ...] = (0, 1, 2, 3)
 #: Keys of one entry of the robustness map, in this order (an outside check relies on them).
 MAP_KEYS = ("drive_bandwidth_rad_s", "delay_samples", "observer_input", "spectral_radius", "stable")
+#: Keys that follow :data:`MAP_KEYS` in an entry: the loop margins of the entry's loop (worst
+#: axis and wheel, :func:`loop_margins`; 0 and null on an unstable loop).
+MAP_MARGIN_KEYS = (
+    "disk_margin",
+    "gain_margin_db",
+    "phase_margin_deg",
+    "delay_margin_samples",
+    "peak_gain_s",
+)
 
 
 def map_drive(plant: Plant, bandwidth_rad_s: float | None) -> DriveModel:
@@ -1099,14 +1245,18 @@ def robustness_map(
     bandwidths: Sequence[float | None] = DEFAULT_MAP_BANDWIDTHS_RAD_S,
     delays: Sequence[int] = DEFAULT_MAP_DELAYS,
     inputs: Sequence[str] = OBSERVER_INPUTS,
+    *,
+    margins: bool = True,
 ) -> list[dict[str, Any]]:
     """Spectral radius of the linearised loop over drive bandwidth x delay x observer input.
 
     Each entry is ``{"drive_bandwidth_rad_s": float or None (the ideal actuator),
     "delay_samples": int, "observer_input": str, "spectral_radius": float, "stable": bool}``
-    (:data:`MAP_KEYS`), bandwidth-major, then delay, then input. The drive of a column is
-    :func:`map_drive` (the plant's speed-loop settings, the PI redesigned for the bandwidth).
-    For PID gains the observer input changes nothing (rows are still given, equal).
+    (:data:`MAP_KEYS`), then (``margins`` True) the loop margins of :data:`MAP_MARGIN_KEYS`
+    (:func:`loop_margins` of the entry's loop), bandwidth-major, then delay, then input. The
+    drive of a column is :func:`map_drive` (the plant's speed-loop settings, the PI redesigned
+    for the bandwidth). For PID gains the observer input changes nothing (rows are still given,
+    equal).
     """
     for name in inputs:
         _check_observer_input(name)
@@ -1116,15 +1266,17 @@ def robustness_map(
         for delay in delays:
             for name in inputs:
                 radius = spectral_radius(gains, int(delay), column, observer_input=name)
-                rows.append(
-                    {
-                        "drive_bandwidth_rad_s": None if bandwidth is None else float(bandwidth),
-                        "delay_samples": int(delay),
-                        "observer_input": str(name),
-                        "spectral_radius": radius,
-                        "stable": bool(radius < 1.0),
-                    }
-                )
+                entry: dict[str, Any] = {
+                    "drive_bandwidth_rad_s": None if bandwidth is None else float(bandwidth),
+                    "delay_samples": int(delay),
+                    "observer_input": str(name),
+                    "spectral_radius": radius,
+                    "stable": bool(radius < 1.0),
+                }
+                if margins:
+                    found = loop_margins(gains, int(delay), column, observer_input=name)
+                    entry.update({key: found.worst(key) for key in MAP_MARGIN_KEYS})
+                rows.append(entry)
     return rows
 
 
@@ -1153,6 +1305,13 @@ class StabilityAnalysis:
     map: tuple[dict[str, Any], ...]
     safety: SafetyReport
     delay_limit: int = DEFAULT_DELAY_LIMIT
+    #: Loop margins with the plant's drive and delay (:func:`loop_margins`), and the same with
+    #: the ideal actuator; None only for an analysis built without them.
+    margins: LoopMargins | None = None
+    margins_ideal: LoopMargins | None = None
+    #: The drive table (:func:`mrba_tune.plant.drive_table.drive_table`): speed-step overshoot
+    #: with and without feed-forward at 200 / 60 / 30 rad/s on the plant's wheels.
+    drive_table: tuple[SpeedStep, ...] = ()
 
     @property
     def stable(self) -> bool:
@@ -1174,6 +1333,9 @@ class StabilityAnalysis:
             "delay_limit": self.delay_limit,
             "map": [dict(row) for row in self.map],
             "safety": self.safety.to_dict(),
+            "margins": None if self.margins is None else self.margins.to_dict(),
+            "margins_ideal": None if self.margins_ideal is None else self.margins_ideal.to_dict(),
+            "drive_table": [row.to_dict() for row in self.drive_table],
         }
 
 
@@ -1187,8 +1349,11 @@ def analyse_gains(
     inputs: Sequence[str] = OBSERVER_INPUTS,
     delay_limit: int = DEFAULT_DELAY_LIMIT,
 ) -> StabilityAnalysis:
-    """Observer poles, spectral radius and delay margin on ``plant`` (its drive and delay), the
-    same with the ideal actuator, the robustness map and the gain-file check."""
+    """Observer poles, spectral radius, largest stable delay and loop margins on ``plant`` (its
+    drive and delay), the same with the ideal actuator, the robustness map, the gain-file check
+    and the drive table."""
+    from mrba_tune.plant.drive_table import drive_table
+
     delay, chosen, _ = _loop_settings(gains, None, plant, observer_input)
     ideal = plant.with_changes(drive=map_drive(plant, None))
     return StabilityAnalysis(
@@ -1204,6 +1369,9 @@ def analyse_gains(
         map=tuple(robustness_map(gains, plant, bandwidths, delays, inputs)),
         safety=check_gains(gains, delay, plant, observer_input=chosen, delay_limit=delay_limit),
         delay_limit=int(delay_limit),
+        margins=loop_margins(gains, delay, plant, observer_input=chosen),
+        margins_ideal=loop_margins(gains, delay, None, observer_input=chosen),
+        drive_table=drive_table(plant),
     )
 
 
@@ -1266,6 +1434,9 @@ class SafetyReport:
     actuator_spectral_radius: float | None = None
     actuator_max_stable_delay: int | None = None
     observer_input: str | None = None  # what the LESO was taken to be fed
+    #: Loop margins of the checked loop (:func:`mrba_tune.control.margins.loop_margins`, the
+    #: worst plant by disk margin), as its ``to_dict``; None when the loop could not be built.
+    margins: dict[str, Any] | None = None
 
     @property
     def failures(self) -> tuple[SafetyCheck, ...]:
@@ -1293,6 +1464,7 @@ class SafetyReport:
             "actuator_spectral_radius": self.actuator_spectral_radius,
             "actuator_max_stable_delay": self.actuator_max_stable_delay,
             "observer_input": self.observer_input,
+            "margins": self.margins,
         }
 
     @classmethod
@@ -1321,6 +1493,7 @@ class SafetyReport:
             observer_input=None
             if data.get("observer_input") is None
             else str(data["observer_input"]),
+            margins=None if data.get("margins") is None else dict(data["margins"]),
         )
 
 
@@ -1374,6 +1547,13 @@ def check_gains(
       :data:`DEFAULT_ACTUATOR_MARGIN`);
     - ``delay_robustness``: the loop (with the drive if given) is still stable (radius < 1)
       with ``delay_samples + extra_delay_samples`` samples of delay.
+    - ``disk_margin``, ``gain_margin``, ``phase_margin``, ``delay_margin``: the margins of the
+      loop broken at the plant input (:mod:`mrba_tune.control.margins`, with the drive if given,
+      else the ideal actuator, at ``delay_samples``; worst axis and wheel) against the floors of
+      :data:`mrba_tune.control.margins.MARGIN_FLOORS`: disk margin >= 0.536, gain margin
+      >= 6 dB (and a low-side one <= -6 dB), phase margin >= 30 deg, and a delay margin of more
+      than ``extra_delay_samples`` samples of delay the controller does not know of. The spectral
+      radius checks above are the stability verdict; these say how far from instability.
 
     Parameters
     ----------
@@ -1559,6 +1739,12 @@ def check_gains(
             )
         )
 
+        margins_record = _margin_checks(
+            gains, delay_samples, drives, chosen_input, extra_delay_samples, checks
+        )
+    else:
+        margins_record = None
+
     return SafetyReport(
         passed=all(check.passed for check in checks),
         controller=gains.controller,
@@ -1574,7 +1760,101 @@ def check_gains(
         observer_spectral_radius=observer_radius,
         checks=tuple(checks),
         observer_input=chosen_input,
+        margins=None if margins_record is None else margins_record.to_dict(),
     )
+
+
+def _margin_checks(
+    gains: GainSet,
+    delay_samples: int,
+    drives: Sequence[Plant],
+    observer_input: str,
+    extra_delay_samples: int,
+    checks: list[SafetyCheck],
+) -> Any:
+    """Append the margin checks (see :func:`check_gains`); return the worst plant's margins."""
+    from mrba_tune.control.margins import (
+        DELAY_MARGIN_FLOOR_SAMPLES,
+        DISK_MARGIN_FLOOR,
+        GAIN_MARGIN_FLOOR_DB,
+        PHASE_MARGIN_FLOOR_DEG,
+    )
+
+    found = [
+        loop_margins(gains, delay_samples, one, observer_input=observer_input)
+        for one in (tuple(drives) or (None,))
+    ]
+    worst = min(found, key=lambda one: one.worst("disk_margin") or 0.0)
+    where = (
+        f"at {_samples(delay_samples)} of delay, "
+        f"{'with the wheel-speed loop' if drives else 'ideal actuator'}"
+    )
+
+    def worst_of(name: str) -> float | None:
+        values = [one.worst(name) for one in found]
+        known = [v for v in values if v is not None]
+        return min(known) if known else None
+
+    disk = worst_of("disk_margin") or 0.0
+    disk_ok = disk >= DISK_MARGIN_FLOOR
+    checks.append(
+        SafetyCheck(
+            "disk_margin",
+            disk_ok,
+            f"disk margin {disk:.3f} {'>=' if disk_ok else '<'} {DISK_MARGIN_FLOOR:.3f} at the "
+            f"plant input ({where})",
+            disk,
+            DISK_MARGIN_FLOOR,
+        )
+    )
+    stable = all(one.stable for one in found)
+    upper = worst_of("gain_margin_db") if stable else 0.0
+    lows = [axis.gain_margin_low_db for one in found for axis in one.axes if stable]
+    low = max((v for v in lows if v is not None), default=None)
+    gain_ok = (upper is None or upper >= GAIN_MARGIN_FLOOR_DB) and (
+        low is None or low <= -GAIN_MARGIN_FLOOR_DB
+    )
+    shown = "no limit" if upper is None else f"{upper:.1f} dB"
+    checks.append(
+        SafetyCheck(
+            "gain_margin",
+            bool(gain_ok),
+            f"gain margin {shown}"
+            + ("" if low is None else f" (low side {low:.1f} dB)")
+            + f" {'meets' if gain_ok else 'below'} the {GAIN_MARGIN_FLOOR_DB:g} dB floor ({where})",
+            upper,
+            GAIN_MARGIN_FLOOR_DB,
+        )
+    )
+    phase = worst_of("phase_margin_deg") if stable else 0.0
+    phase_ok = phase is None or phase >= PHASE_MARGIN_FLOOR_DEG
+    checks.append(
+        SafetyCheck(
+            "phase_margin",
+            phase_ok,
+            f"phase margin {'no limit' if phase is None else f'{phase:.1f} deg'} "
+            f"{'>=' if phase_ok else '<'} {PHASE_MARGIN_FLOOR_DEG:g} deg ({where})",
+            phase,
+            PHASE_MARGIN_FLOOR_DEG,
+        )
+    )
+    floor = max(float(extra_delay_samples), DELAY_MARGIN_FLOOR_SAMPLES)
+    delay = worst_of("delay_margin_samples") if stable else 0.0
+    delay_ok = delay is None or delay > floor
+    period_ms = 1000.0 / float(gains.sample_rate_hz)
+    checks.append(
+        SafetyCheck(
+            "delay_margin",
+            delay_ok,
+            "delay margin "
+            + ("no limit" if delay is None else f"{delay:.2f} samples ({delay * period_ms:.1f} ms)")
+            + f" {'>' if delay_ok else '<='} {floor:g} sample(s) of delay the controller does not "
+            f"know of ({where})",
+            delay,
+            floor,
+        )
+    )
+    return worst
 
 
 # --------------------------------------------------------------------------------------------
