@@ -10,7 +10,7 @@ import os
 import re
 import secrets
 import stat
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import IO, Any
 
@@ -22,25 +22,84 @@ from mrba_tune.errors import ConfigError, MrbaTuneError
 MAX_YAML_BYTES = 256 << 10
 MAX_JSON_BYTES = 64 << 20
 
-# Temporary files of atomic writes: ``.<name>.<random>.tmp`` next to the target. A run killed
-# while writing leaves one behind; :func:`remove_stale_temporaries` clears them.
+# Temporary files of atomic writes: ``.<name>.<pid>.<random>.tmp`` next to the target. A run
+# killed while writing leaves one behind; the next write of the same file removes it
+# (:func:`remove_stale_siblings`), and :func:`remove_stale_temporaries` clears a locked folder.
 TEMPORARY_SUFFIX = ".tmp"
-# This version's names, and those of the mkstemp-based writer before it.
+# This version's names, and those of the writers before it (no pid; mkstemp's 8 characters).
 _TEMPORARY_NAME = re.compile(r"^\..+\.([0-9a-f]{12}|[a-z0-9_]{8})\.tmp$")
+# The longest temporary-name suffix: "." + pid (up to 10 digits) + "." + 12 hex + ".tmp".
+_TEMPORARY_OVERHEAD = 1 + 1 + 10 + 1 + 12 + len(TEMPORARY_SUFFIX)
+# Reports are written into their folders with these suffixes only.
+REPORT_SUFFIXES = (".html", ".pdf")
+
+
+def _temporary_pattern(target: Path) -> re.Pattern[str]:
+    """Names of the temporaries of ``target``: ``.<name>.<pid>.<hex>.tmp`` (and older forms)."""
+    name = re.escape(target.name)
+    return re.compile(rf"^\.{name}\.(?:(?P<pid>[0-9]+)\.)?(?:[0-9a-f]{{12}}|[a-z0-9_]{{8}})\.tmp$")
+
+
+def _process_alive(pid: int) -> bool:
+    """Whether process ``pid`` runs on this machine (unknown: assumed alive, nothing removed)."""
+    if pid == os.getpid():
+        return True
+    if os.name != "posix" or pid <= 0:
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # PermissionError: it exists under another user
+        return True
+    return True
+
+
+def remove_stale_siblings(path: str | os.PathLike[str]) -> list[Path]:
+    """Delete the temporaries a killed writer of ``path`` left next to it; return them.
+
+    A temporary is named ``.<name>.<pid>.<hex>.tmp`` after the process that writes it, so one
+    whose process no longer runs is stale: a ``kill -9`` cannot run the writer's own cleanup,
+    and the next write of the same file removes what it left. Temporaries of a live process,
+    and of other files, are kept; names without a process id come from versions before it and
+    are removed too (no live writer of this version makes them).
+    """
+    target = Path(path)
+    pattern = _temporary_pattern(target)
+    removed = []
+    try:
+        candidates = sorted(target.parent.glob(f".*{TEMPORARY_SUFFIX}"))
+    except OSError:
+        return []
+    for candidate in candidates:
+        match = pattern.match(candidate.name)
+        if match is None:
+            continue
+        pid = match.group("pid")
+        if pid is not None and _process_alive(int(pid)):
+            continue
+        with contextlib.suppress(OSError):
+            if candidate.is_file() and not candidate.is_symlink():
+                candidate.unlink()
+                removed.append(candidate)
+    return removed
 
 
 def _create_temporary(target: Path) -> tuple[int, str]:
-    """Create ``.<name>.<random>.tmp`` next to ``target`` with the mode a plain open() gives.
+    """Create ``.<name>.<pid>.<random>.tmp`` next to ``target`` with the mode open() gives.
 
     The file is created with ``os.open(..., 0o666)`` so the kernel applies the process umask
     (and any default ACL) itself, exactly as for ``open(path, "w")``: the umask is never read,
     so there is no ``os.umask`` set-and-restore race between threads, and no dependence on
-    ``/proc``. ``tempfile.mkstemp`` would force 0600 and need the umask to undo it.
+    ``/proc``. ``tempfile.mkstemp`` would force 0600 and need the umask to undo it. The process
+    id in the name tells a stale temporary (its writer was killed) from a live one.
     """
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0)
     flags |= getattr(os, "O_BINARY", 0)
     for _ in range(100):
-        name = target.parent / f".{target.name}.{secrets.token_hex(6)}{TEMPORARY_SUFFIX}"
+        name = (
+            target.parent / f".{target.name}.{os.getpid()}.{secrets.token_hex(6)}{TEMPORARY_SUFFIX}"
+        )
         try:
             return os.open(name, flags, 0o666), str(name)
         except FileExistsError:
@@ -70,13 +129,55 @@ _STORAGE_ERRORS = tuple(
 
 
 def _write_error(target: Path, error: OSError) -> MrbaTuneError:
-    """A one-line error for a failed write: a path problem is bad input (3), the rest exit 1."""
+    """A one-line error for a failed write: a path or storage problem is bad input (3).
+
+    A full disk or quota (``ENOSPC``, ``EDQUOT``, ``EFBIG``) is something the user fixes, not a
+    bug: exit code 3 like a read-only folder; an I/O error of the device stays exit code 1.
+    """
     reason = error.strerror or type(error).__name__
+    if error.errno in _FULL_ERRORS:
+        return ConfigError(
+            f"{target}: the disk is full ({reason}); nothing was replaced: free space or "
+            "choose an output path on another disk"
+        )
+    problem = path_problem(target, error)
+    if problem is not None:
+        return ConfigError(f"{target}: cannot write here ({problem}); choose another file path")
     if isinstance(error, (NotADirectoryError, IsADirectoryError, PermissionError)) or (
-        error.errno in (errno.EROFS, errno.ENOENT, errno.ENAMETOOLONG, errno.EEXIST)
+        error.errno in (errno.EROFS, errno.ENOENT, errno.EEXIST)
     ):
         return ConfigError(f"{target}: cannot write here ({reason}); choose a writable file path")
     return MrbaTuneError(f"{target}: writing failed ({reason}); nothing was replaced")
+
+
+_FULL_ERRORS = tuple(
+    getattr(errno, name) for name in ("ENOSPC", "EDQUOT", "EFBIG") if hasattr(errno, name)
+)
+
+
+def path_problem(target: Path, error: OSError) -> str | None:
+    """What a path-level ``OSError`` means, in words (a symlink loop, a name too long), or None."""
+    if error.errno == errno.ELOOP:
+        return "a symbolic link loop: a link in the path points back to itself"
+    if error.errno == errno.ENAMETOOLONG:
+        longest = max((len(part.encode()) for part in target.parts), default=0)
+        return (
+            f"a name too long for the file system: {longest} bytes in one part of the path, "
+            f"at most {_name_max(target)} (shorten it)"
+        )
+    return None
+
+
+def _name_max(target: Path) -> int:
+    """The longest file name the file system of ``target``'s nearest folder takes (bytes)."""
+    folder = target.parent
+    while True:
+        try:
+            return int(os.pathconf(folder, "PC_NAME_MAX"))
+        except (OSError, ValueError, AttributeError):
+            if folder.parent == folder:
+                return 255
+            folder = folder.parent
 
 
 @contextlib.contextmanager
@@ -86,19 +187,27 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO[An
     An interrupted or failing writer never leaves a half-written ``path`` behind. The data is
     fsync'ed before the rename and the directory after it, so a power cut leaves either the old
     or the new file. A new file gets the permissions ``open(path, "w")`` would give it (0666
-    less the umask); a replaced file keeps its permission bits.
+    less the umask); a replaced file keeps its permission bits. The temporary is removed on
+    any failure; one that a killed writer left (named after its process, which no longer runs)
+    is removed by the next write of ``path`` (:func:`remove_stale_siblings`).
     """
     target = Path(path)
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
+        remove_stale_siblings(target)
         fd, tmp_name = _create_temporary(target)
     except OSError as error:
         raise _write_error(target, error) from None
     encoding = None if "b" in mode else "utf-8"
     try:
-        with contextlib.suppress(FileNotFoundError):
+        try:
             os.chmod(fd, stat.S_IMODE(os.stat(target).st_mode))
-        with open(fd, mode, encoding=encoding) as handle:
+        except FileNotFoundError:
+            pass
+        except OSError as error:  # a symlink loop or a name too long: one line, exit 3
+            raise _write_error(target, error) from None
+        handle = open(fd, mode, encoding=encoding)  # noqa: SIM115 (closed below, errors kept)
+        try:
             try:
                 yield handle
             except OSError as error:
@@ -111,6 +220,12 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO[An
                 os.fsync(handle.fileno())
             except OSError as error:
                 raise _write_error(target, error) from None
+        finally:
+            # Closing flushes what is still buffered: after a failed write (a full disk) that
+            # fails again and would replace the one-line error above with a bare OSError. On
+            # success everything was flushed and fsync'ed already.
+            with contextlib.suppress(OSError):
+                handle.close()
         try:
             os.replace(tmp_name, target)
             _fsync_directory(target.parent)
@@ -141,15 +256,40 @@ def check_output_path(path: str | os.PathLike[str], kind: str = "file", flag: st
     """Check, before any work, that ``path`` can be written as a ``kind`` (``file``/``folder``).
 
     Refused (:class:`ConfigError`, exit code 3, one line naming the path): a file path that is a
-    folder or a device, a folder path that is a file, a path below a file, and a location where
-    no file can be created. The last is probed by creating and removing a temporary file in the
-    nearest existing folder: permission bits alone do not tell (root ignores them, and
-    read-only or virtual file systems refuse anyway). Nothing else is created.
+    folder or a device, a folder path that is a file, a path below a file, a symbolic link loop,
+    a name longer than the file system takes (with room for the temporary's suffix), and a
+    location where no file can be created. The last is probed by creating and removing a
+    temporary file in the nearest existing folder: permission bits alone do not tell (root
+    ignores them, and read-only or virtual file systems refuse anyway). Nothing else is created.
     """
     target = Path(path)
     label = f"{flag} " if flag else ""
     if kind not in ("file", "folder"):
         raise ValueError(f"kind must be 'file' or 'folder', not {kind!r}")
+    try:
+        return _check_output_path(target, kind, label)
+    except OSError as error:  # stat() of a looping link, a name too long, ...
+        problem = path_problem(target, error) or (error.strerror or type(error).__name__)
+        raise ConfigError(f"{target}: {label}cannot be written ({problem})") from None
+
+
+def _check_output_path(target: Path, kind: str, label: str) -> Path:
+    limit = _name_max(target)
+    for part in target.parts if kind == "folder" else target.parts[:-1]:
+        if len(part.encode()) > limit:
+            raise ConfigError(
+                f"{target}: {label}has a folder name of {len(part.encode())} bytes, longer than "
+                f"the {limit} the file system takes; shorten it"
+            )
+    if kind == "file" and len(target.name.encode()) + _TEMPORARY_OVERHEAD > limit:
+        raise ConfigError(
+            f"{target}: {label}file name is {len(target.name.encode())} bytes; at most "
+            f"{limit - _TEMPORARY_OVERHEAD} (the file system's {limit} less room for the "
+            "temporary written first); shorten it"
+        )
+    # pathlib's exists() and is_dir() say False for a looping link; stat() raises ELOOP.
+    with contextlib.suppress(FileNotFoundError, NotADirectoryError):
+        os.stat(target)
     if kind == "file" and target.is_dir():
         raise ConfigError(
             f"{target}: {label}is a folder, but a file is expected here; give a file path "
@@ -185,6 +325,82 @@ def check_output_path(path: str | os.PathLike[str], kind: str = "file", flag: st
     with contextlib.suppress(FileNotFoundError):
         os.unlink(probe)
     return target
+
+
+_Identity = tuple[str, "tuple[int, int] | None"]
+
+
+def _identity(path: Path) -> _Identity:
+    """The resolved path of ``path`` and its (st_dev, st_ino) when it exists."""
+    resolved = os.path.realpath(path)
+    try:
+        info = os.stat(path)
+    except (OSError, ValueError):
+        return resolved, None
+    return resolved, (info.st_dev, info.st_ino)
+
+
+def _same_file(a: _Identity, b: _Identity) -> bool:
+    return a[0] == b[0] or (a[1] is not None and a[1] == b[1])
+
+
+def check_outputs(
+    outputs: Iterable[tuple[str | os.PathLike[str], str, str]],
+    inputs: Iterable[str | os.PathLike[str]] = (),
+) -> list[Path]:
+    """Check every output of a command before any work: writable, the right kind, not an input.
+
+    Parameters
+    ----------
+    outputs : iterable of (path, kind, label)
+        Every path the command writes, side files included; ``kind`` is ``file`` or ``folder``
+        (a report folder, where ``<stem>.html`` and ``<stem>.pdf`` are written), ``label``
+        names it in messages (``--out``, ``PID gain file``).
+    inputs : iterable of path
+        Every file or folder the command reads.
+
+    Returns
+    -------
+    list of Path
+        The output paths, in order.
+
+    Raises
+    ------
+    ConfigError
+        (exit code 3, one line naming both paths) An output that is an input, compared by
+        resolved path and by (st_dev, st_ino), so a symbolic or hard link to an input is
+        caught; a report folder that holds an input report page (``.html``/``.pdf``); two
+        outputs that are the same file; and every refusal of :func:`check_output_path`.
+    """
+    checked: list[tuple[Path, str, str, _Identity]] = []
+    read = []
+    for given in inputs:
+        with contextlib.suppress(OSError, ValueError):
+            read.append((Path(given), _identity(Path(given))))
+    for path, kind, label in outputs:
+        target = check_output_path(path, kind, label)
+        identity = _identity(target)
+        named = f"{label} " if label else ""
+        for source, source_identity in read:
+            inside = kind == "folder" and source.suffix.lower() in REPORT_SUFFIXES
+            if _same_file(identity, source_identity) or (
+                inside and os.path.dirname(source_identity[0]) == identity[0]
+            ):
+                how = "is" if identity[0] == source_identity[0] else "is a link to"
+                if inside and not _same_file(identity, source_identity):
+                    how = "is the folder of"
+                raise ConfigError(
+                    f"{target}: {named}{how} the input {source}; writing it would overwrite "
+                    "the input: choose another output path"
+                )
+        for other, _, other_label, other_identity in checked:
+            if _same_file(identity, other_identity):
+                raise ConfigError(
+                    f"{target}: {named}is also the {other_label or 'output'} {other}; each "
+                    "output needs its own path"
+                )
+        checked.append((target, kind, label, identity))
+    return [target for target, *_ in checked]
 
 
 def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:

@@ -134,12 +134,14 @@ def test_csv_round_trip_is_exact_at_the_controller_rate(tmp_path):
     positions=st.lists(
         st.floats(min_value=-1e3, max_value=1e3, allow_nan=False), min_size=3, max_size=3
     ),
+    # Up to 0.09 rad a sample (18 rad/s at 200 Hz): faster is no pelvis and is refused as a
+    # heading in degrees (check_heading_unit).
     heading_steps=st.lists(
-        st.floats(min_value=-3.0, max_value=3.0, allow_nan=False), min_size=1, max_size=5
+        st.floats(min_value=-0.09, max_value=0.09, allow_nan=False), min_size=1, max_size=5
     ),
 )
 def test_csv_round_trip_property(tmp_path_factory, samples, positions, heading_steps):
-    """Any finite trajectory at 200 Hz comes back bit for bit (heading increments below pi)."""
+    """Any finite walk at 200 Hz comes back bit for bit (heading turning at a human rate)."""
     rng = np.random.default_rng(samples)
     time_s = np.arange(samples) / 200.0
     x = positions[0] + np.cumsum(rng.normal(0.0, 0.01, samples))

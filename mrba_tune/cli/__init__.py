@@ -5,13 +5,17 @@ Each command lives in its own module of this package and defines::
     HELP: str                                   # one line for the command list
     def add_arguments(parser) -> None           # its flags
     def run(args) -> int                        # parse -> one library call -> print
+    def side_outputs(args) -> list              # optional: (path, kind, label) written beside
+                                                # the output flags' paths
 
 The library call is a stage function (``mrba_tune.ident.stage``, ``sim.stage``, ``tuner.stage``,
 ``control.stage``, ``plant.stage``, ``report.stage``, ``export.ros2``) that reads the inputs,
 computes, writes the outputs and returns a result object; the study calls the same functions.
 Nothing is computed here, and nothing below this package imports it.
 
-Output paths (``--out``, ``--report``, ``--json``) are checked before a command runs. Errors
+Output paths (``--out``, ``--report``, ``--json``, ``--series`` and the side files of
+``side_outputs``) are checked before a command runs: writable, the right kind, and never one
+of the command's inputs (:func:`mrba_tune.fileio.check_outputs`). Errors
 raised by the library are mapped to exit codes (:mod:`mrba_tune.errors`) and printed as one
 line on stderr, without a traceback; "internal error" is printed only for an exception no check
 anticipated, which is a bug.
@@ -76,7 +80,11 @@ def build_parser() -> argparse.ArgumentParser:
             action="store_true",
             help="no progress bars or progress lines on stderr (results and errors still print)",
         )
-        sub.set_defaults(_run=module.run, _outputs=output_arguments(sub))
+        sub.set_defaults(
+            _run=module.run,
+            _outputs=output_arguments(sub),
+            _side_outputs=getattr(module, "side_outputs", None),
+        )
     return parser
 
 

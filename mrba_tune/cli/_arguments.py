@@ -134,7 +134,7 @@ def add_bag_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 # Flags that name something a command writes; a metavar of DIR marks a folder, else a file.
-OUTPUT_FLAGS = ("--out", "--report", "--json")
+OUTPUT_FLAGS = ("--out", "--report", "--json", "--series")
 
 
 def output_arguments(parser: argparse.ArgumentParser) -> tuple[tuple[str, str, str], ...]:
@@ -148,17 +148,52 @@ def output_arguments(parser: argparse.ArgumentParser) -> tuple[tuple[str, str, s
     return tuple(found)
 
 
+def _input_paths(args: argparse.Namespace, output_dests: set[str]) -> list[str]:
+    """Every other string argument that names an existing file or folder: the command's inputs.
+
+    Taken from all arguments rather than a list per command, so a new command or flag is
+    covered without registering it; a value that is not a path exists nowhere and drops out.
+    """
+    import os
+
+    found = []
+    for dest, value in vars(args).items():
+        if dest.startswith("_") or dest == "command" or dest in output_dests:
+            continue
+        values = value if isinstance(value, (list, tuple)) else [value]
+        for item in values:
+            if isinstance(item, str) and item:
+                try:
+                    if os.path.exists(item):
+                        found.append(item)
+                except (OSError, ValueError):
+                    continue
+    return found
+
+
 def check_output_arguments(args: argparse.Namespace) -> None:
     """Refuse unusable output paths before a command does any work (exit code 3).
 
-    ``args._outputs`` lists the command's output flags (set by :func:`mrba_tune.cli.build_parser`).
+    ``args._outputs`` lists the command's output flags and ``args._side_outputs`` (a command
+    module's optional ``side_outputs(args)``) the files it writes beside them (set by
+    :func:`mrba_tune.cli.build_parser`). Every output is checked by
+    :func:`mrba_tune.fileio.check_outputs`: writable, the right kind, and not one of the inputs.
     """
-    from mrba_tune.fileio import check_output_path
+    from mrba_tune.fileio import check_outputs
 
+    outputs: list[tuple[str, str, str]] = []
+    dests = set()
     for dest, kind, flag in getattr(args, "_outputs", ()):
+        dests.add(dest)
         value = getattr(args, dest, None)
         if isinstance(value, str) and value:
-            check_output_path(value, kind, flag)
+            outputs.append((value, kind, flag))
+    inputs = _input_paths(args, dests)
+    check_outputs(outputs, inputs)
+    side = getattr(args, "_side_outputs", None)
+    if side is not None:  # named after the checked outputs, so checked after them
+        outputs += [(str(path), kind, label) for path, kind, label in side(args)]
+        check_outputs(outputs, inputs)
 
 
 def add_time_unit_argument(parser: argparse.ArgumentParser) -> None:

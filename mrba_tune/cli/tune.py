@@ -83,6 +83,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def side_outputs(args: argparse.Namespace) -> list[tuple[str, str, str]]:
+    """The files written beside ``--out``, checked with it before tuning."""
+    from mrba_tune.tuner.stage import tuning_output_paths
+
+    _, pid_path, json_path = tuning_output_paths(args.out)
+    return [
+        (str(pid_path), "file", "PID gain file (beside --out)"),
+        (str(json_path), "file", "tuning JSON (beside --out)"),
+    ]
+
+
 def run(args: argparse.Namespace) -> int:
     """Parse -> :func:`mrba_tune.tuner.stage.tune_stage` -> print the summary and the status."""
     from mrba_tune.errors import NumericalError

@@ -62,7 +62,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from mrba_tune.errors import TrajectoryFormatError
+from mrba_tune.errors import TrajectoryFormatError, closest_match
 from mrba_tune.fileio import atomic_open
 
 #: Shortest trajectory accepted [s].
@@ -280,6 +280,7 @@ def load_trajectory(
     smoothing_hz: float | None = None,
     length_unit_m: float | None = None,
     pelvis_joint: str | None = None,
+    time_unit: str = "s",
 ) -> HumanTrajectory:
     """Read a human pelvis trajectory and resample it to the controller rate.
 
@@ -307,6 +308,10 @@ def load_trajectory(
     pelvis_joint : str, optional
         BVH pelvis joint. Default: the joint closest to the root whose children are a left and a
         right hip or upper-leg joint.
+    time_unit : str
+        Unit of a CSV trajectory's ``time`` column: ``s`` (default), ``ms``, ``us`` or ``ns``
+        (the drive logs' :data:`~mrba_tune.data.logs.TIME_UNITS`). Marker files and BVH take
+        their times from the frame rate they declare and ignore it (a note says so).
 
     Returns
     -------
@@ -318,7 +323,10 @@ def load_trajectory(
     TrajectoryFormatError
         Missing file, unknown extension, NaN samples, non-increasing time, a trajectory shorter
         than :data:`MIN_DURATION_S`, missing waist markers, a marker gap longer than
-        ``max_gap_s``, or an implausible pelvis motion (:func:`check_plausible_motion`).
+        ``max_gap_s``, sample times no walk has (:func:`check_time_column`: a rate or span that
+        fits another time unit, a gap over ``max_gap_s``), a CSV heading in degrees
+        (:func:`check_heading_unit`), or an implausible pelvis motion
+        (:func:`check_plausible_motion`).
     """
     target = Path(path)
     if not (sample_rate_hz > 0 and math.isfinite(sample_rate_hz)):
@@ -345,8 +353,18 @@ def load_trajectory(
     notes: list[str] = []
     if pelvis_joint is not None and not reader.takes_pelvis_joint:
         notes.append(f"pelvis joint '{pelvis_joint}' ignored: it names a BVH joint")
-    options = TrajectoryReadOptions(markers, max_gap_s, length_unit_m, pelvis_joint)
+    from mrba_tune.data.logs import TIME_UNITS
+
+    if time_unit not in TIME_UNITS:
+        raise TrajectoryFormatError(
+            f"{target}: unknown time unit '{time_unit}'{closest_match(time_unit, TIME_UNITS)}; "
+            f"use one of {list(TIME_UNITS)}"
+        )
+    options = TrajectoryReadOptions(markers, max_gap_s, length_unit_m, pelvis_joint, time_unit)
     time_s, x_m, y_m, heading_rad = reader.read(target, options, notes)
+    reads_time = reader.name == "csv"
+    if time_unit != "s" and not reads_time:
+        notes.append(f"time unit '{time_unit}' ignored: the file's frame rate gives the times")
     cutoff_hz = reader.smoothing_hz if smoothing_hz is None else smoothing_hz
     return trajectory_from_samples(
         target.stem,
@@ -359,6 +377,8 @@ def load_trajectory(
         source=str(target),
         notes=notes,
         check_heading=reader.check_heading,
+        max_gap_s=max_gap_s,
+        time_unit=time_unit if reads_time else None,
     )
 
 
@@ -373,6 +393,8 @@ def trajectory_from_samples(
     source: str = "",
     notes: Sequence[str] = (),
     check_heading: bool = False,
+    max_gap_s: float = 0.1,
+    time_unit: str | None = "s",
 ) -> HumanTrajectory:
     """Validate raw pelvis samples, resample them phase-free and detect the walking onset.
 
@@ -390,6 +412,9 @@ def trajectory_from_samples(
         Stored on the result.
     check_heading : bool
         Turn the heading by pi if it points against the walking direction on average.
+    max_gap_s, time_unit :
+        Longest step between samples [s] and the unit the times were read in (None: from the
+        file's frame rate), for :func:`check_time_column`, which runs before any resampling.
 
     Returns
     -------
@@ -418,6 +443,7 @@ def trajectory_from_samples(
             f"({float(time[row - 2])!r} then {float(time[row - 1])!r}); sort the samples and "
             "drop duplicates"
         )
+    check_time_column(where, time, max_gap_s, time_unit)
     duration = float(time[-1] - time[0])
     if duration < MIN_DURATION_S:
         raise TrajectoryFormatError(
@@ -514,6 +540,124 @@ def check_plausible_motion(
             f"{WARN_PELVIS_SPEED_M_S:g} m/s (running, not walking): check the file"
         ]
     return []
+
+
+#: Sample rates a walk recording can have [Hz] (motion capture runs at 50 Hz to a few kHz;
+#: below the lower bound every step is a gap). Outside, the time column is in another unit.
+MIN_TRAJECTORY_RATE_HZ = 10.0
+MAX_TRAJECTORY_RATE_HZ = 10e3
+#: Longest walk recording accepted [s] (1 h; 720 000 samples at 200 Hz). Longer: cut it.
+MAX_TRAJECTORY_DURATION_S = 3600.0
+#: A heading that changes faster than this [rad/s] is not a pelvis (turns peak near 5 rad/s).
+MAX_YAW_RATE_RAD_S = 20.0
+#: Span the yaw rate is measured over [s], so marker jitter is not a turn.
+YAW_RATE_SPAN_S = 0.1
+
+
+def check_time_column(
+    where: str,
+    time_s: NDArray[np.float64],
+    max_gap_s: float = 0.1,
+    time_unit: str | None = "s",
+) -> None:
+    """Refuse sample times no walk recording has, before anything is allocated from them.
+
+    Parameters
+    ----------
+    where : str
+        The file (or trajectory name) for the message.
+    time_s : ndarray, shape (N,)
+        Sample times [s], strictly increasing, finite.
+    max_gap_s : float
+        Longest step between two samples [s] (the marker readers interpolate no longer gap).
+    time_unit : str or None
+        The unit the time column was read in (``s``, ``ms``, ``us``, ``ns``, as
+        :data:`mrba_tune.data.logs.TIME_UNITS`); None when the times come from the file's own
+        frame rate (C3D, TRC, BVH), which then is what to check.
+
+    Raises
+    ------
+    TrajectoryFormatError
+        A median sample rate outside :data:`MIN_TRAJECTORY_RATE_HZ` to
+        :data:`MAX_TRAJECTORY_RATE_HZ` (naming the ``--time-unit`` that fits: a time column in
+        milliseconds or microseconds), a span over :data:`MAX_TRAJECTORY_DURATION_S`, or a gap
+        over ``max_gap_s``.
+    """
+    from mrba_tune.data.logs import _UNIT_WORDS, TIME_UNITS
+
+    steps = np.diff(time_s)
+    if steps.size == 0:
+        return
+    median_step = float(np.median(steps))
+    rate = 1.0 / median_step
+    declared = time_unit or "s"
+    column = f"read as {_UNIT_WORDS[declared]}" if time_unit not in (None, "s") else "in seconds"
+    if not MIN_TRAJECTORY_RATE_HZ <= rate <= MAX_TRAJECTORY_RATE_HZ:
+        hint = (
+            "check the time column"
+            if time_unit is not None
+            else "check the frame rate the file declares"
+        )
+        for unit, factor in TIME_UNITS.items():
+            candidate = rate * TIME_UNITS[declared] / factor
+            if (
+                time_unit is not None
+                and unit != declared
+                and MIN_TRAJECTORY_RATE_HZ <= candidate <= MAX_TRAJECTORY_RATE_HZ
+            ):
+                hint = (
+                    f"the time column looks like {_UNIT_WORDS[unit]} ({candidate:.6g} Hz): "
+                    f"pass --time-unit {unit} (time_unit='{unit}')"
+                )
+                break
+        raise TrajectoryFormatError(
+            f"{where}: median time step {median_step:.6g} s {column} ({rate:.6g} Hz), not a "
+            f"plausible rate for a walk recording ({MIN_TRAJECTORY_RATE_HZ:g} Hz to "
+            f"{MAX_TRAJECTORY_RATE_HZ / 1e3:g} kHz); {hint}"
+        )
+    span = float(time_s[-1] - time_s[0])
+    if span > MAX_TRAJECTORY_DURATION_S:
+        raise TrajectoryFormatError(
+            f"{where}: the samples span {span:.6g} s ({span / 3600:.3g} h) {column}, longer than "
+            f"the {MAX_TRAJECTORY_DURATION_S / 3600:g} h a walk recording may last; cut it "
+            "into walks (or pass the --time-unit of the time column)"
+        )
+    k = int(np.argmax(steps))
+    if steps[k] > max_gap_s + 1e-9:
+        raise TrajectoryFormatError(
+            f"{where}: a {steps[k]:.6g} s gap between t = {time_s[k]:.6g} s and t = "
+            f"{time_s[k + 1]:.6g} s (rows {k + 1} and {k + 2}), longer than the {max_gap_s:g} s "
+            "that is interpolated; cut the recording at the gap or fill it"
+        )
+
+
+def check_heading_unit(
+    where: str, time_s: NDArray[np.float64], heading_rad: NDArray[np.float64]
+) -> None:
+    """Refuse a heading column that changes too fast for radians but plausibly for degrees.
+
+    The yaw rate is measured over :data:`YAW_RATE_SPAN_S` on the unwrapped heading; above
+    :data:`MAX_YAW_RATE_RAD_S` while the same numbers read as degrees turn at a human rate, the
+    column is in degrees (a 5 degree gait sway at 1 Hz is 30 "rad/s"). A heading that only holds
+    a constant number of degrees cannot be told from radians and passes.
+    """
+    steps = np.diff(time_s)
+    if steps.size < 2:
+        return
+    median_step = float(np.median(steps))
+    span = max(1, int(round(YAW_RATE_SPAN_S / median_step)))
+    span = min(span, time_s.size - 1)
+    unwrapped = np.unwrap(heading_rad)
+    rate = np.abs(unwrapped[span:] - unwrapped[:-span]) / (time_s[span:] - time_s[:-span])
+    k = int(np.argmax(rate))
+    peak = float(rate[k])
+    if peak > MAX_YAW_RATE_RAD_S and math.radians(peak) <= MAX_YAW_RATE_RAD_S:
+        raise TrajectoryFormatError(
+            f"{where}: column 'heading' turns at {peak:.4g} rad/s near t = {time_s[k]:.6g} s, "
+            f"faster than any pelvis ({MAX_YAW_RATE_RAD_S:g} rad/s); its values (up to "
+            f"{float(np.max(np.abs(heading_rad))):.4g}) look like degrees: write the heading in "
+            "radians (degrees * pi / 180)"
+        )
 
 
 def _resample(
@@ -1408,6 +1552,8 @@ class TrajectoryReadOptions:
     max_gap_s: float = 0.1
     length_unit_m: float | None = None
     pelvis_joint: str | None = None
+    #: Unit of a time column (``s``, ``ms``, ``us``, ``ns``); readers of frame rates ignore it.
+    time_unit: str = "s"
 
 
 @dataclass(frozen=True)
@@ -1433,7 +1579,15 @@ class TrajectoryReader:
 def _csv_reader(path: Path, options: TrajectoryReadOptions, notes: list[str]) -> PelvisSamples:
     if options.length_unit_m is not None:
         notes.append("length unit ignored: a trajectory CSV is in metres")
-    return _read_csv(path)
+    from mrba_tune.data.logs import TIME_UNITS
+
+    time_s, x_m, y_m, heading_rad = _read_csv(path)
+    time_s = time_s * TIME_UNITS[options.time_unit]
+    if time_s.size >= 2 and np.all(np.diff(time_s) > 0):
+        # The yaw rate needs a plausible clock: the time checks first (the loader repeats them).
+        check_time_column(str(path), time_s, options.max_gap_s, options.time_unit)
+        check_heading_unit(str(path), time_s, heading_rad)
+    return time_s, x_m, y_m, heading_rad
 
 
 def _marker_reader(

@@ -243,6 +243,19 @@ def _refuse_walking_start(start: str | None, where: str) -> None:
         )
 
 
+def tuning_output_paths(out: PathLike) -> tuple[Path, Path, Path]:
+    """The files ``tune --out GAINS.yaml`` writes: the gain file, ``<stem>_pid.yaml`` and
+    ``<stem>.tuning.json`` beside it.
+    """
+    from mrba_tune.errors import ConfigError
+
+    gains_path = Path(out)
+    if not gains_path.name or gains_path.name in (".", ".."):
+        raise ConfigError(f"{out}: the gain file needs a file name, e.g. {out}/gains.yaml")
+    pid_path = gains_path.with_name(gains_path.stem + "_pid" + gains_path.suffix)
+    return gains_path, pid_path, gains_path.with_name(gains_path.stem + ".tuning.json")
+
+
 def tune_stage(
     model: PathLike,
     trajectories: Sequence[PathLike],
@@ -294,10 +307,24 @@ def tune_stage(
         :class:`~mrba_tune.errors.UnsafeGainsError` and nothing is written.
     """
     from mrba_tune.control.gains import prepare_gains, save_gains
-    from mrba_tune.fileio import write_json_atomic
+    from mrba_tune.fileio import check_outputs, write_json_atomic
     from mrba_tune.plant.settings import load_settings_file
     from mrba_tune.tuner.tuning import run_tuning
 
+    gains_path, pid_path, json_path = tuning_output_paths(out)
+    # Every output is checked before tuning: a bad side path must not cost a tuning run and
+    # leave the gain file behind.
+    outputs = [
+        (gains_path, "file", "gain file"),
+        (pid_path, "file", "PID gain file"),
+        (json_path, "file", "tuning JSON"),
+    ]
+    if report_dir:
+        outputs.append((Path(report_dir), "folder", "report folder"))
+    config_path = [config] if isinstance(config, (str, os.PathLike)) else []
+    check_outputs(
+        outputs, [model, *trajectories, *holdout, *config_path, *([settings] if settings else [])]
+    )
     chosen = load_settings_file(settings)
     _refuse_walking_start(chosen.simulation.start, str(settings))
     job = run_tuning(
@@ -315,16 +342,22 @@ def tune_stage(
         observer_input=chosen.simulation.observer_input,
         compiler=compiler,
     )
-    gains_path = Path(out)
-    json_path = gains_path.with_name(gains_path.stem + ".tuning.json")
-    pid_path = gains_path.with_name(gains_path.stem + "_pid" + gains_path.suffix)
     tuned, tuned_pid, safety = _checked_gains(job, json_path.name)
     # Check both before writing either, so no half set of outputs is left behind.
     prepare_gains(tuned, str(gains_path), **safety)
     prepare_gains(tuned_pid, str(pid_path), **safety)
-    write_json_atomic(json_path, job.result.to_dict())
-    written = save_gains(tuned, gains_path, **safety)
-    written_pid = save_gains(tuned_pid, pid_path, **safety)
+    done: list[Path] = []
+    try:
+        write_json_atomic(json_path, job.result.to_dict())
+        done.append(json_path)
+        written_pid = save_gains(tuned_pid, pid_path, **safety)
+        done.append(pid_path)
+        # The gain file the robot loads is written last: a failure before leaves none.
+        written = save_gains(tuned, gains_path, **safety)
+    except BaseException:
+        for path in done:  # this run's outputs are incomplete without the gain file
+            path.unlink(missing_ok=True)
+        raise
     if report_dir:
         from mrba_tune.report.provenance import add_provenance
         from mrba_tune.report.tuning import tuning_report
