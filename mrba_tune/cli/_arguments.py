@@ -107,15 +107,26 @@ def add_trajectory_arguments(parser: argparse.ArgumentParser) -> None:
         help="length unit of BVH/C3D/TRC files: m, cm, mm, in, cmu or metres per unit "
         "(default: BVH from the leg length, C3D/TRC as the file declares)",
     )
+    group.add_argument(
+        "--time-unit",
+        choices=("s", "ms", "us", "ns"),
+        default="s",
+        help="unit of a trajectory CSV's time column (default %(default)s); a walk whose "
+        "sample rate or length is implausible in this unit is refused, naming the unit that "
+        "fits (marker files and BVH take their times from their frame rate)",
+    )
 
 
 def trajectory_options(args: argparse.Namespace) -> dict[str, object]:
     """The keyword arguments of ``load_trajectory`` that the flags above set."""
-    return {
+    options: dict[str, object] = {
         "pelvis_joint": args.pelvis_joint,
         "markers": args.pelvis_markers,
         "length_unit_m": args.length_unit,
     }
+    if args.time_unit != "s":
+        options["time_unit"] = args.time_unit
+    return options
 
 
 def add_bag_arguments(parser: argparse.ArgumentParser) -> None:

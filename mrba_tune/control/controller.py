@@ -318,7 +318,10 @@ def limit_command(
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         ratios = np.where(magnitude > limit, limit / magnitude, 1.0)
     scale = np.min(ratios, axis=-1)
-    return command * scale[:, None], np.asarray(scale < 1.0)
+    # limit / magnitude * magnitude can round 1 ULP above the limit: clamp exactly, which
+    # moves the binding component by that ULP and keeps every sign.
+    scaled = np.clip(command * scale[:, None], -limit, limit)
+    return scaled, np.asarray(scale < 1.0)
 
 
 def observer_input_from_base_velocity(base_velocity: Array, x_m: Array, y_m: Array) -> Array:

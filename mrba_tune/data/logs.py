@@ -23,15 +23,16 @@ difference followed by a zero-phase (forward-backward) Butterworth low-pass, whi
 the signal in time (:func:`zero_phase_derivative`).
 
 Checks on load (each failure is a one-line :class:`~mrba_tune.errors.LogFormatError` naming the
-file, the problem and the fix): readable non-empty file no larger than :data:`MAX_LOG_BYTES`
-(checked before parsing), no column named twice in the raw header (pandas would silently rename
-the copy), rows no longer than the header, required columns present, numeric column types (a
-boolean, text-typed Parquet or date column is refused, not coerced), no NaN/inf, magnitudes
-within :data:`MAX_ABS_VALUE` (SI units), at least :data:`MIN_SAMPLES` rows, strictly
-increasing time, a sample rate between :data:`MIN_RATE_HZ` and :data:`MAX_RATE_HZ` (else the
-time column is in another unit: the message names the ``time_unit`` / ``--time-unit`` that
-fits), no gross gap (a step longer than :data:`MAX_GAP_RATIO` times the median). Sample-time
-jitter is reported; voltages beyond the battery limit are flagged as warnings, not errors.
+file, the problem and the fix): readable non-empty file no larger than :data:`MAX_LOG_BYTES` and
+with at most :data:`MAX_LOG_SAMPLES` rows (both checked before parsing), no column named twice in
+the raw header (pandas would silently rename the copy), rows no longer than the header, required
+columns present, numeric column types (a boolean, text-typed Parquet or date column is refused, not
+coerced), no NaN/inf, magnitudes within :data:`MAX_ABS_VALUE` (SI units), at least
+:data:`MIN_SAMPLES` rows, strictly increasing time, a sample rate between :data:`MIN_RATE_HZ` and
+:data:`MAX_RATE_HZ` (else the time column is in another unit: the message names the ``time_unit`` /
+``--time-unit`` that fits), no gross gap (a step longer than :data:`MAX_GAP_RATIO` times the
+median). Sample-time jitter is reported; voltages beyond the battery limit are flagged as warnings,
+not errors.
 """
 
 from __future__ import annotations
@@ -69,6 +70,10 @@ def _misspelt(wanted: str, columns: Sequence[str]) -> str:
 MIN_SAMPLES = 50
 # A drive log larger than this is refused before parsing (split it into experiments).
 MAX_LOG_BYTES = 1 << 30
+#: Most samples one drive log may hold (8.3 min at 1 kHz, 42 min at 200 Hz): rows are
+#: counted before parsing, so a longer log is refused in about a second instead of fitting
+#: for minutes in silence. Cut it into experiments or decimate it.
+MAX_LOG_SAMPLES = 500_000
 # Sample rates a wheel-drive log can have; outside, the time column is in another unit.
 MIN_RATE_HZ = 5.0
 MAX_RATE_HZ = 100e3
@@ -253,9 +258,11 @@ def _read_table(path: Path) -> Any:
             import pyarrow.parquet as pq
 
             _duplicated_columns(path, pq.read_schema(path).names)
+            _check_sample_count(path, pq.read_metadata(path).num_rows)
             return pd.read_parquet(path)
         if suffix in (".csv", ".txt"):
             _duplicated_columns(path, _csv_header(path))
+            _check_sample_count(path, _count_csv_rows(path))
             frame = pd.read_csv(path, skipinitialspace=True)
             if not isinstance(frame.index, pd.RangeIndex):
                 # pandas turns the first column into the index when every row has one field
@@ -278,6 +285,32 @@ def _read_table(path: Path) -> Any:
     raise LogFormatError(
         f"{path}: unknown file type '{suffix}'; drive logs are .csv or .parquet files"
     )
+
+
+def _count_csv_rows(path: Path) -> int:
+    """Data rows of a CSV file (lines after the header), counted in 4 MB blocks (0.1 s for
+    200 MB) without parsing."""
+    lines = 0
+    last = b"\n"
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 22), b""):
+            lines += block.count(b"\n")
+            last = block[-1:]
+    if last != b"\n":
+        lines += 1  # a last line without a line break
+    return max(0, lines - 1)
+
+
+def _check_sample_count(path: Path | str, rows: int) -> None:
+    """Refuse a drive log with more than :data:`MAX_LOG_SAMPLES` samples, naming the fix."""
+    if rows > MAX_LOG_SAMPLES:
+        name = Path(path).name
+        raise LogFormatError(
+            f"{path}: {rows:,} samples, over the limit of {MAX_LOG_SAMPLES:,} for one drive log "
+            "(refused before parsing; identification on more would run for minutes); cut it "
+            f"into experiments (head -n {MAX_LOG_SAMPLES + 1} {name} > part.csv) or decimate "
+            f"it (every 10th sample: awk 'NR == 1 || NR % 10 == 2' {name} > decimated.csv)"
+        )
 
 
 def _first_line(error: BaseException) -> str:
@@ -589,6 +622,7 @@ def drive_log_from_frame(
     columns = [str(c) for c in frame.columns]
     frame.columns = columns
     time_column, channels = _resolve_columns(target, columns, dict(column_map or {}))
+    _check_sample_count(target, len(frame))
     if len(frame) < MIN_SAMPLES:
         raise LogFormatError(
             f"{target}: {len(frame)} sample rows; at least {MIN_SAMPLES} are needed to fit a model"

@@ -591,7 +591,7 @@ def check_time_column(
     median_step = float(np.median(steps))
     rate = 1.0 / median_step
     declared = time_unit or "s"
-    column = f"read as {_UNIT_WORDS[declared]}" if time_unit not in (None, "s") else "in seconds"
+    column = f" (read as {_UNIT_WORDS[declared]})" if time_unit not in (None, "s") else ""
     if not MIN_TRAJECTORY_RATE_HZ <= rate <= MAX_TRAJECTORY_RATE_HZ:
         hint = (
             "check the time column"
@@ -611,14 +611,14 @@ def check_time_column(
                 )
                 break
         raise TrajectoryFormatError(
-            f"{where}: median time step {median_step:.6g} s {column} ({rate:.6g} Hz), not a "
+            f"{where}: median time step {median_step:.6g} s{column} ({rate:.6g} Hz), not a "
             f"plausible rate for a walk recording ({MIN_TRAJECTORY_RATE_HZ:g} Hz to "
             f"{MAX_TRAJECTORY_RATE_HZ / 1e3:g} kHz); {hint}"
         )
     span = float(time_s[-1] - time_s[0])
     if span > MAX_TRAJECTORY_DURATION_S:
         raise TrajectoryFormatError(
-            f"{where}: the samples span {span:.6g} s ({span / 3600:.3g} h) {column}, longer than "
+            f"{where}: the samples span {span:.6g} s ({span / 3600:.3g} h){column}, longer than "
             f"the {MAX_TRAJECTORY_DURATION_S / 3600:g} h a walk recording may last; cut it "
             "into walks (or pass the --time-unit of the time column)"
         )

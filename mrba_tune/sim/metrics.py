@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from mrba_tune.errors import ConfigError
+from mrba_tune.errors import ConfigError, reject_unknown_keys
 from mrba_tune.sim.closed_loop import SimulationResult
 
 SCHEMA = "mrba-tune/metrics/1"
@@ -74,11 +74,15 @@ class RunMetrics:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> RunMetrics:
+    def from_dict(cls, data: dict[str, Any], where: str = "metrics run") -> RunMetrics:
+        """The inverse of :meth:`to_dict`; unknown keys are refused with the closest match."""
         names = [f.name for f in fields(cls)]
+        if not isinstance(data, dict):
+            raise ConfigError(f"{where}: expected a mapping, found {type(data).__name__}")
+        reject_unknown_keys(data, names, where)
         missing = [n for n in names if n not in data]
         if missing:
-            raise ConfigError(f"metrics run: keys {missing} missing")
+            raise ConfigError(f"{where}: keys {missing} missing")
         return cls(**{n: data[n] for n in names})
 
 
@@ -105,14 +109,55 @@ class MetricsReport:
 
     @classmethod
     def from_dict(cls, data: Any) -> MetricsReport:
+        """The inverse of :meth:`to_dict`.
+
+        Refused (:class:`ConfigError`, one line): another schema, a key no metrics file has
+        (with the closest match), and NaN or infinity anywhere: the writer stores a value that
+        cannot be computed as null, so a non-finite number is an edit or another tool's file.
+        """
         if not isinstance(data, dict) or data.get("schema") != SCHEMA:
             raise ConfigError(f"metrics: expected schema {SCHEMA!r}")
+        reject_unknown_keys(data, _REPORT_KEYS, "metrics")
+        where = non_finite_number(data)
+        if where is not None:
+            raise ConfigError(
+                f"metrics: {where} is not a finite number; a metrics file stores a value that "
+                "cannot be computed as null: rerun 'mrba-tune simulate' or correct the value"
+            )
+        for key in ("runs", "comparison_runs"):
+            if not isinstance(data.get(key, []), list):
+                raise ConfigError(f"metrics: '{key}' must be a list of runs")
         return cls(
-            tuple(RunMetrics.from_dict(r) for r in data.get("runs", [])),
+            tuple(
+                RunMetrics.from_dict(r, f"metrics: runs[{i}]")
+                for i, r in enumerate(data.get("runs", []))
+            ),
             dict(data.get("summary", {})),
-            tuple(RunMetrics.from_dict(r) for r in data.get("comparison_runs", [])),
+            tuple(
+                RunMetrics.from_dict(r, f"metrics: comparison_runs[{i}]")
+                for i, r in enumerate(data.get("comparison_runs", []))
+            ),
             dict(data.get("provenance", {})),
         )
+
+
+_REPORT_KEYS = ("schema", "runs", "summary", "comparison_runs", "provenance")
+
+
+def non_finite_number(data: Any, where: str = "") -> str | None:
+    """The location (``runs[0].mean_abs_ex_cm``) of the first NaN or infinity in ``data``."""
+    stack: list[tuple[Any, str]] = [(data, where)]
+    while stack:
+        value, at = stack.pop()
+        if isinstance(value, float) and not math.isfinite(value):
+            return at or "the value"
+        if isinstance(value, dict):
+            stack.extend(
+                (item, f"{at}.{key}" if at else str(key)) for key, item in reversed(value.items())
+            )
+        elif isinstance(value, list):
+            stack.extend((item, f"{at}[{i}]") for i, item in reversed(list(enumerate(value))))
+    return None
 
 
 def _finite(value: float) -> float | None:
