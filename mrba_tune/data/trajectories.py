@@ -592,7 +592,9 @@ def check_time_column(
     rate = 1.0 / median_step
     declared = time_unit or "s"
     column = f" (read as {_UNIT_WORDS[declared]})" if time_unit not in (None, "s") else ""
-    if not MIN_TRAJECTORY_RATE_HZ <= rate <= MAX_TRAJECTORY_RATE_HZ:
+    # Rounding of the times (0.1 s steps written as decimals) must not move a bound.
+    plausible = (MIN_TRAJECTORY_RATE_HZ * (1 - 1e-9), MAX_TRAJECTORY_RATE_HZ * (1 + 1e-9))
+    if not plausible[0] <= rate <= plausible[1]:
         hint = (
             "check the time column"
             if time_unit is not None
@@ -603,7 +605,7 @@ def check_time_column(
             if (
                 time_unit is not None
                 and unit != declared
-                and MIN_TRAJECTORY_RATE_HZ <= candidate <= MAX_TRAJECTORY_RATE_HZ
+                and plausible[0] <= candidate <= plausible[1]
             ):
                 hint = (
                     f"the time column looks like {_UNIT_WORDS[unit]} ({candidate:.6g} Hz): "
