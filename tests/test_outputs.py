@@ -17,14 +17,10 @@ from typing import Any
 
 import pytest
 
+from mrba_tune import fileio
 from mrba_tune.cli import main
 from mrba_tune.errors import ConfigError
-from mrba_tune.fileio import (
-    atomic_open,
-    check_outputs,
-    remove_stale_siblings,
-    write_text_atomic,
-)
+from mrba_tune.fileio import atomic_open, write_text_atomic
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "datasets"
@@ -409,7 +405,7 @@ def test_stale_siblings_are_only_those_of_dead_writers_of_that_file(tmp_path: Pa
     }
     for name in names.values():
         (tmp_path / name).write_text("x")
-    removed = {p.name for p in remove_stale_siblings(target)}
+    removed = {p.name for p in fileio.remove_stale_siblings(target)}
     assert removed == {names["dead"], names["legacy"], names["mkstemp"]}
     kept = {p.name for p in tmp_path.iterdir()}
     assert kept == {names[k] for k in ("live", "own", "other file", "not ours")}
@@ -418,14 +414,14 @@ def test_stale_siblings_are_only_those_of_dead_writers_of_that_file(tmp_path: Pa
 def test_check_outputs_compares_resolved_paths_and_inodes(tmp_path: Path) -> None:
     source = tmp_path / "in.csv"
     source.write_text("x")
-    assert check_outputs([(tmp_path / "out.csv", "file", "--out")], [source]) == [
+    assert fileio.check_outputs([(tmp_path / "out.csv", "file", "--out")], [source]) == [
         tmp_path / "out.csv"
     ]
     with pytest.raises(ConfigError, match=r"out.csv: --out is a link to the input .*in.csv"):
         os.link(source, tmp_path / "out.csv")
-        check_outputs([(tmp_path / "out.csv", "file", "--out")], [source])
+        fileio.check_outputs([(tmp_path / "out.csv", "file", "--out")], [source])
     # An input that does not exist (yet) cannot be overwritten; a missing output is fine.
-    assert check_outputs([(tmp_path / "new.csv", "file", "")], [tmp_path / "gone.csv"])
+    assert fileio.check_outputs([(tmp_path / "new.csv", "file", "")], [tmp_path / "gone.csv"])
 
 
 def test_the_study_cleanup_knows_temporaries_named_with_a_process_id(tmp_path: Path) -> None:

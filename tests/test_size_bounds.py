@@ -18,12 +18,8 @@ from test_trajectory_rigs import RIGS, pelvis_path, write_bvh
 
 from mrba_tune.cli import main
 from mrba_tune.control.controller import limit_command
-from mrba_tune.data import logs
-from mrba_tune.data.trajectories import (
-    MAX_TRAJECTORY_DURATION_S,
-    MAX_YAW_RATE_RAD_S,
-    load_trajectory,
-)
+from mrba_tune.data import logs, trajectories
+from mrba_tune.data.trajectories import load_trajectory
 from mrba_tune.errors import ConfigError, LogFormatError, TrajectoryFormatError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -86,7 +82,10 @@ def test_a_walk_longer_than_the_limit_is_refused_and_one_just_within_is_read(
 ) -> None:
     """The 3.3 h 'walk' of the issue (a time column in ms) at a plausible rate; the bound."""
     rate = 10.0  # the lowest plausible rate (0.1 s steps), so the span is what is checked
-    for duration, refused in ((MAX_TRAJECTORY_DURATION_S + 1.0, True), (1800.0, False)):
+    for duration, refused in (
+        (trajectories.MAX_TRAJECTORY_DURATION_S + 1.0, True),
+        (1800.0, False),
+    ):
         time_s = np.arange(int(duration * rate) + 1) / rate
         x = 0.5 * np.sin(2 * np.pi * time_s / 60.0)
         path = write_csv(tmp_path / f"long_{duration:g}.csv", time_s, x, 0 * x, 0 * x)
@@ -125,7 +124,7 @@ def test_a_heading_in_degrees_is_refused_naming_the_fix(tmp_path: Path) -> None:
     load_trajectory(write_csv(tmp_path / "rad.csv", time_s, x, y, heading))
     walk = load_trajectory(WALK)
     peak = np.max(np.abs(np.diff(walk.heading_rad))) * walk.sample_rate_hz
-    assert 0.1 < peak < MAX_YAW_RATE_RAD_S  # it turns, at a human rate
+    assert 0.1 < peak < trajectories.MAX_YAW_RATE_RAD_S  # it turns, at a human rate
 
 
 @pytest.mark.parametrize("rate_hz", [1e-6, 2.0, 2e5])
