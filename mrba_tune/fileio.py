@@ -369,8 +369,9 @@ def check_outputs(
     ConfigError
         (exit code 3, one line naming both paths) An output that is an input, compared by
         resolved path and by (st_dev, st_ino), so a symbolic or hard link to an input is
-        caught; a report folder that holds an input report page (``.html``/``.pdf``); two
-        outputs that are the same file; and every refusal of :func:`check_output_path`.
+        caught; a report folder that holds an input report page (``.html``/``.pdf``; an input
+        folder may hold the pages); two outputs that are the same file; and every refusal of
+        :func:`check_output_path`.
     """
     checked: list[tuple[Path, str, str, _Identity]] = []
     read = []
@@ -382,6 +383,8 @@ def check_outputs(
         identity = _identity(target)
         named = f"{label} " if label else ""
         for source, source_identity in read:
+            if kind == "folder" and source.is_dir():
+                continue  # pages written into an input folder (a ROS 2 bag) replace nothing
             inside = kind == "folder" and source.suffix.lower() in REPORT_SUFFIXES
             if _same_file(identity, source_identity) or (
                 inside and os.path.dirname(source_identity[0]) == identity[0]

@@ -430,3 +430,13 @@ def test_the_study_cleanup_knows_temporaries_named_with_a_process_id(tmp_path: P
 
     (tmp_path / f".model.yaml.{os.getpid()}.0123456789ab.tmp").write_text("x")
     assert len(remove_stale_temporaries(tmp_path)) == 1
+
+
+def test_a_report_folder_may_be_an_input_folder_but_not_hold_an_input_page(tmp_path: Path) -> None:
+    bag = tmp_path / "bag"
+    bag.mkdir()
+    (bag / "metadata.yaml").write_text("x")
+    assert fileio.check_outputs([(bag, "folder", "--report")], [bag, bag / "metadata.yaml"])
+    (bag / "identification.pdf").write_text("x")
+    with pytest.raises(ConfigError, match=r"--report is the folder of the input .*\.pdf"):
+        fileio.check_outputs([(bag, "folder", "--report")], [bag / "identification.pdf"])
