@@ -440,3 +440,21 @@ def test_a_report_folder_may_be_an_input_folder_but_not_hold_an_input_page(tmp_p
     (bag / "identification.pdf").write_text("x")
     with pytest.raises(ConfigError, match=r"--report is the folder of the input .*\.pdf"):
         fileio.check_outputs([(bag, "folder", "--report")], [bag / "identification.pdf"])
+
+
+def test_only_an_accepted_edit_re_signs_a_gain_file_in_place(
+    tmp_path: Path, files: dict[str, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The one in-place rewrite a user asks for by name; ROS 2 over the gain file is refused."""
+    gains = files["gains"]
+    line = _error_line(capsys, ["export", str(gains), "--format", "ros2", "--out", str(gains)])
+    assert "would overwrite the input" in line
+    argv = ["export", str(gains), "--format", "gains", "--out", str(gains)]
+    assert "would overwrite the input" in _error_line(capsys, argv)
+    assert main([*argv, "--accept-edits"]) == 0
+    line = _error_line(
+        capsys,
+        ["export", str(gains), "--format", "gains", "--accept-edits"]
+        + ["--model", str(files["model"]), "--out", str(files["model"])],
+    )
+    assert "would overwrite the input" in line

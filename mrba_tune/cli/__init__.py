@@ -7,6 +7,8 @@ Each command lives in its own module of this package and defines::
     def run(args) -> int                        # parse -> one library call -> print
     def side_outputs(args) -> list              # optional: (path, kind, label) written beside
                                                 # the output flags' paths
+    def replaceable_inputs(args) -> list        # optional: inputs an output may replace (an
+                                                # in-place rewrite the user asked for)
 
 The library call is a stage function (``mrba_tune.ident.stage``, ``sim.stage``, ``tuner.stage``,
 ``control.stage``, ``plant.stage``, ``report.stage``, ``export.ros2``) that reads the inputs,
@@ -84,6 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
             _run=module.run,
             _outputs=output_arguments(sub),
             _side_outputs=getattr(module, "side_outputs", None),
+            _replaceable_inputs=getattr(module, "replaceable_inputs", None),
         )
     return parser
 

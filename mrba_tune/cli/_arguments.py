@@ -186,8 +186,10 @@ def check_output_arguments(args: argparse.Namespace) -> None:
     """Refuse unusable output paths before a command does any work (exit code 3).
 
     ``args._outputs`` lists the command's output flags and ``args._side_outputs`` (a command
-    module's optional ``side_outputs(args)``) the files it writes beside them (set by
-    :func:`mrba_tune.cli.build_parser`). Every output is checked by
+    module's optional ``side_outputs(args)``) the files it writes beside them; a module's
+    optional ``replaceable_inputs(args)`` names inputs that an output may replace because the
+    user asked for exactly that (``export --format gains --accept-edits`` re-signs a gain file
+    in place). All are set by :func:`mrba_tune.cli.build_parser`. Every output is checked by
     :func:`mrba_tune.fileio.check_outputs`: writable, the right kind, and not one of the inputs.
     """
     from mrba_tune.fileio import check_outputs
@@ -200,6 +202,10 @@ def check_output_arguments(args: argparse.Namespace) -> None:
         if isinstance(value, str) and value:
             outputs.append((value, kind, flag))
     inputs = _input_paths(args, dests)
+    replaceable = getattr(args, "_replaceable_inputs", None)
+    if replaceable is not None:  # an explicit in-place rewrite (export --accept-edits)
+        allowed = set(replaceable(args))
+        inputs = [path for path in inputs if path not in allowed]
     check_outputs(outputs, inputs)
     side = getattr(args, "_side_outputs", None)
     if side is not None:  # named after the checked outputs, so checked after them

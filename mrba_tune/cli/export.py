@@ -74,6 +74,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def replaceable_inputs(args: argparse.Namespace) -> list[str]:
+    """``--format gains --accept-edits`` may re-sign the gain file in place (its own edit)."""
+    return [args.gains] if args.format == "gains" and args.accept_edits else []
+
+
 def run(args: argparse.Namespace) -> int:
     from mrba_tune.export.ros2 import export_gains
 
