@@ -118,16 +118,27 @@ def add_trajectory_arguments(parser: argparse.ArgumentParser) -> None:
         "CSV's heading) and turns "
         "it by pi otherwise; as-recorded never turns it; repair always may (default %(default)s)",
     )
+    group.add_argument(
+        "--time-unit",
+        choices=("s", "ms", "us", "ns"),
+        default="s",
+        help="unit of a trajectory CSV's time column (default %(default)s); a walk whose "
+        "sample rate or length is implausible in this unit is refused, naming the unit that "
+        "fits (marker files and BVH take their times from their frame rate)",
+    )
 
 
 def trajectory_options(args: argparse.Namespace) -> dict[str, object]:
     """The keyword arguments of ``load_trajectory`` that the flags above set."""
-    return {
+    options: dict[str, object] = {
         "pelvis_joint": args.pelvis_joint,
         "markers": args.pelvis_markers,
         "length_unit_m": args.length_unit,
         "heading": args.heading,
     }
+    if args.time_unit != "s":
+        options["time_unit"] = args.time_unit
+    return options
 
 
 def add_bag_arguments(parser: argparse.ArgumentParser) -> None:
@@ -146,7 +157,7 @@ def add_bag_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 # Flags that name something a command writes; a metavar of DIR marks a folder, else a file.
-OUTPUT_FLAGS = ("--out", "--report", "--json")
+OUTPUT_FLAGS = ("--out", "--report", "--json", "--series")
 
 
 def output_arguments(parser: argparse.ArgumentParser) -> tuple[tuple[str, str, str], ...]:
@@ -160,17 +171,58 @@ def output_arguments(parser: argparse.ArgumentParser) -> tuple[tuple[str, str, s
     return tuple(found)
 
 
+def _input_paths(args: argparse.Namespace, output_dests: set[str]) -> list[str]:
+    """Every other string argument that names an existing file or folder: the command's inputs.
+
+    Taken from all arguments rather than a list per command, so a new command or flag is
+    covered without registering it; a value that is not a path exists nowhere and drops out.
+    """
+    import os
+
+    found = []
+    for dest, value in vars(args).items():
+        if dest.startswith("_") or dest == "command" or dest in output_dests:
+            continue
+        values = value if isinstance(value, (list, tuple)) else [value]
+        for item in values:
+            if isinstance(item, str) and item:
+                try:
+                    if os.path.exists(item):
+                        found.append(item)
+                except (OSError, ValueError):
+                    continue
+    return found
+
+
 def check_output_arguments(args: argparse.Namespace) -> None:
     """Refuse unusable output paths before a command does any work (exit code 3).
 
-    ``args._outputs`` lists the command's output flags (set by :func:`mrba_tune.cli.build_parser`).
+    ``args._outputs`` lists the command's output flags and ``args._side_outputs`` (a command
+    module's optional ``side_outputs(args)``) the files it writes beside them; a module's
+    optional ``replaceable_inputs(args)`` names inputs that an output may replace because the
+    user asked for exactly that (``export --format gains --accept-edits`` re-signs a gain file
+    in place). All are set by :func:`mrba_tune.cli.build_parser`. Every output is checked by
+    :func:`mrba_tune.fileio.check_outputs`: writable, the right kind, and not one of the inputs.
     """
-    from mrba_tune.fileio import check_output_path
+    from mrba_tune.fileio import check_outputs
 
+    outputs: list[tuple[str, str, str]] = []
+    dests = set()
     for dest, kind, flag in getattr(args, "_outputs", ()):
+        dests.add(dest)
         value = getattr(args, dest, None)
         if isinstance(value, str) and value:
-            check_output_path(value, kind, flag)
+            outputs.append((value, kind, flag))
+    inputs = _input_paths(args, dests)
+    replaceable = getattr(args, "_replaceable_inputs", None)
+    if replaceable is not None:  # an explicit in-place rewrite (export --accept-edits)
+        allowed = set(replaceable(args))
+        inputs = [path for path in inputs if path not in allowed]
+    check_outputs(outputs, inputs)
+    side = getattr(args, "_side_outputs", None)
+    if side is not None:  # named after the checked outputs, so checked after them
+        outputs += [(str(path), kind, label) for path, kind, label in side(args)]
+        check_outputs(outputs, inputs)
 
 
 def add_time_unit_argument(parser: argparse.ArgumentParser) -> None:
