@@ -22,7 +22,7 @@ import pytest
 
 from mrba_tune.cli import main
 from mrba_tune.control.gains import paper_gains, save_gains
-from mrba_tune.control.stability import MAP_KEYS
+from mrba_tune.control.stability import MAP_KEYS, MAP_MARGIN_KEYS
 
 H = 1.0 / 200.0
 HK = H * math.sqrt(200.0)
@@ -75,7 +75,7 @@ def test_analyse_paper_prints_and_writes_the_map(
         assert key in content
     rows = content["map"]
     assert len(rows) == 7 * 4 * 4  # drives x delays x observer inputs
-    assert all(sorted(row) == sorted(MAP_KEYS) for row in rows)  # exactly these keys
+    assert all(sorted(row) == sorted(MAP_KEYS + MAP_MARGIN_KEYS) for row in rows)  # just these
     inputs = ["applied", "command", "measured", "predicted"]
     assert sorted({row["observer_input"] for row in rows}) == inputs
     assert [row["drive_bandwidth_rad_s"] for row in rows[::16]] == [
@@ -155,10 +155,21 @@ def test_the_paper_settings_preset(tmp_path: Path) -> None:
 def test_analyse_a_gain_file_with_a_model_and_a_report(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from mrba_tune.plant.robot import nominal_motor_model
+    from dataclasses import replace
 
+    from mrba_tune.plant.drive import DRIVE_PRESETS
+    from mrba_tune.plant.model import Plant
+    from mrba_tune.plant.robot import RobotConfig, nominal_motor_model
+
+    # the file records its drive and wheels (the gain file v3 load rule): the paper drive at
+    # 300 rad/s, where the paper's gains pass the margin floors (at its 200 they miss the disk)
+    fast = replace(DRIVE_PRESETS["paper"], bandwidth_rad_s=300.0)
     gains = tmp_path / "gains.yaml"
-    save_gains(paper_gains(observer_input="applied"), gains)
+    save_gains(
+        paper_gains(observer_input="applied"),
+        gains,
+        actuator=Plant.build(nominal_motor_model(), RobotConfig(drive=fast)),
+    )
     model = tmp_path / "model.yaml"
     nominal_motor_model().save(model)
     report = tmp_path / "report"
@@ -228,8 +239,12 @@ def test_the_margins_section_and_a_certificate_that_tells_designs_apart(
         q=(5.3295120798973965**2, 39.99999939327589**2),
         beta=(0.7869386425825413, 30.963621359482634, 0.09169421770026509, 0.4203914779831804),
     )
+    from mrba_tune.ident.synthetic import reference_model
+    from mrba_tune.plant.model import Plant
+    from mrba_tune.plant.robot import RobotConfig
+
     path = tmp_path / "tuned.yaml"
-    save_gains(tuned, path)
+    save_gains(tuned, path, actuator=Plant.build(reference_model(), RobotConfig()))
     found = {}
     for name, source in (("paper", "paper"), ("tuned", str(path))):
         out = tmp_path / f"{name}.json"

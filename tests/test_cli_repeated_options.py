@@ -61,7 +61,9 @@ def _minimal_argv(command: str, leave_out: argparse.Action) -> list[str]:
             argv.append("placeholder.yaml")
     for action in sub._actions:
         if action.option_strings and action.required and action is not leave_out:
-            argv += [action.option_strings[0], "placeholder.yaml"]
+            # a typed flag (design-experiment --duration) gets a value its type accepts
+            value = "placeholder.yaml" if action.type in (None, str) else "1"
+            argv += [action.option_strings[0], value]
     for group in sub._mutually_exclusive_groups:
         if group.required and leave_out not in group._group_actions:
             argv += [group._group_actions[0].option_strings[0], "placeholder.yaml"]
