@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from mrba_tune.cli import main
+from mrba_tune.control.gains import GainSet, paper_gains
 from mrba_tune.errors import ConfigError
 from mrba_tune.fileio import read_json, sha256_file, write_json_atomic
 from mrba_tune.report.document import network_references
@@ -65,6 +66,20 @@ class _Tables(HTMLParser):
             self._table = None
 
 
+def safe_gains(**changes: object) -> GainSet:
+    """Gains that pass the safety check's margin floors on the default drive with the shipped
+    wheels (a tuned set: the paper's gains miss the disk-margin floor there, 0.199 < 0.536);
+    the LESO fed the applied command."""
+    import dataclasses
+
+    tuned = dataclasses.replace(
+        paper_gains(observer_input="applied"),
+        q=(5.3295120798973965**2, 39.99999939327589**2),
+        beta=(0.7869386425825413, 30.963621359482634, 0.09169421770026509, 0.4203914779831804),
+    )
+    return dataclasses.replace(tuned, **changes)  # type: ignore[arg-type]
+
+
 def _parse(path: Path) -> _Tables:
     parser = _Tables()
     parser.feed(path.read_text(encoding="utf-8"))
@@ -86,7 +101,7 @@ def results(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     """Result files written by the stages themselves."""
     import dataclasses
 
-    from mrba_tune.control.gains import GainSet, PidGains, make_provenance, paper_gains, save_gains
+    from mrba_tune.control.gains import GainSet, PidGains, make_provenance, save_gains
     from mrba_tune.ident.motor_model import MotorModel
     from mrba_tune.ident.validation import validate_logs
     from mrba_tune.report.study import write_simulation_series
@@ -108,7 +123,7 @@ def results(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     # The LESO fed the applied command: safe on the default drive with these wheels (the model
     # among the report's files is the actuator the gain file is checked with).
     gains = save_gains(
-        dataclasses.replace(paper_gains(observer_input="applied"), provenance=provenance),
+        dataclasses.replace(safe_gains(), provenance=provenance),
         gains_path,
     )
     pid = GainSet(controller="pid", pid=PidGains(kp=(4.0, 4.0), ki=(2.0, 2.0), kd=(0.05, 0.05)))
@@ -302,14 +317,14 @@ def test_gain_file_tuned_on_another_model_is_refused(
 ) -> None:
     import dataclasses
 
-    from mrba_tune.control.gains import make_provenance, paper_gains, save_gains
+    from mrba_tune.control.gains import make_provenance, save_gains
 
     other_model = tmp_path / "axis.yaml"
     shutil.copy(DATA / "reference_axis.yaml", other_model)
     gains = tmp_path / "gains_other.yaml"
     save_gains(
         dataclasses.replace(
-            paper_gains(observer_input="applied"),
+            safe_gains(),
             provenance=make_provenance(model_path=other_model),
         ),
         gains,

@@ -11,12 +11,25 @@ import numpy as np
 import pytest
 
 from mrba_tune.cli import main
-from mrba_tune.control.gains import paper_gains, save_gains
+from mrba_tune.control.gains import GainSet, paper_gains, save_gains
 from mrba_tune.data.trajectories import HumanTrajectory
 from mrba_tune.errors import ConfigError
 from mrba_tune.plant.robot import nominal_motor_model
 
 RATE_HZ = 200.0
+
+
+def safe_gains(**changes: object) -> GainSet:
+    """Gains that pass the safety check's margin floors on the default drive with the shipped
+    wheels (a tuned set: the paper's gains miss the disk-margin floor there, 0.199 < 0.536);
+    the LESO fed the applied command."""
+
+    tuned = dataclasses.replace(
+        paper_gains(observer_input="applied"),
+        q=(5.3295120798973965**2, 39.99999939327589**2),
+        beta=(0.7869386425825413, 30.963621359482634, 0.09169421770026509, 0.4203914779831804),
+    )
+    return dataclasses.replace(tuned, **changes)  # type: ignore[arg-type]
 
 
 def write_walk(path: Path, duration_s: float = 1.6, speed_m_s: float = 0.6) -> Path:
@@ -88,7 +101,7 @@ def test_simulate_with_a_gain_file_and_no_comparison(
 ) -> None:
     gains = files["dir"] / "gains.yaml"
     # the LESO fed the applied command: safe on the default drive the model is checked with
-    save_gains(dataclasses.replace(paper_gains(observer_input="applied"), q=(100.0, 100.0)), gains)
+    save_gains(safe_gains(), gains)
     code = main(
         [
             "simulate",
@@ -130,7 +143,7 @@ def test_gain_file_for_another_controller_is_refused(
     files: dict[str, Path], capsys: pytest.CaptureFixture[str]
 ) -> None:
     gains = files["dir"] / "gains.yaml"
-    save_gains(paper_gains(observer_input="applied"), gains)
+    save_gains(safe_gains(), gains)
     argv = ["simulate", "--model", str(files["model"]), "--trajectory", str(files["walk"])]
     assert main([*argv, "--gains", str(gains), "--controller", "pid"]) == 3
     assert "'pid' was asked for" in capsys.readouterr().err
@@ -143,7 +156,7 @@ def test_setpoint_out_of_reach_is_bad_input(
     with pytest.raises(ConfigError, match="outside the arm's reachable workspace"):
         save_gains(paper_gains(setpoint_x_m=1.1), gains)
     assert not gains.exists()
-    save_gains(paper_gains(observer_input="applied"), gains)
+    save_gains(safe_gains(), gains)
     gains.write_text(gains.read_text().replace("x_m: 0.5", "x_m: 1.1"))  # a hand edit
     out = files["dir"] / "metrics.json"
     argv = ["simulate", "--model", str(files["model"]), "--trajectory", str(files["walk"])]
@@ -236,7 +249,7 @@ def test_pid_training_and_pid_gains(
     assert "pid_baseline" not in data["provenance"] and data["provenance"]["pid_gains_sha256"]
     assert data["comparison_runs"][0]["controller"] == "pid"
     proposed = files["dir"] / "proposed.yaml"
-    save_gains(paper_gains(observer_input="applied"), proposed)
+    save_gains(safe_gains(), proposed)
     assert main([*argv, "--pid-gains", str(proposed)]) == 3
     assert "needs a PID gain set" in capsys.readouterr().err
     both = [*argv, "--pid-gains", str(pid_file), "--pid-training", str(training)]
