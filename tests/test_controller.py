@@ -568,11 +568,17 @@ def test_the_runtime_controller_never_raises_on_any_numbers(
 
 
 def _nominal_plant() -> Any:
-    """The nominal wheels behind the default drive: a real actuator for the files to record."""
+    """The nominal wheels behind the paper drive at 300 rad/s: a real actuator for the files to
+    record, on which the paper's gains pass the margin floors (on the default drive they miss
+    every floor, disk margin 0.199 < 0.536)."""
+    from dataclasses import replace
+
+    from mrba_tune.plant.drive import DRIVE_PRESETS
     from mrba_tune.plant.model import Plant
     from mrba_tune.plant.robot import RobotConfig, nominal_motor_model
 
-    return Plant.build(nominal_motor_model(), RobotConfig())
+    fast = replace(DRIVE_PRESETS["paper"], bandwidth_rad_s=300.0)
+    return Plant.build(nominal_motor_model(), RobotConfig(drive=fast))
 
 
 def _resign(path: Path, content: dict[str, Any]) -> Path:

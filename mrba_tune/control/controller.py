@@ -434,9 +434,10 @@ def controller_step(
             np.where((mode == 3)[:, None], predicted, executing), safe[:, 0], safe[:, 1]
         ),
     )
-    if np.any((mode == 2) & ~parameters.is_pid):  # the PID has no LESO to feed
-        if base_velocity is None:
-            raise ConfigError("observer input 'measured' needs the measured base velocity")
+    if base_velocity is None and np.any((mode == 2) & ~parameters.is_pid):
+        # (a PID row's LESO runs unused: it may go without the base velocity)
+        raise ConfigError("observer input 'measured' needs the measured base velocity")
+    if base_velocity is not None and np.any(mode == 2):
         observer_input = np.where(
             (mode == 2)[:, None],
             observer_input_from_base_velocity(base_velocity, safe[:, 0], safe[:, 1]),
