@@ -46,6 +46,11 @@ def test_limits_never_drive_the_base_towards_a_user_inside_the_setpoint(
     # and the command is the law's own, scaled by one factor in (0, 1]
     raw_v = k * (x - 0.5) + (y / x) * k * y
     raw_w = k * y / x
+    # ... after the protected-distance filter (added after this test was written: inside
+    # limits.min_distance_m, 0.4 m by default here, a closing v_r > 0 becomes 0)
+    assert gains.limits.min_distance_m == pytest.approx(0.4)
+    if np.hypot(x, y) < gains.limits.min_distance_m and raw_v > 0:
+        raw_v = 0.0
     scale = min(
         1.0, v_max / abs(raw_v) if raw_v else np.inf, w_max / abs(raw_w) if raw_w else np.inf
     )

@@ -25,6 +25,7 @@ from mrba_tune.control.controller import (
     initial_state,
     linearising_command,
     observer_step_gains,
+    stop_ramp,
 )
 from mrba_tune.control.gains import (
     ControllerLimits,
@@ -263,7 +264,7 @@ def test_runtime_controller_from_gain_file_steps_like_the_gain_set(tmp_path) -> 
 def test_observer_fed_the_measured_base_velocity() -> None:
     controller = Controller.from_gains(paper_gains(observer_input="measured"))
     controller.initialise(0.5, 0.02, (0.1, -0.05))
-    controller.step_pose(0.52, 0.02, base_velocity=(0.3, 0.1))
+    sent = controller.step_pose(0.52, 0.02, base_velocity=(0.3, 0.1))
     state = controller.state
     assert state is not None
     # v = M(x) u = (-v + y w, -x w) of the measured base velocity, not the computed command
@@ -274,8 +275,13 @@ def test_observer_fed_the_measured_base_velocity() -> None:
     np.testing.assert_allclose(state.d_hat[0], np.array([0.1, -0.05]) - (200 / 3) * error)
     with pytest.raises(BadInputError, match="8 finite numbers"):
         controller.initialise(0.5, math.nan)
-    # a non-finite base velocity is a runtime fault: the stop command, not an exception
-    assert controller.step_pose(0.5, 0.0, base_velocity=(math.inf, 0.0)) == (0.0, 0.0)
+    # a non-finite base velocity is a runtime fault: the stop, not an exception. The stop is
+    # controlled (it used to step to zero): each component of the last command sent falls by
+    # a_max h towards zero.
+    ramp = stop_ramp(np.array([sent]), controller.parameters.deceleration, H)[0]
+    assert controller.step_pose(0.5, 0.0, base_velocity=(math.inf, 0.0)) == tuple(ramp)
+    assert abs(ramp[0]) == pytest.approx(max(abs(sent[0]) - 1.0 * H, 0.0))
+    assert abs(ramp[1]) == pytest.approx(max(abs(sent[1]) - 2.0 * H, 0.0))
     assert _reason(controller).kind == "non_finite"
 
 
@@ -339,18 +345,26 @@ def test_normal_operation_matches_controller_step_exactly(gains: GainSet, delay:
 
 def test_a_stalled_sample_stream_stops_the_base_until_reset() -> None:
     controller = Controller.from_gains(paper_gains())
-    assert controller.step_pose(0.52, 0.0, t_s=10.0) != (0.0, 0.0)
-    assert controller.step_pose(0.52, 0.001, t_s=10.0) == (0.0, 0.0)  # the same timestamp
+    first = controller.step_pose(0.52, 0.0, t_s=10.0)
+    assert first[0] == pytest.approx(math.sqrt(200.0) * 0.02) and first[1] == 0.0
+    # the same timestamp: the stop, controlled (it used to step to zero): 1 m/s^2 x 5 ms less
+    stopping = controller.step_pose(0.52, 0.001, t_s=10.0)
+    assert stopping == (pytest.approx(first[0] - 0.005), 0.0)
     reason = _reason(controller)
     assert (reason.kind, reason.sample, reason.t_s) == ("stalled", 1, 10.0)
-    assert "does not increase" in reason.message
+    assert "does not increase" in reason.message and not reason.at_rest
     output = controller.last_output
     assert output is not None and bool(output.refused[0])
-    np.testing.assert_array_equal(output.command, [[0.0, 0.0]])
-    # Latched: good samples keep the base stopped, and the first reason is kept.
-    for k in range(1, 5):
-        assert controller.step_pose(0.53, 0.0, t_s=10.0 + k * H) == (0.0, 0.0)
-    assert _reason(controller) == reason
+    np.testing.assert_array_equal(output.command, [stopping])
+    # Latched: good samples keep the base stopping (the ramp goes on to zero and holds), and
+    # the first reason is kept. 0.2828 m/s at 5 mm/s a sample: at rest at sample 57.
+    commands = [controller.step_pose(0.53, 0.0, t_s=10.0 + k * H) for k in range(1, 80)]
+    v = np.array([c[0] for c in commands])
+    np.testing.assert_allclose(np.diff(v[v > 0]), -0.005, atol=1e-12)
+    assert np.all(v[55:] == 0.0) and v[54] > 0.0  # v[i] is sample i + 2
+    reason = _reason(controller)
+    assert (reason.kind, reason.sample, reason.rest_sample) == ("stalled", 1, 57)
+    assert reason.rest_t_s == pytest.approx(10.0 + 56 * H)
     controller.reset()
     fresh = Controller.from_gains(paper_gains())
     assert controller.step_pose(0.53, 0.0, t_s=20.0) == fresh.step_pose(0.53, 0.0, t_s=20.0)
@@ -373,7 +387,9 @@ def test_each_timestamp_fault_has_its_reason(
     readings = zip(_walk(len(times)), times, strict=True)
     commands = [controller.step_pose(x, y, t_s=t) for (x, y), t in readings]
     assert all(command != (0.0, 0.0) for command in commands[:-1])
-    assert commands[-1] == (0.0, 0.0)
+    # the controlled stop's first command (a step to zero before the controlled stop)
+    ramp = stop_ramp(np.array([commands[-2]]), controller.parameters.deceleration, H)[0]
+    assert commands[-1] == tuple(ramp)
     reason = _reason(controller)
     assert (reason.kind, reason.sample) == (kind, len(times) - 1)
     assert message in reason.message
@@ -396,7 +412,8 @@ def test_a_repeated_reading_while_moving_stops_after_the_limit() -> None:
     commands = [controller.step_pose(0.52, 0.0, t_s=k * H) for k in range(21)]
     assert commands[0][0] == pytest.approx(math.sqrt(200.0) * 0.02)  # k e by hand
     assert all(b[0] > a[0] >= 0.01 for a, b in zip(commands[1:19], commands[2:20], strict=True))
-    assert commands[20] == (0.0, 0.0)
+    # the controlled stop from the last command (it used to step to zero)
+    assert commands[20] == (pytest.approx(commands[19][0] - 1.0 * H), 0.0)
     reason = _reason(controller)
     assert (reason.kind, reason.sample) == ("repeated_reading", 20)
     assert "has not changed for 21 samples" in reason.message
@@ -493,17 +510,27 @@ def test_a_non_finite_reading_stops_the_base() -> None:
         assert _reason(controller).kind == "non_finite"
 
 
-def test_d_hat_at_its_clamp_stops_the_base() -> None:
+def test_d_hat_at_its_clamp_degrades_then_stops_the_base() -> None:
+    # The clamp used to stop the base at once; it now degrades first (the controller module's
+    # "Degrade before stopping"; tests/test_safety_near_person.py covers the persistence).
     controller = Controller.from_gains(paper_gains())
     controller.initialise(0.5, 0.0, (2.95, 0.0))
-    # By hand: e_obs = x_hat - x = 0.5 - 0.6 = -0.1, d_hat = 2.95 + (200 / 3) 0.1 = 9.62 > 3.
-    assert controller.step_pose(0.6, 0.0, t_s=0.0) == (0.0, 0.0)
-    reason = _reason(controller)
-    assert reason.kind == "d_hat_clamped" and "3.0 m/s" in reason.message
+    # By hand: e_obs = x_hat - x = 0.5 - 0.6 = -0.1, d_hat = 2.95 + (200 / 3) 0.1 = 9.62 > 3:
+    # held at 3. The command is the law's: v = -k e - d_hat = -sqrt(200) 0.1 - 2.95 on x,
+    # u = -v = 4.36 m/s, in the 2 m/s limit.
+    assert controller.step_pose(0.6, 0.0, t_s=0.0) == (2.0, 0.0)
+    assert not controller.stopped and controller.degraded
     output = controller.last_output
     assert output is not None and bool(output.d_hat_clamped[0])
-    # last_output is what the law computed: v = -k e - d_hat = -sqrt(200) 0.1 - 2.95 on x
     assert output.linear_input[0, 0] == pytest.approx(-math.sqrt(200.0) * 0.1 - 2.95)
+    assert controller.state is not None and controller.state.d_hat[0, 0] == 3.0
+    # the person stays there: the clamp persists 0.5 s (100 samples), the limits halved
+    commands = [controller.step_pose(0.6 + 1e-4 * (k % 2), 0.0, t_s=k * H) for k in range(1, 99)]
+    assert set(commands) == {(1.0, 0.0)} and not controller.stopped
+    assert controller.step_pose(0.6, 0.0, t_s=99 * H) == (0.995, 0.0)  # the controlled stop
+    reason = _reason(controller)
+    assert reason.kind == "d_hat_clamped" and "3.0 m/s" in reason.message
+    assert reason.sample == 99
     # One step below the clamp runs: 2.95 + (200 / 3) 0.0006 = 2.99 < 3.
     below = Controller.from_gains(paper_gains())
     below.initialise(0.5, 0.0, (2.95, 0.0))
@@ -513,8 +540,11 @@ def test_d_hat_at_its_clamp_stops_the_base() -> None:
 def test_x_below_min_x_and_a_missing_base_velocity_stop_the_base() -> None:
     # An arm with short sliders, so that x = 0.15 m is inside its workspace.
     controller = Controller.from_gains(paper_gains(), ArmGeometry(min_slider_m=0.05))
-    assert controller.step((0.15, 0.0)) != (0.0, 0.0)  # exactly at the limit acts
-    assert controller.step((0.149, 0.0)) == (0.0, 0.0)
+    sent = controller.step((0.15, 0.0))
+    assert sent != (0.0, 0.0)  # exactly at the limit acts
+    # the controlled stop from the command sent (it used to step to zero)
+    ramp = stop_ramp(np.array([sent]), controller.parameters.deceleration, H)[0]
+    assert controller.step((0.149, 0.0)) == tuple(ramp)
     assert _reason(controller).kind == "below_min_x"
     measured = Controller.from_gains(paper_gains(observer_input="measured"))
     assert measured.step_pose(0.52, 0.0) == (0.0, 0.0)

@@ -756,7 +756,9 @@ def _v1_content() -> dict[str, Any]:
 
 def test_a_version_1_file_loads_by_the_documented_rule(tmp_path: Path) -> None:
     path = _resign(tmp_path / "v1.yaml", _v1_content())
-    with pytest.warns(LegacyGainFileWarning, match="observer.input = command.*no actuator recorded"):
+    with pytest.warns(
+        LegacyGainFileWarning, match="observer.input = command.*no actuator recorded"
+    ):
         gains = _load(path)
     assert gains.observer_input == "command"
     assert (gains.delay_samples, gains.drive, gains.wheels) == (1, None, None)

@@ -11,7 +11,9 @@ One controller step, at sample k, on the measured relative pose (x_m, y_m)::
     v     = -K e - d_hat                              (proposed)
     v     = -(kp e + ki integral(e) + kd de/dt_f)     (PID baseline, no feed-forward)
     u     = (v_r, w_r) = (-v_x - (y_m / x_m) v_y, -v_y / x_m)      (u = M(x)^-1 v)
-    u     scaled by s = min(1, v_max / |v_r|, w_max / |w_r|)       (the limits, direction kept)
+    v_r   <- min(v_r, 0)  while |p_m| < min_distance_m                (the protected distance)
+    u     scaled by s = min(1, f v_max / |v_r|, f w_max / |w_r|)   (the limits, direction kept;
+          f = DEGRADED_SPEED_FACTOR while d_hat sits at its clamp, else 1)
     LESO  x_hat += h (v_o + d_hat) - l_1 e_obs,  d_hat -= l_2 e_obs,  e_obs = x_hat - x_m,
           then |d_hat| clamped to D_HAT_LIMIT_M_S per axis
 
@@ -51,6 +53,42 @@ The PID derivative is the first-order low-pass (pole exp(-2 pi f_c h), f_c =
 derivative_filter_hz) of the backward difference of e; its integrator integrates h e only in
 steps where the command was not limited (anti-windup by conditional integration).
 
+The protected distance (``limits.min_distance_m``, a safety filter after the law and before
+the limits). With the person ahead of the base (x > 0; the controller refuses x < min_x_m > 0)
+the base's own motion changes the distance |p| = sqrt(x^2 + y^2) at
+d|p|/dt = -v_r x / |p|, whatever w_r: w_r only rotates the frame about the base, which leaves
+|p| unchanged. The person's own motion adds (p . d) / |p|, which the base cannot change. The
+filter keeps the base's own contribution non-negative while |p_m| < min_distance_m: the
+barrier condition of a control barrier function on h(p) = |p| - r_min is
+dh/dt >= -alpha(h), and we take the strictest member of the family for the base's part
+(alpha = 0 inside the protected distance: the base never reduces the distance there), i.e.
+v_r x <= 0. The smallest change to (v_r, w_r) in the Euclidean norm that satisfies it is the
+projection onto that half-space: v_r <- min(v_r, 0), w_r unchanged (a constraint on v_r alone,
+so no weighting between the axes is involved). It deliberately does not use d_hat to permit
+closing (a person walking away would let the base close while still keeping the distance):
+next to the person an estimate that may be wound up is not trusted. The limits' common scaling
+afterwards multiplies v_r by s > 0, so v_r <= 0 survives it. ``ControllerOutput.protected``
+says where the filter changed the command (the simulators record it as
+``protected_distance_active`` and the metrics report the fraction of samples per run).
+
+Degrade before stopping. When an update would take |d_hat| beyond its clamp
+(:data:`D_HAT_LIMIT_M_S`) on an axis, d_hat is held at the clamp there (no further
+integration in that direction) and the controller keeps following with the clamped estimate
+and its speed limits scaled by :data:`DEGRADED_SPEED_FACTOR` (``ControllerState.clamp_samples``
+counts the consecutive samples at the clamp; the next sample's limits are scaled while it is
+positive). Only if the clamp persists for :data:`CLAMP_PERSISTENCE_S` does the runtime
+controller latch the stop ``d_hat_clamped`` (``ControllerOutput.clamp_expired``); leaving the
+clamp (an update that stays within it) restores the limits at once.
+
+The controlled stop (:class:`Controller`; the simulators model the same ramp,
+:func:`stop_ramp`): on a latched stop the command does not step to zero. Each of v_r and w_r
+decreases in magnitude by ``a_max h`` per sample (``limits.max_linear_deceleration_m_s2`` and
+``limits.max_angular_deceleration_rad_s2``), never changing sign, from the last command sent;
+from |u_0| it is at rest after ceil(|u_0| / (a_max h)) samples (within |u_0| / a_max + h), then
+holds zero until :meth:`Controller.reset`. :class:`StopReason` records when the stop began and
+when the command was at rest. Stop category 1 of IEC 60204-1 (a controlled stop, then power
+removed) as ISO 13482 asks of personal-care robots.
+
 Everything here is plain numpy on arrays with a leading batch axis B, so the per-step
 simulator, the batched simulator and the robot run the same arithmetic: what is simulated is
 what runs. Nothing here imports more than numpy (``design_lqr_gain`` imports python-control
@@ -62,7 +100,7 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -81,6 +119,18 @@ BoolArray = NDArray[np.bool_]
 #: |d_hat| per axis is clamped to this [m/s]: a walking person's pelvis moves well below it, so
 #: a larger estimate is wind-up or a fault, never a human velocity to chase.
 D_HAT_LIMIT_M_S = 3.0
+#: While d_hat sits at its clamp the speed limits are scaled by this factor (the degraded mode,
+#: module docstring): a clamped estimate is not a measurement, so the base follows it slower.
+#: One half is the factor a wheelchair's "reduced speed" mode typically applies; it halves the
+#: kinetic energy the controlled stop must remove to a quarter if the clamp persists.
+DEGRADED_SPEED_FACTOR = 0.5
+#: d_hat may sit at its clamp this long [s] before the stop is latched (100 samples at 200 Hz).
+#: Why 0.5 s: one step of a walking person (a stride of about 1 s at 1 Hz, two steps) is where a
+#: transient wind-up (a heel strike, a turn, the start of a walk) comes and goes; a clamp that
+#: outlasts a whole step is not gait. Meanwhile the degraded limits hold the base to 1 m/s
+#: (half the default 2 m/s, about a person's walking speed), and the controlled stop that
+#: follows takes at most 1 s from there at the default 1 m/s^2.
+CLAMP_PERSISTENCE_S = 0.5
 
 
 def design_lqr_gain(q: Sequence[float], r: Sequence[float]) -> Array:
@@ -147,10 +197,33 @@ class ControllerParameters:
     prediction_mean: Array | None = None
     # (B,) conditional integration of d_hat (anti-windup, module docstring); None: all off.
     anti_windup: BoolArray | None = None
+    # (B,) the protected distance |p| [m] (module docstring); None: no protected distance.
+    min_distance_m: Array | None = None
+    # (B, 2) the controlled stop's decelerations (linear [m/s^2], angular [rad/s^2]); None: the
+    # gain file defaults.
+    max_deceleration: Array | None = None
 
     @property
     def batch_size(self) -> int:
         return int(self.is_pid.shape[0])
+
+    @property
+    def clamp_persistence_samples(self) -> int:
+        """Samples d_hat may sit at its clamp before the stop: ceil(CLAMP_PERSISTENCE_S / h)."""
+        return max(1, math.ceil(CLAMP_PERSISTENCE_S / self.sample_period_s - 1e-9))
+
+    @property
+    def deceleration(self) -> Array:
+        """(B, 2) decelerations of the controlled stop (the defaults when not given)."""
+        if self.max_deceleration is not None:
+            return self.max_deceleration
+        from mrba_tune.control.gains import (
+            DEFAULT_ANGULAR_DECELERATION_RAD_S2,
+            DEFAULT_LINEAR_DECELERATION_M_S2,
+        )
+
+        row = [DEFAULT_LINEAR_DECELERATION_M_S2, DEFAULT_ANGULAR_DECELERATION_RAD_S2]
+        return np.tile(np.array(row, dtype=float), (self.batch_size, 1))
 
     @classmethod
     def from_gains(
@@ -230,6 +303,8 @@ class ControllerParameters:
             anti_windup=np.array(
                 [(anti_windup or g.anti_windup) == "conditional" for g in gain_sets], dtype=bool
             ),
+            min_distance_m=stack(11),
+            max_deceleration=np.column_stack([stack(12), stack(13)]),
         )
 
 
@@ -270,6 +345,9 @@ def _parameter_row(gains: GainSet, h: float) -> tuple[object, ...]:
         limits.max_linear_speed_m_s,
         limits.max_angular_speed_rad_s,
         limits.min_x_m,
+        limits.min_distance_m if limits.min_distance_m is not None else 0.0,
+        limits.max_linear_deceleration_m_s2,
+        limits.max_angular_deceleration_rad_s2,
     ]
     if not np.all(np.isfinite(np.hstack([np.ravel(np.asarray(v, dtype=float)) for v in values]))):
         raise ConfigError("gain set has a non-finite value")
@@ -277,6 +355,11 @@ def _parameter_row(gains: GainSet, h: float) -> tuple[object, ...]:
         raise ConfigError("gain set limits: min_x_m and max_linear_speed_m_s must be > 0")
     if limits.max_angular_speed_rad_s <= 0:
         raise ConfigError("gain set limits: max_angular_speed_rad_s must be > 0")
+    if limits.max_linear_deceleration_m_s2 <= 0 or limits.max_angular_deceleration_rad_s2 <= 0:
+        raise ConfigError(
+            "gain set limits: max_linear_deceleration_m_s2 and max_angular_deceleration_rad_s2 "
+            "must be > 0"
+        )
     return tuple(values)
 
 
@@ -294,6 +377,9 @@ class ControllerState:
     command_history: Array
     # (B, 2) the drive model's base velocity (v [m/s], w [rad/s]) at this sample ('predicted').
     predicted_velocity: Array | None = None
+    # (B,) consecutive samples whose d_hat update ended at the clamp (the degraded mode while
+    # positive; the stop once it reaches clamp_persistence_samples). None: 0.
+    clamp_samples: NDArray[np.int64] | None = None
 
 
 @dataclass(frozen=True)
@@ -302,7 +388,10 @@ class ControllerOutput:
 
     ``command`` (B, 2) is (v_r [m/s], w_r [rad/s]) after the limits; ``linear_input`` (B, 2) the
     v of the linearised axes; ``clipped`` (B,) true where a limit was active; ``refused`` (B,)
-    true where x_m < min_x_m (the command is then zero).
+    true where x_m < min_x_m (the command is then zero). ``protected`` (B,): the protected
+    distance filter changed v_r; ``degraded`` (B,): the speed limits were scaled by
+    :data:`DEGRADED_SPEED_FACTOR` (d_hat at its clamp); ``clamp_expired`` (B,): d_hat has sat
+    at its clamp for :data:`CLAMP_PERSISTENCE_S` (the runtime controller stops there).
     """
 
     state: ControllerState
@@ -312,6 +401,9 @@ class ControllerOutput:
     refused: BoolArray
     observer_input: Array  # (B, 2) the v_o the LESO was fed
     d_hat_clamped: BoolArray  # (B,) the d_hat clamp was active
+    protected: BoolArray | None = None
+    degraded: BoolArray | None = None
+    clamp_expired: BoolArray | None = None
 
 
 def initial_state(
@@ -335,6 +427,7 @@ def initial_state(
         previous_error=position - parameters.setpoint_m,
         command_history=np.repeat(held[:, None, :], parameters.delay_samples, axis=1),
         predicted_velocity=held.copy(),
+        clamp_samples=np.zeros(position.shape[0], dtype=np.int64),
     )
 
 
@@ -359,6 +452,31 @@ def observer_update(
         x_hat + sample_period_s * (linear_input + d_hat) - position_gain * error,
         d_hat - disturbance_gain * error,
     )
+
+
+def protect_distance(
+    command: Array, measured_m: Array, min_distance_m: Array | None
+) -> tuple[Array, BoolArray]:
+    """The protected-distance filter (module docstring): v_r <- min(v_r, 0) where the person,
+    ahead (x > 0), is closer than ``min_distance_m`` (|p| < r_min); w_r unchanged.
+
+    ``command`` (B, 2) is (v_r, w_r), ``measured_m`` (B, 2) the measured (x, y). Returns the
+    filtered command and where it changed v_r (B,).
+    """
+    if min_distance_m is None:
+        return command, np.zeros(command.shape[0], dtype=bool)
+    x_m, y_m = measured_m[:, 0], measured_m[:, 1]
+    inside = (x_m > 0.0) & (np.hypot(x_m, y_m) < min_distance_m)
+    acted = inside & (command[:, 0] > 0.0)
+    linear = np.where(acted, 0.0, command[:, 0])
+    return np.stack([linear, command[:, 1]], axis=-1), np.asarray(acted)
+
+
+def stop_ramp(command: Array, deceleration: Array, sample_period_s: float) -> Array:
+    """The next command of a controlled stop (B, 2) from the last one sent (B, 2): each of
+    v_r and w_r decreases in magnitude by ``deceleration * h`` (B, 2), never changing sign."""
+    step = deceleration * sample_period_s
+    return np.sign(command) * np.maximum(np.abs(command) - step, 0.0)
 
 
 def limit_command(
@@ -427,8 +545,19 @@ def controller_step(
     pid = -(parameters.kp * error + parameters.ki * state.integral + parameters.kd * derivative)
     linear_input = np.where(parameters.is_pid[:, None], pid, proposed)
     raw = linearising_command(linear_input, safe[:, 0], safe[:, 1])
+    raw, protected = protect_distance(raw, safe, parameters.min_distance_m)
+    # the degraded mode: d_hat sat at its clamp at the last update (module docstring)
+    clamp_count = (
+        np.zeros(refused.shape, dtype=np.int64)
+        if state.clamp_samples is None
+        else np.asarray(state.clamp_samples, dtype=np.int64)
+    )
+    degraded = clamp_count > 0
+    factor = np.where(degraded, DEGRADED_SPEED_FACTOR, 1.0)
     command, clipped = limit_command(
-        raw, parameters.max_linear_speed_m_s, parameters.max_angular_speed_rad_s
+        raw,
+        parameters.max_linear_speed_m_s * factor,
+        parameters.max_angular_speed_rad_s * factor,
     )
     command = np.where(refused[:, None], 0.0, command)
     mode = parameters.observer_input
@@ -468,8 +597,10 @@ def controller_step(
     windup = ((mode == 1) & clipped) | ((mode != 2) & saturated)
     if parameters.anti_windup is not None:
         d_hat = np.where((parameters.anti_windup & windup)[:, None], state.d_hat, d_hat)
+    # the clamp holds d_hat at +-D_HAT_LIMIT_M_S (no further integration beyond it)
     bounded = np.clip(d_hat, -D_HAT_LIMIT_M_S, D_HAT_LIMIT_M_S)
     d_hat_clamped = np.any(bounded != d_hat, axis=-1)
+    next_clamp_count = np.where(d_hat_clamped, clamp_count + 1, 0)
     integral = np.where(clipped[:, None], state.integral, state.integral + h * error)
     keep = refused[:, None]
     history = (
@@ -485,6 +616,7 @@ def controller_step(
         previous_error=np.where(keep, state.previous_error, error),
         command_history=history,
         predicted_velocity=predicted_next,
+        clamp_samples=np.where(refused, clamp_count, next_clamp_count),
     )
     return ControllerOutput(
         next_state,
@@ -494,6 +626,9 @@ def controller_step(
         refused,
         observer_input,
         d_hat_clamped & ~refused,
+        protected & ~refused,
+        degraded & ~refused,
+        (next_clamp_count >= parameters.clamp_persistence_samples) & ~refused,
     )
 
 
@@ -536,20 +671,29 @@ STOP_KINDS = (
     "arm_fault",  # the four arm encoders disagree (faulty sensor)
     "below_min_x",  # x below limits.min_x_m: feedback linearisation divides by x
     "base_velocity_missing",  # observer input 'measured' without the base velocity
-    "d_hat_clamped",  # the disturbance estimate reached D_HAT_LIMIT_M_S
+    "d_hat_clamped",  # d_hat sat at D_HAT_LIMIT_M_S for CLAMP_PERSISTENCE_S
 )
 
 
 @dataclass(frozen=True)
 class StopReason:
     """Why :class:`Controller` stopped: ``kind`` (one of :data:`STOP_KINDS`), a sentence for
-    the log, the index of the sample that tripped it (0 = the first since construction or
-    :meth:`Controller.reset`) and its timestamp (None when the sample had none)."""
+    the log, the index of the sample that tripped it, where the controlled stop began (0 = the
+    first since construction or :meth:`Controller.reset`) and its timestamp (None when the
+    sample had none); ``rest_sample`` and ``rest_t_s`` the sample (and its timestamp) whose
+    command was the first at rest, (0, 0) (None while the base still decelerates)."""
 
     kind: str
     message: str
     sample: int
     t_s: float | None = None
+    rest_sample: int | None = None
+    rest_t_s: float | None = None
+
+    @property
+    def at_rest(self) -> bool:
+        """True once the controlled stop has brought the command to (0, 0)."""
+        return self.rest_sample is not None
 
     def __str__(self) -> str:
         return f"{self.kind}: {self.message}"
@@ -563,18 +707,22 @@ class Controller:
     timestamp ``t_s`` [s].
 
     Fail-safe behaviour: a runtime fault never raises (a robot loop must not crash on a bad
-    sample). It returns the stop command ``(0.0, 0.0)``, latches the stop, and every later
-    sample returns ``(0.0, 0.0)`` until :meth:`reset`; :attr:`last_stop_reason` says why
-    (:class:`StopReason`). The faults (:data:`STOP_KINDS`): a stalled sample stream (``t_s``
-    not increasing or not finite, or more than :data:`STALL_GAP_SAMPLES` sample periods after
-    the previous sample, or missing after earlier samples had one), the identical arm reading
+    sample). It latches the stop and brings the base to rest in a controlled stop (module
+    docstring: each of v_r and w_r ramps to zero at the gain file's deceleration limits, from
+    the last command sent, never changing sign), and every later sample returns
+    ``(0.0, 0.0)`` until :meth:`reset`; :attr:`last_stop_reason` says why and when the stop
+    began and the command was at rest (:class:`StopReason`). The faults
+    (:data:`STOP_KINDS`): a stalled sample stream (``t_s`` not increasing or not finite, or
+    more than :data:`STALL_GAP_SAMPLES` sample periods after the previous sample, or missing
+    after earlier samples had one), the identical arm reading
     for more than ``ceil(REPEATED_READING_LIMIT_S x rate)`` samples while the command moves the
     base, a non-finite reading, arm encoders outside their travel (by more than
     :data:`TRAVEL_TOLERANCE_COUNTS`) or inconsistent with each other, a pose outside the arm's
     workspace (:func:`mrba_tune.plant.arm.in_workspace`), x below ``limits.min_x_m``, the
     ``measured`` observer input without a base velocity, and d_hat at its clamp
-    (:data:`D_HAT_LIMIT_M_S`; :attr:`last_output` is then what the law computed at that step).
-    On a stop the controller state is not advanced. Without
+    (:data:`D_HAT_LIMIT_M_S`) for :data:`CLAMP_PERSISTENCE_S` (before that the controller
+    follows in the degraded mode: :attr:`degraded`). On a stop the controller state is not
+    advanced. Without
     timestamps (``t_s=None`` throughout, as the simulators call it) the stream checks are off.
 
     Programming errors still raise :class:`~mrba_tune.errors.BadInputError`: a reading of the
@@ -607,9 +755,9 @@ class Controller:
     >>> round(v_r, 4), round(w_r, 4)
     (0.2828, 0.0)
     >>> controller.step_pose(0.52, 0.0, t_s=0.0)  # the same timestamp again: stalled
-    (0.0, 0.0)
-    >>> controller.last_stop_reason.kind
-    'stalled'
+    (0.2778, 0.0)
+    >>> controller.last_stop_reason.kind, controller.last_stop_reason.at_rest
+    ('stalled', False)
     """
 
     def __init__(
@@ -645,6 +793,8 @@ class Controller:
         self._repeats = 0
         self._moving = False
         self._heading_guess = 0.0
+        # the last command sent (the controlled stop ramps from it)
+        self._sent = np.zeros((1, 2))
 
     @classmethod
     def from_gains(cls, gains: GainSet, arm: ArmGeometry | None = None) -> Controller:
@@ -710,6 +860,13 @@ class Controller:
         """Why the controller stopped (None while it runs)."""
         return self._stop
 
+    @property
+    def degraded(self) -> bool:
+        """True while d_hat sits at its clamp: the next sample's speed limits are scaled by
+        :data:`DEGRADED_SPEED_FACTOR` (module docstring)."""
+        count = None if self.state is None else self.state.clamp_samples
+        return bool(count is not None and int(count[0]) > 0 and self._stop is None)
+
     def reset(self) -> None:
         """Clear a latched stop and forget the observer and PID state, the timestamps and the
         repeated-reading count; the next reading re-initialises them."""
@@ -722,6 +879,7 @@ class Controller:
         self._last_reading = None
         self._repeats = 0
         self._moving = False
+        self._sent = np.zeros((1, 2))
 
     def initialise(
         self,
@@ -752,6 +910,8 @@ class Controller:
             values[None, 6:8],
         )
         self.last_output = None
+        if self._stop is None:
+            self._sent = values[None, 6:8].copy()  # the base is executing it
 
     def step(
         self, reading: Sequence[float] | Array, *, t_s: float | None = None
@@ -835,7 +995,8 @@ class Controller:
         Returns
         -------
         (v_r [m/s], w_r [rad/s])
-            The command, or ``(0.0, 0.0)`` on a stop (class docstring).
+            The command; on a latched stop the controlled stop's ramp, then ``(0.0, 0.0)``
+            (class docstring).
         """
         position = _numbers((x_m, y_m), "measured position")
         heading = None if heading_rad is None else float(_numbers((heading_rad,), "heading")[0])
@@ -991,22 +1152,19 @@ class Controller:
         output = controller_step(
             state, measured, self.parameters, velocity, np.array([drive_saturated])
         )
-        if bool(output.d_hat_clamped[0]):
+        if output.clamp_expired is not None and bool(output.clamp_expired[0]):
             self.state = state
-            command = self._stop_with(
+            return self._stop_with(
                 "d_hat_clamped",
-                f"the disturbance estimate reached its clamp of {D_HAT_LIMIT_M_S} m/s "
-                "(observer wind-up or a fault, not a walking person)",
+                f"the disturbance estimate sat at its clamp of {D_HAT_LIMIT_M_S} m/s for "
+                f"{CLAMP_PERSISTENCE_S} s (observer wind-up or a fault, not a walking person)",
                 t_s=t_s,
                 clamped=True,
             )
-            # What the law computed at the step that tripped the clamp (the simulators record
-            # it, as the batched one does); the base is sent the stop command.
-            self.last_output = output
-            return command
         self.state = output.state
         self.last_output = output
         self._sample += 1
+        self._sent = output.command.copy()
         v_r, w_r = float(output.command[0, 0]), float(output.command[0, 1])
         self._moving = abs(v_r) >= MOVING_SPEED_M_S or abs(w_r) >= MOVING_ANGULAR_SPEED_RAD_S
         return v_r, w_r
@@ -1014,10 +1172,15 @@ class Controller:
     def _stop_with(
         self, kind: str, message: str, *, t_s: float | None, clamped: bool = False
     ) -> tuple[float, float]:
-        """Latch the stop (the first reason is kept), publish a zero output, return (0, 0)."""
+        """Latch the stop (the first reason is kept) and send the next command of the
+        controlled stop (:func:`stop_ramp` from the last command sent); record the sample at
+        which the command is at rest."""
+        stamp = None if t_s is None or isinstance(t_s, bool) else float(t_s)
         if self._stop is None:
-            stamp = None if t_s is None or isinstance(t_s, bool) else float(t_s)
             self._stop = StopReason(kind, message, self._sample, stamp)
+        command = stop_ramp(self._sent, self.parameters.deceleration, self.sample_period_s)
+        if self._stop.rest_sample is None and not np.any(command):
+            self._stop = replace(self._stop, rest_sample=self._sample, rest_t_s=stamp)
         state = self.state
         if state is None:
             state = initial_state(self.parameters.setpoint_m.copy(), self.parameters)
@@ -1025,16 +1188,20 @@ class Controller:
         no = np.zeros(1, dtype=bool)
         self.last_output = ControllerOutput(
             state,
-            zeros,
+            command,
             zeros.copy(),
             no,
             np.ones(1, dtype=bool),
             zeros.copy(),
             np.array([clamped]),
+            no.copy(),
+            no.copy(),
+            np.array([clamped]),
         )
         self._sample += 1
         self._moving = False
-        return 0.0, 0.0
+        self._sent = command
+        return float(command[0, 0]), float(command[0, 1])
 
 
 def _numbers(values: Any, what: str) -> Array:

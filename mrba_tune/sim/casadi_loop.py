@@ -33,9 +33,9 @@ Only the non-smooth parts of the exact loop are replaced, and only where they ar
 - saturation ``clip(u, -L, L)`` -> ``u - softplus_w(u - L) + softplus_w(-L - u)``, which differs
   from the clip by less than ``w exp(-distance / w)`` away from the limits (``w`` is
   ``saturation_width`` times the limit); the same for the d_hat clamp (the exact simulator
-  stops a run whose d_hat reaches the clamp, as the runtime controller stops the base, and the
-  tuner scores it as unstable; the smooth loop holds d_hat there and goes on, which keeps the
-  rollout bounded);
+  stops a run whose d_hat sits at the clamp for ``CLAMP_PERSISTENCE_S``, as the runtime
+  controller stops the base, and the tuner scores it as stopped; the smooth loop holds d_hat
+  there and goes on, which keeps the rollout bounded);
 - the limit scaling ``min(1, v_max / |v_r|, w_max / |w_r|)`` -> ``1 / smooth_max(...)`` with
   ``smooth_max(a, b) = b + softplus_w(a - b)`` (width ``saturation_width``);
 - ``sgn(w)`` (Coulomb friction, inverse-model feed-forward) -> ``tanh(w / coulomb_speed_rad_s)``;
@@ -48,7 +48,21 @@ non-smooth at
   Coulomb torque held at its value at the start of each substep. Without Coulomb friction this is
   the exact step, bit for bit in exact arithmetic;
 - feedback linearisation divides by x: ``max(x_m, min_x_m)`` becomes a softplus maximum (the
-  exact controller refuses to act below ``min_x_m``, which ends the exact run).
+  exact controller refuses to act below ``min_x_m`` and stops the base);
+- the protected distance ``v_r <- min(v_r, 0)`` while ``|p| < min_distance_m``
+  (:func:`mrba_tune.control.controller.protect_distance`) ->
+  ``v_r - sigma((r_min - |p|) / w_r) softplus_w(v_r)``, ``w_r`` the ``min_x_width_m`` width
+  (5 mm) and ``w`` ``saturation_width`` times ``v_max``. How close: ``softplus_w(v) - max(v, 0)``
+  lies in ``(0, w ln 2]``, so where sigma = 1 the smooth v_r is at most ``w ln 2`` below the
+  exact one (14 mm/s at the defaults, 0.01 x 2 m/s; the gap decays as ``w exp(-|v_r| / w)``
+  away from v_r = 0); sigma is above 0.98 from 2 cm inside the
+  protected distance and below 0.02 from 2 cm outside it. Inside those 4 cm the filter fades in
+  (the exact filter switches at |p| = r_min), so the smooth loop may close on the person at a
+  fraction of v_r there; the tuner's candidates are then checked on the exact simulator.
+
+Not modelled here (say so): the controlled stop (a smooth rollout never stops; the exact
+simulator follows a stopped run to rest and the tuner scores it as stopped) and the degraded
+mode's speed scaling at the d_hat clamp (the smooth clamp below holds d_hat there and goes on).
 
 Symbols keep the paper's meaning (``k_x``, ``k_y``, ``beta_1..beta_4``, ``d_hat``).
 
@@ -136,6 +150,8 @@ class LoopPlant:
     anti_windup: str = "none"
     prediction_memory: float = 0.0
     prediction_mean: float = 0.0
+    # the protected distance [m] (0: none)
+    min_distance_m: float = 0.0
 
     def __post_init__(self) -> None:
         controller_kind(self.controller, "loop")
@@ -191,6 +207,7 @@ class LoopPlant:
             anti_windup=gains.anti_windup,
             prediction_memory=memory,
             prediction_mean=mean,
+            min_distance_m=float(gains.limits.min_distance_m or 0.0),
         )
 
     @property
@@ -415,6 +432,14 @@ def build_step(loop: LoopPlant) -> Any:
         )
     v_r_raw = -v_x - (y / x_safe) * v_y
     w_r_raw = -v_y / x_safe
+    if loop.min_distance_m > 0:
+        # the protected distance (mrba_tune.control.controller.protect_distance), smooth:
+        # v_r - sigma((r_min - r) / w_r) softplus_w(v_r) (module docstring)
+        distance = ca.sqrt(x * x + y * y)
+        inside = _sigmoid((loop.min_distance_m - distance) / sm.min_x_width_m)
+        v_r_raw = v_r_raw - inside * _softplus(
+            v_r_raw, sm.saturation_width * loop.max_linear_speed_m_s
+        )
     # the limits scale (v_r, w_r) by one factor (mrba_tune.control.controller.limit_command)
     ratio = smooth_max(
         ca.fabs(v_r_raw) / loop.max_linear_speed_m_s,

@@ -75,13 +75,17 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mrba_tune.control.controller import (
+    CLAMP_PERSISTENCE_S,
     D_HAT_LIMIT_M_S,
+    DEGRADED_SPEED_FACTOR,
+    STOP_KINDS,
     Controller,
     ControllerParameters,
     ControllerState,
     controller_step,
     initial_state,
     limit_command,
+    stop_ramp,
 )
 from mrba_tune.control.gains import OBSERVER_INPUTS, GainSet
 from mrba_tune.errors import BadInputError, ConfigError, closest_match
@@ -152,8 +156,23 @@ SERIES: dict[str, tuple[int, ...]] = {
     "x_hat_m": (2,),  # LESO position estimate used at t_k
     "d_hat_m_s": (2,),  # LESO disturbance estimate used at t_k
     "disturbance_m_s": (2,),  # true d: human velocity in the robot frame at t_k
+    # the protected-distance filter changed v_r at t_k (bool; mrba_tune.control.controller)
+    "protected_distance_active": (),
+    # the speed limits were scaled down: d_hat at its clamp (bool; the degraded mode)
+    "degraded": (),
+    # the command at t_k is the controlled stop's ramp (bool)
+    "stopping": (),
 }
-BOOLEAN_SERIES = ("travel_limit", "command_clipped", "voltage_saturated")
+BOOLEAN_SERIES = (
+    "travel_limit",
+    "command_clipped",
+    "voltage_saturated",
+    "protected_distance_active",
+    "degraded",
+    "stopping",
+)
+# Series added after results were first saved: absent from an older result dict, read as empty.
+_LATER_SERIES = ("protected_distance_active", "degraded", "stopping")
 # The series the metrics need; a batch run records only these unless asked for all.
 METRIC_SERIES = (
     "time_s",
@@ -166,6 +185,9 @@ METRIC_SERIES = (
     "disturbance_m_s",
     "travel_limit",
     "command_clipped",
+    "protected_distance_active",
+    "degraded",
+    "stopping",
 )
 
 
@@ -209,10 +231,29 @@ class SimulationResult:
     x_hat_m: Array
     d_hat_m_s: Array
     disturbance_m_s: Array
+    protected_distance_active: NDArray[np.bool_]
+    degraded: NDArray[np.bool_]
+    stopping: NDArray[np.bool_]
 
     @property
     def samples(self) -> int:
         return int(self.time_s.shape[0])
+
+    @property
+    def stop_began_s(self) -> float | None:
+        """When the controller's controlled stop began [s] (None: it did not stop)."""
+        began = np.flatnonzero(self.stopping)
+        return float(self.time_s[began[0]]) if began.size else None
+
+    @property
+    def at_rest_s(self) -> float | None:
+        """When the controlled stop's command reached rest [s]: the run's last sample (None:
+        no stop, or a run that ended before the command was at rest)."""
+        if not self.stopping.size or not bool(self.stopping[-1]):
+            return None
+        if self.command.size and np.any(self.command[-1] != 0.0):
+            return None
+        return float(self.time_s[-1])
 
     def to_dict(self) -> dict[str, Any]:
         """Plain types (lists), inverse of :meth:`from_dict`."""
@@ -226,6 +267,9 @@ class SimulationResult:
     def from_dict(cls, data: dict[str, Any]) -> SimulationResult:
         values: dict[str, Any] = {}
         for f in fields(cls):
+            if f.name not in data and f.name in _LATER_SERIES:
+                values[f.name] = np.zeros(0, dtype=bool)
+                continue
             if f.name not in data:
                 raise ConfigError(f"simulation result: key '{f.name}' missing")
             value = data[f.name]
@@ -430,9 +474,29 @@ START_MODES = ("rest", "walking")
 
 def _clamp_reason(time_s: float) -> str:
     return (
-        f"d_hat reached its clamp ({D_HAT_LIMIT_M_S} m/s) at t = {time_s:.3f} s: observer "
-        "wind-up or a limit cycle; the runtime controller stops the base here"
+        f"d_hat reached its clamp ({D_HAT_LIMIT_M_S} m/s) and sat there for "
+        f"{CLAMP_PERSISTENCE_S} s (degraded mode, speed limits x{DEGRADED_SPEED_FACTOR}) until "
+        f"t = {time_s:.3f} s: observer wind-up or a limit cycle"
     )
+
+
+def _controller_stop_reason(
+    kind: str, quoted: float, min_x_m: float, began_s: float, rest_s: float | None
+) -> str:
+    """The stop reason of a run the controller stopped (in a controlled stop), ``quoted`` the
+    number the reason quotes (x_m for ``below_min_x``)."""
+    if kind == "below_min_x":
+        cause = _too_close_reason(quoted, min_x_m, began_s)
+    elif kind == "d_hat_clamped":
+        cause = _clamp_reason(began_s)
+    else:
+        cause = f"the runtime controller stopped ({kind}) at t = {began_s:.3f} s"
+    rest = (
+        f"at rest at t = {rest_s:.3f} s"
+        if rest_s is not None
+        else "the walk ended before the command was at rest"
+    )
+    return f"{cause}; controlled stop from t = {began_s:.3f} s, {rest}"
 
 
 ENGINES = ("compiled", "reference")
@@ -477,18 +541,19 @@ def _too_close_reason(x_m: float, min_x_m: float, time_s: float) -> str:
     )
 
 
-def _compiled_reason(
-    code: int, quoted: float, done: int, h: float, min_x_m: float, divergence_error_m: float
-) -> str:
-    """The stop reason of a compiled run, worded as the reference loop words it."""
+def _compiled_reason(outcome: Array, h: float, min_x_m: float, divergence_error_m: float) -> str:
+    """The stop reason of a compiled run (its outcome row), worded as the reference loop
+    words it."""
     from mrba_tune.sim import compiled
 
+    done, code, quoted = int(outcome[0]), int(outcome[1]), float(outcome[2])
+    began, kind = int(outcome[3]), int(outcome[4])
     if code == compiled.STOP_DIVERGED:
         return _divergence_reason(quoted, divergence_error_m, done * h)
-    if code == compiled.STOP_TOO_CLOSE:
-        return _too_close_reason(quoted, min_x_m, done * h)
-    if code == compiled.STOP_CLAMP:
-        return _clamp_reason(quoted)
+    if code in (compiled.STOP_CONTROLLER, compiled.STOP_CONTROLLER_MOVING):
+        # at rest on the last recorded sample, unless the walk ran out first
+        rest = (done - 1) * h if code == compiled.STOP_CONTROLLER else None
+        return _controller_stop_reason(STOP_KINDS[kind], quoted, min_x_m, began * h, rest)
     return ""
 
 
@@ -666,8 +731,7 @@ def simulate(
             loop.monitor_arrays(arm),
             parallel=False,
         )
-        done, code, quoted = int(outcome[0, 0]), int(outcome[0, 1]), float(outcome[0, 2])
-        reason = _compiled_reason(code, quoted, done, h, gains.limits.min_x_m, divergence_error_m)
+        reason = _compiled_reason(outcome[0], h, gains.limits.min_x_m, divergence_error_m)
         return _result(
             human, gains.controller, robot.controller_rate_hz, n_d, ideal_sensors, reason, series[0]
         )
@@ -679,6 +743,7 @@ def simulate(
     # what the drive reports to the controller: a wheel voltage at the battery limit over the
     # last sample (the LESO's anti-windup, mrba_tune.control.controller)
     drive_saturated = False
+    stop_x_m: float | None = None  # x_m at the sample the controller stopped
     with np.errstate(all="ignore"):
         for k in range(steps):
             time_s = k * h
@@ -693,9 +758,7 @@ def simulate(
             reading, at_limit = measure(true_pose, arm, quantised=quantise_pose)
             measured = reading.pose if not ideal_sensors else true_pose
             x_m, y_m = float(measured[0, 0]), float(measured[0, 1])
-            if not x_m >= gains.limits.min_x_m:
-                stop_reason, done = _too_close_reason(x_m, gains.limits.min_x_m, time_s), k
-                break
+            # (x_m below min_x_m: the runtime controller stops the base, in a controlled stop)
             # 6. measured wheel speeds from the wheel encoders (known at t_k, used in 3)
             measured_speed = _measured_wheel_speed(
                 drive.wheel_angle, previous_angle, plant, quantise_wheels
@@ -712,6 +775,9 @@ def simulate(
             )
             output = controller.last_output
             assert output is not None and estimate is not None  # set by initialise, step_pose
+            stop = controller.last_stop_reason
+            if stop is not None and stop_x_m is None:
+                stop_x_m = x_m
             # 4. computation delay
             computed.append(output.command)
             applied = computed[k - n_d] if k >= n_d else begin.command
@@ -742,15 +808,29 @@ def simulate(
                 "disturbance_m_s": robot_frame_velocity(
                     human.velocity[k : k + 1], robot_pose[:, 2]
                 )[0],
+                "protected_distance_active": _flag(output.protected),
+                "degraded": _flag(output.degraded),
+                "stopping": stop is not None,
             }
             for name, value in row.items():
                 record[name][k] = value
-            if bool(output.d_hat_clamped[0]):
-                stop_reason, done = _clamp_reason(time_s), k + 1
+            if stop is not None and stop.at_rest:
+                # a run the controller stopped ends when the command is at rest
+                stop_reason, done = (
+                    _controller_stop_reason(
+                        stop.kind, stop_x_m or 0.0, gains.limits.min_x_m, stop.sample * h, time_s
+                    ),
+                    k + 1,
+                )
                 break
             previous_angle = drive.wheel_angle
             robot_pose, drive = outcome.pose, outcome.state
             drive_saturated = bool(np.any(outcome.saturated[0]))
+    stop = controller.last_stop_reason
+    if not stop_reason and stop is not None:
+        stop_reason = _controller_stop_reason(
+            stop.kind, stop_x_m or 0.0, gains.limits.min_x_m, stop.sample * h, None
+        )
     return _result(
         human,
         gains.controller,
@@ -760,6 +840,21 @@ def simulate(
         stop_reason,
         {name: values[:done] for name, values in record.items()},
     )
+
+
+def _flags(values: Any, default: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """An optional (B,) boolean output of the controller (``default`` when absent)."""
+    return default if values is None else np.asarray(values, dtype=bool)
+
+
+def _row_mask(mask: NDArray[np.bool_], value: Array) -> NDArray[np.bool_]:
+    """The (B, 1) row mask shaped to broadcast against a state field of any rank."""
+    return mask.reshape((mask.shape[0],) + (1,) * (np.ndim(value) - 1))
+
+
+def _flag(values: Any) -> bool:
+    """Row 0 of an optional (1,) boolean output of the controller (False when absent)."""
+    return bool(values[0]) if values is not None else False
 
 
 def _result(
@@ -972,11 +1067,8 @@ def simulate_pairs(
         )
         compiled_results = []
         for row, (g, t) in enumerate(pairs):
-            done_row, code = int(outcome[row, 0]), int(outcome[row, 1])
             reason = _compiled_reason(
-                code,
-                float(outcome[row, 2]),
-                done_row,
+                outcome[row],
                 plant.sample_period_s,
                 parameters.min_x_m[row],
                 divergence_error_m,
@@ -1016,6 +1108,14 @@ def simulate_pairs(
     done = lengths.copy()
     reasons = [""] * batch
     drive_saturated = np.zeros(batch, dtype=bool)  # as in simulate
+    # the controlled stop (as the runtime controller's): the rows stopping, the sample and the
+    # kind of their stop, the number its reason quotes, and the last command sent
+    stopping = np.zeros(batch, dtype=bool)
+    began = np.zeros(batch, dtype=np.int64)
+    kinds = [""] * batch
+    quoted = np.zeros(batch)
+    sent = begin.command.copy()
+    deceleration = parameters.deceleration
     with np.errstate(all="ignore"):
         for k in range(steps):
             time_s = k * h
@@ -1027,14 +1127,12 @@ def simulate_pairs(
                 reasons[row] = _divergence_reason(norm, divergence_error_m, time_s)
             reading, at_limit = measure(true_pose, arm, quantised=quantise_pose)
             measured = reading.pose if not ideal_sensors else true_pose
-            too_close = running & ~diverged & ~(measured[:, 0] >= parameters.min_x_m)
-            for row in np.flatnonzero(too_close).tolist():
-                reasons[row] = _too_close_reason(measured[row, 0], parameters.min_x_m[row], time_s)
-            stopped = diverged | too_close
-            done[stopped] = k
-            running &= ~stopped
+            done[diverged] = k
+            running &= ~diverged
             if not running.any():
                 break
+            # x_m below min_x_m: the runtime controller stops the base (a controlled stop)
+            too_close = running & ~stopping & ~(measured[:, 0] >= parameters.min_x_m)
             estimate = (
                 state
                 if state is not None
@@ -1052,7 +1150,24 @@ def simulate_pairs(
                 base_velocity(measured_speed, plant),
                 drive_saturated,
             )
-            computed.append(output.command)
+            assert output.clamp_expired is not None
+            expired = running & ~stopping & ~too_close & output.clamp_expired
+            for row in np.flatnonzero(too_close | expired).tolist():
+                kinds[row] = "below_min_x" if too_close[row] else "d_hat_clamped"
+                quoted[row] = measured[row, 0]
+            new_stops = too_close | expired
+            began[new_stops] = k
+            stopping |= new_stops
+            # a stopping row sends the ramp and keeps its controller state, as the runtime does
+            ramp = stop_ramp(sent, deceleration, h)
+            command = np.where(stopping[:, None], ramp, output.command)
+            sent = np.where(running[:, None], command, sent)
+            quiet = np.zeros(batch, dtype=bool)
+            protected = np.where(stopping, False, _flags(output.protected, quiet))
+            degraded = np.where(stopping, False, _flags(output.degraded, quiet))
+            linear_input = np.where(stopping[:, None], 0.0, output.linear_input)
+            clipped = np.where(stopping, False, output.clipped)
+            computed.append(command)
             applied = computed[k - n_d] if k >= n_d else begin.command
             reference = wheel_references(applied, plant)
             outcome = advance_sample(robot_pose, drive, reference, plant, quantise_wheels)
@@ -1065,9 +1180,9 @@ def simulate_pairs(
                 "arm_residual_m": reading.residual_m,
                 "travel_limit": at_limit,
                 "error_m": true_pose[:, :2] - setpoint,
-                "linear_input": output.linear_input,
-                "command": output.command,
-                "command_clipped": output.clipped,
+                "linear_input": linear_input,
+                "command": command,
+                "command_clipped": clipped,
                 "applied_command": applied,
                 "wheel_reference_rad_s": reference,
                 "wheel_speed_rad_s": drive.wheel_speed,
@@ -1078,29 +1193,41 @@ def simulate_pairs(
                 "x_hat_m": estimate.x_hat,
                 "d_hat_m_s": estimate.d_hat,
                 "disturbance_m_s": robot_frame_velocity(human_velocity[k], robot_pose[:, 2]),
+                "protected_distance_active": protected,
+                "degraded": degraded,
+                "stopping": stopping.copy(),
             }
             for name in names:
                 series[name][k] = values[name]
-            clamped = running & output.d_hat_clamped
-            for row in np.flatnonzero(clamped).tolist():
-                reasons[row] = _clamp_reason(time_s)
-            done[clamped] = k + 1
-            running &= ~clamped
+            # a run the controller stopped ends when the command is at rest
+            rested = running & stopping & np.all(command == 0.0, axis=-1)
+            for row in np.flatnonzero(rested).tolist():
+                reasons[row] = _controller_stop_reason(
+                    kinds[row], quoted[row], parameters.min_x_m[row], began[row] * h, time_s
+                )
+            done[rested] = k + 1
+            running &= ~rested
             # Rows that have stopped keep their (finite) state from here on.
             keep = running[:, None]
             robot_pose = np.where(keep, outcome.pose, robot_pose)
             previous_angle = np.where(keep, drive.wheel_angle, previous_angle)
             drive = outcome.state.where(running, drive)
             drive_saturated = np.any(outcome.saturated, axis=-1)
+            advance = keep & ~stopping[:, None]
             state = ControllerState(
                 *(
                     np.where(
-                        keep if f.name != "command_history" else keep[:, :, None],
+                        _row_mask(advance, getattr(output.state, f.name)),
                         getattr(output.state, f.name),
                         getattr(estimate, f.name),
                     )
                     for f in fields(ControllerState)
                 )
+            )
+    for row in np.flatnonzero(stopping).tolist():
+        if not reasons[row]:
+            reasons[row] = _controller_stop_reason(
+                kinds[row], quoted[row], parameters.min_x_m[row], began[row] * h, None
             )
     results = []
     for row, (g, t) in enumerate(pairs):

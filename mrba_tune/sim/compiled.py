@@ -42,9 +42,12 @@ from numba import njit, prange, set_parallel_chunksize
 from numpy.typing import NDArray
 
 from mrba_tune.control.controller import (
+    CLAMP_PERSISTENCE_S,
     D_HAT_LIMIT_M_S,
+    DEGRADED_SPEED_FACTOR,
     MOVING_ANGULAR_SPEED_RAD_S,
     MOVING_SPEED_M_S,
+    STOP_KINDS,
 )
 from mrba_tune.plant.model import FEEDFORWARD_DEADBAND_RAD_S
 
@@ -130,6 +133,9 @@ GAIN_FIELDS = (
     "prediction_memory",
     "prediction_mean",
     "anti_windup",
+    "min_distance",
+    "deceleration_linear",
+    "deceleration_angular",
 )
 # Per-row start state: robot pose (3), drive (speed 2, angle 2, encoder 2, filter 2,
 # integral 2), previous wheel angle (2), d_hat (2), PID integral (2), held command (2).
@@ -138,8 +144,19 @@ START_SIZE = 21
 # (turn 0) and for the heading grid (turn pi / 360), and the grid itself.
 MONITOR_BOUNDS = 16
 
-# Stop codes the loop returns (and the number it returns with them).
-STOP_NONE, STOP_DIVERGED, STOP_TOO_CLOSE, STOP_CLAMP = 0, 1, 2, 3
+# Stop codes the loop returns (and the number it returns with them). STOP_DIVERGED ends a run at
+# once (the simulator's guard); STOP_CONTROLLER is the runtime controller's stop, a controlled
+# stop the run follows to rest, with the kind (an index into controller.STOP_KINDS), the sample
+# it began at and the number its reason quotes (x_m for below_min_x).
+STOP_NONE, STOP_DIVERGED, STOP_CONTROLLER = 0, 1, 4
+STOP_CONTROLLER_MOVING = 5  # the controller's stop, the walk ended before the command was at rest
+KIND_NON_FINITE = STOP_KINDS.index("non_finite")
+KIND_REPEATED = STOP_KINDS.index("repeated_reading")
+KIND_WORKSPACE = STOP_KINDS.index("out_of_workspace")
+KIND_BELOW_MIN_X = STOP_KINDS.index("below_min_x")
+KIND_CLAMP = STOP_KINDS.index("d_hat_clamped")
+# Columns of a row's outcome: samples recorded, stop code, quoted number, stop sample, kind.
+OUTCOME_SIZE = 5
 
 # Series -> (first column, width) in the loop's output; the order of closed_loop.SERIES.
 SERIES_WIDTHS = {
@@ -164,6 +181,9 @@ SERIES_WIDTHS = {
     "x_hat_m": 2,
     "d_hat_m_s": 2,
     "disturbance_m_s": 2,
+    "protected_distance_active": 1,
+    "degraded": 1,
+    "stopping": 1,
 }
 SERIES_ORDER = tuple(SERIES_WIDTHS)
 
@@ -200,6 +220,8 @@ _D_HAT_LIMIT = float(D_HAT_LIMIT_M_S)
 _DEADBAND = float(FEEDFORWARD_DEADBAND_RAD_S)
 _MOVING_SPEED = float(MOVING_SPEED_M_S)
 _MOVING_ANGULAR = float(MOVING_ANGULAR_SPEED_RAD_S)
+_DEGRADED = float(DEGRADED_SPEED_FACTOR)
+_CLAMP_PERSISTENCE = float(CLAMP_PERSISTENCE_S)
 
 
 # --------------------------------------------------------------------------------------------
@@ -341,7 +363,8 @@ def run_walk(
     heading_grid,
     out,
 ):
-    """One walk; returns (samples recorded, stop code, the number the reason quotes)."""
+    """One walk; returns (samples recorded, stop code, the number the reason quotes, the
+    sample the controller's stop began at, its kind)."""
     h = plant[0]
     wheel_radius, track_width, battery = plant[1], plant[2], plant[3]
     counts_per_rev = plant[4]
@@ -383,6 +406,9 @@ def run_walk(
     mode = int(gains[19])
     prediction_memory, prediction_mean = gains[20], gains[21]
     anti_windup = gains[22] != 0.0
+    min_distance = gains[23]
+    deceleration_v, deceleration_w = gains[24], gains[25]
+    persistence = max(1, math.ceil(_CLAMP_PERSISTENCE / h - 1e-9))
     # exp(-(b / J) dt) of each wheel, as first_order_step computes it
     decay = np.empty(2)
     for i in range(2):
@@ -435,6 +461,11 @@ def run_walk(
     have_last = False
     last_x = last_y = 0.0
     heading_guess = 0.0
+    # the controlled stop: the last command sent, the stop's sample and kind; the degraded mode
+    sent_v, sent_w = held_v, held_w
+    began = -1
+    kind = -1
+    clamp_count = 0
 
     done = steps
     code = STOP_NONE
@@ -479,9 +510,6 @@ def run_walk(
             x_m, y_m = rel_x, rel_y
         else:
             x_m, y_m = reading_x, reading_y
-        if not x_m >= min_x:
-            done, code, quoted = k, STOP_TOO_CLOSE, x_m
-            break
         # 6. measured wheel speeds from the wheel encoders (known at t_k)
         if quantise_wheels:
             measured_l = (
@@ -505,13 +533,13 @@ def run_walk(
         if monitor and not latched:
             # the runtime controller's checks before a step (Controller.step_pose, t_s None)
             if not (math.isfinite(x_m) and math.isfinite(y_m)):
-                latched = True
+                latched, kind = True, KIND_NON_FINITE
             else:
                 same = have_last and x_m == last_x and y_m == last_y
                 repeats = repeats + 1 if same and moving else 0
                 have_last, last_x, last_y = True, x_m, y_m
                 if repeats >= repeated_limit:
-                    latched = True
+                    latched, kind = True, KIND_REPEATED
             if not latched:
                 ok = reachable(
                     x_m, y_m, heading_guess, monitor_bounds, 0, joint_spacing, belt_width, probe
@@ -532,17 +560,18 @@ def run_walk(
                             heading_guess = heading_grid[j]
                             break
                 if not ok:
-                    latched = True
-            if not latched and not (math.isfinite(base_v) and math.isfinite(base_w)):
-                latched = True
-        clamped = False
+                    latched, kind = True, KIND_WORKSPACE
+        # x_m below min_x_m: the runtime controller stops (Controller._advance)
+        if not latched and not x_m >= min_x:
+            latched, kind, quoted = True, KIND_BELOW_MIN_X, x_m
+        if monitor and not latched and not (math.isfinite(base_v) and math.isfinite(base_w)):
+            latched, kind = True, KIND_NON_FINITE
         clipped = False
-        if latched:
-            stopped = True
-            moving = False
-            linear_x = linear_y = 0.0
-            command_v = command_w = 0.0
-        else:
+        protected = False
+        degraded = False
+        if not latched:
+            degraded = clamp_count > 0
+            factor = _DEGRADED if degraded else 1.0
             error_mx, error_my = x_m - x_d, y_m - y_d
             next_derivative_x = (
                 derivative_memory * derivative_x
@@ -560,8 +589,14 @@ def run_walk(
                 linear_y = -k_y * error_my - d_hat_y
             raw_v = -linear_x - (y_m / x_m) * linear_y
             raw_w = -linear_y / x_m
-            ratio_v = max_linear / abs(raw_v) if abs(raw_v) > max_linear else 1.0
-            ratio_w = max_angular / abs(raw_w) if abs(raw_w) > max_angular else 1.0
+            # the protected distance (controller.protect_distance)
+            if x_m > 0.0 and math.hypot(x_m, y_m) < min_distance and raw_v > 0.0:
+                raw_v = 0.0
+                protected = True
+            limit_v = max_linear * factor
+            limit_w = max_angular * factor
+            ratio_v = limit_v / abs(raw_v) if abs(raw_v) > limit_v else 1.0
+            ratio_w = limit_w / abs(raw_w) if abs(raw_w) > limit_w else 1.0
             scale = min(ratio_v, ratio_w)
             command_v, command_w = raw_v * scale, raw_w * scale
             clipped = scale < 1.0
@@ -595,8 +630,12 @@ def run_walk(
             bounded_x = clip(new_d_hat_x, -_D_HAT_LIMIT, _D_HAT_LIMIT)
             bounded_y = clip(new_d_hat_y, -_D_HAT_LIMIT, _D_HAT_LIMIT)
             clamped = (bounded_x != new_d_hat_x) or (bounded_y != new_d_hat_y)
-            if not clamped:
-                # the runtime controller keeps its state at the step that trips the clamp
+            next_clamp_count = clamp_count + 1 if clamped else 0
+            if next_clamp_count >= persistence:
+                # the clamp persisted: the runtime controller stops, its state kept
+                latched, kind, quoted = True, KIND_CLAMP, time_s
+            else:
+                clamp_count = next_clamp_count
                 x_hat_x, x_hat_y = new_x_hat_x, new_x_hat_y
                 d_hat_x, d_hat_y = bounded_x, bounded_y
                 if not clipped:
@@ -612,6 +651,17 @@ def run_walk(
                     history[n_d - 1, 0] = command_v
                     history[n_d - 1, 1] = command_w
                 moving = abs(command_v) >= _MOVING_SPEED or abs(command_w) >= _MOVING_ANGULAR
+        if latched:
+            # the controlled stop (controller.stop_ramp) from the last command sent
+            if not stopped:
+                began = k
+            stopped = True
+            moving = False
+            linear_x = linear_y = 0.0
+            clipped = protected = degraded = False
+            command_v = sign(sent_v) * maximum(abs(sent_v) - deceleration_v * h, 0.0)
+            command_w = sign(sent_w) * maximum(abs(sent_w) - deceleration_w * h, 0.0)
+        sent_v, sent_w = command_v, command_w
         # 4. computation delay
         line[k % (n_d + 1), 0] = command_v
         line[k % (n_d + 1), 1] = command_w
@@ -810,8 +860,18 @@ def run_walk(
             vx, vy = human_velocity[k, 0], human_velocity[k, 1]
             row[column] = c * vx + s * vy
             row[column + 1] = -s * vx + c * vy
-        if clamped:
-            done, code, quoted = k + 1, STOP_CLAMP, time_s
+        column = columns[21]
+        if column >= 0:
+            row[column] = 1.0 if protected else 0.0
+        column = columns[22]
+        if column >= 0:
+            row[column] = 1.0 if degraded else 0.0
+        column = columns[23]
+        if column >= 0:
+            row[column] = 1.0 if stopped else 0.0
+        if stopped and command_v == 0.0 and command_w == 0.0:
+            # a run the controller stopped ends when the command is at rest
+            done, code = k + 1, STOP_CONTROLLER
             break
         previous_angle[0], previous_angle[1] = angle[0], angle[1]
         drive_saturated = saturated[0] or saturated[1]
@@ -821,7 +881,9 @@ def run_walk(
         last[0], last[1] = new_last_l, new_last_r
         filtered[0], filtered[1] = new_filter_l, new_filter_r
         drive_integral[0], drive_integral[1] = new_integral_l, new_integral_r
-    return done, code, quoted
+    if stopped and code == STOP_NONE:
+        code = STOP_CONTROLLER_MOVING
+    return done, code, quoted, began, kind
 
 
 @njit(cache=True)
@@ -845,7 +907,7 @@ def run_batch_serial(
     for row in range(gains.shape[0]):
         walk = walk_of_row[row]
         first, steps = offsets[walk], lengths[walk]
-        done, code, quoted = run_walk(
+        done, code, quoted, began, kind = run_walk(
             poses[first : first + steps],
             velocities[first : first + steps],
             steps,
@@ -859,6 +921,7 @@ def run_batch_serial(
             out[row],
         )
         result[row, 0], result[row, 1], result[row, 2] = done, code, quoted
+        result[row, 3], result[row, 4] = began, kind
 
 
 @njit(cache=True, parallel=True)
@@ -883,7 +946,7 @@ def run_batch_parallel(
     for row in prange(gains.shape[0]):
         walk = walk_of_row[row]
         first, steps = offsets[walk], lengths[walk]
-        done, code, quoted = run_walk(
+        done, code, quoted, began, kind = run_walk(
             poses[first : first + steps],
             velocities[first : first + steps],
             steps,
@@ -897,6 +960,7 @@ def run_batch_parallel(
             out[row],
         )
         result[row, 0], result[row, 1], result[row, 2] = done, code, quoted
+        result[row, 3], result[row, 4] = began, kind
 
 
 # --------------------------------------------------------------------------------------------
@@ -987,6 +1051,8 @@ def pack_gains(parameters: Any) -> Array:
             _row(p.prediction_memory, p.batch_size, 0.0),
             _row(p.prediction_mean, p.batch_size, 0.0),
             _row(p.anti_windup, p.batch_size, 0.0),
+            _row(p.min_distance_m, p.batch_size, 0.0),
+            p.deceleration,
         ]
     ).astype(float)
 
@@ -1047,7 +1113,7 @@ def run_rows(
 ) -> tuple[list[dict[str, Array]], NDArray[np.float64]]:
     """Run rows (gain row i on walk ``walk_of_row[i]``; walks are (pose (N, 3), velocity
     (N, 2))); returns per row the recorded series cut at the last valid sample, and
-    (B, 3) = (samples recorded, stop code, quoted number)."""
+    (B, OUTCOME_SIZE) = (samples recorded, stop code, quoted number, stop sample, kind)."""
     lengths = np.array([pose.shape[0] for pose, _ in walks], dtype=np.int64)
     offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
     poses = np.ascontiguousarray(np.concatenate([pose for pose, _ in walks]), dtype=float)
@@ -1056,7 +1122,7 @@ def run_rows(
     columns, where = column_layout(names)
     width = sum(w for _, w in where.values())
     out = np.empty((len(rows_walk), int(lengths.max()), width))
-    result = np.zeros((len(rows_walk), 3))
+    result = np.zeros((len(rows_walk), OUTCOME_SIZE))
     # numba's default (workqueue) threading layer aborts the process when two threads launch
     # parallel work at once (a threaded Dask worker, say): only one caller at a time runs the
     # parallel loop, the others the serial one (same results, tested).

@@ -9,7 +9,12 @@ one while walking.
 - control effort: RMS of the applied voltages (both wheels) and of the commanded (v_r, w_r);
 - acceleration and jerk of the base ("graceful"): backward first and second differences of the
   base speed (v, w) at t_k computed from the wheel speeds, starting from rest;
-- observer error: RMS of d_hat - d, with d the true human velocity in the robot frame.
+- observer error: RMS of d_hat - d, with d the true human velocity in the robot frame;
+- safety near the person (:mod:`mrba_tune.control.controller`): the fraction of samples at
+  which the protected-distance filter changed the command (``protected_distance_fraction``),
+  the time and fraction in the degraded mode (d_hat at its clamp, limits scaled down), and for
+  a run the controller stopped, when its controlled stop began and when the command was at
+  rest (``stop_began_s``, ``at_rest_s``; None otherwise).
 
 A value that cannot be computed (no sample after the onset, in a run that stopped early) is
 ``None`` (JSON null), never NaN.
@@ -32,6 +37,15 @@ SCHEMA = "mrba-tune/metrics/1"
 CM_PER_M = 100.0
 
 Array = NDArray[np.float64]
+
+
+_LATER_KEYS = (
+    "protected_distance_fraction",
+    "degraded_s",
+    "degraded_fraction",
+    "stop_began_s",
+    "at_rest_s",
+)
 
 
 @dataclass(frozen=True)
@@ -69,13 +83,19 @@ class RunMetrics:
     rms_observer_error_y_m_s: float | None
     travel_limit_events: int  # times an arm encoder reached a travel limit
     travel_limit_s: float
+    # (added with the protected distance and the controlled stop; optional when read)
+    protected_distance_fraction: float | None = None
+    degraded_s: float = 0.0
+    degraded_fraction: float | None = None
+    stop_began_s: float | None = None
+    at_rest_s: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> RunMetrics:
-        names = [f.name for f in fields(cls)]
+        names = [f.name for f in fields(cls) if f.name not in _LATER_KEYS or f.name in data]
         missing = [n for n in names if n not in data]
         if missing:
             raise ConfigError(f"metrics run: keys {missing} missing")
@@ -193,6 +213,11 @@ def run_metrics(result: SimulationResult) -> RunMetrics:
         rms_observer_error_y_m_s=_rms(observer_error[:, 1]),
         travel_limit_events=events,
         travel_limit_s=float(np.count_nonzero(limit) * h),
+        protected_distance_fraction=_mean(result.protected_distance_active.astype(float)),
+        degraded_s=float(np.count_nonzero(result.degraded) * h),
+        degraded_fraction=_mean(result.degraded.astype(float)),
+        stop_began_s=result.stop_began_s,
+        at_rest_s=result.at_rest_s,
     )
 
 
