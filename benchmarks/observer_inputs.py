@@ -2,8 +2,12 @@
 
 Prints one row per (gain set, observer input, anti-windup, walk): the run's outcome, the RMS
 tracking error after onset, the fraction of samples with the voltage at the battery limit, the
-fraction with the speed limit binding and the peak |d_hat|. Real recordings start as they begin
-(mid-stride: ``start="walking"``); generated scenarios start at rest (they begin standing).
+fraction with the speed limit binding and the peak |d_hat|; then the safety near the person:
+the time in the degraded mode (d_hat at its clamp, limits halved), when the controlled stop
+began and when the command was at rest (``-`` when the run was not stopped), and the fraction
+of samples at which the protected-distance filter changed the command. Real recordings start
+as they begin (mid-stride: ``start="walking"``); generated scenarios start at rest (they begin
+standing).
 
 Run:  .venv/bin/python benchmarks/observer_inputs.py [--gains GAINS.yaml] [--quick]
 """
@@ -55,7 +59,8 @@ def main() -> None:
     model = mt.load_model(MODEL)
     header = (
         f"{'gains':<14} {'input':<9} {'walk':<19} {'outcome':<34} {'rms cm':>7} "
-        f"{'volt sat':>8} {'limit':>6} {'max|d|':>6}"
+        f"{'volt sat':>8} {'limit':>6} {'max|d|':>6} {'degr s':>6} {'stop s':>7} {'rest s':>7} "
+        f"{'prot':>5}"
     )
     print(header)
     pooled: dict[tuple[str, str], list[float]] = {}
@@ -73,10 +78,13 @@ def main() -> None:
                 outcome = "followed" if result.stable else result.stop_reason[:34]
                 rms = metrics.rms_error_cm
                 sat = metrics.voltage_saturation_fraction
+                began, rest = metrics.stop_began_s, metrics.at_rest_s
                 print(
                     f"{label:<14} {observer_input:<9} {name:<19} {outcome:<34} "
                     f"{rms if rms is not None else math.nan:7.2f} "
-                    f"{100 * (sat or 0.0):7.1f}% {100 * clipped:5.1f}% {d_peak:6.2f}"
+                    f"{100 * (sat or 0.0):7.1f}% {100 * clipped:5.1f}% {d_peak:6.2f} "
+                    f"{metrics.degraded_s:6.2f} {_time(began):>7} {_time(rest):>7} "
+                    f"{100 * (metrics.protected_distance_fraction or 0.0):4.1f}%"
                 )
                 if result.stable and rms is not None:
                     pooled.setdefault((label, observer_input), []).append(rms)
@@ -86,6 +94,10 @@ def main() -> None:
             f"{label:<14} {observer_input:<9} followed {len(values)}/{len(walks)} walks, "
             f"mean RMS {np.mean(values):.2f} cm"
         )
+
+
+def _time(value: float | None) -> str:
+    return "-" if value is None else f"{value:.3f}"
 
 
 if __name__ == "__main__":

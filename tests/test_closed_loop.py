@@ -202,8 +202,25 @@ def test_person_too_close_is_reported_not_raised() -> None:
     trajectory = HumanTrajectory("backwards", t, x, 0 * t, 0 * t, RATE_HZ, 0.2)
     gains = paper_gains(observer_input="applied")
     limits = dataclasses.replace(gains.limits, max_linear_speed_m_s=0.3)
-    result = simulate(trajectory, MODEL, dataclasses.replace(gains, limits=limits))
-    assert not result.stable and "closer than min_x_m" in result.stop_reason
+    gains = dataclasses.replace(gains, limits=limits)
+    # Since the controlled stop a run no longer ends where the controller stops: the controller
+    # stops the base (a ramp at 1 m/s^2) and the person, still walking into it, then leaves
+    # the arm's reach, which ends the run at once; the reason says both. The batch (no runtime
+    # monitor) stops at min_x_m; the per-step simulator runs the runtime controller, whose
+    # workspace check trips first (x = 0.15 m is outside the default arm's reach).
+    batch = simulate_batch([trajectory], MODEL, [gains], record="full").runs[0][0]
+    per_step = simulate(trajectory, MODEL, gains)
+    assert not batch.stable and "closer than min_x_m" in batch.stop_reason
+    assert not per_step.stable and "(out_of_workspace)" in per_step.stop_reason
+    for result in (batch, per_step):
+        assert "left the arm's reach" in result.stop_reason
+        assert "during the controlled stop" in result.stop_reason
+        began = result.stop_began_s
+        assert began is not None and result.at_rest_s is None
+        stopping = result.time_s >= began - 1e-12
+        np.testing.assert_array_equal(result.stopping, stopping)
+        assert np.all(np.abs(np.diff(result.command[stopping, 0])) <= 1.0 / RATE_HZ + 1e-12)
+    assert batch.measured_pose[batch.stopping, 0][0] < 0.15
 
 
 def test_linear_analysis_and_simulation_agree_on_stability() -> None:
@@ -385,12 +402,15 @@ def test_observer_fed_the_measured_velocity_does_not_wind_up() -> None:
         source: simulate(trajectory, model, gains, start="walking", observer_input=source)
         for source in ("command", "applied", "measured")
     }
-    for result in runs.values():
-        assert result.voltage_saturated[50:].all()
-    # The runtime controller stops the base when d_hat reaches its clamp; so does the simulation.
+    assert runs["measured"].voltage_saturated[50:].all()
+    # d_hat winds up to its clamp and is held there. The runtime controller used to stop the
+    # base at the clamp (and this test expected that stop); it now degrades (the speed limits
+    # halved) and stops only if the clamp persists 0.5 s, but a person walking at 2.2 m/s
+    # leaves the arm's reach first: the run still ends, by the simulator's guard.
     for wound_up in (runs["command"], runs["applied"]):
-        assert not wound_up.stable and "d_hat reached its clamp" in wound_up.stop_reason
-        assert wound_up.d_hat_m_s[-1, 0] < D_HAT_LIMIT_M_S < wound_up.d_hat_m_s[-1, 0] + 0.5
+        assert not wound_up.stable and "left the arm's reach" in wound_up.stop_reason
+        assert wound_up.d_hat_m_s[:, 0].max() == D_HAT_LIMIT_M_S
+        assert wound_up.degraded.sum() > 20
     assert runs["measured"].stable
     np.testing.assert_allclose(runs["measured"].d_hat_m_s[-50:, 0], 2.2, atol=0.1)
     with pytest.raises(ConfigError, match="observer_input"):
@@ -406,7 +426,9 @@ def test_applied_observer_input_does_not_wind_up_on_the_controller_limit() -> No
     model = nominal_motor_model()
     command = simulate(trajectory, model, paper_gains(), start="walking")
     applied = simulate(trajectory, model, paper_gains(observer_input="applied"), start="walking")
-    assert not command.stable and "d_hat reached its clamp" in command.stop_reason
+    # (the wound-up run degrades at the clamp, then loses the person: it used to stop there)
+    assert not command.stable and "left the arm's reach" in command.stop_reason
+    assert command.d_hat_m_s[:, 0].max() == D_HAT_LIMIT_M_S and command.degraded.any()
     assert applied.stable and abs(applied.d_hat_m_s[-1, 0] - 2.2) < 0.2
     assert applied.command_clipped[50:].all()
 

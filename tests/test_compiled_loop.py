@@ -27,6 +27,7 @@ import numpy as np
 import pytest
 
 import mrba_tune.sim
+from mrba_tune.control.controller import D_HAT_LIMIT_M_S
 from mrba_tune.control.gains import OBSERVER_INPUTS, GainSet, PidGains, paper_gains
 from mrba_tune.data.trajectories import HumanTrajectory, load_trajectory
 from mrba_tune.errors import ConfigError
@@ -255,7 +256,10 @@ def test_per_step_loops_agree_on_every_walk(ideal_sensors: bool) -> None:
 
 def test_the_d_hat_clamp_stops_both_loops_at_the_same_sample() -> None:
     # The 'command' observer input winds up when the speed limit binds behind a fast walker:
-    # d_hat runs into its clamp and the run stops there.
+    # d_hat runs into its clamp. The run used to stop there; it now degrades (d_hat held at
+    # the clamp, the speed limit halved to 0.15 m/s) and the walker leaves the arm's reach
+    # within the 0.5 s the clamp may persist (the degraded mode's stop and ramp are compared in
+    # tests/test_safety_near_person.py). Both loops degrade and end at the same samples.
     walk = next(w for w in walks() if w.name.lower().startswith("qualisys"))
     paper = paper_gains(observer_input="command")
     gains = dataclasses.replace(
@@ -272,7 +276,8 @@ def test_the_d_hat_clamp_stops_both_loops_at_the_same_sample() -> None:
         for engine in ("compiled", "reference")
     }
     reference = runs["reference"]
-    assert not reference.stable and "d_hat reached its clamp" in reference.stop_reason
+    assert not reference.stable and "left the arm's reach" in reference.stop_reason
+    assert reference.d_hat_m_s[:, 0].max() == D_HAT_LIMIT_M_S and reference.degraded.sum() > 10
     assert 1 < reference.samples < walk.time_s.size
     assert_same_run(runs["compiled"], reference)
     assert_same_run(batches["compiled"].runs[0][0], batches["reference"].runs[0][0])
@@ -293,13 +298,22 @@ def test_the_other_stops_happen_at_the_same_sample_with_the_same_words() -> None
     gains = dataclasses.replace(
         paper, limits=dataclasses.replace(paper.limits, max_linear_speed_m_s=0.3)
     )
-    for walk, words in ((backwards, "closer than min_x_m"), (away, "left the arm's reach")):
+    # Since the controlled stop, the backwards walker is stopped for by the controller (in the
+    # per-step loops by the runtime monitor's workspace check, in the batch, which has no
+    # monitor, at min_x_m) and then, still walking into the base, leaves the arm's reach during
+    # the ramp: the run ends there, and the reason names both.
+    cases = (
+        (backwards, ("(out_of_workspace)", "during the controlled stop"), "closer than min_x_m"),
+        (away, ("left the arm's reach",), "left the arm's reach"),
+    )
+    for walk, words, batch_words in cases:
         for ideal in (False, True):
             runs = [
                 simulate(walk, MODEL, gains, ideal_sensors=ideal, engine=engine)
                 for engine in ("compiled", "reference")
             ]
-            assert words in runs[1].stop_reason and 1 < runs[1].samples < t.size
+            assert all(w in runs[1].stop_reason for w in words), runs[1].stop_reason
+            assert 1 < runs[1].samples < t.size
             assert_same_run(*runs)
             batches = [
                 simulate_batch(
@@ -307,13 +321,16 @@ def test_the_other_stops_happen_at_the_same_sample_with_the_same_words() -> None
                 ).runs[0][0]
                 for engine in ("compiled", "reference")
             ]
+            assert batch_words in batches[1].stop_reason, batches[1].stop_reason
             assert_same_run(*batches)
 
 
 def test_the_runtime_monitor_latches_in_both_per_step_loops() -> None:
     # The person steps 0.4 m forward, faster than a 0.05 m/s speed limit lets the base follow:
-    # ideal sensors then report a pose beyond the sliders' travel (0.85 m), the runtime
-    # controller (run by the per-step loop) latches its zero command, and the run goes on.
+    # ideal sensors then report a pose beyond the sliders' travel (0.85 m) and the runtime
+    # controller (run by the per-step loop) latches its stop. The run used to go on with the
+    # zero command, reported stable; since the controlled stop it follows the ramp (0.05 m/s
+    # at 1 m/s^2: 10 samples) to rest and ends there, reported as the controller's stop.
     t = np.arange(0.0, 1.5, 1.0 / RATE_HZ)
     x = 0.4 * np.clip((t - 0.2) / 0.4, 0.0, 1.0)
     walk = HumanTrajectory("step", t, x, np.zeros_like(t), np.zeros_like(t), RATE_HZ, 0.2)
@@ -326,8 +343,11 @@ def test_the_runtime_monitor_latches_in_both_per_step_loops() -> None:
         for engine in ("compiled", "reference")
     }
     reference = runs["reference"]
-    latched = (reference.command == 0.0).all(axis=1) & (reference.time_s > 0.2)
-    assert reference.stable and latched[-1] and 10 < latched.sum() < t.size
+    assert not reference.stable and "(out_of_workspace)" in reference.stop_reason
+    assert "at rest at t" in reference.stop_reason and reference.samples < t.size
+    stopping = np.flatnonzero(reference.stopping)
+    assert np.all(reference.command[-1] == 0.0) and reference.command[stopping[0] - 1, 0] == 0.05
+    assert 1 <= stopping.size <= 11
     assert_same_run(runs["compiled"], reference)
 
 

@@ -1403,9 +1403,10 @@ def _conditions_section(report: Report, loaded: LoadedResults) -> None:
         "The paper's gains and a PID under the paper's conditions (drive 'paper': a near-ideal "
         "velocity-controlled base without a voltage limit; the LESO fed the v the law computed; "
         "no delay; the robot at rest behind a person who steps in place), then under each of "
-        "the toolkit's assumptions alone, then two rows with two changes. 'stopped': d_hat "
-        "reached its clamp, where the runtime controller stops the base (errors up to then are "
-        "not comparable); 'limit active': share of the samples after onset in which a speed "
+        "the toolkit's assumptions alone, then two rows with two changes. 'stopped': the "
+        "controller stopped the base (d_hat at its clamp for 0.5 s, in a controlled stop whose "
+        "errors are measured to rest) or the person left the arm's reach (errors up to then "
+        "are not comparable); 'limit active': share of the samples after onset in which a speed "
         f"limit scaled the command. PID: {data.get('pid_source', 'see the file')}. "
         f"From {loaded.name(path)}."
     )

@@ -40,11 +40,18 @@ arm returns the true pose and the measured wheel speed is the exact wheel-angle 
 the last sample over h.
 
 Runs that go unstable stop early and are reported (``stable=False`` with a reason), never as a
-crash or NaN: the position error leaving the arm's reach by far (``divergence_error_m``),
-non-finite states, the person closer than the controller's ``min_x_m`` (it refuses to act), or
-d_hat reaching its clamp (:data:`mrba_tune.control.controller.D_HAT_LIMIT_M_S`: the runtime
-controller
-stops the base there, so the simulation stops too). "Unstable" here is the nonlinear outcome; a
+crash or NaN. The simulator's own guard ends a run at once: the position error leaving the
+arm's reach by far (``divergence_error_m``) or non-finite states. The controller's stops are
+modelled as the runtime controller makes them (:mod:`mrba_tune.control.controller`): the
+person closer than ``min_x_m``, d_hat at its clamp
+(:data:`mrba_tune.control.controller.D_HAT_LIMIT_M_S`) for
+:data:`~mrba_tune.control.controller.CLAMP_PERSISTENCE_S` (before that the controller follows
+in the degraded mode, its speed limits scaled down), and in the per-step simulator every check
+of the runtime monitor (a frozen arm reading, a pose outside the workspace, ...). A stopped run
+continues (the person keeps walking, the base decelerates on the controlled stop's ramp) until
+the command is at rest, so its errors are measured to rest; the series ``stopping`` marks the
+ramp, ``degraded`` the degraded mode and ``protected_distance_active`` the samples where the
+protected-distance filter changed the command. "Unstable" here is the nonlinear outcome; a
 linearly unstable loop usually ends at the clamp in a limit cycle bounded by the limits, and a
 linearly stable loop can still wind up under saturation. :mod:`mrba_tune.control.stability` gives
 the
@@ -499,6 +506,16 @@ def _controller_stop_reason(
     return f"{cause}; controlled stop from t = {began_s:.3f} s, {rest}"
 
 
+def _diverged_while_stopping(
+    divergence: str, kind: str, quoted: float, min_x_m: float, began_s: float
+) -> str:
+    """A run that left the arm's reach (or went non-finite) during a controlled stop: both."""
+    if not kind:
+        return divergence
+    cause = _controller_stop_reason(kind, quoted, min_x_m, began_s, None).split("; ")[0]
+    return f"{divergence}, during the controlled stop from t = {began_s:.3f} s after: {cause}"
+
+
 ENGINES = ("compiled", "reference")
 
 
@@ -549,7 +566,12 @@ def _compiled_reason(outcome: Array, h: float, min_x_m: float, divergence_error_
     done, code, quoted = int(outcome[0]), int(outcome[1]), float(outcome[2])
     began, kind = int(outcome[3]), int(outcome[4])
     if code == compiled.STOP_DIVERGED:
-        return _divergence_reason(quoted, divergence_error_m, done * h)
+        divergence = _divergence_reason(quoted, divergence_error_m, done * h)
+        if began < 0:
+            return divergence
+        return _diverged_while_stopping(
+            divergence, STOP_KINDS[kind], float(outcome[5]), min_x_m, began * h
+        )
     if code in (compiled.STOP_CONTROLLER, compiled.STOP_CONTROLLER_MOVING):
         # at rest on the last recorded sample, unless the walk ran out first
         rest = (done - 1) * h if code == compiled.STOP_CONTROLLER else None
@@ -753,6 +775,15 @@ def simulate(
             if bool(_diverged(true_pose, setpoint, divergence_error_m)[0]):
                 norm = float(np.hypot(*(true_pose[0, :2] - setpoint[0])))
                 stop_reason, done = _divergence_reason(norm, divergence_error_m, time_s), k
+                stop = controller.last_stop_reason
+                if stop is not None:
+                    stop_reason = _diverged_while_stopping(
+                        stop_reason,
+                        stop.kind,
+                        stop_x_m or 0.0,
+                        gains.limits.min_x_m,
+                        stop.sample * h,
+                    )
                 break
             # 2. the arm: IK -> stops -> quantised encoders -> FK
             reading, at_limit = measure(true_pose, arm, quantised=quantise_pose)
@@ -1124,7 +1155,13 @@ def simulate_pairs(
             diverged = running & _diverged(true_pose, setpoint, divergence_error_m)
             for row in np.flatnonzero(diverged).tolist():
                 norm = float(np.hypot(*(true_pose[row, :2] - setpoint[row])))
-                reasons[row] = _divergence_reason(norm, divergence_error_m, time_s)
+                reasons[row] = _diverged_while_stopping(
+                    _divergence_reason(norm, divergence_error_m, time_s),
+                    kinds[row],
+                    quoted[row],
+                    parameters.min_x_m[row],
+                    began[row] * h,
+                )
             reading, at_limit = measure(true_pose, arm, quantised=quantise_pose)
             measured = reading.pose if not ideal_sensors else true_pose
             done[diverged] = k
@@ -1225,7 +1262,7 @@ def simulate_pairs(
                 )
             )
     for row in np.flatnonzero(stopping).tolist():
-        if not reasons[row]:
+        if not reasons[row]:  # (the walk ended during the controlled stop)
             reasons[row] = _controller_stop_reason(
                 kinds[row], quoted[row], parameters.min_x_m[row], began[row] * h, None
             )

@@ -155,8 +155,9 @@ KIND_REPEATED = STOP_KINDS.index("repeated_reading")
 KIND_WORKSPACE = STOP_KINDS.index("out_of_workspace")
 KIND_BELOW_MIN_X = STOP_KINDS.index("below_min_x")
 KIND_CLAMP = STOP_KINDS.index("d_hat_clamped")
-# Columns of a row's outcome: samples recorded, stop code, quoted number, stop sample, kind.
-OUTCOME_SIZE = 5
+# Columns of a row's outcome: samples recorded, stop code, quoted number, stop sample, kind,
+# and the number the controller's stop quotes (kept when the run then diverges).
+OUTCOME_SIZE = 6
 
 # Series -> (first column, width) in the loop's output; the order of closed_loop.SERIES.
 SERIES_WIDTHS = {
@@ -466,6 +467,7 @@ def run_walk(
     began = -1
     kind = -1
     clamp_count = 0
+    stop_quoted = 0.0
 
     done = steps
     code = STOP_NONE
@@ -484,7 +486,7 @@ def run_walk(
         norm = math.hypot(error_x, error_y)
         finite = math.isfinite(rel_x) and math.isfinite(rel_y) and math.isfinite(theta)
         if not finite or norm > divergence_error:
-            done, code, quoted = k, STOP_DIVERGED, norm
+            done, code, stop_quoted, quoted = k, STOP_DIVERGED, quoted, norm
             break
         # 2. the arm: IK -> stops -> quantised encoders -> FK
         inverse_kinematics(rel_x, rel_y, theta, joint_spacing, belt_width, encoders)
@@ -883,7 +885,7 @@ def run_walk(
         drive_integral[0], drive_integral[1] = new_integral_l, new_integral_r
     if stopped and code == STOP_NONE:
         code = STOP_CONTROLLER_MOVING
-    return done, code, quoted, began, kind
+    return done, code, quoted, began, kind, stop_quoted
 
 
 @njit(cache=True)
@@ -907,7 +909,7 @@ def run_batch_serial(
     for row in range(gains.shape[0]):
         walk = walk_of_row[row]
         first, steps = offsets[walk], lengths[walk]
-        done, code, quoted, began, kind = run_walk(
+        done, code, quoted, began, kind, stop_quoted = run_walk(
             poses[first : first + steps],
             velocities[first : first + steps],
             steps,
@@ -921,7 +923,7 @@ def run_batch_serial(
             out[row],
         )
         result[row, 0], result[row, 1], result[row, 2] = done, code, quoted
-        result[row, 3], result[row, 4] = began, kind
+        result[row, 3], result[row, 4], result[row, 5] = began, kind, stop_quoted
 
 
 @njit(cache=True, parallel=True)
@@ -946,7 +948,7 @@ def run_batch_parallel(
     for row in prange(gains.shape[0]):
         walk = walk_of_row[row]
         first, steps = offsets[walk], lengths[walk]
-        done, code, quoted, began, kind = run_walk(
+        done, code, quoted, began, kind, stop_quoted = run_walk(
             poses[first : first + steps],
             velocities[first : first + steps],
             steps,
@@ -960,7 +962,7 @@ def run_batch_parallel(
             out[row],
         )
         result[row, 0], result[row, 1], result[row, 2] = done, code, quoted
-        result[row, 3], result[row, 4] = began, kind
+        result[row, 3], result[row, 4], result[row, 5] = began, kind, stop_quoted
 
 
 # --------------------------------------------------------------------------------------------
@@ -1113,7 +1115,8 @@ def run_rows(
 ) -> tuple[list[dict[str, Array]], NDArray[np.float64]]:
     """Run rows (gain row i on walk ``walk_of_row[i]``; walks are (pose (N, 3), velocity
     (N, 2))); returns per row the recorded series cut at the last valid sample, and
-    (B, OUTCOME_SIZE) = (samples recorded, stop code, quoted number, stop sample, kind)."""
+    (B, OUTCOME_SIZE) = (samples recorded, stop code, quoted number, stop sample, kind, the
+    number the controller's stop quotes)."""
     lengths = np.array([pose.shape[0] for pose, _ in walks], dtype=np.int64)
     offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
     poses = np.ascontiguousarray(np.concatenate([pose for pose, _ in walks]), dtype=float)
