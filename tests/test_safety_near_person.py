@@ -418,3 +418,34 @@ def test_compiled_and_reference_agree_through_the_degraded_mode_and_the_ramp() -
     stopping = np.flatnonzero(result.stopping)
     steps = np.abs(np.diff(result.command[stopping[0] - 1 :, 0]))
     assert np.all(steps <= gains.limits.max_linear_deceleration_m_s2 * H + 1e-12)
+
+
+def test_the_smooth_loop_s_filter_is_the_exact_one_at_sharp_widths() -> None:
+    # The CasADi loop's smooth filter v_r - sigma((r_min - r) / w) softplus_w(v_r) with widths
+    # far below the loop's numbers equals the exact filter (known truth: the exact simulator,
+    # ideal sensors and drive, no Coulomb friction); without it the rollout is visibly another.
+    from mrba_tune.plant.model import Plant
+    from mrba_tune.sim.casadi_loop import OUTPUT_INDEX, LoopPlant, Smoothing, rollout_numeric
+
+    gains = with_limits(
+        paper_gains(observer_input="applied"),
+        min_distance_m=0.47,
+        max_linear_speed_m_s=0.3,
+        max_angular_speed_rad_s=0.5,
+    )
+    model = nominal_motor_model(coulomb_friction=0.0)
+    walk = backwards_walk()
+    exact = simulate_batch(
+        [walk], model, [gains], IDEAL_DRIVE, ideal_sensors=True, record="full"
+    ).runs[0][0]
+    assert exact.stable and exact.protected_distance_active.sum() > 5
+    sharp = Smoothing(saturation_width=1e-7, coulomb_speed_rad_s=1e-7, min_x_width_m=1e-7)
+    loop = LoopPlant.from_plant(Plant.build(model, IDEAL_DRIVE), gains, smoothing=sharp)
+    human = np.column_stack([walk.x_m, walk.y_m, walk.heading_rad])
+    columns = [OUTPUT_INDEX["error_x_m"], OUTPUT_INDEX["error_y_m"]]
+    smooth = rollout_numeric(loop, np.array([*gains.k, *gains.beta]), human)[:, columns]
+    np.testing.assert_allclose(smooth, exact.error_m, atol=1e-5)
+    unfiltered = rollout_numeric(
+        loop.replace(min_distance_m=0.0), np.array([*gains.k, *gains.beta]), human
+    )[:, columns]
+    assert np.max(np.abs(unfiltered - exact.error_m)) > 1e-3
