@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -134,31 +135,33 @@ def test_rollout_equals_exact_simulator_with_ideal_sensors(
         )
         robot = dataclasses.replace(robot, battery_voltage_V=7.0)
     out, run = _compare(robot, gains, "proposed", np.array([*gains.k, *gains.beta]), gentle_walk())
-    n = run.samples
+    n = _before_degraded(run)
     if observer_input == "command" and limits_bind:
-        # the LESO fed the unclipped command winds up: the exact run stops at the d_hat clamp
-        assert not run.stable and "clamp" in run.stop_reason and n > 250
+        # the LESO fed the unclipped command winds up to the d_hat clamp. The exact run used to
+        # stop there; it now degrades (limits halved), which the smooth loop does not model
+        # (casadi_loop's docstring): compared up to the first degraded sample, where it stopped.
+        assert run.degraded.any() and n > 250
     else:
-        assert run.stable
+        assert run.stable and not run.degraded.any()
     out = out[:n]
-    clipped = float(np.mean(run.command_clipped))
-    saturated = float(np.mean(np.any(run.voltage_saturated, axis=1)))
+    clipped = float(np.mean(run.command_clipped[:n]))
+    saturated = float(np.mean(np.any(run.voltage_saturated[:n], axis=1)))
     if limits_bind:
         assert clipped > 0.2 and (drive == "ideal" or saturated > 0.1)
     else:
         assert clipped == 0.0 and saturated == 0.0
     tolerance = 1e-9 if limits_bind else 1e-12
     error = out[:, [OUTPUT_INDEX["error_x_m"], OUTPUT_INDEX["error_y_m"]]]
-    assert np.max(np.abs(run.error_m)) > 1e-3  # the walk does excite the loop
-    np.testing.assert_allclose(error, run.error_m, rtol=0, atol=tolerance)
+    assert np.max(np.abs(run.error_m[:n])) > 1e-3  # the walk does excite the loop
+    np.testing.assert_allclose(error, run.error_m[:n], rtol=0, atol=tolerance)
     d_hat = out[:, [OUTPUT_INDEX["d_hat_x_m_s"], OUTPUT_INDEX["d_hat_y_m_s"]]]
-    np.testing.assert_allclose(d_hat, run.d_hat_m_s, rtol=0, atol=100 * tolerance)
+    np.testing.assert_allclose(d_hat, run.d_hat_m_s[:n], rtol=0, atol=100 * tolerance)
     voltage = out[:, [OUTPUT_INDEX["voltage_left_V"], OUTPUT_INDEX["voltage_right_V"]]]
-    np.testing.assert_allclose(voltage, run.voltage_V, rtol=0, atol=1e4 * tolerance)
+    np.testing.assert_allclose(voltage, run.voltage_V[:n], rtol=0, atol=1e4 * tolerance)
     command = out[
         :, [OUTPUT_INDEX["linear_speed_command_m_s"], OUTPUT_INDEX["angular_speed_command_rad_s"]]
     ]
-    np.testing.assert_allclose(command, run.applied_command, rtol=0, atol=100 * tolerance)
+    np.testing.assert_allclose(command, run.applied_command[:n], rtol=0, atol=100 * tolerance)
 
 
 @pytest.mark.parametrize("drive", ["ideal", "default"])
@@ -178,18 +181,26 @@ def test_pid_rollout_equals_exact_simulator(drive: str, delay_samples: int) -> N
     np.testing.assert_allclose(error, run.error_m, rtol=0, atol=1e-9)
 
 
+def _before_degraded(run: Any) -> int:
+    """Samples of an exact run before its degraded mode (d_hat at its clamp) began."""
+    degraded = np.flatnonzero(run.degraded)
+    return int(degraded[0]) if degraded.size else run.samples
+
+
 def test_d_hat_clamp_matches_the_exact_controller() -> None:
     """The LESO fed the unclipped command winds up against a 3 V battery until d_hat reaches its
-    clamp: the exact run stops there (as the runtime controller stops the base); the smooth loop
-    agrees up to that sample and its next d_hat is held at the clamp."""
+    clamp: the exact run degrades there (it used to stop there; both hold d_hat at the clamp,
+    only the exact controller then halves its limits); the smooth loop agrees up to that
+    sample and its next d_hat is held at the clamp, as the exact one's is."""
     gains = paper_gains(observer_input="command")
     robot = RobotConfig(drive=DRIVE_PRESETS["default"], battery_voltage_V=3.0)
     out, run = _compare(robot, gains, "proposed", np.array([*gains.k, *gains.beta]), gentle_walk())
-    n = run.samples
-    assert not run.stable and "clamp" in run.stop_reason and n < len(gentle_walk().x_m)
+    n = _before_degraded(run)
+    assert run.degraded.any() and n < len(gentle_walk().x_m)
     d_hat = out[:, [OUTPUT_INDEX["d_hat_x_m_s"], OUTPUT_INDEX["d_hat_y_m_s"]]]
-    np.testing.assert_allclose(d_hat[:n], run.d_hat_m_s, rtol=0, atol=1e-6)
-    assert np.max(np.abs(run.d_hat_m_s)) < D_HAT_LIMIT_M_S
+    np.testing.assert_allclose(d_hat[:n], run.d_hat_m_s[:n], rtol=0, atol=1e-6)
+    assert np.max(np.abs(run.d_hat_m_s[:n])) < D_HAT_LIMIT_M_S
+    assert np.max(np.abs(run.d_hat_m_s[n])) == D_HAT_LIMIT_M_S
     assert np.max(np.abs(d_hat[n])) == pytest.approx(D_HAT_LIMIT_M_S, abs=1e-6)
     assert np.max(np.abs(d_hat)) <= D_HAT_LIMIT_M_S  # held there for the rest of the walk
 

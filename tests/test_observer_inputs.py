@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from mrba_tune.control.controller import (
+    D_HAT_LIMIT_M_S,
     Controller,
     ControllerParameters,
     controller_step,
@@ -197,4 +198,10 @@ def test_anti_windup_keeps_the_paper_gains_off_the_d_hat_clamp_on_every_shipped_
             assert run.stable, (name, observer_input, run.stop_reason)
             assert np.max(np.abs(run.d_hat_m_s)) < 2.5, (name, observer_input)
         if name != "kineticstoolkit_c3d/walk.c3d":  # the one walk slow enough to be followed
-            assert not literal.stable and "clamp" in literal.stop_reason, name
+            # d_hat reaches its clamp and is held there (the degraded mode). The run used to
+            # stop at the clamp; since the degraded mode the clamp persists 0.5 s and the run
+            # then stops (or the person leaves the arm's reach during the ramp) on every walk
+            # but cmu_131/131_02, which it follows through (3.3 s degraded in all).
+            assert np.max(np.abs(literal.d_hat_m_s)) == D_HAT_LIMIT_M_S, name
+            assert literal.degraded.any(), name
+            assert literal.stable == (name == "cmu_131/131_02.bvh"), (name, literal.stop_reason)

@@ -439,7 +439,9 @@ def test_the_smooth_loop_s_filter_is_the_exact_one_at_sharp_widths() -> None:
         [walk], model, [gains], IDEAL_DRIVE, ideal_sensors=True, record="full"
     ).runs[0][0]
     assert exact.stable and exact.protected_distance_active.sum() > 5
-    sharp = Smoothing(saturation_width=1e-7, coulomb_speed_rad_s=1e-7, min_x_width_m=1e-7)
+    sharp = Smoothing(
+        saturation_width=1e-7, coulomb_speed_rad_s=1e-7, min_x_width_m=1e-7, protected_width_m=1e-7
+    )
     loop = LoopPlant.from_plant(Plant.build(model, IDEAL_DRIVE), gains, smoothing=sharp)
     human = np.column_stack([walk.x_m, walk.y_m, walk.heading_rad])
     columns = [OUTPUT_INDEX["error_x_m"], OUTPUT_INDEX["error_y_m"]]

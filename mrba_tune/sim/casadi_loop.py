@@ -51,14 +51,17 @@ non-smooth at
   exact controller refuses to act below ``min_x_m`` and stops the base);
 - the protected distance ``v_r <- min(v_r, 0)`` while ``|p| < min_distance_m``
   (:func:`mrba_tune.control.controller.protect_distance`) ->
-  ``v_r - sigma((r_min - |p|) / w_r) softplus_w(v_r)``, ``w_r`` the ``min_x_width_m`` width
-  (5 mm) and ``w`` ``saturation_width`` times ``v_max``. How close: ``softplus_w(v) - max(v, 0)``
-  lies in ``(0, w ln 2]``, so where sigma = 1 the smooth v_r is at most ``w ln 2`` below the
-  exact one (14 mm/s at the defaults, 0.01 x 2 m/s; the gap decays as ``w exp(-|v_r| / w)``
-  away from v_r = 0); sigma is above 0.98 from 2 cm inside the
-  protected distance and below 0.02 from 2 cm outside it. Inside those 4 cm the filter fades in
-  (the exact filter switches at |p| = r_min), so the smooth loop may close on the person at a
-  fraction of v_r there; the tuner's candidates are then checked on the exact simulator.
+  ``v_r - sigma((r_min - |p|) / w_r) softplus_w(v_r)``, ``w_r`` the ``protected_width_m``
+  width (2 mm) and ``w`` ``saturation_width`` times ``v_max``. How close:
+  ``softplus_w(v) - max(v, 0)`` lies in ``(0, w ln 2]``, so where sigma = 1 the smooth v_r is
+  at most ``w ln 2`` below the exact one (14 mm/s at the defaults, 0.01 x 2 m/s; the gap
+  decays as ``w exp(-|v_r| / w)`` away from v_r = 0); sigma is above 0.98 from 8 mm inside
+  the protected distance and below 0.02 from 8 mm outside it (2e-22 at the default set-point,
+  0.1 m outside, so the loop there is the unfiltered one to round-off). Inside those 16 mm the
+  filter fades in (the exact filter switches at |p| = r_min), so the smooth loop may close on
+  the person at a fraction of v_r there; the tuner's candidates are then checked on the exact
+  simulator. ``tests/test_safety_near_person.py`` checks the smooth filter against the exact
+  one at sharp widths.
 
 Not modelled here (say so): the controlled stop (a smooth rollout never stops; the exact
 simulator follows a stopped run to rest and the tuner scores it as stopped) and the degraded
@@ -117,9 +120,17 @@ class Smoothing:
     saturation_width: float = 0.01  # fraction of each limit
     coulomb_speed_rad_s: float = 0.05
     min_x_width_m: float = 0.005
+    # the protected distance's fade-in: narrow, so that at the set-point (0.1 m outside by
+    # default) the filter's weight sigma(-50) ~ 2e-22 leaves the loop untouched
+    protected_width_m: float = 0.002
 
     def __post_init__(self) -> None:
-        for name in ("saturation_width", "coulomb_speed_rad_s", "min_x_width_m"):
+        for name in (
+            "saturation_width",
+            "coulomb_speed_rad_s",
+            "min_x_width_m",
+            "protected_width_m",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"smoothing: '{name}' must be a positive number, found {value}")
@@ -436,7 +447,7 @@ def build_step(loop: LoopPlant) -> Any:
         # the protected distance (mrba_tune.control.controller.protect_distance), smooth:
         # v_r - sigma((r_min - r) / w_r) softplus_w(v_r) (module docstring)
         distance = ca.sqrt(x * x + y * y)
-        inside = _sigmoid((loop.min_distance_m - distance) / sm.min_x_width_m)
+        inside = _sigmoid((loop.min_distance_m - distance) / sm.protected_width_m)
         v_r_raw = v_r_raw - inside * _softplus(
             v_r_raw, sm.saturation_width * loop.max_linear_speed_m_s
         )

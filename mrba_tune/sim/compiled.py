@@ -9,8 +9,11 @@ hundred numpy calls. ``tests/test_compiled_loop.py`` checks that both agree to 1
 
 - :func:`run_walk` runs one (gain set, walk) pair; with the ``monitor`` flag it also runs the
   runtime controller's fault monitor (:class:`mrba_tune.control.controller.Controller`: the
-  repeated-reading, workspace and non-finite checks that latch a zero command) as
-  :func:`~mrba_tune.sim.closed_loop.simulate` does through the ``Controller`` object;
+  repeated-reading, workspace and non-finite checks that latch the controlled stop) as
+  :func:`~mrba_tune.sim.closed_loop.simulate` does through the ``Controller`` object. Both
+  engines run the protected-distance filter, the degraded mode at the d_hat clamp and the
+  controlled stop's ramp, and follow a run the controller stopped until its command is at
+  rest;
 - :func:`run_batch_serial` and :func:`run_batch_parallel` run many pairs, one row after the
   other or across numba's threads, as :func:`~mrba_tune.sim.closed_loop.simulate_batch` (no
   runtime monitor, as in the reference batch). Rows are independent, so both give the same
