@@ -10,7 +10,12 @@ one while walking.
 - acceleration and jerk of the base ("graceful"): backward first and second differences of the
   base speed (v, w) at t_k computed from the wheel speeds, starting from rest (a run started
   ``walking`` starts in steady motion: its first speed, no acceleration before it);
-- observer error: RMS of d_hat - d, with d the true human velocity in the robot frame.
+- observer error: RMS of d_hat - d, with d the true human velocity in the robot frame;
+- safety near the person (:mod:`mrba_tune.control.controller`): the fraction of samples at
+  which the protected-distance filter changed the command (``protected_distance_fraction``),
+  the time and fraction in the degraded mode (d_hat at its clamp, limits scaled down), and for
+  a run the controller stopped, when its controlled stop began and when the command was at
+  rest (``stop_began_s``, ``at_rest_s``; None otherwise).
 
 A value that cannot be computed (no sample after the onset, in a run that stopped early) is
 ``None`` (JSON null), never NaN.
@@ -54,6 +59,15 @@ RUN_STATUSES = (STATUS_KEPT, STATUS_SATURATED, STATUS_STOPPED)
 Array = NDArray[np.float64]
 
 
+_LATER_KEYS = (
+    "protected_distance_fraction",
+    "degraded_s",
+    "degraded_fraction",
+    "stop_began_s",
+    "at_rest_s",
+)
+
+
 @dataclass(frozen=True)
 class RunMetrics:
     """Metrics of one run (one trajectory, one controller). Units in the names."""
@@ -93,6 +107,12 @@ class RunMetrics:
     status: str = STATUS_KEPT
     limit_active_fraction: float | None = None  # samples whose command the speed limit scaled
     saturation_budget: float = SATURATION_BUDGET
+    # (added with the protected distance and the controlled stop; optional when read)
+    protected_distance_fraction: float | None = None
+    degraded_s: float = 0.0
+    degraded_fraction: float | None = None
+    stop_began_s: float | None = None
+    at_rest_s: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -102,7 +122,7 @@ class RunMetrics:
         """The run from its JSON (unknown keys refused with the closest match); a file written
         before runs had a status gets one from its stop and its voltage saturation (the speed
         limit's share was not recorded: null)."""
-        optional = ("status", "limit_active_fraction", "saturation_budget")
+        optional = ("status", "limit_active_fraction", "saturation_budget", *_LATER_KEYS)
         names = [f.name for f in fields(cls)]
         if not isinstance(data, dict):
             raise ConfigError(f"{where}: expected a mapping, found {type(data).__name__}")
@@ -321,6 +341,11 @@ def run_metrics(
         status=run_status(bool(result.stable), voltage_fraction, limit_fraction, saturation_budget),
         limit_active_fraction=limit_fraction,
         saturation_budget=saturation_budget,
+        protected_distance_fraction=_mean(result.protected_distance_active.astype(float)),
+        degraded_s=float(np.count_nonzero(result.degraded) * h),
+        degraded_fraction=_mean(result.degraded.astype(float)),
+        stop_began_s=result.stop_began_s,
+        at_rest_s=result.at_rest_s,
     )
 
 
