@@ -54,7 +54,9 @@ tuning:
   objective:
     aggregation: mean
   sweep:
-    sweep_points: 24
+    # 48: with the margin floors of the safety check, 24 Latin-hypercube points of the PID's six
+    # gains held no admissible start on the default drive
+    sweep_points: 48
   optimiser:
     starts: 1
     max_iterations: 60

@@ -1933,9 +1933,9 @@ def _tune_controller(
         from mrba_tune.errors import NumericalError
 
         raise NumericalError(
-            f"{controller}: none of the {len(points)} sweep points is stable with the required "
-            f"margin (spectral radius <= {radius:.4f}) on the exact simulator; widen the bounds "
-            "or raise sweep_points"
+            f"{controller}: none of the {len(points)} sweep points passes the safety check "
+            f"(spectral radius <= {radius:.4f} and the loop-margin floors) and runs stably in "
+            "the exact simulator; raise sweep_points or change the bounds"
         )
     starts = [points[i] for i in order[: config.starts]]
     if progress is not None:
