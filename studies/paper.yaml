@@ -57,6 +57,9 @@ tuning:
     # 48: with the margin floors of the safety check, 24 Latin-hypercube points of the PID's six
     # gains held no admissible start on the default drive
     sweep_points: 48
+  loop:
+    # what the tuned LESO is fed, as a design variable: each input tuned, the best kept
+    observer_input: auto
   optimiser:
     starts: 1
     max_iterations: 60

@@ -271,7 +271,7 @@ def test_small_tuning_run_has_every_part_and_round_trips() -> None:
     assert set(result.backend) == {"kind", "proposed", "pid"}
     # the gain sets say what they were tuned for: observer input, delay, drive
     for gains in (tuned, tuned_pid):
-        assert gains.observer_input == "applied"
+        assert gains.observer_input == "measured"  # DEFAULT_TUNED_OBSERVER_INPUT
         assert gains.delay_samples == 1 and gains.drive == DRIVE_PRESETS["paper"]
     sets = {(r["set"], r["controller"]) for r in result.per_trajectory}
     assert ("holdout", "tuned") in sets and ("training", "tuned_pid") in sets
@@ -497,3 +497,30 @@ def test_constraints_follow_the_plant_drive_delay_and_observer_input(observer_in
         assert bool(np.all(values > 0)) == expected, (k, w_o)
         verdicts.append(expected)
     assert any(verdicts) and not all(verdicts)  # both sides of the boundary are checked
+
+
+def test_auto_observer_input_tunes_each_input_and_keeps_the_best() -> None:
+    # loop.observer_input: auto makes the input a design variable: every input tuned with the
+    # same objective and budget, the best (within the saturation budget first, then the lowest
+    # exact objective) kept and recorded with every candidate's score.
+    from mrba_tune.control.kinds import OBSERVER_INPUTS
+
+    model = reference_model()
+    training = [gentle_walk(1.5, "a")]
+    robot = RobotConfig(drive=DRIVE_PRESETS["paper"])
+    config = small_config(observer_input="auto", folds=0, robustness_samples=0, delays=(0,))
+    result, tuned, _ = tune(model, training, (), config, robot)
+    choice = result.observer_input
+    assert set(choice["candidates"]) == set(OBSERVER_INPUTS)
+    scored = {
+        name: (not entry["within_saturation_budget"], entry["objective"])
+        for name, entry in choice["candidates"].items()
+        if entry["objective"] is not None
+    }
+    assert choice["chosen"] == min(scored, key=lambda name: scored[name])
+    assert tuned.observer_input == choice["chosen"] and tuned.anti_windup == "conditional"
+    assert choice["candidates"][choice["chosen"]]["relative_to_chosen"] == pytest.approx(1.0)
+    assert result.summary["training/tuned"]["objective"] == pytest.approx(
+        choice["candidates"][choice["chosen"]]["objective"], rel=1e-9
+    )
+    assert TuningConfig.from_dict(config.to_dict()).observer_input == "auto"

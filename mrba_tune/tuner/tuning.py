@@ -134,6 +134,9 @@ _BUDGET_STATUSES = ("Maximum_Iterations_Exceeded", "Maximum_CpuTime_Exceeded")
 #: The observer inputs the tuner tries when the config fixes none (every one the controller
 #: offers: the choice is measured, not argued).
 TUNED_OBSERVER_INPUTS = OBSERVER_INPUTS
+#: The tuned LESO's input when the config names none: the one ``loop.observer_input: auto``
+#: keeps on the shipped walks (objective 0.54 against 1.17-2.16 for the others).
+DEFAULT_TUNED_OBSERVER_INPUT = "measured"
 
 
 # --------------------------------------------------------------------------------------------
@@ -206,8 +209,10 @@ class TuningConfig:
     ideal_sensors: bool = False
     substeps: int = 1  # plant integration steps per drive period (mrba_tune.plant.model.Plant)
     smoothing: Smoothing = field(default_factory=Smoothing)
-    # What the tuned LESO is fed (mrba_tune.control.controller); None: a design variable, every
-    # input of TUNED_OBSERVER_INPUTS tuned and the best kept (TuningResult.observer_input).
+    # What the tuned LESO is fed (mrba_tune.control.controller): one input, or "auto", a design
+    # variable (every input of TUNED_OBSERVER_INPUTS tuned with the same objective and budget,
+    # the best kept: TuningResult.observer_input). None: DEFAULT_TUNED_OBSERVER_INPUT, the
+    # input "auto" kept on the shipped walks (docs/results.md), at a quarter of the time.
     observer_input: str | None = None
     seed: int = 0
     workers: int = 0  # 0: one per local core
@@ -337,7 +342,7 @@ class TuningConfig:
         )
         observer_input = given("observer_input")
         if observer_input is not None:
-            checks.choice(observer_input, OBSERVER_INPUTS, path["observer_input"])
+            checks.choice(observer_input, (*OBSERVER_INPUTS, "auto"), path["observer_input"])
         return cls(
             observer_parameterisation=form,
             free=free,
@@ -2076,10 +2081,11 @@ def tune(
         Arm geometry (default: ``ArmGeometry()``).
     observer_input : str, optional
         The settings file's ``simulation.observer_input``: the observer input of the default
-        base (paper) gains. The tuned gains' input is the config's ``loop.observer_input`` if
-        it sets one, else a design variable: each of :data:`TUNED_OBSERVER_INPUTS` is tuned
-        with the same objective and budget and the best within the saturation budget is kept
-        (``TuningResult.observer_input`` says which won and by how much).
+        base (paper) gains. The tuned gains' input is the config's ``loop.observer_input``
+        (default :data:`DEFAULT_TUNED_OBSERVER_INPUT`); ``auto`` makes it a design variable:
+        each of :data:`TUNED_OBSERVER_INPUTS` is tuned with the same objective and budget and
+        the best within the saturation budget is kept (``TuningResult.observer_input`` says
+        which won and by how much).
     compiler : str, optional
         C compiler of the smooth objective: ``"auto"`` (``$CC``, gcc, cc or clang if present),
         a name or path, or ``"none"`` for CasADi's interpreter. The result's ``backend`` says
@@ -2116,9 +2122,8 @@ def tune(
         base = paper_gains(observer_input=observer_input or "command")
     # What the tuned LESO is fed is a design variable (categorical): the config's, else every
     # input is tuned with the same objective and budget and the best is kept (below).
-    candidates = (
-        (config.observer_input,) if config.observer_input is not None else TUNED_OBSERVER_INPUTS
-    )
+    chosen_input = config.observer_input or DEFAULT_TUNED_OBSERVER_INPUT
+    candidates = TUNED_OBSERVER_INPUTS if chosen_input == "auto" else (chosen_input,)
     # The tuned gain sets: the base's set-point and limits, for this robot's delay and drive,
     # with the LESO's anti-windup (benchmarks/observer_inputs.py measures why).
     template = dataclasses.replace(
