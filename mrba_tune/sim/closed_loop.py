@@ -1,4 +1,4 @@
-"""The high-fidelity user-following closed loop (COMMON.md, "The closed-loop specification").
+"""The high-fidelity user-following closed loop: the closed-loop specification, in code.
 
 A recorded human pelvis trajectory drives the coupled human-robot system::
 
