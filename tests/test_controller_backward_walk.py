@@ -94,36 +94,39 @@ def test_the_base_backs_away_from_a_person_stepping_back_and_keeps_its_distance(
 
 
 def test_a_base_too_slow_to_back_away_stops_at_min_x_and_says_so(walk):
-    """Base limited to 0.1 m/s, protected distance 0.35 m: stopped at x = 0.35 m, not below."""
+    """Base limited to 0.1 m/s, min_x_m 0.35 m: the controller stops at x = 0.35 m, and the stop
+    is a controlled one (the retreat ramps down at the deceleration limit, never reversing)."""
     gains = limited(max_linear_speed_m_s=0.1, min_x_m=0.35)
     result = simulate(first_backward_part(walk), MODEL, gains, engine="reference")
     assert not result.stable
-    assert "closer than min_x_m = 0.35 m at t = 2.445 s" in result.stop_reason
+    assert "min_x_m = 0.35 m" in result.stop_reason
+    began = result.stop_began_s
+    assert began == pytest.approx(2.445)
+    driven = result.time_s < began - 1e-9
     measured_x = result.measured_pose[:, 0]
-    true_x = result.relative_pose[:, 0]
-    # Every sample the base was driven on is at or beyond the protected distance; the last one
-    # is within one sample's approach (person 0.48 m/s + base 0.1 m/s, over 5 ms) of it.
-    assert np.all(measured_x >= 0.35) and measured_x[-1] < 0.35 + 0.58 / RATE_HZ
-    assert not result.travel_limit.any()  # the arm reads the true pose here ...
-    assert np.min(true_x) > 0.35 - 1e-3  # ... to its encoder resolution
-    # The base was backing away at its limit when it stopped.
-    assert result.applied_command[-1, 0] == pytest.approx(-0.1)
-    # The runtime controller agrees sample for sample, then refuses the next, closer reading.
+    # Every sample the base was driven on is at or beyond min_x_m.
+    assert np.all(measured_x[driven] >= 0.35)
+    # The base was backing away at its limit when the stop began; from then the command ramps
+    # towards rest by at most max_linear_deceleration_m_s2 h a sample and never changes sign.
+    v = result.command[~driven, 0]
+    assert result.command[driven][-1, 0] == pytest.approx(-0.1)
+    step = gains.limits.max_linear_deceleration_m_s2 / RATE_HZ
+    assert np.all(v <= 0.0) and np.all(np.diff(np.abs(v)) <= 1e-12)
+    assert np.all(np.abs(np.diff(v)) <= step + 1e-12)
+    # The runtime controller agrees sample for sample.
     controller, commands = replay(result, gains)
-    assert not controller.stopped
     np.testing.assert_allclose(commands, result.command, rtol=0, atol=1e-12)
-    assert controller.step_pose(0.3499, float(result.measured_pose[-1, 1])) == (0.0, 0.0)
     assert controller.last_stop_reason is not None
     assert controller.last_stop_reason.kind == "below_min_x"
     assert "below min_x_m = 0.35 m" in controller.last_stop_reason.message
 
 
-def test_a_person_closer_than_min_x_only_ever_meets_a_stopped_base(walk):
+def test_a_person_closer_than_min_x_only_ever_meets_a_stopping_base(walk):
     """Base limited to 0.05 m/s: the arm runs out of workspace first, and the base stops.
 
-    The runtime controller stops at t = 5.955 s ('out_of_workspace', x read as 0.204 m); the
-    person keeps stepping back and is closer than ``min_x_m`` = 0.15 m from t = 6.14 s on, by
-    then towards a base that has been commanded to stand still for 0.19 s.
+    The runtime controller stops at t = 5.955 s ('out_of_workspace'); the person keeps stepping
+    back and is closer than ``min_x_m`` = 0.15 m only after the stop began, towards a base whose
+    command ramps to rest and then stands still.
     """
     gains = limited(max_linear_speed_m_s=0.05, min_x_m=0.15)
     result = simulate(first_backward_part(walk), MODEL, gains)
@@ -138,8 +141,8 @@ def test_a_person_closer_than_min_x_only_ever_meets_a_stopped_base(walk):
     # While driven, the person was never closer than min_x_m (read or true) ...
     assert np.min(result.relative_pose[~stopped, 0]) > gains.limits.min_x_m
     assert np.min(result.measured_pose[~stopped, 0]) > gains.limits.min_x_m
-    # ... and from the stop on the base is commanded to stand still.
-    assert np.all(result.applied_command[stopped] == 0.0)
+    # ... and from the stop on the command only ramps towards rest (never away from it).
+    magnitude = np.abs(result.command[stopped])
+    assert np.all(np.diff(magnitude, axis=0) <= 1e-12)
     closer = result.relative_pose[:, 0] < gains.limits.min_x_m
-    assert closer.any() and np.all(stopped[closer])
-    assert result.time_s[np.argmax(closer)] == pytest.approx(6.14)
+    assert np.all(stopped[closer])

@@ -186,8 +186,11 @@ def test_strings_that_look_like_numbers_or_booleans_stay_strings(tmp_path: Path)
 
 
 def _nominal_plant() -> Plant:
-    """The nominal wheels behind the default drive: a real actuator for the files to record."""
-    return Plant.build(nominal_motor_model(), RobotConfig())
+    """The nominal wheels behind the paper drive at 300 rad/s: a real actuator for the files to
+    record, on which the paper's gains pass the margin floors (on the default drive they miss
+    every floor: disk margin 0.199 < 0.536)."""
+    fast = replace(DRIVE_PRESETS["paper"], bandwidth_rad_s=300.0)
+    return Plant.build(nominal_motor_model(), RobotConfig(drive=fast))
 
 
 def _bare_load(path: Path) -> GainSet:
@@ -343,14 +346,24 @@ def test_cli_includes_the_wheel_speed_loop_of_a_motor_model(
     MotorModel("first-order", 200.0, {"left": wheel, "right": wheel}).save(model)
     out = tmp_path / "params.yaml"
     args = ["export", str(gain_file), "--format", "ros2", "--out", str(out), "--model", str(model)]
-    # A 20 rad/s drive loop (default preset otherwise: 1 kHz, filtered encoder difference) is
-    # too slow for the paper's gains with the LESO fed the applied command.
+    # Loading a file that records no actuator checks it on the given wheels and the default
+    # drive (1 kHz, 60 rad/s, filtered encoder difference): the paper's gains miss the margin
+    # floors there, whatever --drive-bandwidth the export asks for afterwards.
+    assert main([*args, "--drive-bandwidth", "400"]) == 4
+    assert "disk margin" in capsys.readouterr().err
+    # A tuned set that passes on the default drive: the export then checks the drive it writes.
+    # A 20 rad/s drive loop is too slow for it (disk margin 0.240); at 200 it passes.
+    tuned = replace(
+        paper_gains(observer_input="applied"),
+        q=(5.3295120798973965**2, 39.99999939327589**2),
+        beta=(0.7869386425825413, 30.963621359482634, 0.09169421770026509, 0.4203914779831804),
+    )
+    gain_file.unlink()
+    save_gains(tuned, gain_file)
     assert main([*args, "--drive-bandwidth", "20"]) == 4
-    assert "with the wheel-speed loop" in capsys.readouterr().err
-    # At 200 rad/s the loop is stable with a sample to spare but misses the disk-margin floor.
-    assert main([*args, "--drive-bandwidth", "200"]) == 4
-    assert "disk margin 0.519 < 0.536" in capsys.readouterr().err
-    assert main([*args, "--drive-bandwidth", "400"]) == 0
+    error = capsys.readouterr().err
+    assert "refused to export" in error and "disk margin 0.240 < 0.536" in error
+    assert main([*args, "--drive-bandwidth", "200"]) == 0
 
 
 def test_cli_re_signs_an_intended_edit(
