@@ -45,9 +45,9 @@ robot:
   drive: default
 
 simulation:
-  # What the LESO is fed: the command the base was given (the toolkit's default; the tuned gains
-  # use it too), so the paper's and the tuned gains differ in their gains only. The paper's
-  # literal reading (the computed v) is a row of the conditions table below.
+  # What the paper's gains' LESO is fed here: the command the base was given (their literal
+  # reading, the computed v, is a row of the conditions table below). The tuned gains are
+  # evaluated with their own input, the one the tuner kept (tuning.loop.observer_input: auto).
   observer_input: applied
 
 tuning:

@@ -828,6 +828,9 @@ def _run_stages(
             "trajectories": [str(p) for p in evaluation_set],
             "gains": str(gains),
             **loop,
+            # the tuned file's own observer input (the tuner chose it): simulation.observer_input
+            # is the paper's gains' reading
+            "observer_input": None,
             "compare": False,
             "out": str(metrics_tuned),
             "series": str(series_tuned),
