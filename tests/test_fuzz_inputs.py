@@ -90,12 +90,12 @@ def model(workspace: Path) -> Path:
 
 @pytest.fixture(scope="module")
 def gain_text(workspace: Path) -> str:
-    from mrba_tune.control.gains import paper_gains, save_gains
+    from mrba_tune.control.gains import save_gains
 
     path = workspace / "gains.yaml"
     # A file that records the robot's actuator (the nominal wheels behind the default drive), so
     # a mutation is what is refused, not the missing actuator.
-    save_gains(paper_gains(observer_input="applied"), path, actuator=_nominal_plant())
+    save_gains(_safe_gains(), path, actuator=_nominal_plant())
     return path.read_text(encoding="utf-8")
 
 
@@ -430,7 +430,7 @@ def test_semantic_gain_file_forgeries_never_load(
 ) -> None:
     from dataclasses import replace
 
-    from mrba_tune.control.gains import paper_gains, save_gains
+    from mrba_tune.control.gains import save_gains
 
     kind, value = forgery
     folder = _case_folder(workspace)
@@ -445,7 +445,7 @@ def test_semantic_gain_file_forgeries_never_load(
         _resign(path, content)
     else:
         # Raised gains (Q = 5000 I): safe on the ideal actuator, unstable on the default drive.
-        raised = replace(paper_gains(observer_input="applied"), q=(5000.0, 5000.0))
+        raised = replace(_safe_gains(), q=(5000.0, 5000.0))
         recorded = raised if kind != "wheels_null" else replace(raised, drive=_default_drive())
         save_gains(recorded, path)  # claims computed for what the file records
         content = read_yaml(path)
@@ -869,3 +869,17 @@ def test_named_report_folder_flag_is_checked_too(
     argv = ["validate", str(model), str(log), "--out", str(out), "--report", str(a_file)]
     line = _contract(capsys, argv, a_file, [out])
     assert "--report is a file, but a folder is expected" in line
+
+
+def _safe_gains() -> Any:
+    """A tuned set that passes the margin floors on the default drive (the paper's gains miss
+    them there: disk margin 0.199 < 0.536)."""
+    from dataclasses import replace
+
+    from mrba_tune.control.gains import paper_gains
+
+    return replace(
+        paper_gains(observer_input="applied"),
+        q=(5.3295120798973965**2, 39.99999939327589**2),
+        beta=(0.7869386425825413, 30.963621359482634, 0.09169421770026509, 0.4203914779831804),
+    )

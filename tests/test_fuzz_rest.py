@@ -337,6 +337,11 @@ def test_fuzzed_pose_streams_never_exceed_the_limits_and_every_stop_has_a_reason
     h = controller.sample_period_s
     t_s = 0.0
     stopped_at: str | None = None
+    previous = (0.0, 0.0)
+    steps_allowed = (
+        limits.max_linear_deceleration_m_s2 * h + 1e-12,
+        limits.max_angular_deceleration_rad_s2 * h + 1e-12,
+    )
     for kind, a, b in steps:
         x_m, y_m = 0.5 + 0.05 * a, 0.3 * b
         if kind == "far":  # the arm's edge: large errors, saturating commands
@@ -357,13 +362,18 @@ def test_fuzzed_pose_streams_never_exceed_the_limits_and_every_stop_has_a_reason
         reason = controller.last_stop_reason
         if controller.stopped:
             assert reason is not None and reason.kind in STOP_KINDS and reason.message
-            assert (v_r, w_r) == (0.0, 0.0)
+            # a controlled stop: each command ramps towards zero within its deceleration
+            # limit, never changing sign, from the last command sent
+            for now, before, allowed in zip((v_r, w_r), previous, steps_allowed, strict=True):
+                assert now * before >= 0.0 and abs(now) <= abs(before) + 1e-15, (now, before)
+                assert abs(before) - abs(now) <= allowed, (now, before)
             if stopped_at is None:
                 stopped_at = reason.kind
             assert reason.kind == stopped_at, "a latched stop changed its reason"
         else:
             assert stopped_at is None, "a latched stop was released without reset()"
             assert reason is None
+        previous = (v_r, w_r)
 
 
 def test_a_saturating_stream_reaches_the_angular_limit_exactly_not_one_ulp_over() -> None:

@@ -54,6 +54,13 @@ PLANT = Plant.build(nominal_motor_model(), RobotConfig())
 #: Raised gains (Q = 5000 I): spectral radius 0.646 on the ideal actuator, 1.037 on the
 #: default drive: safe on paper, unstable on the robot (the issue's forgery).
 RAISED = replace(paper_gains(observer_input="applied"), q=(5000.0, 5000.0))
+#: A tuned set that passes the safety check's margin floors on the default drive with these
+#: wheels (the paper's gains miss them there: disk margin 0.199 < 0.536).
+SAFE = replace(
+    paper_gains(observer_input="applied"),
+    q=(5.3295120798973965**2, 39.99999939327589**2),
+    beta=(0.7869386425825413, 30.963621359482634, 0.09169421770026509, 0.4203914779831804),
+)
 
 
 def _resign(path: Path, content: dict[str, Any]) -> Path:
@@ -186,7 +193,7 @@ def test_a_safe_version_2_file_loads_with_the_robots_actuator_which_it_then_carr
     tmp_path: Path,
 ) -> None:
     path = tmp_path / "v2.yaml"
-    save_gains(paper_gains(observer_input="applied"), path)
+    save_gains(SAFE, path)
     _resign(path, _as_version_2(_content(path)))
     model_path = tmp_path / "model.yaml"
     nominal_motor_model().save(model_path)
@@ -204,7 +211,7 @@ def test_a_safe_version_2_file_loads_with_the_robots_actuator_which_it_then_carr
 
 def test_a_recorded_actuator_must_match_the_given_one(tmp_path: Path) -> None:
     path = tmp_path / "gains.yaml"
-    written = save_gains(paper_gains(observer_input="applied"), path, actuator=PLANT)
+    written = save_gains(SAFE, path, actuator=PLANT)
     assert load_gains(path) == written  # a complete record needs nothing more
     assert load_gains(path, actuator=PLANT) == written
     heavier = Plant.build(nominal_motor_model(inertia=0.6), RobotConfig())
@@ -257,7 +264,7 @@ def test_every_command_that_loads_gains_holds_the_rule(
 @pytest.fixture
 def recorded(tmp_path: Path) -> Path:
     path = tmp_path / "gains.yaml"
-    save_gains(paper_gains(observer_input="applied"), path, actuator=PLANT)
+    save_gains(SAFE, path, actuator=PLANT)
     return path
 
 
@@ -294,7 +301,7 @@ def test_accept_edits_cannot_re_sign_an_unreachable_set_point(
 
 def test_the_arm_geometry_is_recorded_and_the_set_point_checked_against_it(tmp_path: Path) -> None:
     path = tmp_path / "gains.yaml"
-    save_gains(paper_gains(observer_input="applied"), path, actuator=PLANT)
+    save_gains(SAFE, path, actuator=PLANT)
     assert _content(path)["arm"] == ArmGeometry().to_dict()
     # The set-point (0.5, 0) needs sliders of 0.514 m (hand-computed: hypot(0.5, 0.12)): a
     # shorter arm cannot reach it, and nothing is written.
@@ -302,10 +309,10 @@ def test_the_arm_geometry_is_recorded_and_the_set_point_checked_against_it(tmp_p
     short = ArmGeometry(max_slider_m=0.5)
     other = tmp_path / "short.yaml"
     with pytest.raises(ConfigError, match=r"sliders 0.514, 0.514 m"):
-        save_gains(paper_gains(observer_input="applied"), other, actuator=PLANT, arm=short)
+        save_gains(SAFE, other, actuator=PLANT, arm=short)
     assert not other.exists()
     longer = ArmGeometry(max_slider_m=0.52)
-    save_gains(paper_gains(observer_input="applied"), other, actuator=PLANT, arm=longer)
+    save_gains(SAFE, other, actuator=PLANT, arm=longer)
     assert load_gains(other).arm == longer
     # Both sides of the boundary, from the kinematics directly.
     assert bool(in_workspace(np.array([0.5, 0.0, 0.0]), longer))
@@ -323,7 +330,7 @@ def test_the_new_limits_have_their_defaults_and_are_written_and_read(tmp_path: P
     # never below min_x_m
     close = GainSet(setpoint_x_m=0.5, limits=ControllerLimits(min_x_m=0.45))
     assert close.limits.min_distance_m == 0.45
-    gains = paper_gains(observer_input="applied")
+    gains = SAFE
     assert gains.limits.max_linear_deceleration_m_s2 == DEFAULT_LINEAR_DECELERATION_M_S2 == 1.0
     assert gains.limits.max_angular_deceleration_rad_s2 == DEFAULT_ANGULAR_DECELERATION_RAD_S2
     path = tmp_path / "gains.yaml"
@@ -359,7 +366,7 @@ def test_the_new_limits_are_refused_on_load_naming_the_field(
 
 def test_a_protected_distance_below_the_floor_needs_force_and_a_reason(tmp_path: Path) -> None:
     close = replace(
-        paper_gains(observer_input="applied"),
+        SAFE,
         limits=ControllerLimits(min_distance_m=MIN_DISTANCE_FLOOR_M - 0.05),
     )
     path = tmp_path / "gains.yaml"
