@@ -775,7 +775,7 @@ def test_a_version_1_file_loads_by_the_documented_rule(tmp_path: Path) -> None:
         pytest.raises(UnsafeGainsError, match=r"phase margin 29\.2 deg < 30 deg"),
         pytest.warns(LegacyGainFileWarning),
     ):
-        load_gains(_resign(tmp_path / "v1_late.yaml", late))
+        _load(_resign(tmp_path / "v1_late.yaml", late))
     # A v1 file is held to its claims too, and to its checksum.
     content = _v1_content()
     content["safety"]["spectral_radius"] = 0.8
