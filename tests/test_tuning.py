@@ -430,6 +430,7 @@ def test_tuner_reaches_the_known_optimum_of_a_straight_walk_and_says_converged()
         delays=(0,),
         ideal_sensors=True,
         workers=1,
+        observer_input="applied",  # the input the test's one-axis model of the loop feeds
     )
     robot = RobotConfig(drive=DRIVE_PRESETS["ideal"])
     result, tuned, tuned_pid = tune(reference_model(), [walk], (), config, robot, base)
